@@ -1,0 +1,126 @@
+"""The ``cotransport`` command line.
+
+    cotransport run [--scenario FILE] [--out DIR] [--policy NAME] [--planner NAME]
+                    [--duration S] [--seed N] [--no-arm] [--live]
+    cotransport bench mpc [--states N] [--out FILE]
+
+Exit codes: 0 ok, 1 the run itself failed, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+class BadInput(Exception):
+    """An error in what the user gave us; printed as one line, exit code 2."""
+
+
+def _load(args):
+    from cotransport.diagrams.scenario import POLICIES, PLANNERS, ScenarioError, load_scenario, shipped_scenario
+    path = Path(args.scenario) if args.scenario else shipped_scenario("default")
+    overrides = {}
+    if getattr(args, "policy", None):
+        if args.policy not in POLICIES:
+            raise BadInput(f"--policy: must be one of {', '.join(POLICIES)}, got {args.policy!r}")
+        overrides["controller.policy"] = args.policy
+    if getattr(args, "planner", None):
+        if args.planner not in PLANNERS:
+            raise BadInput(f"--planner: must be one of {', '.join(PLANNERS)}, got {args.planner!r}")
+        overrides["controller.planner"] = args.planner
+    if getattr(args, "seed", None) is not None:
+        overrides["simulation.seed"] = args.seed
+    if getattr(args, "no_arm", False):
+        overrides["robot.simulate_arm"] = False
+    if getattr(args, "live", False):
+        overrides["human.model"] = "live"
+    try:
+        return load_scenario(path, **overrides)
+    except ScenarioError as e:
+        raise BadInput(str(e)) from None
+
+
+def _run(args) -> int:
+    from cotransport.diagrams.run import record_run, simulate, write_run
+    from cotransport.systems.human import ReplayError
+    scenario = _load(args)
+    out = Path(args.out)
+    if args.duration is not None and args.duration <= 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    try:
+        if args.live:
+            from pydrake.geometry import Meshcat
+            meshcat = Meshcat()
+            print(f"Meshcat: {meshcat.web_url()} (move the sliders to push the object)", flush=True)
+            meshcat.StartRecording(set_visualizations_while_recording=True)
+            result = simulate(scenario, meshcat=meshcat, progress=True, realtime_rate=1.0,
+                              duration_s=args.duration)
+            meshcat.StopRecording()
+            meshcat.PublishRecording()
+            write_run(result, out, meshcat)
+        elif args.no_html:
+            result = simulate(scenario, progress=sys.stderr.isatty(), duration_s=args.duration)
+            write_run(result, out)
+        else:
+            result = record_run(scenario, out, progress=sys.stderr.isatty(), duration_s=args.duration)
+    except ReplayError as e:
+        raise BadInput(str(e)) from None
+    if args.plots:
+        from cotransport.studies.plots import plot_run
+        plot_run(result, out)
+    s = result.summary
+    print(json.dumps({k: s[k] for k in ("scenario", "policy", "collision_free", "reached_target",
+                                        "time_to_target_s", "peak_human_force_N", "intervening_force_s",
+                                        "safe_stop_s", "mean_alpha", "error")}))
+    print(f"wrote {out}/log.csv, {out}/summary.json" + ("" if args.no_html else f", {out}/meshcat.html"))
+    return 1 if result.error else 0
+
+
+def _bench(args) -> int:
+    if args.what != "mpc":
+        raise BadInput(f"bench: unknown benchmark {args.what!r} (available: mpc)")
+    if args.states < 1:
+        raise BadInput(f"--states: must be >= 1, got {args.states}")
+    from cotransport.studies.bench import benchmark_mpc
+    report = benchmark_mpc(n_states=args.states, progress=sys.stderr.isatty())
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="cotransport", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="simulate one scenario")
+    run.add_argument("--scenario", help="scenario YAML (default: the shipped scenarios/default.yaml)")
+    run.add_argument("--out", default="runs/latest", help="output folder (default: runs/latest)")
+    run.add_argument("--policy", help="override controller.policy")
+    run.add_argument("--planner", help="override controller.planner (fast, reference)")
+    run.add_argument("--seed", type=int, help="override simulation.seed")
+    run.add_argument("--duration", type=float, help="simulate at most this many seconds")
+    run.add_argument("--no-arm", action="store_true", help="skip the UR5e kinematics")
+    run.add_argument("--no-html", action="store_true", help="do not record meshcat.html")
+    run.add_argument("--plots", action="store_true", help="also write the run's figures (PNG and PDF)")
+    run.add_argument("--live", action="store_true", help="play the human in the Meshcat page, in real time")
+    bench = sub.add_parser("bench", help="benchmarks (mpc)")
+    bench.add_argument("what", help="mpc")
+    bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
+    bench.add_argument("--out", help="also write the JSON here")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args)
+        return _bench(args)
+    except BadInput as e:
+        print(f"cotransport: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Scenarios, the diagram builder, Meshcat drawing and single runs."""

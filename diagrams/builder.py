@@ -1,0 +1,205 @@
+"""The collaborative transport diagram: every piece, by name, wired.
+
+::
+
+    human ──u^h──┬─────────────────────────────► object ──S──┬──► sampler ──S_t──► arbiter, ur5e
+      ▲          └─► sensor ──u^h_{t-Ts}──► arbiter ─u^r──►   │
+      └──────────────────── S ─────────────────────────────────┤
+                               mpc ◄──── S ───────────────────┘
+                               mpc ──u*r, u_hat_h──► arbiter ──inferred points──► mpc
+
+Systems (``diagram.GetSubsystemByName``): ``object`` (ObjectDynamics),
+``object_sampler`` (SampleAndHold of S at every Ts), ``human`` (the
+scenario's human), ``sensor`` (ForceTorqueSensor), ``mpc`` (MpcPlanner),
+``arbiter`` (TrustArbiter), ``ur5e`` (Ur5eArm, if ``robot.simulate_arm``),
+the random sources ``human_noise``, ``sensor_noise``, ``sensor_dropout``,
+``io_offsets``, and with Meshcat ``scene_graph``, ``ur5e_to_pose``,
+``meshcat_visualizer`` and ``drawing``.
+
+Exported output ports: ``object_state``, ``human_wrench``, ``robot_wrench``,
+``measured_human_wrench``, ``u_star``, ``u_hat_h``, ``arbiter_status``,
+``mpc_diagnostics``, ``inferred_obstacle_points``, ``planned_trajectory``,
+``human_intent`` (zeros for humans without one), and with the arm
+``joint_positions``, ``joint_torques``, ``arm_tracking``.
+
+Timing: every controller runs at the ticks t = k Ts. The object is
+continuous; the human, sensor, MPC and arm latch their outputs at each tick
+(zero-order holds), the arbiter's policy output is computed from held values
+and so is held too. The simulator integrates the object between ticks with
+the held wrenches (fixed-step Runge-Kutta 3 in ``simulation.integration_substeps``
+steps per tick).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource, RandomSource
+from pydrake.common import RandomDistribution
+
+from cotransport.systems.arbitration import ArbiterSettings, TrustArbiter
+from cotransport.systems.force_sensor import ForceTorqueSensor
+from cotransport.systems.human import (BlendedHuman, HumanSettings, LiveHuman, OracleFollowerFixture,
+                                       ReplayHuman, load_force_profile)
+from cotransport.systems.mpc import FastMpc, MpcPlanner, MpcSettings, ReferencePlanner
+from cotransport.systems.object_dynamics import ObjectDynamics, RigidBodyParameters
+from cotransport.systems.sampler import SampleAndHold
+
+
+def object_parameters(scenario) -> RigidBodyParameters:
+    return RigidBodyParameters(scenario.object.mass, scenario.object.inertia_diagonal(),
+                               tuple(scenario.simulation.gravity))
+
+
+def make_planner(scenario):
+    settings = MpcSettings.from_scenario(scenario)
+    return FastMpc(settings) if scenario.controller.planner == "fast" else ReferencePlanner(settings)
+
+
+class _Selector(LeafSystem):
+    """Picks entries of a vector (for the drawing's leadership and mode inputs)."""
+
+    def __init__(self, size: int, index: int):
+        super().__init__()
+        self._port = self.DeclareVectorInputPort("input", size)
+        self.DeclareVectorOutputPort("output", 1, lambda c, o: o.SetFromVector([self._port.Eval(c)[index]]))
+
+
+def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner=None) -> Diagram:
+    """Build the diagram of a scenario (see module doc).
+
+    Args:
+        scenario: a validated :class:`cotransport.diagrams.scenario.Scenario`.
+        meshcat: a ``pydrake.geometry.Meshcat`` to draw in, or None.
+        planner: replace the scenario's planner by any object with the
+            FastMpc interface (``settings`` and ``solve(S, previous, points)``).
+    """
+    c = scenario.controller
+    Ts = c.time_step
+    builder = DiagramBuilder()
+    S0 = scenario.start_state
+
+    obj = builder.AddNamedSystem("object", ObjectDynamics(object_parameters(scenario), S0))
+    sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(Ts, S0))
+    builder.Connect(obj.get_output_port(), sampler.get_input_port())
+
+    planner = planner or make_planner(scenario)
+    mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner, c.p, Ts, c.solve_time_budget_s))
+    builder.Connect(obj.get_output_port(), mpc.GetInputPort("object_state"))
+
+    arbiter_settings = ArbiterSettings.from_scenario(scenario)
+    arbiter = builder.AddNamedSystem("arbiter", TrustArbiter(arbiter_settings))
+    builder.Connect(sampler.get_output_port(), arbiter.GetInputPort("object_state"))
+    builder.Connect(mpc.GetOutputPort("u_star_r"), arbiter.GetInputPort("u_star_r"))
+    builder.Connect(mpc.GetOutputPort("u_hat_h"), arbiter.GetInputPort("u_hat_h"))
+    builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"),
+                    mpc.GetInputPort("inferred_obstacle_points"))
+    offsets = builder.AddNamedSystem("io_offsets", RandomSource(
+        RandomDistribution.kUniform, arbiter.GetInputPort("random_offsets").size(), Ts))
+    builder.Connect(offsets.get_output_port(), arbiter.GetInputPort("random_offsets"))
+
+    human = _add_human(builder, scenario, obj, mpc, meshcat)
+    sensor = builder.AddNamedSystem("sensor", ForceTorqueSensor.from_scenario(scenario))
+    builder.Connect(human.GetOutputPort("human_wrench"), sensor.GetInputPort("true_wrench"))
+    noise = builder.AddNamedSystem("sensor_noise", RandomSource(RandomDistribution.kGaussian, 6, Ts))
+    dropout = builder.AddNamedSystem("sensor_dropout", RandomSource(RandomDistribution.kUniform, 1, Ts))
+    builder.Connect(noise.get_output_port(), sensor.GetInputPort("noise"))
+    builder.Connect(dropout.get_output_port(), sensor.GetInputPort("dropout"))
+    builder.Connect(sensor.GetOutputPort("measured_wrench"), arbiter.GetInputPort("measured_human_wrench"))
+
+    builder.Connect(human.GetOutputPort("human_wrench"), obj.GetInputPort("human_wrench"))
+    builder.Connect(arbiter.GetOutputPort("robot_wrench"), obj.GetInputPort("robot_wrench"))
+
+    builder.ExportOutput(obj.get_output_port(), "object_state")
+    builder.ExportOutput(human.GetOutputPort("human_wrench"), "human_wrench")
+    builder.ExportOutput(arbiter.GetOutputPort("robot_wrench"), "robot_wrench")
+    builder.ExportOutput(sensor.GetOutputPort("measured_wrench"), "measured_human_wrench")
+    builder.ExportOutput(mpc.GetOutputPort("u_star"), "u_star")
+    builder.ExportOutput(mpc.GetOutputPort("u_hat_h"), "u_hat_h")
+    builder.ExportOutput(mpc.GetOutputPort("diagnostics"), "mpc_diagnostics")
+    builder.ExportOutput(mpc.GetOutputPort("planned_trajectory"), "planned_trajectory")
+    builder.ExportOutput(arbiter.GetOutputPort("status"), "arbiter_status")
+    builder.ExportOutput(arbiter.GetOutputPort("inferred_obstacle_points"), "inferred_obstacle_points")
+    if human.HasOutputPort("intent"):
+        intent_port = human.GetOutputPort("intent")
+    else:
+        intent_port = builder.AddNamedSystem("no_intent", ConstantVectorSource(np.zeros(4))).get_output_port()
+    builder.ExportOutput(intent_port, "human_intent")
+
+    arm = _add_arm(builder, scenario, sampler, arbiter, meshcat)
+    if meshcat is not None:
+        from cotransport.diagrams.drawing import CotransportDrawing
+        drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, Ts))
+        builder.Connect(obj.get_output_port(), drawing.GetInputPort("object_state"))
+        builder.Connect(human.GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
+        builder.Connect(arbiter.GetOutputPort("robot_wrench"), drawing.GetInputPort("robot_wrench"))
+        lead = builder.AddNamedSystem("leadership_selector", _Selector(4, 0))
+        builder.Connect(intent_port, lead.get_input_port())
+        builder.Connect(lead.get_output_port(), drawing.GetInputPort("leadership"))
+        mode = builder.AddNamedSystem("mode_selector", _Selector(arbiter.GetOutputPort("status").size(), 1))
+        builder.Connect(arbiter.GetOutputPort("status"), mode.get_input_port())
+        builder.Connect(mode.get_output_port(), drawing.GetInputPort("mode"))
+        builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"),
+                        drawing.GetInputPort("inferred_obstacle_points"))
+        builder.Connect(mpc.GetOutputPort("planned_trajectory"), drawing.GetInputPort("planned_trajectory"))
+    diagram = builder.Build()
+    diagram.set_name("collaborative_transport")
+    return diagram
+
+
+def _add_human(builder, scenario, obj, mpc, meshcat):
+    h, Ts = scenario.human, scenario.controller.time_step
+    u_max = np.array([h.force_limit_N] * 3 + [h.torque_limit_Nm] * 3)
+    if h.model == "blended":
+        human = builder.AddNamedSystem("human", BlendedHuman(HumanSettings.from_scenario(scenario)))
+        builder.Connect(obj.get_output_port(), human.GetInputPort("object_state"))
+        noise = builder.AddNamedSystem("human_noise", RandomSource(RandomDistribution.kGaussian, 6, Ts))
+        builder.Connect(noise.get_output_port(), human.GetInputPort("noise"))
+    elif h.model == "oracle_follower":
+        human = builder.AddNamedSystem("human", OracleFollowerFixture(scenario.controller.p, Ts, u_max))
+        builder.Connect(mpc.GetOutputPort("u_star"), human.GetInputPort("u_star"))
+    elif h.model == "replay":
+        human = builder.AddNamedSystem("human", ReplayHuman(load_force_profile(h.replay_csv), Ts))
+    elif h.model == "live":
+        if meshcat is None:
+            raise ValueError("human.model 'live' needs a Meshcat (run with --live)")
+        human = builder.AddNamedSystem("human", LiveHuman(meshcat, Ts, u_max))
+    else:
+        raise ValueError(f"unknown human.model {h.model!r}")
+    return human
+
+
+def _add_arm(builder, scenario, sampler, arbiter, meshcat):
+    if not scenario.robot.simulate_arm:
+        return None
+    from pydrake.multibody.plant import MultibodyPlant
+    from cotransport.systems.ur5e import Ur5eArm, add_ur5e, base_pose, initial_joint_positions
+    plant = MultibodyPlant(time_step=0.0)
+    scene_graph = None
+    if meshcat is not None:
+        from pydrake.geometry import SceneGraph
+        scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+    add_ur5e(plant, base_pose(scenario.robot))
+    plant.Finalize()
+    q0 = initial_joint_positions(scenario, scenario.start_state)
+    arm = builder.AddNamedSystem("ur5e", Ur5eArm(plant, scenario.robot, scenario.controller.time_step, q0))
+    builder.Connect(sampler.get_output_port(), arm.GetInputPort("object_state"))
+    builder.Connect(arbiter.GetOutputPort("robot_wrench"), arm.GetInputPort("robot_wrench"))
+    builder.ExportOutput(arm.GetOutputPort("joint_positions"), "joint_positions")
+    builder.ExportOutput(arm.GetOutputPort("joint_torques"), "joint_torques")
+    builder.ExportOutput(arm.GetOutputPort("tracking"), "arm_tracking")
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
+        from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+        to_pose = builder.AddNamedSystem("ur5e_to_pose", MultibodyPositionToGeometryPose(plant))
+        builder.Connect(arm.GetOutputPort("joint_positions"), to_pose.get_input_port())
+        builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+        params = MeshcatVisualizerParams()
+        params.role = Role.kIllustration
+        params.publish_period = scenario.controller.time_step
+        params.prefix = "ur5e"
+        viz = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+        viz.set_name("meshcat_visualizer")
+    return arm

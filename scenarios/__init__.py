@@ -1,0 +1,1 @@
+"""Shipped scenario files (YAML); see cotransport.diagrams.scenario for the format."""

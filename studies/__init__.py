@@ -1,0 +1,1 @@
+"""Randomized scenarios and studies."""

@@ -1,0 +1,1 @@
+"""The LeafSystems of cotransport, one per module."""

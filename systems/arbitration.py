@@ -1,0 +1,294 @@
+"""Trust and safe stop: the robot's policy, equations (5)-(8) of the paper.
+
+Every Ts the arbiter compares the MPC's estimate of the human's input with the
+sensor's measurement of it and shares authority accordingly:
+
+* Trust, equation (5): ``alpha_t = 1 - min(1, ||u_hat^h_t - u^h_{t-Ts}|| / delta_thr)``,
+  the norm taken over the whole 6-vector (N and N·m), as the paper does.
+  ``delta_thr`` is not given in the paper. Our default, 20, is about a third of
+  the human's force range U^h (70 N): a deviation the size of a firm
+  deliberate push (the 30 N "intervening force" of Table II gives alpha =
+  0), while sensor noise and the follower's delayed, noisy share (a few N)
+  keep alpha near 1.
+* Policy, equation (7)::
+
+      u^r_t = proj_Ur(alpha u*r_t + K1 (1 - alpha) u^h_{t-Ts})      unless (SS)
+      u^r_t = proj_Ur(-K2 Rdot_t / Ts  [- u^h_f,t-Ts])             under (SS)
+
+  ``proj_Ur`` onto the box U^r is exact (a clip per axis). R_t is the robot's
+  sample point on the object closest to any obstacle of C_r, Rdot_t its
+  velocity in W.
+* Safe stop condition, equation (8): alpha_t < 1/2, the distance from R_t to
+  the nearest point o of that obstacle <= d_thr, and
+  ``Rdot_t · (o - R_t) / ||o - R_t|| > v_thr`` (we normalise the direction so
+  that v_thr is a speed, m/s, as Table I's units say).
+
+Two choices the paper leaves open, each a switch (defaults in brackets):
+
+* ``safe_stop_cancels_human`` [true]: the paper's Fig. 4 says the braking
+  input "cancels out the human inputs", but its formula has only the
+  velocity term; with it alone a 50 N push still drives the object into the
+  wall. We subtract the measured human force as well; false gives the
+  literal formula.
+* ``safe_stop_latch`` [true]: once braking has stopped the object, Rdot is
+  below v_thr and (8) releases, the robot follows the still-pushing human for
+  one step, and (8) fires again: the object creeps into the wall in
+  increments. Latched, safe stop holds while alpha < 1/2, R_t stays within
+  d_thr, and the object still approaches or the human still pushes toward
+  the obstacle. False gives the literal, memoryless condition.
+
+Inferred obstacle zone, equation (6), condition (IO): alpha_t < 1/2 and the
+angle between u_hat^h_f,t and u^h_f,t-Ts exceeds nu_thr. Then n virtual
+obstacle points ``H_t - K3 u^h_f,t-Ts + o_i`` are placed (H_t the human's
+grasp point, o_i uniform in a cube of half-side ``inferred_offset_m`` drawn
+from the random input port) and kept for the rest of the run; points closer
+than ``inferred_spacing_m`` to one already kept are dropped and at most
+``max_inferred_points`` are kept, so that a long push does not flood the MPC.
+
+Timing. The policy output is computed from the sampled object state and the
+planner's and sensor's held outputs at t, so it is exact at every Ts. The
+memory (inferred points, latch) is a periodic unrestricted update; at the
+tick t + Ts it evaluates the same decision on the held values of time t
+(which are still the inputs before that tick's updates), so the points are
+those of equation (6) at t, available to the MPC from t + 2 Ts.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.systems.framework import LeafSystem
+
+from cotransport.systems.object_dynamics import rotation_matrix_WB
+from cotransport.systems.obstacles import ObstacleSet, object_surface_points
+
+MODE_NOMINAL, MODE_SAFE_STOP = 0, 1
+STATUS_NAMES = ("alpha", "mode", "R_x", "R_y", "R_z", "closest_obstacle", "clearance_robot_m",
+                "approach_speed_m_per_s", "io_condition", "inferred_points")
+POLICY_SWITCHES = {
+    # policy: (trust from (5), safe stop (8), inferred obstacle zone (6), fixed alpha)
+    "trust_safe_stop": (True, True, False, None),
+    "trust_safe_stop_io": (True, True, True, None),
+    "trust": (True, False, False, None),
+    "mpc_only": (False, False, False, 1.0),
+    "follower": (False, False, False, 0.0),
+}
+
+
+@dc.dataclass(frozen=True)
+class ArbiterSettings:
+    policy: str
+    time_step: float
+    delta_thr: float
+    K1: float
+    K2: float
+    K3: float
+    d_thr: float
+    v_thr: float
+    nu_thr: float
+    robot_force_limit: float
+    robot_torque_limit: float
+    obstacles: ObstacleSet  # C_r (without the workspace)
+    points_O: np.ndarray  # the robot's sample points on the object, O frame
+    human_grasp_O: np.ndarray
+    n_inferred: int = 5
+    inferred_offset_m: float = 0.02
+    inferred_spacing_m: float = 0.03
+    max_inferred_points: int = 60
+    safe_stop_cancels_human: bool = True
+    safe_stop_latch: bool = True
+
+    @staticmethod
+    def from_scenario(scenario) -> "ArbiterSettings":
+        c = scenario.controller
+        return ArbiterSettings(
+            policy=c.policy, time_step=c.time_step, delta_thr=c.delta_thr, K1=c.K1, K2=c.K2,
+            K3=c.K3, d_thr=c.d_thr, v_thr=c.v_thr, nu_thr=c.nu_thr,
+            robot_force_limit=scenario.robot.force_limit_N,
+            robot_torque_limit=scenario.robot.torque_limit_Nm,
+            obstacles=ObstacleSet.from_scenario(scenario).known_to("robot"),
+            points_O=object_surface_points(0.5 * np.asarray(scenario.object.size)),
+            human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
+            n_inferred=c.inferred_points, inferred_offset_m=c.inferred_offset_m,
+            safe_stop_cancels_human=c.safe_stop_cancels_human,
+            safe_stop_latch=c.safe_stop_latch)
+
+    @property
+    def u_r_max(self) -> np.ndarray:
+        return np.array([self.robot_force_limit] * 3 + [self.robot_torque_limit] * 3)
+
+
+def trust(u_hat_h: np.ndarray, u_h_measured: np.ndarray, delta_thr: float) -> float:
+    """Equation (5)."""
+    return 1.0 - min(1.0, float(np.linalg.norm(u_hat_h - u_h_measured)) / delta_thr)
+
+
+def project_box(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """Euclidean projection onto the box |u_i| <= u_max_i (exact: a clip)."""
+    return np.clip(u, -u_max, u_max)
+
+
+@dc.dataclass(frozen=True)
+class Decision:
+    alpha: float
+    mode: int
+    u_r: np.ndarray
+    R: np.ndarray  # R_t, W, m (NaN if C_r is empty)
+    closest_obstacle: int  # index into C_r, -1 if none
+    clearance: float  # distance from R_t to it, m (inf if none)
+    approach_speed: float  # Rdot · (o - R)/||o - R||, m/s
+    io_condition: bool
+
+
+def closest_point_to_obstacles(settings: ArbiterSettings, S: np.ndarray):
+    """R_t, its velocity, and its nearest obstacle point among C_r.
+
+    Returns (R, Rdot, obstacle index, distance, o, approach speed, unit
+    direction from R toward the obstacle); index -1 and infinite distance when
+    the robot knows no obstacle.
+    """
+    R_WB = rotation_matrix_WB(S[3:6])
+    P = S[0:3] + settings.points_O @ R_WB.T
+    if len(settings.obstacles) == 0:
+        return np.full(3, np.nan), np.zeros(3), -1, np.inf, np.full(3, np.nan), 0.0, np.zeros(3)
+    d, q, _ = settings.obstacles.distances(P)
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    R = P[i]
+    w_W = R_WB @ S[9:12]
+    Rdot = R_WB @ S[6:9] + np.cross(w_W, R - S[0:3])
+    o = q[i, j]
+    gap = o - R
+    norm = np.linalg.norm(gap)
+    if d[i, j] <= 0 or norm < 1e-9:
+        # In contact or inside: the direction toward the obstacle is -normal.
+        _, _, n = settings.obstacles.distances(R[None])
+        direction = -n[0, j]
+    else:
+        direction = gap / norm
+    return R, Rdot, int(j), float(d[i, j]), o, float(Rdot @ direction), direction
+
+
+def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool) -> Decision:
+    """Equations (5), (7), (8) and condition (IO) for one time step."""
+    use_trust, use_safe_stop, _, fixed_alpha = POLICY_SWITCHES[settings.policy]
+    alpha = trust(u_hat_h, u_h_measured, settings.delta_thr) if use_trust else fixed_alpha
+    R, Rdot, j, dist, _, approach, direction = closest_point_to_obstacles(settings, S)
+    near = alpha < 0.5 and dist <= settings.d_thr
+    triggered = near and approach > settings.v_thr
+    if settings.safe_stop_latch and latched and near:
+        pushing = float(u_h_measured[0:3] @ direction) > 0.0
+        triggered = triggered or approach > 0.0 or pushing
+    safe_stop = use_safe_stop and triggered
+    u_max = settings.u_r_max
+    if safe_stop:
+        brake = np.zeros(6)
+        brake[0:3] = -settings.K2 * Rdot / settings.time_step
+        if settings.safe_stop_cancels_human:
+            brake[0:3] -= u_h_measured[0:3]
+        u_r = project_box(brake, u_max)
+    else:
+        u_r = project_box(alpha * u_star_r + settings.K1 * (1.0 - alpha) * u_h_measured, u_max)
+    f_hat, f_meas = u_hat_h[0:3], u_h_measured[0:3]
+    denominator = np.linalg.norm(f_hat) * np.linalg.norm(f_meas)
+    if denominator > 1e-9:
+        angle = np.arccos(np.clip(f_hat @ f_meas / denominator, -1.0, 1.0))
+    else:
+        angle = 0.0
+    io = alpha < 0.5 and abs(angle) > settings.nu_thr
+    return Decision(alpha=float(alpha), mode=MODE_SAFE_STOP if safe_stop else MODE_NOMINAL,
+                    u_r=u_r, R=R, closest_obstacle=j, clearance=dist, approach_speed=approach,
+                    io_condition=bool(io))
+
+
+def inferred_points_for(settings: ArbiterSettings, S, u_h_measured, unit_offsets) -> np.ndarray:
+    """Equation (6): n points H_t - K3 u^h_f,t-Ts + o_i (unit_offsets in [0, 1])."""
+    H = S[0:3] + rotation_matrix_WB(S[3:6]) @ settings.human_grasp_O
+    o = settings.inferred_offset_m * (2.0 * np.asarray(unit_offsets).reshape(-1, 3)[:settings.n_inferred] - 1.0)
+    return H - settings.K3 * u_h_measured[0:3] + o
+
+
+@dc.dataclass
+class ArbiterMemory:
+    inferred_points: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 3)))
+    safe_stop_latched: bool = False
+
+
+class TrustArbiter(LeafSystem):
+    """The robot's policy: trust (5), policy (7), safe stop (8), inferred zone (6).
+
+    Input ports:
+        object_state (12): S_t sampled at the tick (hold it with a ZeroOrderHold).
+        u_star_r (6): the MPC's robot share u*r_t (force W N, torque O N·m).
+        u_hat_h (6): the MPC's estimate of the human input, p u*_t.
+        measured_human_wrench (6): u^h_{t-Ts} from the wrist sensor.
+        random_offsets (3 n): uniform samples in [0, 1) for the offsets o_i.
+    Output ports:
+        robot_wrench (6): u^r_t, the wrench the robot applies (same convention).
+        status (10): alpha, mode (0 nominal, 1 safe stop), R_t (3, W, m), index
+            of the closest C_r obstacle (-1 none), its distance from R_t (m),
+            approach speed (m/s), (IO) condition (0/1), number of inferred points.
+        inferred_obstacle_points (abstract (k, 3) array, W, m): the memory of
+            equation (6), for the MPC and the drawing.
+    """
+
+    def __init__(self, settings: ArbiterSettings):
+        super().__init__()
+        if settings.policy not in POLICY_SWITCHES:
+            raise ValueError(f"unknown policy {settings.policy!r}; one of {list(POLICY_SWITCHES)}")
+        self._settings = settings
+        self._state_port = self.DeclareVectorInputPort("object_state", 12)
+        self._u_star_r_port = self.DeclareVectorInputPort("u_star_r", 6)
+        self._u_hat_h_port = self.DeclareVectorInputPort("u_hat_h", 6)
+        self._measured_port = self.DeclareVectorInputPort("measured_human_wrench", 6)
+        self._offsets_port = self.DeclareVectorInputPort("random_offsets", 3 * max(settings.n_inferred, 1))
+        self._memory_index = self.DeclareAbstractState(Value(ArbiterMemory()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(settings.time_step, 0.0, self._remember)
+        self.DeclareVectorOutputPort("robot_wrench", 6, self._calc_robot_wrench)
+        self.DeclareVectorOutputPort("status", len(STATUS_NAMES), self._calc_status)
+        self.DeclareAbstractOutputPort(
+            "inferred_obstacle_points", lambda: Value(np.zeros((0, 3))), self._calc_points,
+            prerequisites_of_calc={self.abstract_state_ticket(self._memory_index)})
+
+    @property
+    def settings(self) -> ArbiterSettings:
+        return self._settings
+
+    def _memory(self, context) -> ArbiterMemory:
+        return context.get_abstract_state(self._memory_index).get_value()
+
+    def _decide(self, context) -> Decision:
+        return decide(self._settings, self._state_port.Eval(context), self._u_star_r_port.Eval(context),
+                      self._u_hat_h_port.Eval(context), self._measured_port.Eval(context),
+                      self._memory(context).safe_stop_latched)
+
+    def _remember(self, context, state):
+        if context.get_time() <= 0.0:
+            return  # no decision has been taken before the first tick
+        decision = self._decide(context)
+        memory = self._memory(context)
+        points = memory.inferred_points
+        _, _, use_io, _ = POLICY_SWITCHES[self._settings.policy]
+        if use_io and decision.io_condition and self._settings.n_inferred > 0:
+            new = inferred_points_for(self._settings, self._state_port.Eval(context),
+                                      self._measured_port.Eval(context), self._offsets_port.Eval(context))
+            for p in new:
+                if len(points) >= self._settings.max_inferred_points:
+                    break
+                if len(points) == 0 or np.min(np.linalg.norm(points - p, axis=1)) >= self._settings.inferred_spacing_m:
+                    points = np.vstack([points, p])
+        state.get_mutable_abstract_state(self._memory_index).set_value(
+            ArbiterMemory(inferred_points=points, safe_stop_latched=decision.mode == MODE_SAFE_STOP))
+
+    def _calc_robot_wrench(self, context, output):
+        output.SetFromVector(self._decide(context).u_r)
+
+    def _calc_status(self, context, output):
+        d = self._decide(context)
+        output.SetFromVector(np.concatenate([
+            [d.alpha, d.mode], d.R, [d.closest_obstacle, d.clearance, d.approach_speed,
+                                     float(d.io_condition), len(self._memory(context).inferred_points)]]))
+
+    def _calc_points(self, context, output):
+        output.set_value(self._memory(context).inferred_points)

@@ -1,0 +1,50 @@
+"""The wrist force/torque sensor between the human's true wrench and the robot.
+
+The robot never sees u^h itself, only this sensor's output, which at the tick
+t is the wrench the human applied over the previous period, u^h_{t-Ts} (the
+paper's one-sample delay), plus a constant bias and white Gaussian noise; a
+lost sample (probability ``dropout_probability``) repeats the previous
+measurement.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+
+class ForceTorqueSensor(LeafSystem):
+    """Input ports:
+        true_wrench (6): u^h (force W N, torque O N·m), the human's output.
+        noise (6): standard normal samples (a RandomSource).
+        dropout (1): uniform samples in [0, 1) (a RandomSource).
+    Output ports:
+        measured_wrench (6): u^h_{t-Ts} + bias + noise, held every Ts.
+    """
+
+    def __init__(self, time_step: float, force_noise: float = 0.0, torque_noise: float = 0.0,
+                 bias=np.zeros(6), dropout_probability: float = 0.0):
+        super().__init__()
+        self._sigma = np.array([force_noise] * 3 + [torque_noise] * 3)
+        self._bias = np.asarray(bias, float)
+        self._dropout = dropout_probability
+        self._true_port = self.DeclareVectorInputPort("true_wrench", 6)
+        self._noise_port = self.DeclareVectorInputPort("noise", 6)
+        self._dropout_port = self.DeclareVectorInputPort("dropout", 1)
+        self._measured_index = self.DeclareDiscreteState(6)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._sample)
+        self.DeclareStateOutputPort("measured_wrench", self._measured_index)
+
+    @staticmethod
+    def from_scenario(scenario) -> "ForceTorqueSensor":
+        s = scenario.sensor
+        return ForceTorqueSensor(scenario.controller.time_step, s.force_noise_N, s.torque_noise_Nm,
+                                 np.concatenate([s.force_bias_N, s.torque_bias_Nm]),
+                                 s.dropout_probability)
+
+    def _sample(self, context, discrete_state):
+        if self._dropout > 0 and self._dropout_port.Eval(context)[0] < self._dropout:
+            return  # a lost sample: the last measurement stands
+        measured = (self._true_port.Eval(context) + self._bias
+                    + self._sigma * self._noise_port.Eval(context))
+        discrete_state.set_value(self._measured_index, measured)

@@ -1,0 +1,435 @@
+"""Simulated humans: LeafSystems that output the human's wrench u^h on the object.
+
+Every human outputs ``human_wrench`` (6): force in world axes (N) and torque
+in the object's axes (N·m), referred to the object's centre of mass (the
+paper's u^h), held over each period Ts.
+
+:class:`BlendedHuman` is the model of the project's studies, a homotopy blend
+of two roles (Evrard & Kheddar, "Homotopy switching model for dyad haptic
+interaction in physical collaborative tasks", 2009)::
+
+    u^h = (1 - lambda) u_follow + lambda u_lead + noise,   clipped to U^h
+
+* follower (the human of the paper's Assumption 1): supplies the share
+  ``follower_share`` of the input that the motion it perceives needs, u_follow
+  = share [M a_W; J dw/dt], from the object's perceived acceleration (finite
+  differences of the delayed perceived velocity). It follows the motion the
+  robot induces and keeps its felt force small; with share = p it converges to
+  u^h = p u*, Assumption 1, without ever reading u*.
+* leader: a saturated spring-damper (impedance) pulling the object along the
+  human's own plan, a minimum-jerk path (Flash & Hogan 1985) from the start
+  to its own goal, through a via point over (or under) each box it sees that
+  the straight path would cross, at ``plan_speed_m_per_s``; and an avoidance
+  field for each obstacle it sees within ``obstacle_influence_m``: Khatib's
+  repulsive potential (1986) plus a tangential push toward the nearest way
+  around a box (a circulation field, in the spirit of De Luca & Oriolo's
+  vortex fields, 1994), so that it intervenes near obstacles the robot may
+  not know.
+* blend: lambda relaxes (time constant ``blend_time_constant_s``) toward
+  min(1, leadership + proximity), proximity rising from 0 at the influence
+  distance to 1 at contact with an obstacle the human sees. A leader whose
+  pull meets sustained resistance (its spring force above half of U^h while
+  the object does not move its way, for ``yield_after_s``) yields: it drops
+  its own plan and follows, as a person does when the partner brakes against
+  them (the "signal a required change in the human's intent" of the paper).
+
+It perceives only what a person could: the object's pose and motion (with a
+reaction delay ``reaction_delay_s``, 150 ms by default: haptic reaction
+times are 100-200 ms), its own obstacles (C_h) and its own goal. It never
+reads the robot's plan or u*. Its noise (tremor and drift) is an
+Ornstein-Uhlenbeck process (time constant 0.2 s) driven by the standard
+normal samples of its ``noise`` input port, so randomness comes through the
+Context (seed it with ``diagram.SetRandomContext``).
+
+Default parameters (scenario ``human.*``): U^h 70 N per axis and 10 N·m (the
+60-80 N per axis of co-manipulation studies), stiffness 200 N/m and damping
+40 N·s/m (the range reported for human arm endpoint impedance in
+co-manipulation, ~100-500 N/m), 1 N·m/rad and 0.2 N·m·s/rad in rotation
+(softer than a wrist, ~5 N·m/rad, because a 20 Hz sampled impedance on the
+object's small roll inertia, 0.025 kg·m², is unstable above ~3 N·m/rad),
+plan speed 0.08 m/s (a slow, careful carry), influence distance 0.25 m,
+repulsion gain 2 N·m, blend time constant 0.3 s, yield after 1.5 s, force
+noise 0.5 N and 0.05 N·m.
+
+Other humans here: :class:`ReplayHuman` (a recorded CSV profile),
+:class:`LiveHuman` (Meshcat sliders and gamepad) and the test fixture
+:class:`OracleFollowerFixture`, which reads u* and so is not a human.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses as dc
+import math
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from cotransport.systems.object_dynamics import rotation_matrix_WB
+from cotransport.systems.obstacles import ObstacleSet, object_surface_points
+
+INTENT_NAMES = ("leadership", "resolve", "resistance_s", "nearest_seen_obstacle_m")
+_NOISE_TIME_CONSTANT_S = 0.2
+_CONTACT_DISTANCE_M = 0.03
+
+
+@dc.dataclass(frozen=True)
+class HumanSettings:
+    time_step: float
+    mass: float
+    inertia_diagonal: tuple
+    start: np.ndarray  # S_0
+    goal_xyz: np.ndarray
+    goal_rpy: np.ndarray
+    seen: ObstacleSet  # C_h
+    half_size: np.ndarray
+    force_limit: float = 70.0
+    torque_limit: float = 10.0
+    leadership: float = 0.0
+    follower_share: float = 0.5
+    reaction_delay_s: float = 0.15
+    stiffness: float = 200.0
+    damping: float = 40.0
+    rot_stiffness: float = 1.0
+    rot_damping: float = 0.2
+    plan_speed: float = 0.08
+    influence: float = 0.25
+    repulsion: float = 2.0
+    blend_time_constant: float = 0.3
+    yield_after_s: float = 1.5
+    force_noise: float = 0.5
+    torque_noise: float = 0.05
+
+    @staticmethod
+    def from_scenario(scenario) -> "HumanSettings":
+        h = scenario.human
+        goal = np.asarray(h.goal_xyz if h.goal_xyz else scenario.target.xyz, float)
+        return HumanSettings(
+            time_step=scenario.controller.time_step, mass=scenario.object.mass,
+            inertia_diagonal=scenario.object.inertia_diagonal(), start=scenario.start_state,
+            goal_xyz=goal, goal_rpy=np.radians(scenario.target.rpy_deg),
+            seen=ObstacleSet.from_scenario(scenario).known_to("human"),
+            half_size=0.5 * np.asarray(scenario.object.size, float),
+            force_limit=h.force_limit_N, torque_limit=h.torque_limit_Nm, leadership=h.leadership,
+            follower_share=h.follower_share, reaction_delay_s=h.reaction_delay_s,
+            stiffness=h.stiffness_N_per_m, damping=h.damping_Ns_per_m,
+            rot_stiffness=h.rot_stiffness_Nm_per_rad, rot_damping=h.rot_damping_Nms_per_rad,
+            plan_speed=h.plan_speed_m_per_s, influence=h.obstacle_influence_m,
+            repulsion=h.obstacle_repulsion_Nm, blend_time_constant=h.blend_time_constant_s,
+            yield_after_s=h.yield_after_s, force_noise=h.force_noise_N, torque_noise=h.torque_noise_Nm)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array([self.force_limit] * 3 + [self.torque_limit] * 3)
+
+
+class MinimumJerkPath:
+    """Minimum-jerk motion through waypoints, each segment at rest at its ends
+    (Flash & Hogan 1985), segment durations from an average speed."""
+
+    def __init__(self, waypoints: np.ndarray, speed: float, min_duration_s: float = 1.0):
+        self.waypoints = np.asarray(waypoints, float)
+        lengths = np.linalg.norm(np.diff(self.waypoints, axis=0), axis=1)
+        self.durations = np.maximum(lengths / speed, min_duration_s)
+        self.starts = np.concatenate([[0.0], np.cumsum(self.durations)])
+
+    def __call__(self, t: float):
+        """(position, velocity) at time t (held at the last waypoint after the end)."""
+        k = int(np.searchsorted(self.starts, t, side="right") - 1)
+        if k >= len(self.durations):
+            return self.waypoints[-1].copy(), np.zeros(3)
+        T = self.durations[k]
+        s = (t - self.starts[k]) / T
+        p0, p1 = self.waypoints[k], self.waypoints[k + 1]
+        shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+        rate = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+        return p0 + (p1 - p0) * shape, (p1 - p0) * rate
+
+
+def plan_waypoints(settings: HumanSettings, workspace_top: float = np.inf) -> np.ndarray:
+    """Start, a via point over or under each seen box the straight path crosses, goal."""
+    start, goal = settings.start[0:3], settings.goal_xyz
+    points = [start]
+    reach = np.linalg.norm(settings.half_size) + 0.05  # the object's radius and a margin
+    for o in settings.seen.all:
+        if o.kind != "box":
+            continue
+        lo, hi = o.center - o.half_size - reach, o.center + o.half_size + reach
+        if not _segment_hits_box(start, goal, lo, hi):
+            continue
+        over = o.center[2] + o.half_size[2] + settings.half_size[2] + 0.05
+        under = o.center[2] - o.half_size[2] - settings.half_size[2] - 0.05
+        z = over if (over - start[2] <= start[2] - under or under < 0.1) and over < workspace_top else under
+        via = 0.5 * (start + goal)
+        via = via + ((o.center - via) @ _unit(goal - start)) * _unit(goal - start)
+        points.append(np.array([via[0], via[1], z]))
+    points.append(goal)
+    return np.array(points)
+
+
+def _unit(v):
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-12 else v
+
+
+def _segment_hits_box(a, b, lo, hi) -> bool:
+    t0, t1 = 0.0, 1.0
+    d = b - a
+    for i in range(3):
+        if abs(d[i]) < 1e-12:
+            if a[i] < lo[i] or a[i] > hi[i]:
+                return False
+            continue
+        ta, tb = sorted(((lo[i] - a[i]) / d[i], (hi[i] - a[i]) / d[i]))
+        t0, t1 = max(t0, ta), min(t1, tb)
+        if t0 > t1:
+            return False
+    return True
+
+
+def _wrap(angle):
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+class BlendedHuman(LeafSystem):
+    """A leader/follower human (see module doc).
+
+    Input ports:
+        object_state (12): S, the object's true state (perceived with delay).
+        noise (6): standard normal samples, one per Ts (a RandomSource).
+    Output ports:
+        human_wrench (6): u^h, force W N, torque O N·m, at the centre of mass.
+        intent (4): leadership lambda, resolve (1 while it keeps its own plan,
+            0 once it has yielded), resistance felt (s), distance to the
+            nearest obstacle it sees (m).
+    """
+
+    def __init__(self, settings: HumanSettings):
+        super().__init__()
+        self._s = s = settings
+        self._delay_steps = int(round(s.reaction_delay_s / s.time_step))
+        self._path = MinimumJerkPath(plan_waypoints(s), s.plan_speed)
+        self._points_O = object_surface_points(s.half_size)
+        self._state_port = self.DeclareVectorInputPort("object_state", 12)
+        self._noise_port = self.DeclareVectorInputPort("noise", 6)
+        self._wrench_index = self.DeclareDiscreteState(6)
+        self._intent_index = self.DeclareDiscreteState(np.array([s.leadership, 1.0, 0.0, np.inf]))
+        self._noise_index = self.DeclareDiscreteState(6)
+        self._history_index = self.DeclareDiscreteState(np.tile(s.start, self._delay_steps + 2))
+        self.DeclarePeriodicDiscreteUpdateEvent(s.time_step, 0.0, self._update)
+        self.DeclareStateOutputPort("human_wrench", self._wrench_index)
+        self.DeclareStateOutputPort("intent", self._intent_index)
+
+    @property
+    def plan(self) -> MinimumJerkPath:
+        return self._path
+
+    def _update(self, context, discrete_state):
+        s = self._s
+        Ts = s.time_step
+        history = context.get_discrete_state(self._history_index).CopyToVector().reshape(-1, 12)
+        history = np.vstack([self._state_port.Eval(context), history[:-1]])
+        S_p, S_pp = history[self._delay_steps], history[self._delay_steps + 1]
+        R_p = rotation_matrix_WB(S_p[3:6])
+        v_p = R_p @ S_p[6:9]
+        a_W = (v_p - rotation_matrix_WB(S_pp[3:6]) @ S_pp[6:9]) / Ts
+        alpha_B = (S_p[9:12] - S_pp[9:12]) / Ts
+        u_follow = s.follower_share * np.concatenate([s.mass * a_W, np.asarray(s.inertia_diagonal) * alpha_B])
+
+        leadership, resolve, resistance, _ = context.get_discrete_state(self._intent_index).CopyToVector()
+        # The arm's impedance is mechanical (muscle and grip, short-latency
+        # reflexes): it acts on the current state. Deciding and perceiving
+        # (acceleration, obstacles, resistance) goes through the reaction delay.
+        S_now = history[0]
+        v_now = rotation_matrix_WB(S_now[3:6]) @ S_now[6:9]
+        p_plan, v_plan = self._path(context.get_time())
+        u_plan = np.concatenate([
+            s.stiffness * (p_plan - S_now[0:3]) + s.damping * (v_plan - v_now),
+            s.rot_stiffness * _wrap(s.goal_rpy - S_now[3:6]) - s.rot_damping * S_now[9:12]])
+        u_avoid, nearest = self._avoidance(S_p, v_p)
+        proximity = float(np.clip((s.influence - nearest) / (s.influence - _CONTACT_DISTANCE_M), 0.0, 1.0))
+
+        plan_weight = s.leadership * resolve
+        target = min(1.0, plan_weight + proximity)
+        leadership += (Ts / max(s.blend_time_constant, Ts)) * (target - leadership)
+        if plan_weight + proximity > 1e-9:
+            u_lead = (plan_weight * u_plan + proximity * u_avoid) / (plan_weight + proximity)
+        else:
+            u_lead = np.zeros(6)
+
+        pull = u_plan[0:3]
+        pull_norm = np.linalg.norm(pull)
+        if (plan_weight > 0.5 and pull_norm > 0.5 * s.force_limit
+                and v_p @ pull / max(pull_norm, 1e-9) < 0.02):
+            resistance += Ts
+        else:
+            resistance = max(0.0, resistance - Ts)
+        if s.yield_after_s > 0 and resistance >= s.yield_after_s:
+            resolve = 0.0
+
+        noise = context.get_discrete_state(self._noise_index).CopyToVector()
+        decay = Ts / _NOISE_TIME_CONSTANT_S
+        sigma = np.array([s.force_noise] * 3 + [s.torque_noise] * 3)
+        noise = (1.0 - decay) * noise + sigma * math.sqrt(2.0 * decay) * self._noise_port.Eval(context)
+
+        u = (1.0 - leadership) * u_follow + leadership * u_lead + noise
+        discrete_state.set_value(self._wrench_index, np.clip(u, -s.u_max, s.u_max))
+        discrete_state.set_value(self._intent_index, [leadership, resolve, resistance, nearest])
+        discrete_state.set_value(self._noise_index, noise)
+        discrete_state.set_value(self._history_index, history.ravel())
+
+    def _avoidance(self, S_p, v_p):
+        """The avoidance wrench and the distance to the nearest seen obstacle."""
+        s = self._s
+        if len(s.seen) == 0:
+            return np.zeros(6), np.inf
+        R = rotation_matrix_WB(S_p[3:6])
+        P = S_p[0:3] + self._points_O @ R.T
+        d, _, n = s.seen.distances(P)
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        nearest = float(d[i, j])
+        force = np.zeros(3)
+        if nearest < s.influence:
+            dist = max(nearest, 0.01)
+            normal = n[i, j]
+            force += s.repulsion * (1.0 / dist - 1.0 / s.influence) / dist**2 * normal
+            # Damp the approach: a person slows the object down near what they see.
+            approach = min(0.0, v_p @ normal)
+            force -= s.damping * approach * normal
+            obstacle = s.seen.all[j]
+            if obstacle.kind == "box":
+                force += s.stiffness * self._way_around(P, obstacle, normal)
+        return np.concatenate([force, np.zeros(3)]), nearest
+
+    def _way_around(self, P, obstacle, normal) -> np.ndarray:
+        """The shortest axis-aligned displacement, across the normal, that clears the box."""
+        lo, hi = obstacle.center - obstacle.half_size, obstacle.center + obstacle.half_size
+        best = None
+        for axis in range(3):
+            if abs(normal[axis]) > 0.7:
+                continue
+            for sign in (-1.0, 1.0):
+                needed = (hi[axis] - P[:, axis].min()) if sign > 0 else (P[:, axis].max() - lo[axis])
+                needed = max(needed, 0.0) + 0.03
+                if best is None or needed < best[0]:
+                    best = (needed, axis, sign)
+        move = np.zeros(3)
+        if best is not None:
+            move[best[1]] = best[2] * min(best[0], 0.15)
+        return move
+
+
+class OracleFollowerFixture(LeafSystem):
+    """TEST FIXTURE, not a human model: outputs exactly p u* (Assumption 1),
+    reading the planner's u* — something no real human can see.
+
+    Input ports: u_star (6). Output ports: human_wrench (6), held every Ts.
+    """
+
+    def __init__(self, p: float, time_step: float, u_max: np.ndarray):
+        super().__init__()
+        self._p, self._u_max = p, np.asarray(u_max, float)
+        self._u_star_port = self.DeclareVectorInputPort("u_star", 6)
+        self._wrench_index = self.DeclareDiscreteState(6)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclareStateOutputPort("human_wrench", self._wrench_index)
+
+    def _update(self, context, discrete_state):
+        u = self._p * self._u_star_port.Eval(context)
+        discrete_state.set_value(self._wrench_index, np.clip(u, -self._u_max, self._u_max))
+
+
+REPLAY_COLUMNS = ("t", "Fx", "Fy", "Fz", "tx", "ty", "tz")
+
+
+class ReplayError(ValueError):
+    """A replay CSV is malformed; the message names the file, the row and the problem."""
+
+
+def load_force_profile(filename) -> np.ndarray:
+    """Read a force profile CSV: columns t, Fx, Fy, Fz (N, world axes), tx, ty, tz
+    (N·m, object axes), time strictly increasing. Returns a (rows, 7) array."""
+    path = Path(filename)
+    if not path.is_file():
+        raise ReplayError(f"{filename}: no such file")
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        header = [h.strip() for h in (reader.fieldnames or [])]
+        missing = [c for c in REPLAY_COLUMNS if c not in header]
+        if missing:
+            raise ReplayError(f"{filename}: missing column(s) {', '.join(missing)} "
+                              f"(needs {', '.join(REPLAY_COLUMNS)})")
+        rows = []
+        for line, row in enumerate(reader, start=2):
+            row = {k.strip(): v for k, v in row.items() if k is not None}
+            try:
+                values = [float(row[c]) for c in REPLAY_COLUMNS]
+            except (TypeError, ValueError):
+                raise ReplayError(f"{filename}: line {line}: every column must be a number") from None
+            if not all(math.isfinite(v) for v in values):
+                bad = [c for c, v in zip(REPLAY_COLUMNS, values) if not math.isfinite(v)]
+                raise ReplayError(f"{filename}: line {line}: column {bad[0]} is not finite ({row[bad[0]]})")
+            rows.append(values)
+    if not rows:
+        raise ReplayError(f"{filename}: no data rows")
+    data = np.array(rows)
+    steps = np.diff(data[:, 0])
+    if np.any(steps <= 0):
+        line = int(np.argmax(steps <= 0)) + 3
+        raise ReplayError(f"{filename}: line {line}: time must increase strictly "
+                          f"({data[line - 3, 0]} then {data[line - 2, 0]})")
+    return data
+
+
+class ReplayHuman(LeafSystem):
+    """Plays a recorded human wrench profile (see load_force_profile).
+
+    Linear interpolation between samples, the first sample before it starts
+    and the last held after it ends; sampled every Ts.
+    Output ports: human_wrench (6).
+    """
+
+    def __init__(self, profile: np.ndarray, time_step: float):
+        super().__init__()
+        self._profile = np.asarray(profile, float)
+        self._wrench_index = self.DeclareDiscreteState(self.wrench_at(0.0))
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclareStateOutputPort("human_wrench", self._wrench_index)
+
+    def wrench_at(self, t: float) -> np.ndarray:
+        return np.array([np.interp(t, self._profile[:, 0], self._profile[:, c]) for c in range(1, 7)])
+
+    def _update(self, context, discrete_state):
+        discrete_state.set_value(self._wrench_index, self.wrench_at(context.get_time()))
+
+
+class LiveHuman(LeafSystem):
+    """A person's wrench from the Meshcat page: six sliders (Fx, Fy, Fz in N,
+    tx, ty, tz in N·m) plus, where the browser reports a gamepad, its left
+    stick on Fx/Fy and right stick on Fz, scaled to U^h. Sampled every Ts.
+
+    Run it with the simulator paced to real time (``cotransport run --live``).
+    Output ports: human_wrench (6).
+    """
+
+    SLIDERS = ("human Fx [N]", "human Fy [N]", "human Fz [N]",
+               "human tx [Nm]", "human ty [Nm]", "human tz [Nm]")
+
+    def __init__(self, meshcat, time_step: float, u_max: np.ndarray):
+        super().__init__()
+        self._meshcat, self._u_max = meshcat, np.asarray(u_max, float)
+        for name, limit in zip(self.SLIDERS, self._u_max):
+            meshcat.AddSlider(name, -limit, limit, limit / 100.0, 0.0)
+        self._wrench_index = self.DeclareDiscreteState(6)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclareStateOutputPort("human_wrench", self._wrench_index)
+
+    def _update(self, context, discrete_state):
+        u = np.array([self._meshcat.GetSliderValue(name) for name in self.SLIDERS])
+        pad = self._meshcat.GetGamepad()
+        if pad.index is not None and len(pad.axes) >= 4:
+            u[0] += -pad.axes[1] * self._u_max[0]
+            u[1] += -pad.axes[0] * self._u_max[1]
+            u[2] += -pad.axes[3] * self._u_max[2]
+        discrete_state.set_value(self._wrench_index, np.clip(u, -self._u_max, self._u_max))

@@ -1,0 +1,574 @@
+"""The robot's MPC planner, problem (2) of the paper, and its LeafSystem.
+
+Problem (2), at time t with horizon N::
+
+    min  sum_{k=1..N} (S_k - S_tar)' Qs (S_k - S_tar) + u_{k-1}' Q_i u_{k-1}  +  I_O
+    s.t. S_k = f(S_{k-1}, u_{k-1}),  S_0 = S_t            (object_dynamics.discrete_step)
+         every sample point of the object at S_k is at least `safety_margin_m`
+         outside every obstacle the robot knows (C_r) and inside the workspace X
+         u_k in U^r (+) U^h  (a box: the robot's and the human's limits added)
+
+Qs is diag(Q_s) on position and Euler angles and zero on the velocities (the
+paper's Table I gives Q_s for those six only).
+
+Two planners solve it:
+
+* :class:`FastMpc` (real-time iteration): one convex QP per step, solved by
+  Clarabel (interior point) through a ``MathematicalProgram`` that is built once and updated in
+  place. The dynamics are linearised with their exact analytic Jacobians
+  (``discrete_step_with_jacobians``, the RK4 model the simulator runs) around
+  the previous plan shifted by one step. Each obstacle constraint becomes the
+  tangent half-space at the obstacle point closest to the sample point on the
+  previous plan, ``n' P_i(S_k) >= n' q + margin``, itself linearised in S_k;
+  for every stage the `rows_per_stage` most critical (point, obstacle) pairs
+  closer than `activation_distance_m` are kept. The rows of a stage share one
+  slack with an exact L1 penalty, so that a start already inside the margin
+  gives a plan that pushes out instead of an infeasible QP. The inferred
+  obstacle zone (equation (6)) is convexified: each term w/||H - o_j|| on the
+  human's grasp point H is replaced by its second-order model around the
+  previous plan with the Hessian's negative curvature dropped (its PSD part
+  2w/d^3 n n'), which keeps the QP convex and exact to first order.
+* :class:`ReferencePlanner`: the same problem as a full nonlinear program
+  (SNOPT), nonlinear RK4 dynamics as equality constraints, true signed
+  distances to the obstacle boxes and walls, and the exact I_O term. It is
+  slow (tens to hundreds of ms) and is the yardstick of the fast planner.
+
+Where we differ from the paper: equation (6) writes the I_O term as a
+function of S_t, a constant of the problem; we read it as a penalty on the
+planned human grasp point H_k = p_k + R_k r_h approaching the virtual
+obstacle points, summed over the horizon (each stage weighted ``io_weight``).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.common.value import Value
+from pydrake.solvers import (ClarabelSolver, MathematicalProgram, SnoptSolver, IpoptSolver,
+                             SolverOptions)
+from pydrake.systems.framework import LeafSystem
+
+from cotransport.systems.object_dynamics import (RigidBodyParameters, _rotations_and_partials,
+                                                 discrete_step, discrete_step_with_jacobians)
+from cotransport.systems.obstacles import ObstacleSet, object_surface_points
+
+DIAGNOSTIC_NAMES = ("solver_success", "solve_ms", "update_ms", "iterations", "fallback", "cost")
+FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_BRAKE = 0, 1, 2
+FALLBACK_NAMES = {0: "none", 1: "shifted_plan", 2: "brake"}
+
+
+@dc.dataclass(frozen=True)
+class MpcSettings:
+    """Everything problem (2) needs, in SI units."""
+
+    params: RigidBodyParameters
+    time_step: float
+    horizon: int
+    Q_s: np.ndarray  # (6,) on x, y, z, roll, pitch, yaw
+    Q_i: np.ndarray  # (6,) on F, tau
+    target: np.ndarray  # (12,) S_tar
+    u_max: np.ndarray  # (6,) half-widths of U^r (+) U^h
+    obstacles: ObstacleSet  # C_r and the workspace faces, as boxes and walls
+    half_size: np.ndarray  # (3,) of the object
+    safety_margin: float = 0.02
+    human_grasp_O: np.ndarray = dc.field(default_factory=lambda: np.array([-0.3, 0, 0]))
+    io_weight: float = 1.0
+    rows_per_stage: int = 8
+    activation_distance_m: float = 0.30
+    slack_weight: float = 1e4
+    points_O: np.ndarray | None = None  # sample points in O; default: 26 surface points
+    terminal_P: np.ndarray | None = None  # (12, 12) terminal cost S_N' P S_N, or None
+
+    @staticmethod
+    def from_scenario(scenario) -> "MpcSettings":
+        from cotransport.diagrams.scenario import Scenario  # noqa: F401 (type only)
+        c = scenario.controller
+        params = RigidBodyParameters(scenario.object.mass, scenario.object.inertia_diagonal(),
+                                     tuple(scenario.simulation.gravity))
+        u_max = np.array([scenario.robot.force_limit_N + scenario.human.force_limit_N] * 3
+                         + [scenario.robot.torque_limit_Nm + scenario.human.torque_limit_Nm] * 3)
+        known = ObstacleSet.from_scenario(scenario).known_to("robot")
+        with_workspace = ObstacleSet(known.all + known.workspace_walls())
+        settings = MpcSettings(params=params, time_step=c.time_step, horizon=c.horizon,
+                           Q_s=np.asarray(c.Q_s, float), Q_i=np.asarray(c.Q_i, float),
+                           target=scenario.target_state, u_max=u_max, obstacles=with_workspace,
+                           half_size=0.5 * np.asarray(scenario.object.size, float),
+                           safety_margin=c.safety_margin_m,
+                           human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
+                           io_weight=c.io_weight)
+        if c.terminal_cost == "lqr":
+            settings = dc.replace(settings, terminal_P=lqr_terminal_cost(settings))
+        return settings
+
+    @property
+    def sample_points_O(self) -> np.ndarray:
+        return object_surface_points(self.half_size) if self.points_O is None else self.points_O
+
+    @property
+    def Qs_full(self) -> np.ndarray:
+        return np.diag(np.concatenate([self.Q_s, np.zeros(6)]))
+
+
+@dc.dataclass
+class Plan:
+    """A solution of problem (2): inputs u_0..u_{N-1} and states S_0..S_N."""
+
+    u: np.ndarray  # (N, 6)
+    x: np.ndarray  # (N + 1, 12)
+    success: bool
+    solve_time_s: float = 0.0
+    iterations: int = 0
+    cost: float = np.nan
+    status: str = ""
+
+
+def lqr_terminal_cost(settings: MpcSettings) -> np.ndarray:
+    """P of the discrete-time LQR for the model linearised at rest at the target.
+
+    Q is Qs (zero on the velocities: detectable through the positions), R is Q_i.
+    """
+    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
+    _, A, B = discrete_step_with_jacobians(settings.target[None], np.zeros((1, 6)),
+                                           settings.time_step, settings.params)
+    _, P = DiscreteTimeLinearQuadraticRegulator(A[0], B[0], settings.Qs_full, np.diag(settings.Q_i))
+    return 0.5 * (P + P.T)
+
+
+def _wrapped_target(settings: MpcSettings, S: np.ndarray) -> np.ndarray:
+    target = settings.target.copy()
+    target[3:6] = S[3:6] + (target[3:6] - S[3:6] + np.pi) % (2 * np.pi) - np.pi
+    return target
+
+
+def plan_cost(settings: MpcSettings, S0, u, x, inferred_points=None) -> float:
+    """The true (nonlinear) cost of problem (2) of a plan, for comparisons."""
+    target = _wrapped_target(settings, S0)
+    e = x[1:] - target
+    cost = float(np.einsum("ki,ij,kj->", e, settings.Qs_full, e)
+                 + np.einsum("ki,i,ki->", u, settings.Q_i, u))
+    if settings.terminal_P is not None:
+        cost += float(e[-1] @ settings.terminal_P @ e[-1])
+    if inferred_points is not None and len(inferred_points):
+        H = _human_points(settings, x[1:])
+        d = np.linalg.norm(H[:, None, :] - inferred_points[None, :, :], axis=2)
+        cost += settings.io_weight * float(np.sum(1.0 / np.maximum(d, 1e-6)))
+    return cost
+
+
+def plan_violation(settings: MpcSettings, x: np.ndarray) -> float:
+    """Largest penetration (m) of any sample point into any robot-known obstacle
+    or out of the workspace along the plan (<= 0: none); the margin is not counted."""
+    P = _points_W(settings, x)  # (K, m, 3)
+    d, _, _ = settings.obstacles.distances(P.reshape(-1, 3))
+    return float(-np.min(d)) if d.size else -np.inf
+
+
+def _points_W(settings: MpcSettings, x: np.ndarray) -> np.ndarray:
+    R, _ = _rotations_and_partials(x[:, 3:6])
+    return x[:, None, 0:3] + np.einsum("kij,mj->kmi", R, settings.sample_points_O)
+
+
+def _human_points(settings: MpcSettings, x: np.ndarray) -> np.ndarray:
+    R, _ = _rotations_and_partials(x[:, 3:6])
+    return x[:, 0:3] + R @ settings.human_grasp_O
+
+
+def shifted_guess(previous: Plan | None, S: np.ndarray, horizon: int):
+    """Linearisation point: the previous plan shifted by one step, from S."""
+    if previous is None or not previous.success:
+        return np.tile(S, (horizon + 1, 1)), np.zeros((horizon, 6))
+    x = np.vstack([S, previous.x[2:], previous.x[-1:]])
+    u = np.vstack([previous.u[1:], previous.u[-1:]])
+    return x, u
+
+
+class FastMpc:
+    """Real-time iteration of problem (2): one Clarabel QP per step (see module doc).
+
+    The MathematicalProgram is built once; ``solve`` overwrites all of its
+    coefficients from its arguments, so it carries nothing from call to call
+    (the warm start is the ``previous`` plan the caller keeps in its Context).
+    """
+
+    def __init__(self, settings: MpcSettings, solver_options: SolverOptions | None = None):
+        self.settings = s = settings
+        N = s.horizon
+        self._solver = ClarabelSolver()
+        self._options = solver_options or SolverOptions()
+        prog = self._prog = MathematicalProgram()
+        self._u = [prog.NewContinuousVariables(6, f"u{k}") for k in range(N)]
+        self._x = [prog.NewContinuousVariables(12, f"x{k + 1}") for k in range(N)]
+        self._slack = prog.NewContinuousVariables(N, "slack")
+        Qs = s.Qs_full
+        self._state_costs = [prog.AddQuadraticCost(2 * Qs, np.zeros(12), self._x[k], is_convex=True)
+                             for k in range(N)]
+        for k in range(N):
+            prog.AddQuadraticCost(2 * np.diag(s.Q_i), np.zeros(6), self._u[k], is_convex=True)
+            prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, self._u[k])
+        prog.AddLinearCost(s.slack_weight * np.ones(N), 0.0, self._slack)
+        prog.AddBoundingBoxConstraint(0.0, np.inf, self._slack)
+        eye = np.eye(12)
+        self._dynamics = [prog.AddLinearEqualityConstraint(
+            np.hstack([eye, np.zeros((12, 6))]), np.zeros(12),
+            np.concatenate([self._x[0], self._u[0]]))]
+        for k in range(1, N):
+            self._dynamics.append(prog.AddLinearEqualityConstraint(
+                np.hstack([eye, -eye, np.zeros((12, 6))]), np.zeros(12),
+                np.concatenate([self._x[k], self._x[k - 1], self._u[k]])))
+        R = s.rows_per_stage
+        self._obstacle_rows = [prog.AddLinearConstraint(
+            np.zeros((R, 13)), -np.inf * np.ones(R), np.inf * np.ones(R),
+            np.concatenate([self._x[k], [self._slack[k]]])) for k in range(N)]
+        self._all_vars = np.concatenate(self._u + self._x + [self._slack])
+        self._points_O = s.sample_points_O
+
+    def solve(self, S: np.ndarray, previous: Plan | None = None,
+              inferred_points: np.ndarray | None = None) -> Plan:
+        s = self.settings
+        N = s.horizon
+        S = np.asarray(S, float)
+        if not np.all(np.isfinite(S)):
+            raise FloatingPointError(f"object state is not finite: {S}")
+        x_bar, u_bar = shifted_guess(previous, S, N)
+        with np.errstate(over="ignore", invalid="ignore"):
+            f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+            x_bar, u_bar = shifted_guess(None, S, N)  # a diverged warm start: linearise at S
+            f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+        c = f - np.einsum("kij,kj->ki", A, x_bar[:N]) - np.einsum("kij,kj->ki", B, u_bar)
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+            raise FloatingPointError("the linearised dynamics are not finite")
+        self._dynamics[0].evaluator().UpdateCoefficients(
+            np.hstack([np.eye(12), -B[0]]), c[0] + A[0] @ S)
+        for k in range(1, N):
+            self._dynamics[k].evaluator().UpdateCoefficients(
+                np.hstack([np.eye(12), -A[k], -B[k]]), c[k])
+        self._update_obstacle_rows(x_bar[1:])
+        self._update_state_costs(S, x_bar[1:], inferred_points)
+
+        guess = np.concatenate([u_bar.ravel(), x_bar[1:].ravel(), np.zeros(N)])
+        result = self._solver.Solve(self._prog, guess, self._options)
+        details = result.get_solver_details()
+        z = result.get_x_val()
+        u = z[:6 * N].reshape(N, 6)
+        x = np.vstack([S, z[6 * N:18 * N].reshape(N, 12)])
+        success = bool(result.is_success()) and bool(np.all(np.isfinite(z)))
+        iterations = getattr(details, "iter", getattr(details, "iterations", 0))
+        solve_time = getattr(details, "run_time", getattr(details, "solve_time", 0.0))
+        return Plan(u=u, x=x, success=success, solve_time_s=float(solve_time),
+                    iterations=int(iterations), cost=float(result.get_optimal_cost()),
+                    status=str(result.get_solution_result()))
+
+    def _update_obstacle_rows(self, x_bar: np.ndarray) -> None:
+        s = self.settings
+        N, R = s.horizon, s.rows_per_stage
+        Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
+        P = x_bar[:, None, 0:3] + np.einsum("kij,mj->kmi", Rm, self._points_O)  # (N, m, 3)
+        m = P.shape[1]
+        d, q, n = s.obstacles.distances(P.reshape(-1, 3))
+        n_obs = d.shape[1]
+        d, q, n = d.reshape(N, m * n_obs), q.reshape(N, m * n_obs, 3), n.reshape(N, m * n_obs, 3)
+        # dP_i/dS = [I, dR/droll r_i, dR/dpitch r_i, dR/dyaw r_i, 0] for each point
+        dP_drpy = np.stack([np.einsum("kij,mj->kmi", dR[a], self._points_O) for a in range(3)],
+                           axis=-1)  # (N, m, 3, 3)
+        order = np.argsort(d, axis=1)[:, :R]
+        inf = np.full(R, np.inf)
+        for k in range(N):
+            A = np.zeros((R, 13))
+            lb = -inf.copy()
+            for row, idx in enumerate(order[k]):
+                if d[k, idx] > s.activation_distance_m:
+                    break
+                i_point = idx // n_obs
+                nk = n[k, idx]
+                A[row, 0:3] = nk
+                A[row, 3:6] = nk @ dP_drpy[k, i_point]
+                A[row, 12] = 1.0  # the stage's slack
+                P_bar = P[k, i_point]
+                lb[row] = s.safety_margin + nk @ q[k, idx] - nk @ P_bar + A[row, 0:12] @ x_bar[k]
+            self._obstacle_rows[k].evaluator().UpdateCoefficients(A, lb, inf)
+
+    def _update_state_costs(self, S, x_bar, inferred_points) -> None:
+        s = self.settings
+        target = _wrapped_target(s, S)
+        Qs = s.Qs_full
+        Q = np.broadcast_to(2 * Qs, (s.horizon, 12, 12)).copy()
+        b = np.broadcast_to(-2 * Qs @ target, (s.horizon, 12)).copy()
+        if s.terminal_P is not None:
+            Q[-1] += 2 * s.terminal_P
+            b[-1] -= 2 * s.terminal_P @ target
+        if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
+            Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
+            H = x_bar[:, 0:3] + Rm @ s.human_grasp_O  # (N, 3)
+            G = np.zeros((s.horizon, 3, 12))
+            G[:, :, 0:3] = np.eye(3)
+            for a in range(3):
+                G[:, :, 3 + a] = dR[a] @ s.human_grasp_O
+            for o in np.asarray(inferred_points, float):
+                diff = H - o
+                dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-3)
+                nrm = diff / dist[:, None]
+                grad_H = -s.io_weight * nrm / dist[:, None] ** 2
+                hess_H = (2 * s.io_weight / dist**3)[:, None, None] * np.einsum("ki,kj->kij", nrm, nrm)
+                # Second-order model in x around x_bar: g'(x - x_bar) + 1/2 (x - x_bar)' H (x - x_bar).
+                Hx = np.einsum("kai,kab,kbj->kij", G, hess_H, G)
+                gx = np.einsum("kai,ka->ki", G, grad_H)
+                Q += Hx
+                b += gx - np.einsum("kij,kj->ki", Hx, x_bar)
+        for k in range(s.horizon):
+            self._state_costs[k].evaluator().UpdateCoefficients(Q[k], b[k], 0.0, is_convex=True)
+
+
+class ReferencePlanner:
+    """Problem (2) as a full nonlinear program, solved by SNOPT (see module doc)."""
+
+    def __init__(self, settings: MpcSettings, solver=None, max_outer: int = 3):
+        self.settings = settings
+        self._solver = solver or (SnoptSolver() if SnoptSolver().available() else IpoptSolver())
+        self._max_outer = max_outer
+        self._points_O = settings.sample_points_O
+
+    def solve(self, S: np.ndarray, previous: Plan | None = None,
+              inferred_points: np.ndarray | None = None, initial_guess: Plan | None = None) -> Plan:
+        s = self.settings
+        N = s.horizon
+        S = np.asarray(S, float)
+        if initial_guess is not None:
+            x0, u0 = initial_guess.x.copy(), initial_guess.u.copy()
+        else:
+            x0, u0 = shifted_guess(previous, S, N)
+            for k in range(N):
+                x0[k + 1] = discrete_step(x0[k], u0[k], s.time_step, s.params)
+        active = self._active_pairs(x0[1:])
+        start = time.perf_counter()
+        for _ in range(self._max_outer):
+            plan = self._solve_once(S, x0, u0, inferred_points, active)
+            # Add every (stage, point, obstacle) pair the solution violates and resolve.
+            new_active = active | self._active_pairs(plan.x[1:], distance=s.safety_margin - 1e-6)
+            if new_active == active:
+                break
+            active, x0, u0 = new_active, plan.x, plan.u
+        plan.solve_time_s = time.perf_counter() - start
+        return plan
+
+    def _active_pairs(self, x, distance=None) -> set:
+        s = self.settings
+        P = _points_W(s, x)
+        d, _, _ = s.obstacles.distances(P.reshape(-1, 3))
+        d = d.reshape(P.shape[0], P.shape[1], -1)
+        limit = s.activation_distance_m if distance is None else distance
+        return {tuple(i) for i in np.argwhere(d < limit)}
+
+    def _solve_once(self, S, x0, u0, inferred_points, active) -> Plan:
+        s = self.settings
+        N = s.horizon
+        prog = MathematicalProgram()
+        U = prog.NewContinuousVariables(N, 6, "u")
+        X = prog.NewContinuousVariables(N, 12, "x")
+        target = _wrapped_target(s, S)
+        Qs = s.Qs_full
+        for k in range(N):
+            prog.AddQuadraticErrorCost(Qs, target, X[k])
+            prog.AddQuadraticCost(np.diag(2 * s.Q_i), np.zeros(6), U[k], is_convex=True)
+            prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, U[k])
+        if s.terminal_P is not None:
+            prog.AddQuadraticErrorCost(s.terminal_P, target, X[N - 1])
+        params, h = s.params, s.time_step
+
+        def dynamics_residual(z, first):
+            if first:
+                xk, uk, xn = S, z[0:6], z[6:18]
+            else:
+                xk, uk, xn = z[0:12], z[12:18], z[18:30]
+            if z.dtype != object:
+                return xn - discrete_step(xk, uk, h, params)
+            xv = ExtractValue(xk).ravel() if first is False else S
+            uv, xnv = ExtractValue(uk).ravel(), ExtractValue(xn).ravel()
+            fx, Ax, Bx = discrete_step_with_jacobians(np.atleast_2d(xv), uv[None], h, params)
+            value = xnv - fx[0]
+            if first:
+                J = np.hstack([-Bx[0], np.eye(12)])
+            else:
+                J = np.hstack([-Ax[0], -Bx[0], np.eye(12)])
+            return InitializeAutoDiff(value, J @ ExtractGradient(z))
+
+        prog.AddConstraint(lambda z: dynamics_residual(z, True), np.zeros(12), np.zeros(12),
+                           np.concatenate([U[0], X[0]]))
+        for k in range(1, N):
+            prog.AddConstraint(lambda z: dynamics_residual(z, False), np.zeros(12), np.zeros(12),
+                               np.concatenate([X[k - 1], U[k], X[k]]))
+        by_stage = {}
+        for k, i, j in active:
+            by_stage.setdefault(k, []).append((i, j))
+        for k, pairs in by_stage.items():
+            pairs = np.array(sorted(pairs))
+            prog.AddConstraint(lambda xk, pairs=pairs: self._pair_distances(xk, pairs),
+                               np.full(len(pairs), s.safety_margin), np.full(len(pairs), np.inf), X[k])
+        if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
+            pts = np.asarray(inferred_points, float)
+            for k in range(N):
+                prog.AddCost(lambda xk: self._io_cost(xk, pts), X[k])
+        prog.SetInitialGuess(U, u0)
+        prog.SetInitialGuess(X, x0[1:])
+        options = SolverOptions()
+        if self._solver.solver_id() == SnoptSolver.id():
+            options.SetOption(SnoptSolver.id(), "Major optimality tolerance", 1e-6)
+            options.SetOption(SnoptSolver.id(), "Major feasibility tolerance", 1e-7)
+        result = self._solver.Solve(prog, None, options)
+        u = result.GetSolution(U)
+        x = np.vstack([S, result.GetSolution(X)])
+        return Plan(u=u, x=x, success=bool(result.is_success()),
+                    cost=plan_cost(s, S, u, x, inferred_points),
+                    status=str(result.get_solution_result()))
+
+    def _pair_distances(self, xk, pairs):
+        s = self.settings
+        xv = ExtractValue(xk).ravel() if xk.dtype == object else xk
+        Rm, dR = _rotations_and_partials(xv[None, 3:6])
+        pts = self._points_O[pairs[:, 0]]
+        P = xv[0:3] + pts @ Rm[0].T
+        d = np.empty(len(pairs))
+        grad = np.zeros((len(pairs), 12))
+        for row, (i, j) in enumerate(pairs):
+            dd, _, n = s.obstacles.distances(P[row:row + 1])
+            d[row] = dd[0, j]
+            nj = n[0, j]
+            grad[row, 0:3] = nj
+            grad[row, 3:6] = [nj @ (dR[a][0] @ self._points_O[i]) for a in range(3)]
+        if xk.dtype != object:
+            return d
+        return InitializeAutoDiff(d, grad @ ExtractGradient(xk))
+
+    def _io_cost(self, xk, pts):
+        s = self.settings
+        xv = ExtractValue(xk).ravel() if xk.dtype == object else xk
+        Rm, dR = _rotations_and_partials(xv[None, 3:6])
+        H = xv[0:3] + Rm[0] @ s.human_grasp_O
+        diff = H - pts
+        dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
+        value = s.io_weight * np.sum(1.0 / dist)
+        if xk.dtype != object:
+            return value
+        grad_H = -s.io_weight * np.sum(diff / dist[:, None] ** 3, axis=0)
+        G = np.zeros((3, 12))
+        G[:, 0:3] = np.eye(3)
+        for a in range(3):
+            G[:, 3 + a] = dR[a][0] @ s.human_grasp_O
+        return InitializeAutoDiff(np.array([value]), (grad_H @ G)[None, :] @ ExtractGradient(xk))[0, 0]
+
+
+def braking_input(settings: MpcSettings, S: np.ndarray, time_constant_s: float = 0.5) -> np.ndarray:
+    """A wrench that brings the object to rest: -M v_W / tau and -J w / tau, in bounds."""
+    R, _ = _rotations_and_partials(S[None, 3:6])
+    v_W = R[0] @ S[6:9]
+    u = np.concatenate([-settings.params.mass * v_W / time_constant_s,
+                        -np.asarray(settings.params.inertia_diagonal) * S[9:12] / time_constant_s])
+    return np.clip(u, -settings.u_max, settings.u_max)
+
+
+@dc.dataclass
+class MpcMemory:
+    """The planner's abstract state: its last plan (the warm start) and outputs."""
+
+    plan: Plan | None = None
+    u_star: np.ndarray = dc.field(default_factory=lambda: np.zeros(6))
+    diagnostics: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(DIAGNOSTIC_NAMES)))
+    fallback_streak: int = 0
+
+
+class MpcPlanner(LeafSystem):
+    """Solves problem (2) every Ts; equations (3) and (4) split the result.
+
+    Input ports:
+        object_state (12): S_t, see object_dynamics.
+        inferred_obstacle_points (abstract, (n, 3) array, W, m): the arbiter's
+            virtual obstacle points of equation (6); may be empty.
+    Output ports (zero-order hold, updated at every multiple of Ts):
+        u_star (6): u*_t, the total optimal wrench (force W N, torque O N·m).
+        u_hat_h (6): p u*_t, the estimated human wrench, equation (3).
+        u_star_r (6): u*_t - u_hat_h, the robot's share, equation (4).
+        planned_trajectory (abstract, (N + 1, 12) array): S_0..S_N of the plan.
+        diagnostics (6): solver success (0/1), solver ms, whole update ms,
+            iterations, fallback (0 none, 1 shifted previous plan, 2 brake), cost.
+
+    A failed or over-budget solve never reaches the outputs: the previous
+    plan shifted by one step is used while it lasts, then a braking input.
+    """
+
+    def __init__(self, planner, p: float, time_step: float, solve_time_budget_s: float = 0.04):
+        super().__init__()
+        self._planner = planner
+        self._settings = planner.settings
+        self._p = p
+        self._budget = solve_time_budget_s
+        self._state_port = self.DeclareVectorInputPort("object_state", 12)
+        self._points_port = self.DeclareAbstractInputPort(
+            "inferred_obstacle_points", Value(np.zeros((0, 3))))
+        self._memory_index = self.DeclareAbstractState(Value(MpcMemory()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(time_step, 0.0, self._update)
+        ticket = {self.abstract_state_ticket(self._memory_index)}
+        self.DeclareVectorOutputPort("u_star", 6, self._calc_u_star, prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("u_hat_h", 6, self._calc_u_hat_h, prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("u_star_r", 6, self._calc_u_star_r, prerequisites_of_calc=ticket)
+        self.DeclareAbstractOutputPort("planned_trajectory", lambda: Value(np.zeros((0, 12))),
+                                       self._calc_plan, prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("diagnostics", len(DIAGNOSTIC_NAMES), self._calc_diagnostics,
+                                     prerequisites_of_calc=ticket)
+
+    @property
+    def settings(self) -> MpcSettings:
+        return self._settings
+
+    def _memory(self, context) -> MpcMemory:
+        return context.get_abstract_state(self._memory_index).get_value()
+
+    def _update(self, context, state):
+        start = time.perf_counter()
+        S = self._state_port.Eval(context)
+        points = self._points_port.Eval(context)
+        old = self._memory(context)
+        try:
+            plan = self._planner.solve(S, old.plan, points)
+        except Exception as e:  # a solver crash must not reach the actuators
+            plan = Plan(u=np.zeros((self._settings.horizon, 6)), x=np.tile(S, (self._settings.horizon + 1, 1)),
+                        success=False, status=f"exception: {e}")
+        elapsed = time.perf_counter() - start
+        fallback = FALLBACK_NONE
+        ok = plan.success and np.all(np.isfinite(plan.u)) and elapsed <= self._budget
+        if ok:
+            u_star, streak = plan.u[0], 0
+        elif old.plan is not None and old.plan.success and old.fallback_streak + 1 < len(old.plan.u):
+            streak = old.fallback_streak + 1
+            plan = dc.replace(old.plan, u=np.vstack([old.plan.u[1:], old.plan.u[-1:]]),
+                              x=np.vstack([S, old.plan.x[2:], old.plan.x[-1:]]))
+            u_star, fallback = plan.u[0], FALLBACK_SHIFTED
+        else:
+            streak = old.fallback_streak + 1
+            u_star, fallback = braking_input(self._settings, S), FALLBACK_BRAKE
+            plan = None
+        total_ms = 1000 * (time.perf_counter() - start)
+        diagnostics = np.array([float(ok), 1000 * (plan.solve_time_s if plan else 0.0), total_ms,
+                                plan.iterations if plan else 0, fallback,
+                                plan.cost if plan else np.nan])
+        state.get_mutable_abstract_state(self._memory_index).set_value(
+            MpcMemory(plan=plan, u_star=np.asarray(u_star, float).copy(), diagnostics=diagnostics,
+                      fallback_streak=streak))
+
+    def _calc_u_star(self, context, output):
+        output.SetFromVector(self._memory(context).u_star)
+
+    def _calc_u_hat_h(self, context, output):
+        output.SetFromVector(self._p * self._memory(context).u_star)
+
+    def _calc_u_star_r(self, context, output):
+        output.SetFromVector((1.0 - self._p) * self._memory(context).u_star)
+
+    def _calc_plan(self, context, output):
+        plan = self._memory(context).plan
+        output.set_value(np.zeros((0, 12)) if plan is None else plan.x)
+
+    def _calc_diagnostics(self, context, output):
+        output.SetFromVector(self._memory(context).diagnostics)

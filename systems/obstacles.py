@@ -1,0 +1,190 @@
+"""Obstacle geometry shared by the planner, the arbiter, the human and the summaries.
+
+Obstacles are axis-aligned boxes and half-space walls in the world frame W.
+A wall is the region {x : n·(x - point) >= 0}: its ``normal`` n points from
+the free side into the wall. The object is the box of half-sizes ``half`` at
+pose S (position and Z-Y-X angles, see object_dynamics).
+
+Two kinds of query:
+
+* exact, for judging a run: :func:`object_box_penetration` (the separating
+  axis test for box against box, the deepest corner for a wall) is > 0 exactly
+  when the object overlaps the obstacle;
+* on sample points, for planning and clearance: distances from points on the
+  object's surface (corners, edge midpoints, face centres, and optionally a
+  denser grid) to the obstacles, each with the closest obstacle point and the
+  outward normal there, so that a planner can keep the point on the free side
+  of the tangent plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cotransport.systems.object_dynamics import rotation_matrix_WB
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    name: str
+    kind: str  # "box" or "wall"
+    known_by: str  # "human", "robot" or "both"
+    center: np.ndarray = field(default_factory=lambda: np.zeros(3))  # box
+    half_size: np.ndarray = field(default_factory=lambda: np.zeros(3))  # box
+    point: np.ndarray = field(default_factory=lambda: np.zeros(3))  # wall
+    normal: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))  # wall, unit
+
+    def known_to(self, who: str) -> bool:
+        return self.known_by in (who, "both")
+
+
+class ObstacleSet:
+    """A list of obstacles with vectorised distance queries."""
+
+    def __init__(self, obstacles: list[Obstacle], workspace_lower=None, workspace_upper=None):
+        self.all = list(obstacles)
+        self.workspace_lower = None if workspace_lower is None else np.asarray(workspace_lower, float)
+        self.workspace_upper = None if workspace_upper is None else np.asarray(workspace_upper, float)
+
+    @staticmethod
+    def from_scenario(scenario) -> "ObstacleSet":
+        obs = []
+        for o in scenario.obstacles:
+            if o.kind == "box":
+                obs.append(Obstacle(o.name, "box", o.known_by,
+                                    center=np.asarray(o.center, float),
+                                    half_size=0.5 * np.asarray(o.size, float)))
+            else:
+                n = np.asarray(o.normal, float)
+                obs.append(Obstacle(o.name, "wall", o.known_by,
+                                    point=np.asarray(o.point, float),
+                                    normal=n / np.linalg.norm(n)))
+        return ObstacleSet(obs, scenario.workspace.lower, scenario.workspace.upper)
+
+    def known_to(self, who: str) -> "ObstacleSet":
+        return ObstacleSet([o for o in self.all if o.known_to(who)],
+                           self.workspace_lower, self.workspace_upper)
+
+    def __len__(self) -> int:
+        return len(self.all)
+
+    def workspace_violation(self, S, half) -> float:
+        """How far (m) the object's farthest corner is outside the workspace (<= 0 inside)."""
+        if self.workspace_lower is None:
+            return -np.inf
+        corners = object_points_W(S, box_corners(half))
+        return float(max(np.max(self.workspace_lower - corners),
+                         np.max(corners - self.workspace_upper)))
+
+    def workspace_walls(self) -> list[Obstacle]:
+        """The workspace's six faces as walls (the outside is the obstacle)."""
+        walls = []
+        if self.workspace_lower is None:
+            return walls
+        for axis in range(3):
+            for sign, bound in ((-1.0, self.workspace_lower), (1.0, self.workspace_upper)):
+                n = np.zeros(3)
+                n[axis] = sign
+                p = np.zeros(3)
+                p[axis] = bound[axis]
+                walls.append(Obstacle(f"workspace_{'xyz'[axis]}{'-' if sign < 0 else '+'}",
+                                      "wall", "both", point=p, normal=n))
+        return walls
+
+    def distances(self, points_W: np.ndarray):
+        """Signed distances from points to each obstacle.
+
+        Args:
+            points_W: (m, 3).
+        Returns:
+            (d (m, k), closest (m, k, 3), outward_normal (m, k, 3)) for the k
+            obstacles: d < 0 inside, closest the nearest boundary point, the
+            normal pointing from the obstacle to the free side.
+        """
+        m, k = points_W.shape[0], len(self.all)
+        d = np.empty((m, k))
+        q = np.empty((m, k, 3))
+        nrm = np.empty((m, k, 3))
+        for j, o in enumerate(self.all):
+            d[:, j], q[:, j], nrm[:, j] = _point_obstacle(points_W, o)
+        return d, q, nrm
+
+
+def _point_obstacle(P: np.ndarray, o: Obstacle):
+    if o.kind == "wall":
+        depth = (P - o.point) @ o.normal  # > 0 inside the wall
+        q = P - depth[:, None] * o.normal
+        return -depth, q, np.broadcast_to(-o.normal, P.shape).copy()
+    lo, hi = o.center - o.half_size, o.center + o.half_size
+    q = np.clip(P, lo, hi)
+    diff = P - q
+    dist = np.linalg.norm(diff, axis=1)
+    outside = dist > 1e-12
+    nrm = np.zeros_like(P)
+    nrm[outside] = diff[outside] / dist[outside, None]
+    d = dist.copy()
+    if np.any(~outside):
+        Pin = P[~outside]
+        gaps = np.concatenate([Pin - lo, hi - Pin], axis=1)  # distance to each face
+        face = np.argmin(gaps, axis=1)
+        depth = gaps[np.arange(len(face)), face]
+        axis = face % 3
+        sign = np.where(face < 3, -1.0, 1.0)
+        n_in = np.zeros_like(Pin)
+        n_in[np.arange(len(face)), axis] = sign
+        q_in = Pin.copy()
+        q_in[np.arange(len(face)), axis] = np.where(face < 3, lo[axis], hi[axis])
+        d[~outside], q[~outside], nrm[~outside] = -depth, q_in, n_in
+    return d, q, nrm
+
+
+def box_corners(half) -> np.ndarray:
+    """The 8 corners of a box of half-sizes ``half``, in its own frame (8, 3)."""
+    s = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+    return s * np.asarray(half, float)
+
+
+def object_surface_points(half, per_edge: int = 3) -> np.ndarray:
+    """Points on the object's surface in O: a grid of ``per_edge`` points along
+    every edge direction on every face (per_edge = 3: corners, edge midpoints
+    and face centres, 26 points)."""
+    t = np.linspace(-1.0, 1.0, per_edge)
+    grid = np.array([[a, b, c] for a in t for b in t for c in t])
+    on_surface = np.any(np.isclose(np.abs(grid), 1.0), axis=1)
+    return grid[on_surface] * np.asarray(half, float)
+
+
+def object_points_W(S, points_O: np.ndarray) -> np.ndarray:
+    """Sample points of the object at pose S, in W (m, 3)."""
+    R = rotation_matrix_WB(np.asarray(S[3:6], float))
+    return np.asarray(S[0:3], float) + points_O @ R.T
+
+
+def object_box_penetration(S, half, o: Obstacle) -> float:
+    """Exact overlap test of the object at S with one obstacle.
+
+    Returns the penetration depth (m, > 0 when they overlap). A value <= 0 is
+    minus a lower bound on their distance (the separating axis gap for boxes,
+    exact for walls).
+    """
+    R = rotation_matrix_WB(np.asarray(S[3:6], float))
+    p = np.asarray(S[0:3], float)
+    a = np.asarray(half, float)
+    if o.kind == "wall":
+        corners = p + box_corners(a) @ R.T
+        return float(np.max((corners - o.point) @ o.normal))
+    axes = [R[:, i] for i in range(3)] + [np.eye(3)[i] for i in range(3)]
+    axes += [np.cross(R[:, i], np.eye(3)[j]) for i in range(3) for j in range(3)]
+    t = o.center - p
+    best_gap = -np.inf
+    for L in axes:
+        norm = np.linalg.norm(L)
+        if norm < 1e-9:
+            continue
+        L = L / norm
+        r_a = np.sum(a * np.abs(R.T @ L))
+        r_b = np.sum(o.half_size * np.abs(L))
+        best_gap = max(best_gap, abs(L @ t) - r_a - r_b)
+    return float(-best_gap)

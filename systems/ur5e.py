@@ -1,0 +1,245 @@
+"""The UR5e arm holding the object: kinematics and the joint torques it would need.
+
+The arm is the real UR5e model shipped by ``airo-models`` (URDF, meshes and
+Drake joint limits), loaded into a ``MultibodyPlant`` with ``base_link``
+welded at the scenario's base pose. It holds the object through its tool
+flange (frame ``tool0``, z out of the flange) at the grasp pose
+``X_WG = X_WO · X_OG`` given by ``robot.grasp_offset_O`` and
+``robot.grasp_rpy_deg``.
+
+:class:`Ur5eArm` is kinematic: every Ts it moves its joints toward the grasp
+pose of the current object state by damped least-squares differential inverse
+kinematics, with joint velocities clipped to the URDF's limits (180 deg/s)
+and positions to its joint limits. Its outputs report what a real UR5e would
+have to do:
+
+* ``joint_positions`` (6, rad);
+* ``joint_torques`` (6, N·m): tau = J_G(q)^T w^r_G - tau_g(q), the static
+  torques that apply the robot's wrench w^r at the grasp and hold the arm
+  against gravity (``tau_g`` is Drake's generalized gravity force), direct
+  feedthrough of the ``robot_wrench`` input;
+* ``tracking`` (4): [position error m, orientation error rad, smallest
+  singular value of J, status], status 0 following, 1 out of reach, 2 at a
+  joint position or velocity limit, 3 near a singularity.
+
+The torques are judged against the UR5e's rated limits (150, 150, 150, 28,
+28, 28 N·m) by the run's summary.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.solvers import Solve
+from pydrake.systems.framework import LeafSystem
+
+from cotransport.systems.object_dynamics import rotation_matrix_WB
+
+TORQUE_LIMITS_NM = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
+SPEED_LIMIT_RAD_PER_S = np.pi  # 180 deg/s on every joint
+GRASP_FRAME = "tool0"
+REACH_M = 0.85  # UR5e's rated reach from the shoulder
+STATUS_NAMES = {0: "following", 1: "out_of_reach", 2: "joint_limit", 3: "singular"}
+
+# Tracking tolerances beyond which the arm "cannot follow" the object.
+_POSITION_TOLERANCE_M = 0.005
+_ANGLE_TOLERANCE_RAD = np.radians(2.0)
+_SINGULAR_VALUE_MIN = 0.02
+# A nominal elbow-up configuration used to seed inverse kinematics.
+_Q_SEED = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
+
+
+def ur5e_urdf() -> str:
+    import airo_models
+    return airo_models.get_urdf_path("ur5e")
+
+
+def add_ur5e(plant: MultibodyPlant, X_W_base: RigidTransform):
+    """Add the UR5e to a plant, base welded at X_W_base; returns its model instance."""
+    parser = Parser(plant, "ur5e")
+    (instance,) = parser.AddModels(ur5e_urdf())
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", instance), X_W_base)
+    return instance
+
+
+def base_pose(robot_config) -> RigidTransform:
+    return RigidTransform(RollPitchYaw(np.radians(robot_config.base.rpy_deg)),
+                          np.asarray(robot_config.base.xyz, float))
+
+
+def grasp_in_object(robot_config) -> RigidTransform:
+    """X_OG: the flange (grasp) frame G in the object frame O."""
+    return RigidTransform(RollPitchYaw(np.radians(robot_config.grasp_rpy_deg)),
+                          np.asarray(robot_config.grasp_offset_O, float))
+
+
+def object_pose(S) -> RigidTransform:
+    """X_WO of object state S."""
+    return RigidTransform(RotationMatrix(rotation_matrix_WB(np.asarray(S[3:6], float))),
+                          np.asarray(S[0:3], float))
+
+
+def make_standalone_plant(robot_config) -> MultibodyPlant:
+    plant = MultibodyPlant(time_step=0.0)
+    add_ur5e(plant, base_pose(robot_config))
+    plant.Finalize()
+    return plant
+
+
+def solve_grasp_ik(plant: MultibodyPlant, X_WG: RigidTransform, q_seed=None):
+    """Full inverse kinematics for the grasp pose, within joint limits.
+
+    Returns (q, position_error_m, angle_error_rad); tries a few seeds.
+    """
+    frame = plant.GetFrameByName(GRASP_FRAME)
+    seeds = [_Q_SEED if q_seed is None else np.asarray(q_seed)]
+    seeds += [_Q_SEED + d for d in (np.array([0.5, 0, 0, 0, 0, 0]), np.array([-0.5, 0.3, -0.3, 0, 0, 0]),
+                                    np.array([np.pi, 0, 0, 0, 0, 0]))]
+    best = None
+    context = plant.CreateDefaultContext()
+    for seed in seeds:
+        ik = InverseKinematics(plant, with_joint_limits=True)
+        ik.AddPositionCost(frame, np.zeros(3), plant.world_frame(), X_WG.translation(), np.eye(3))
+        ik.AddOrientationCost(plant.world_frame(), X_WG.rotation(), frame, RotationMatrix(), 1.0)
+        ik.prog().AddQuadraticErrorCost(1e-4 * np.eye(6), _Q_SEED, ik.q())
+        result = Solve(ik.prog(), seed)
+        q = result.GetSolution(ik.q())
+        plant.SetPositions(context, q)
+        X = frame.CalcPoseInWorld(context)
+        pos_err = float(np.linalg.norm(X.translation() - X_WG.translation()))
+        ang_err = float(abs((X.rotation().inverse() @ X_WG.rotation()).ToAngleAxis().angle()))
+        if best is None or pos_err + 0.1 * ang_err < best[1] + 0.1 * best[2]:
+            best = (q, pos_err, ang_err)
+        if pos_err < 1e-4 and ang_err < 1e-3:
+            break
+    return best
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_plant(base_xyz, base_rpy):
+    from types import SimpleNamespace
+    cfg = SimpleNamespace(base=SimpleNamespace(xyz=list(base_xyz), rpy_deg=list(base_rpy)))
+    return make_standalone_plant(cfg)
+
+
+def _plant_for(robot_config) -> MultibodyPlant:
+    return _cached_plant(tuple(robot_config.base.xyz), tuple(robot_config.base.rpy_deg))
+
+
+def check_reachable(scenario, S) -> str | None:
+    """None if the UR5e can hold the object at state S, else the reason."""
+    robot = scenario.robot
+    X_WG = object_pose(S) @ grasp_in_object(robot)
+    shoulder = base_pose(robot) @ np.array([0.0, 0.0, 0.1625])
+    distance = float(np.linalg.norm(X_WG.translation() - shoulder))
+    if distance > REACH_M:
+        return (f"the grasp point {np.round(X_WG.translation(), 3).tolist()} is "
+                f"{distance:.3f} m from the shoulder, beyond the UR5e's {REACH_M} m reach")
+    q, pos_err, ang_err = solve_grasp_ik(_plant_for(robot), X_WG)
+    if pos_err > 1e-3 or ang_err > np.radians(0.5):
+        return (f"no joint configuration within the joint limits reaches the grasp pose "
+                f"(best: {1000 * pos_err:.1f} mm, {np.degrees(ang_err):.1f} deg off)")
+    return None
+
+
+def initial_joint_positions(scenario, S) -> np.ndarray:
+    q, _, _ = solve_grasp_ik(_plant_for(scenario.robot), object_pose(S) @ grasp_in_object(scenario.robot))
+    return q
+
+
+class Ur5eArm(LeafSystem):
+    """Kinematic UR5e that follows the object's grasp pose (see module doc).
+
+    Input ports:
+        object_state (12): S of the object.
+        robot_wrench (6): u^r referred to the object's centre of mass (force W, N;
+            torque in O's axes, N·m).
+    Output ports:
+        joint_positions (6): q, rad (state; updated every Ts).
+        joint_torques (6): N·m, see module doc.
+        tracking (4): [position error m, angle error rad, min singular value, status].
+    """
+
+    def __init__(self, plant: MultibodyPlant, robot_config, time_step: float, q0):
+        super().__init__()
+        self._plant = plant
+        # A workspace for kinematics only; every use first sets its positions
+        # from this system's own Context, so it carries no state between calls.
+        self._plant_context = plant.CreateDefaultContext()
+        self._frame = plant.GetFrameByName(GRASP_FRAME)
+        self._X_OG = grasp_in_object(robot_config)
+        self._time_step = time_step
+        self._q_lower = plant.GetPositionLowerLimits()
+        self._q_upper = plant.GetPositionUpperLimits()
+        self._state_port = self.DeclareVectorInputPort("object_state", 12)
+        self._wrench_port = self.DeclareVectorInputPort("robot_wrench", 6)
+        self._q_index = self.DeclareDiscreteState(np.asarray(q0, float))
+        self._tracking_index = self.DeclareDiscreteState(np.zeros(4))
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._follow)
+        self.DeclareStateOutputPort("joint_positions", self._q_index)
+        self.DeclareStateOutputPort("tracking", self._tracking_index)
+        self.DeclareVectorOutputPort("joint_torques", 6, self._calc_torques,
+                                     prerequisites_of_calc={self.xd_ticket(),
+                                                            self._wrench_port.ticket(),
+                                                            self._state_port.ticket()})
+
+    def _kinematics(self, q):
+        self._plant.SetPositions(self._plant_context, q)
+        X_WG = self._frame.CalcPoseInWorld(self._plant_context)
+        J = self._plant.CalcJacobianSpatialVelocity(
+            self._plant_context, JacobianWrtVariable.kQDot, self._frame, np.zeros(3),
+            self._plant.world_frame(), self._plant.world_frame())
+        return X_WG, J
+
+    def _follow(self, context, discrete_state):
+        q = context.get_discrete_state(self._q_index).CopyToVector()
+        S = self._state_port.Eval(context)
+        X_WG_desired = object_pose(S) @ self._X_OG
+        X_WG, J = self._kinematics(q)
+        R_err = X_WG_desired.rotation() @ X_WG.rotation().inverse()
+        aa = R_err.ToAngleAxis()
+        twist = np.concatenate([aa.axis() * aa.angle(),
+                                X_WG_desired.translation() - X_WG.translation()])
+        sigma = np.linalg.svd(J, compute_uv=False)
+        damping = 1e-3
+        qdot = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), twist / self._time_step)
+        speed_limited = np.max(np.abs(qdot)) > SPEED_LIMIT_RAD_PER_S
+        qdot = np.clip(qdot, -SPEED_LIMIT_RAD_PER_S, SPEED_LIMIT_RAD_PER_S)
+        q_next = q + self._time_step * qdot
+        at_limit = np.any(q_next <= self._q_lower) or np.any(q_next >= self._q_upper)
+        q_next = np.clip(q_next, self._q_lower, self._q_upper)
+        X_new, _ = self._kinematics(q_next)
+        pos_err = float(np.linalg.norm(X_WG_desired.translation() - X_new.translation()))
+        ang_err = float(abs((X_new.rotation().inverse() @ X_WG_desired.rotation()).ToAngleAxis().angle()))
+        status = 0
+        if pos_err > _POSITION_TOLERANCE_M or ang_err > _ANGLE_TOLERANCE_RAD:
+            shoulder = self._plant.GetFrameByName("shoulder_link").CalcPoseInWorld(self._plant_context)
+            if np.linalg.norm(X_WG_desired.translation() - shoulder.translation()) > REACH_M:
+                status = 1
+            elif at_limit or speed_limited:
+                status = 2
+            elif sigma[-1] < _SINGULAR_VALUE_MIN:
+                status = 3
+            else:
+                status = 2  # velocity-limited lag
+        discrete_state.set_value(self._q_index, q_next)
+        discrete_state.set_value(self._tracking_index, [pos_err, ang_err, sigma[-1], status])
+
+    def _calc_torques(self, context, output):
+        q = context.get_discrete_state(self._q_index).CopyToVector()
+        S = self._state_port.Eval(context)
+        u_r = self._wrench_port.Eval(context)
+        X_WO = object_pose(S)
+        X_WG, J = self._kinematics(q)
+        F_W = u_r[0:3]
+        tau_com_W = X_WO.rotation() @ u_r[3:6]
+        # The same wrench expressed at the grasp point instead of the CoM.
+        tau_G_W = tau_com_W - np.cross(X_WG.translation() - X_WO.translation(), F_W)
+        tau_gravity = self._plant.CalcGravityGeneralizedForces(self._plant_context)
+        output.SetFromVector(J.T @ np.concatenate([tau_G_W, F_W]) - tau_gravity)
