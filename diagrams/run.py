@@ -284,11 +284,20 @@ def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
     return paths
 
 
+def frame_scene(meshcat, scenario) -> None:
+    """Point the Meshcat camera at the workspace from the human's side."""
+    lo, hi = np.asarray(scenario.workspace.lower), np.asarray(scenario.workspace.upper)
+    middle = np.array([scenario.start.xyz[0], 0.5 * (lo[1] + hi[1]), 0.35])
+    meshcat.SetCameraPose(middle + np.array([-1.6, -1.3, 1.0]), middle)
+    meshcat.SetProperty("/Axes", "visible", False)
+
+
 def record_run(scenario, out_dir, progress: bool = False, **kwargs) -> RunResult:
     """Simulate with a Meshcat recording and write all three files."""
     from pydrake.geometry import Meshcat
     meshcat = Meshcat()
-    meshcat.StartRecording(set_visualizations_while_recording=False)
+    frame_scene(meshcat, scenario)
+    meshcat.StartRecording(set_visualizations_while_recording=True)
     result = simulate(scenario, meshcat=meshcat, progress=progress, **kwargs)
     meshcat.StopRecording()
     meshcat.PublishRecording()

@@ -45,8 +45,11 @@ class ScenarioError(ValueError):
 class ObjectConfig:
     # Side lengths of the box-shaped object along O's x, y, z axes, m.
     size: typing.List[float] = dc.field(default_factory=lambda: [0.60, 0.30, 0.10])
-    # Mass, kg.
-    mass: float = 3.0
+    # Mass, kg. 10 kg by default: Table I's K2 = 10 makes the safe stop of
+    # equation (7), -K2 Rdot / Ts held for one period, a dead-beat stop when
+    # K2 equals the mass (and an unstable one, over-braking into oscillation,
+    # below half of it).
+    mass: float = 10.0
     # Principal moments of inertia about the centre of mass (O's axes), kg·m².
     # Empty: those of a solid box of `size` and `mass`.
     inertia: typing.List[float] = dc.field(default_factory=list)
@@ -101,8 +104,10 @@ class HumanConfig:
     # Baseline leadership: 0 a pure follower (Assumption 1), 1 a leader that
     # pulls along its own minimum-jerk plan. Obstacles it sees raise it.
     leadership: float = 0.0
-    # Follower: the share of the needed input the human supplies.
+    # Follower: the share of the needed input the human supplies, and the
+    # viscous part of its arm's impedance that it does not compensate.
     follower_share: float = 0.5
+    follower_damping_Ns_per_m: float = 10.0
     # Reaction delay of the human's perception, s.
     reaction_delay_s: float = 0.15
     # Leader impedance: stiffness N/m and damping N·s/m on position,
@@ -112,11 +117,12 @@ class HumanConfig:
     rot_stiffness_Nm_per_rad: float = 1.0
     rot_damping_Nms_per_rad: float = 0.2
     # Average speed of the leader's minimum-jerk plan to its goal, m/s.
-    plan_speed_m_per_s: float = 0.08
+    plan_speed_m_per_s: float = 0.2
     # Obstacle the human sees: distance at which it starts to react, m, and
-    # the gain of its repulsive force (Khatib's potential field), N·m.
+    # the gain eta of its repulsive force eta (1/d - 1/d0) / d² (Khatib's
+    # potential field), N·m²; 0.002 reaches the 70 N force limit at 3 cm.
     obstacle_influence_m: float = 0.25
-    obstacle_repulsion_Nm: float = 2.0
+    obstacle_repulsion_Nm2: float = 0.002
     # Time constant of the leadership blend, s.
     blend_time_constant_s: float = 0.3
     # A leader that feels sustained resistance (pushing hard, object not
@@ -196,10 +202,21 @@ class ControllerConfig:
     io_weight: float = 1.0
     # delta_thr of equation (5), N (and N·m): the estimate/measurement gap at
     # which trust reaches 0. Not given in the paper; see arbitration.py.
-    delta_thr: float = 20.0
+    delta_thr: float = 60.0
     # Q_s on (x, y, z, roll, pitch, yaw) and Q_i on (F, tau) (Table I).
     Q_s: typing.List[float] = dc.field(default_factory=lambda: [20, 20, 20, 1, 1, 1])
     Q_i: typing.List[float] = dc.field(default_factory=lambda: [10, 10, 10, 100, 100, 100])
+    # The units Q_s is written in (Table I states none); Q_i is per N² and
+    # (N·m)². We read Q_s per cm² and per deg²: in metres and radians Table I
+    # gives the plan a stiffness of 1.4 N/m (a 1 N push moves the object
+    # 0.7 m), with which no robot leads or resists anything. Set 1.0 and
+    # 57.2958 for the literal SI reading. See systems/mpc.py.
+    Q_s_position_unit_m: float = 0.01
+    Q_s_angle_unit_deg: float = 1.0
+    # Speed limits of the plan (soft constraints on every predicted state):
+    # ISO 10218-1's 250 mm/s for collaborative operation, and 0.5 rad/s.
+    speed_limit_m_per_s: float = 0.25
+    angular_speed_limit_rad_per_s: float = 0.5
     # Terminal cost on S_N: "lqr" adds the infinite-horizon LQR cost-to-go of
     # the model linearised at the target (Q = Q_s, R = Q_i). The paper states
     # none; without it a 1 s horizon with no velocity weight overshoots the
@@ -352,7 +369,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
                 "plan_speed_m_per_s", "obstacle_influence_m", "blend_time_constant_s"):
         _require(getattr(h, key) > 0, f, f"human.{key}", f"must be > 0, got {getattr(h, key)}")
     for key in ("damping_Ns_per_m", "rot_stiffness_Nm_per_rad", "rot_damping_Nms_per_rad",
-                "obstacle_repulsion_Nm", "yield_after_s", "force_noise_N",
+                "obstacle_repulsion_Nm2", "follower_damping_Ns_per_m", "yield_after_s", "force_noise_N",
                 "torque_noise_Nm", "reaction_delay_s"):
         _require(getattr(h, key) >= 0, f, f"human.{key}", f"must be >= 0, got {getattr(h, key)}")
     _require(0 <= h.leadership <= 1, f, "human.leadership", f"must be in [0, 1], got {h.leadership}")
@@ -379,7 +396,8 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _require(c.horizon >= 1, f, "controller.horizon", f"must be >= 1, got {c.horizon}")
     _require(0 < c.p < 1, f, "controller.p", f"must be in (0, 1) (Assumption 1), got {c.p}")
     for key in ("d_thr", "v_thr", "K1", "K2", "K3", "nu_thr", "delta_thr",
-                "solve_time_budget_s"):
+                "solve_time_budget_s", "Q_s_position_unit_m", "Q_s_angle_unit_deg",
+                "speed_limit_m_per_s", "angular_speed_limit_rad_per_s"):
         _require(getattr(c, key) > 0, f, f"controller.{key}", f"must be > 0, got {getattr(c, key)}")
     for key in ("safety_margin_m", "io_weight", "inferred_offset_m"):
         _require(getattr(c, key) >= 0, f, f"controller.{key}", f"must be >= 0, got {getattr(c, key)}")

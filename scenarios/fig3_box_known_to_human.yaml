@@ -14,7 +14,7 @@ obstacles:
   - name: box
     kind: box
     known_by: human
-    center: [0.32, 0.26, 0.46]
+    center: [0.32, 0.20, 0.46]
     size: [0.20, 0.10, 0.22]
   - name: wall
     kind: wall

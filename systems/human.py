@@ -15,16 +15,23 @@ interaction in physical collaborative tasks", 2009)::
   = share [M a_W; J dw/dt], from the object's perceived acceleration (finite
   differences of the delayed perceived velocity). It follows the motion the
   robot induces and keeps its felt force small; with share = p it converges to
-  u^h = p u*, Assumption 1, without ever reading u*.
+  u^h = p u*, Assumption 1, without ever reading u*. Its response is
+  low-passed with a 0.2 s time constant (voluntary force control is slow,
+  ~1 Hz). Less the viscous part of
+  the arm's impedance, ``follower_damping`` times the velocity: a person
+  walking with the object does not feed its motion without limit (without
+  it, a robot that mirrors the human, alpha = 0, and a human that supplies
+  half of the acceleration it feels sustain any acceleration forever).
 * leader: a saturated spring-damper (impedance) pulling the object along the
   human's own plan, a minimum-jerk path (Flash & Hogan 1985) from the start
-  to its own goal, through a via point over (or under) each box it sees that
-  the straight path would cross, at ``plan_speed_m_per_s``; and an avoidance
-  field for each obstacle it sees within ``obstacle_influence_m``: Khatib's
-  repulsive potential (1986) plus a tangential push toward the nearest way
-  around a box (a circulation field, in the spirit of De Luca & Oriolo's
-  vortex fields, 1994), so that it intervenes near obstacles the robot may
-  not know.
+  to its own goal, over (or under) each box it sees that the straight path
+  would cross (via points where it enters and leaves the box's shadow), at
+  ``plan_speed_m_per_s``; and, within ``obstacle_influence_m`` of an
+  obstacle it sees, steering along that route: the same spring-damper toward
+  a point 0.15 m ahead of the object on the route (pure pursuit, so that it
+  acts from wherever the object is, not from where a clock says it should
+  be), plus Khatib's repulsive potential (1986) at close range, so that it
+  intervenes near obstacles the robot may not know.
 * blend: lambda relaxes (time constant ``blend_time_constant_s``) toward
   min(1, leadership + proximity), proximity rising from 0 at the influence
   distance to 1 at contact with an obstacle the human sees. A leader whose
@@ -47,8 +54,9 @@ Default parameters (scenario ``human.*``): U^h 70 N per axis and 10 N·m (the
 co-manipulation, ~100-500 N/m), 1 N·m/rad and 0.2 N·m·s/rad in rotation
 (softer than a wrist, ~5 N·m/rad, because a 20 Hz sampled impedance on the
 object's small roll inertia, 0.025 kg·m², is unstable above ~3 N·m/rad),
-plan speed 0.08 m/s (a slow, careful carry), influence distance 0.25 m,
-repulsion gain 2 N·m, blend time constant 0.3 s, yield after 1.5 s, force
+plan speed 0.2 m/s (a careful carry; people walk objects at 0.2-0.5 m/s), influence distance 0.25 m,
+repulsion gain 0.002 N·m² (the force limit, 70 N, at 3 cm), follower
+damping 10 N·s/m, blend time constant 0.3 s, yield after 1.5 s, force
 noise 0.5 N and 0.05 N·m.
 
 Other humans here: :class:`ReplayHuman` (a recorded CSV profile),
@@ -67,11 +75,14 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.object_dynamics import rotation_matrix_WB
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points
+from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
 
 INTENT_NAMES = ("leadership", "resolve", "resistance_s", "nearest_seen_obstacle_m")
 _NOISE_TIME_CONSTANT_S = 0.2
 _CONTACT_DISTANCE_M = 0.03
+_LOOKAHEAD_M = 0.15
+_ROUTE_CLEARANCE_M = 0.08  # the clearance a person keeps from what they see
+_FOLLOWER_TIME_CONSTANT_S = 0.2
 
 
 @dc.dataclass(frozen=True)
@@ -88,14 +99,15 @@ class HumanSettings:
     torque_limit: float = 10.0
     leadership: float = 0.0
     follower_share: float = 0.5
+    follower_damping: float = 10.0
     reaction_delay_s: float = 0.15
     stiffness: float = 200.0
     damping: float = 40.0
     rot_stiffness: float = 1.0
     rot_damping: float = 0.2
-    plan_speed: float = 0.08
+    plan_speed: float = 0.2
     influence: float = 0.25
-    repulsion: float = 2.0
+    repulsion: float = 0.002
     blend_time_constant: float = 0.3
     yield_after_s: float = 1.5
     force_noise: float = 0.5
@@ -112,11 +124,12 @@ class HumanSettings:
             seen=ObstacleSet.from_scenario(scenario).known_to("human"),
             half_size=0.5 * np.asarray(scenario.object.size, float),
             force_limit=h.force_limit_N, torque_limit=h.torque_limit_Nm, leadership=h.leadership,
-            follower_share=h.follower_share, reaction_delay_s=h.reaction_delay_s,
+            follower_share=h.follower_share, follower_damping=h.follower_damping_Ns_per_m,
+            reaction_delay_s=h.reaction_delay_s,
             stiffness=h.stiffness_N_per_m, damping=h.damping_Ns_per_m,
             rot_stiffness=h.rot_stiffness_Nm_per_rad, rot_damping=h.rot_damping_Nms_per_rad,
             plan_speed=h.plan_speed_m_per_s, influence=h.obstacle_influence_m,
-            repulsion=h.obstacle_repulsion_Nm, blend_time_constant=h.blend_time_constant_s,
+            repulsion=h.obstacle_repulsion_Nm2, blend_time_constant=h.blend_time_constant_s,
             yield_after_s=h.yield_after_s, force_noise=h.force_noise_N, torque_noise=h.torque_noise_Nm)
 
     @property
@@ -147,45 +160,11 @@ class MinimumJerkPath:
         return p0 + (p1 - p0) * shape, (p1 - p0) * rate
 
 
-def plan_waypoints(settings: HumanSettings, workspace_top: float = np.inf) -> np.ndarray:
-    """Start, a via point over or under each seen box the straight path crosses, goal."""
-    start, goal = settings.start[0:3], settings.goal_xyz
-    points = [start]
-    reach = np.linalg.norm(settings.half_size) + 0.05  # the object's radius and a margin
-    for o in settings.seen.all:
-        if o.kind != "box":
-            continue
-        lo, hi = o.center - o.half_size - reach, o.center + o.half_size + reach
-        if not _segment_hits_box(start, goal, lo, hi):
-            continue
-        over = o.center[2] + o.half_size[2] + settings.half_size[2] + 0.05
-        under = o.center[2] - o.half_size[2] - settings.half_size[2] - 0.05
-        z = over if (over - start[2] <= start[2] - under or under < 0.1) and over < workspace_top else under
-        via = 0.5 * (start + goal)
-        via = via + ((o.center - via) @ _unit(goal - start)) * _unit(goal - start)
-        points.append(np.array([via[0], via[1], z]))
-    points.append(goal)
-    return np.array(points)
-
-
-def _unit(v):
-    n = np.linalg.norm(v)
-    return v / n if n > 1e-12 else v
-
-
-def _segment_hits_box(a, b, lo, hi) -> bool:
-    t0, t1 = 0.0, 1.0
-    d = b - a
-    for i in range(3):
-        if abs(d[i]) < 1e-12:
-            if a[i] < lo[i] or a[i] > hi[i]:
-                return False
-            continue
-        ta, tb = sorted(((lo[i] - a[i]) / d[i], (hi[i] - a[i]) / d[i]))
-        t0, t1 = max(t0, ta), min(t1, tb)
-        if t0 > t1:
-            return False
-    return True
+def plan_waypoints(settings: HumanSettings) -> np.ndarray:
+    """The human's route: start, over or under each seen box in the way, its goal."""
+    return route_over_boxes(settings.start[0:3], settings.goal_xyz,
+                            [o for o in settings.seen.all if o.kind == "box"], settings.half_size,
+                            margin=_ROUTE_CLEARANCE_M)
 
 
 def _wrap(angle):
@@ -216,6 +195,7 @@ class BlendedHuman(LeafSystem):
         self._wrench_index = self.DeclareDiscreteState(6)
         self._intent_index = self.DeclareDiscreteState(np.array([s.leadership, 1.0, 0.0, np.inf]))
         self._noise_index = self.DeclareDiscreteState(6)
+        self._follow_index = self.DeclareDiscreteState(6)
         self._history_index = self.DeclareDiscreteState(np.tile(s.start, self._delay_steps + 2))
         self.DeclarePeriodicDiscreteUpdateEvent(s.time_step, 0.0, self._update)
         self.DeclareStateOutputPort("human_wrench", self._wrench_index)
@@ -236,6 +216,12 @@ class BlendedHuman(LeafSystem):
         a_W = (v_p - rotation_matrix_WB(S_pp[3:6]) @ S_pp[6:9]) / Ts
         alpha_B = (S_p[9:12] - S_pp[9:12]) / Ts
         u_follow = s.follower_share * np.concatenate([s.mass * a_W, np.asarray(s.inertia_diagonal) * alpha_B])
+        u_follow[0:3] -= s.follower_damping * v_p
+        # Voluntary force control is slow (~1 Hz): the follower's response is
+        # low-passed, which also keeps it from chasing the finite-difference
+        # noise of a sampled acceleration.
+        previous_follow = context.get_discrete_state(self._follow_index).CopyToVector()
+        u_follow = previous_follow + (Ts / _FOLLOWER_TIME_CONSTANT_S) * (u_follow - previous_follow)
 
         leadership, resolve, resistance, _ = context.get_discrete_state(self._intent_index).CopyToVector()
         # The arm's impedance is mechanical (muscle and grip, short-latency
@@ -277,10 +263,17 @@ class BlendedHuman(LeafSystem):
         discrete_state.set_value(self._wrench_index, np.clip(u, -s.u_max, s.u_max))
         discrete_state.set_value(self._intent_index, [leadership, resolve, resistance, nearest])
         discrete_state.set_value(self._noise_index, noise)
+        discrete_state.set_value(self._follow_index, u_follow)
         discrete_state.set_value(self._history_index, history.ravel())
 
     def _avoidance(self, S_p, v_p):
-        """The avoidance wrench and the distance to the nearest seen obstacle."""
+        """The avoidance wrench and the distance to the nearest seen obstacle.
+
+        Near what it sees the human steers the object along its own route
+        (over or under the boxes in the way): a spring-damper toward a point
+        ``_LOOKAHEAD_M`` ahead of the object's projection on the route, at its
+        preferred speed (pure pursuit), plus Khatib's repulsion at close range.
+        """
         s = self._s
         if len(s.seen) == 0:
             return np.zeros(6), np.inf
@@ -292,32 +285,33 @@ class BlendedHuman(LeafSystem):
         force = np.zeros(3)
         if nearest < s.influence:
             dist = max(nearest, 0.01)
-            normal = n[i, j]
-            force += s.repulsion * (1.0 / dist - 1.0 / s.influence) / dist**2 * normal
-            # Damp the approach: a person slows the object down near what they see.
-            approach = min(0.0, v_p @ normal)
-            force -= s.damping * approach * normal
-            obstacle = s.seen.all[j]
-            if obstacle.kind == "box":
-                force += s.stiffness * self._way_around(P, obstacle, normal)
+            force += s.repulsion * (1.0 / dist - 1.0 / s.influence) / dist**2 * n[i, j]
+            carrot, tangent, remaining = self._pursuit(S_p[0:3])
+            speed = s.plan_speed * min(1.0, remaining / _LOOKAHEAD_M)
+            force += s.stiffness * (carrot - S_p[0:3]) + s.damping * (speed * tangent - v_p)
         return np.concatenate([force, np.zeros(3)]), nearest
 
-    def _way_around(self, P, obstacle, normal) -> np.ndarray:
-        """The shortest axis-aligned displacement, across the normal, that clears the box."""
-        lo, hi = obstacle.center - obstacle.half_size, obstacle.center + obstacle.half_size
-        best = None
-        for axis in range(3):
-            if abs(normal[axis]) > 0.7:
-                continue
-            for sign in (-1.0, 1.0):
-                needed = (hi[axis] - P[:, axis].min()) if sign > 0 else (P[:, axis].max() - lo[axis])
-                needed = max(needed, 0.0) + 0.03
-                if best is None or needed < best[0]:
-                    best = (needed, axis, sign)
-        move = np.zeros(3)
-        if best is not None:
-            move[best[1]] = best[2] * min(best[0], 0.15)
-        return move
+    def _pursuit(self, p):
+        """The point _LOOKAHEAD_M ahead of p's projection on the route, the
+        route's direction there, and the route length left after p."""
+        points = self._path.waypoints
+        seg = np.diff(points, axis=0)
+        lengths = np.linalg.norm(seg, axis=1)
+        best = (np.inf, 0, 0.0)
+        for k, (a, v, L) in enumerate(zip(points[:-1], seg, lengths)):
+            t = 0.0 if L < 1e-12 else float(np.clip((p - a) @ v / L**2, 0.0, 1.0))
+            dist = np.linalg.norm(a + t * v - p)
+            if dist < best[0]:
+                best = (dist, k, t)
+        _, k, t = best
+        along = np.concatenate([[0.0], np.cumsum(lengths)])
+        s_here = along[k] + t * lengths[k]
+        s_carrot = min(s_here + _LOOKAHEAD_M, along[-1])
+        m = int(np.clip(np.searchsorted(along, s_carrot, side="right") - 1, 0, len(lengths) - 1))
+        frac = 0.0 if lengths[m] < 1e-12 else (s_carrot - along[m]) / lengths[m]
+        carrot = points[m] + frac * seg[m]
+        tangent = seg[m] / max(lengths[m], 1e-12)
+        return carrot, tangent, along[-1] - s_here
 
 
 class OracleFollowerFixture(LeafSystem):

@@ -9,7 +9,22 @@ Problem (2), at time t with horizon N::
          u_k in U^r (+) U^h  (a box: the robot's and the human's limits added)
 
 Qs is diag(Q_s) on position and Euler angles and zero on the velocities (the
-paper's Table I gives Q_s for those six only).
+paper's Table I gives Q_s for those six only). Table I states no units; we
+read Q_s per cm² and deg² (``controller.Q_s_position_unit_m``,
+``Q_s_angle_unit_deg``) and convert to SI here. Read in m² and rad² its
+position stiffness is sqrt(20/10) = 1.4 N/m and the robot can neither lead
+against nor resist any human force; per cm² it is 141 N/m.
+
+Two additions the paper does not state, each a scenario option:
+
+* a terminal cost, the LQR cost-to-go at the target (``controller.terminal_cost``);
+* speed limits on every predicted state (``controller.speed_limit_m_per_s``,
+  ISO 10218-1's 250 mm/s for collaborative operation, and
+  ``angular_speed_limit_rad_per_s``), soft (slack with an exact L1
+  penalty). They keep the plan's forces small while it cruises, which is
+  what lets a stiff plan coexist with the trust of equation (5): a plan that
+  pulled with 100 N from the first step would read every lagging follower
+  as a disagreement.
 
 Two planners solve it:
 
@@ -53,11 +68,12 @@ from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.object_dynamics import (RigidBodyParameters, _rotations_and_partials,
                                                  discrete_step, discrete_step_with_jacobians)
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points
+from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
 
 DIAGNOSTIC_NAMES = ("solver_success", "solve_ms", "update_ms", "iterations", "fallback", "cost")
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_BRAKE = 0, 1, 2
 FALLBACK_NAMES = {0: "none", 1: "shifted_plan", 2: "brake"}
+_WAYPOINT_REACHED_M = 0.05
 
 
 @dc.dataclass(frozen=True)
@@ -67,8 +83,8 @@ class MpcSettings:
     params: RigidBodyParameters
     time_step: float
     horizon: int
-    Q_s: np.ndarray  # (6,) on x, y, z, roll, pitch, yaw
-    Q_i: np.ndarray  # (6,) on F, tau
+    Q_s: np.ndarray  # (6,) on x, y, z (per m²), roll, pitch, yaw (per rad²)
+    Q_i: np.ndarray  # (6,) on F (per N²), tau (per (N·m)²)
     target: np.ndarray  # (12,) S_tar
     u_max: np.ndarray  # (6,) half-widths of U^r (+) U^h
     obstacles: ObstacleSet  # C_r and the workspace faces, as boxes and walls
@@ -78,9 +94,12 @@ class MpcSettings:
     io_weight: float = 1.0
     rows_per_stage: int = 8
     activation_distance_m: float = 0.30
-    slack_weight: float = 1e4
+    slack_weight: float = 1e8
     points_O: np.ndarray | None = None  # sample points in O; default: 26 surface points
     terminal_P: np.ndarray | None = None  # (12, 12) terminal cost S_N' P S_N, or None
+    route: np.ndarray | None = None  # (k, 3) waypoints over robot-known boxes, ending at the target
+    speed_limit: float = np.inf  # |v_W,i| <= this on every predicted state, m/s (soft)
+    angular_speed_limit: float = np.inf  # |w_B,i| <= this, rad/s (soft)
 
     @staticmethod
     def from_scenario(scenario) -> "MpcSettings":
@@ -93,15 +112,33 @@ class MpcSettings:
         known = ObstacleSet.from_scenario(scenario).known_to("robot")
         with_workspace = ObstacleSet(known.all + known.workspace_walls())
         settings = MpcSettings(params=params, time_step=c.time_step, horizon=c.horizon,
-                           Q_s=np.asarray(c.Q_s, float), Q_i=np.asarray(c.Q_i, float),
+                           Q_s=np.asarray(c.Q_s, float) / np.repeat(
+                               [c.Q_s_position_unit_m ** 2, np.radians(c.Q_s_angle_unit_deg) ** 2], 3),
+                           Q_i=np.asarray(c.Q_i, float),
                            target=scenario.target_state, u_max=u_max, obstacles=with_workspace,
                            half_size=0.5 * np.asarray(scenario.object.size, float),
                            safety_margin=c.safety_margin_m,
                            human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
-                           io_weight=c.io_weight)
+                           io_weight=c.io_weight, speed_limit=c.speed_limit_m_per_s,
+                           angular_speed_limit=c.angular_speed_limit_rad_per_s)
         if c.terminal_cost == "lqr":
             settings = dc.replace(settings, terminal_P=lqr_terminal_cost(settings))
+        boxes = [o for o in known.all if o.kind == "box"]
+        if boxes:
+            route = route_over_boxes(scenario.start.xyz, scenario.target.xyz, boxes,
+                                     settings.half_size, margin=settings.safety_margin + 0.03,
+                                     z_range=(scenario.workspace.lower[2] + settings.half_size[2] + 0.02,
+                                              scenario.workspace.upper[2] - settings.half_size[2] - 0.02))
+            settings = dc.replace(settings, route=route[1:])
         return settings
+
+    def waypoint_target(self, index: int) -> np.ndarray:
+        """S_tar for the index-th waypoint of the route (the target itself at the end)."""
+        if self.route is None or index >= len(self.route) - 1:
+            return self.target
+        target = self.target.copy()
+        target[0:3] = self.route[index]
+        return target
 
     @property
     def sample_points_O(self) -> np.ndarray:
@@ -137,15 +174,15 @@ def lqr_terminal_cost(settings: MpcSettings) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def _wrapped_target(settings: MpcSettings, S: np.ndarray) -> np.ndarray:
-    target = settings.target.copy()
+def _wrapped_target(settings: MpcSettings, S: np.ndarray, target=None) -> np.ndarray:
+    target = (settings.target if target is None else target).copy()
     target[3:6] = S[3:6] + (target[3:6] - S[3:6] + np.pi) % (2 * np.pi) - np.pi
     return target
 
 
-def plan_cost(settings: MpcSettings, S0, u, x, inferred_points=None) -> float:
+def plan_cost(settings: MpcSettings, S0, u, x, inferred_points=None, target=None) -> float:
     """The true (nonlinear) cost of problem (2) of a plan, for comparisons."""
-    target = _wrapped_target(settings, S0)
+    target = _wrapped_target(settings, S0, target)
     e = x[1:] - target
     cost = float(np.einsum("ki,ij,kj->", e, settings.Qs_full, e)
                  + np.einsum("ki,i,ki->", u, settings.Q_i, u))
@@ -202,6 +239,9 @@ class FastMpc:
         self._u = [prog.NewContinuousVariables(6, f"u{k}") for k in range(N)]
         self._x = [prog.NewContinuousVariables(12, f"x{k + 1}") for k in range(N)]
         self._slack = prog.NewContinuousVariables(N, "slack")
+        # One slack per velocity axis, shared by the horizon: the largest
+        # excess over the limit on that axis, with an exact L1 penalty.
+        self._speed_slack = prog.NewContinuousVariables(6, "speed_slack")
         Qs = s.Qs_full
         self._state_costs = [prog.AddQuadraticCost(2 * Qs, np.zeros(12), self._x[k], is_convex=True)
                              for k in range(N)]
@@ -210,6 +250,17 @@ class FastMpc:
             prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, self._u[k])
         prog.AddLinearCost(s.slack_weight * np.ones(N), 0.0, self._slack)
         prog.AddBoundingBoxConstraint(0.0, np.inf, self._slack)
+        prog.AddLinearCost(s.slack_weight * np.ones(6), 0.0, self._speed_slack)
+        prog.AddBoundingBoxConstraint(0.0, np.inf, self._speed_slack)
+        self._speed_limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
+        self._speed_rows = []
+        if np.all(np.isfinite(self._speed_limits)):
+            # |v_W,i| <= limit + slack_i (v_W = R v_B linearised, so that turning
+            # the body does not buy speed) and |w_B,i| <= limit + slack_i.
+            for k in range(N):
+                self._speed_rows.append(prog.AddLinearConstraint(
+                    np.zeros((12, 18)), np.full(12, -np.inf), np.zeros(12),
+                    np.concatenate([self._x[k], self._speed_slack])))
         eye = np.eye(12)
         self._dynamics = [prog.AddLinearEqualityConstraint(
             np.hstack([eye, np.zeros((12, 6))]), np.zeros(12),
@@ -222,11 +273,12 @@ class FastMpc:
         self._obstacle_rows = [prog.AddLinearConstraint(
             np.zeros((R, 13)), -np.inf * np.ones(R), np.inf * np.ones(R),
             np.concatenate([self._x[k], [self._slack[k]]])) for k in range(N)]
-        self._all_vars = np.concatenate(self._u + self._x + [self._slack])
+
         self._points_O = s.sample_points_O
 
     def solve(self, S: np.ndarray, previous: Plan | None = None,
-              inferred_points: np.ndarray | None = None) -> Plan:
+              inferred_points: np.ndarray | None = None, target: np.ndarray | None = None) -> Plan:
+        """One real-time iteration from S; ``target`` overrides S_tar (a waypoint)."""
         s = self.settings
         N = s.horizon
         S = np.asarray(S, float)
@@ -247,9 +299,10 @@ class FastMpc:
             self._dynamics[k].evaluator().UpdateCoefficients(
                 np.hstack([np.eye(12), -A[k], -B[k]]), c[k])
         self._update_obstacle_rows(x_bar[1:])
-        self._update_state_costs(S, x_bar[1:], inferred_points)
+        self._update_speed_rows(x_bar[1:])
+        self._update_state_costs(S, x_bar[1:], inferred_points, target)
 
-        guess = np.concatenate([u_bar.ravel(), x_bar[1:].ravel(), np.zeros(N)])
+        guess = np.concatenate([u_bar.ravel(), x_bar[1:].ravel(), np.zeros(N + 6)])
         result = self._solver.Solve(self._prog, guess, self._options)
         details = result.get_solver_details()
         z = result.get_x_val()
@@ -291,9 +344,27 @@ class FastMpc:
                 lb[row] = s.safety_margin + nk @ q[k, idx] - nk @ P_bar + A[row, 0:12] @ x_bar[k]
             self._obstacle_rows[k].evaluator().UpdateCoefficients(A, lb, inf)
 
-    def _update_state_costs(self, S, x_bar, inferred_points) -> None:
+    def _update_speed_rows(self, x_bar: np.ndarray) -> None:
+        if not self._speed_rows:
+            return
+        Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
+        v_B = x_bar[:, 6:9]
+        for k, binding in enumerate(self._speed_rows):
+            J = np.zeros((6, 12))  # d(v_W, w_B)/dS at x_bar_k
+            for a in range(3):
+                J[0:3, 3 + a] = dR[a][k] @ v_B[k]
+            J[0:3, 6:9] = Rm[k]
+            J[3:6, 9:12] = np.eye(3)
+            offset = np.concatenate([Rm[k] @ v_B[k], x_bar[k, 9:12]]) - J @ x_bar[k]
+            A = np.zeros((12, 18))
+            A[0:6, 0:12], A[6:12, 0:12] = J, -J
+            A[0:6, 12:18] = A[6:12, 12:18] = -np.eye(6)
+            ub = np.concatenate([self._speed_limits - offset, self._speed_limits + offset])
+            binding.evaluator().UpdateCoefficients(A, np.full(12, -np.inf), ub)
+
+    def _update_state_costs(self, S, x_bar, inferred_points, target=None) -> None:
         s = self.settings
-        target = _wrapped_target(s, S)
+        target = _wrapped_target(s, S, target)
         Qs = s.Qs_full
         Q = np.broadcast_to(2 * Qs, (s.horizon, 12, 12)).copy()
         b = np.broadcast_to(-2 * Qs @ target, (s.horizon, 12)).copy()
@@ -332,7 +403,8 @@ class ReferencePlanner:
         self._points_O = settings.sample_points_O
 
     def solve(self, S: np.ndarray, previous: Plan | None = None,
-              inferred_points: np.ndarray | None = None, initial_guess: Plan | None = None) -> Plan:
+              inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
+              initial_guess: Plan | None = None) -> Plan:
         s = self.settings
         N = s.horizon
         S = np.asarray(S, float)
@@ -345,7 +417,7 @@ class ReferencePlanner:
         active = self._active_pairs(x0[1:])
         start = time.perf_counter()
         for _ in range(self._max_outer):
-            plan = self._solve_once(S, x0, u0, inferred_points, active)
+            plan = self._solve_once(S, x0, u0, inferred_points, active, target)
             # Add every (stage, point, obstacle) pair the solution violates and resolve.
             new_active = active | self._active_pairs(plan.x[1:], distance=s.safety_margin - 1e-6)
             if new_active == active:
@@ -362,13 +434,13 @@ class ReferencePlanner:
         limit = s.activation_distance_m if distance is None else distance
         return {tuple(i) for i in np.argwhere(d < limit)}
 
-    def _solve_once(self, S, x0, u0, inferred_points, active) -> Plan:
+    def _solve_once(self, S, x0, u0, inferred_points, active, target=None) -> Plan:
         s = self.settings
         N = s.horizon
         prog = MathematicalProgram()
         U = prog.NewContinuousVariables(N, 6, "u")
         X = prog.NewContinuousVariables(N, 12, "x")
-        target = _wrapped_target(s, S)
+        target = _wrapped_target(s, S, target)
         Qs = s.Qs_full
         for k in range(N):
             prog.AddQuadraticErrorCost(Qs, target, X[k])
@@ -376,6 +448,14 @@ class ReferencePlanner:
             prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, U[k])
         if s.terminal_P is not None:
             prog.AddQuadraticErrorCost(s.terminal_P, target, X[N - 1])
+        limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
+        if np.all(np.isfinite(limits)):
+            speed_slack = prog.NewContinuousVariables(6, "speed_slack")
+            prog.AddLinearCost(s.slack_weight * np.ones(6), 0.0, speed_slack)
+            prog.AddBoundingBoxConstraint(0.0, np.inf, speed_slack)
+            for k in range(N):
+                prog.AddConstraint(lambda z: self._speed_excess(z, limits), np.full(12, -np.inf),
+                                   np.zeros(12), np.concatenate([X[k], speed_slack]))
         params, h = s.params, s.time_step
 
         def dynamics_residual(z, first):
@@ -421,8 +501,28 @@ class ReferencePlanner:
         u = result.GetSolution(U)
         x = np.vstack([S, result.GetSolution(X)])
         return Plan(u=u, x=x, success=bool(result.is_success()),
-                    cost=plan_cost(s, S, u, x, inferred_points),
+                    cost=plan_cost(s, S, u, x, inferred_points, target),
                     status=str(result.get_solution_result()))
+
+    @staticmethod
+    def _speed_excess(z, limits):
+        """[v_W - limit - slack; -v_W - limit - slack] and the same for w_B (<= 0)."""
+        zv = ExtractValue(z).ravel() if z.dtype == object else z
+        Rm, dR = _rotations_and_partials(zv[None, 3:6])
+        v_W = Rm[0] @ zv[6:9]
+        speeds = np.concatenate([v_W, zv[9:12]])
+        slack = zv[12:18]
+        value = np.concatenate([speeds - limits - slack, -speeds - limits - slack])
+        if z.dtype != object:
+            return value
+        J = np.zeros((6, 18))
+        for a in range(3):
+            J[0:3, 3 + a] = dR[a][0] @ zv[6:9]
+        J[0:3, 6:9] = Rm[0]
+        J[3:6, 9:12] = np.eye(3)
+        grad = np.vstack([J, -J])
+        grad[:, 12:18] = np.vstack([-np.eye(6), -np.eye(6)])
+        return InitializeAutoDiff(value, grad @ ExtractGradient(z))
 
     def _pair_distances(self, xk, pairs):
         s = self.settings
@@ -477,6 +577,7 @@ class MpcMemory:
     u_star: np.ndarray = dc.field(default_factory=lambda: np.zeros(6))
     diagnostics: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(DIAGNOSTIC_NAMES)))
     fallback_streak: int = 0
+    waypoint: int = 0  # index into settings.route
 
 
 class MpcPlanner(LeafSystem):
@@ -530,8 +631,13 @@ class MpcPlanner(LeafSystem):
         S = self._state_port.Eval(context)
         points = self._points_port.Eval(context)
         old = self._memory(context)
+        waypoint = old.waypoint
+        route = self._settings.route
+        if route is not None and waypoint < len(route) - 1 and \
+                np.linalg.norm(S[0:3] - route[waypoint]) < _WAYPOINT_REACHED_M:
+            waypoint += 1
         try:
-            plan = self._planner.solve(S, old.plan, points)
+            plan = self._planner.solve(S, old.plan, points, self._settings.waypoint_target(waypoint))
         except Exception as e:  # a solver crash must not reach the actuators
             plan = Plan(u=np.zeros((self._settings.horizon, 6)), x=np.tile(S, (self._settings.horizon + 1, 1)),
                         success=False, status=f"exception: {e}")
@@ -555,7 +661,7 @@ class MpcPlanner(LeafSystem):
                                 plan.cost if plan else np.nan])
         state.get_mutable_abstract_state(self._memory_index).set_value(
             MpcMemory(plan=plan, u_star=np.asarray(u_star, float).copy(), diagnostics=diagnostics,
-                      fallback_streak=streak))
+                      fallback_streak=streak, waypoint=waypoint))
 
     def _calc_u_star(self, context, output):
         output.SetFromVector(self._memory(context).u_star)

@@ -96,6 +96,8 @@ def _check_pitch(pitch) -> None:
     value = pitch.value() if isinstance(pitch, AutoDiffXd) else pitch
     if isinstance(value, Expression):
         return
+    if not np.isfinite(float(value)):
+        raise FloatingPointError("the object's pitch is not finite: the simulation diverged")
     if abs(np.cos(float(value))) < _MIN_COS_PITCH:
         raise EulerSingularityError(
             f"object pitch reached {np.degrees(float(value)):.2f} deg: Z-Y-X "

@@ -188,3 +188,62 @@ def object_box_penetration(S, half, o: Obstacle) -> float:
         r_b = np.sum(o.half_size * np.abs(L))
         best_gap = max(best_gap, abs(L @ t) - r_a - r_b)
     return float(-best_gap)
+
+
+def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: float = 0.05,
+                     z_range=(0.1, np.inf)) -> np.ndarray:
+    """A route for the object's centre from start to goal over (or under) boxes.
+
+    For every box that the straight path would sweep the object (half-sizes
+    ``half_size``, axis-aligned, plus ``margin``) through, two via points are
+    inserted, where the object enters and leaves the box's shadow along the
+    path, at a height that clears its top (or its bottom, whichever is the
+    shorter detour and stays within ``z_range``). Boxes are taken in the order
+    the path meets them. Returns (k, 3) waypoints, start first, goal last.
+    """
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    half = np.asarray(half_size, float)
+    direction = goal - start
+    length = np.linalg.norm(direction)
+    if length < 1e-9:
+        return np.array([start, goal])
+    d = direction / length
+    crossings = []
+    for o in boxes:
+        if o.kind != "box":
+            continue
+        lo, hi = o.center - o.half_size - half - margin, o.center + o.half_size + half + margin
+        hit = _segment_box_interval(start, goal, lo, hi)
+        if hit is None:
+            continue
+        t_in, t_out = hit
+        over = o.center[2] + o.half_size[2] + half[2] + margin
+        under = o.center[2] - o.half_size[2] - half[2] - margin
+        candidates = [z for z in (over, under) if z_range[0] <= z <= z_range[1]]
+        if not candidates:
+            continue
+        z = min(candidates, key=lambda v: abs(v - start[2]) + abs(v - goal[2]))
+        crossings.append((t_in, t_out, z))
+    points = [start]
+    for t_in, t_out, z in sorted(crossings):
+        for t in (t_in, t_out):
+            p = start + t * direction
+            points.append(np.array([p[0], p[1], z]))
+    points.append(goal)
+    return np.array(points)
+
+
+def _segment_box_interval(a, b, lo, hi):
+    """The parameter interval [t0, t1] of the segment a + t (b - a) inside the box, or None."""
+    t0, t1 = 0.0, 1.0
+    d = b - a
+    for i in range(3):
+        if abs(d[i]) < 1e-12:
+            if a[i] < lo[i] or a[i] > hi[i]:
+                return None
+            continue
+        ta, tb = sorted(((lo[i] - a[i]) / d[i], (hi[i] - a[i]) / d[i]))
+        t0, t1 = max(t0, ta), min(t1, tb)
+        if t0 > t1:
+            return None
+    return t0, t1

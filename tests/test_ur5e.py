@@ -1,0 +1,87 @@
+"""The UR5e: following the grasp pose, joint torques against Drake's inverse dynamics."""
+
+import numpy as np
+import pytest
+from pydrake.multibody.tree import MultibodyForces
+
+from cotransport.systems.ur5e import (GRASP_FRAME, TORQUE_LIMITS_NM, Ur5eArm, grasp_in_object,
+                                      initial_joint_positions, make_standalone_plant, object_pose)
+
+
+@pytest.fixture
+def arm(scenario):
+    plant = make_standalone_plant(scenario.robot)
+    q0 = initial_joint_positions(scenario, scenario.start_state)
+    return Ur5eArm(plant, scenario.robot, scenario.controller.time_step, q0), plant
+
+
+def _step(arm, context, times=1):
+    for _ in range(times):
+        update = arm.EvalUniquePeriodicDiscreteUpdate(context)
+        context.SetDiscreteState(update)
+
+
+def test_the_arm_holds_and_follows_the_grasp_pose(scenario, arm):
+    system, plant = arm
+    context = system.CreateDefaultContext()
+    S = scenario.start_state.copy()
+    system.GetInputPort("object_state").FixValue(context, S)
+    system.GetInputPort("robot_wrench").FixValue(context, np.zeros(6))
+    _step(system, context)
+    position_error, angle_error, _, status = system.GetOutputPort("tracking").Eval(context)
+    assert position_error < 1e-3 and angle_error < 1e-3 and status == 0
+    # Move the object 2 cm and turn it 3 degrees; the arm catches up within a few ticks.
+    S[1] -= 0.02
+    S[5] += np.radians(3)
+    system.GetInputPort("object_state").FixValue(context, S)
+    _step(system, context, 4)
+    position_error, angle_error, _, status = system.GetOutputPort("tracking").Eval(context)
+    assert position_error < 1e-3 and angle_error < np.radians(0.2) and status == 0
+    q = system.GetOutputPort("joint_positions").Eval(context)
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositions(plant_context, q)
+    X = plant.GetFrameByName(GRASP_FRAME).CalcPoseInWorld(plant_context)
+    X_desired = object_pose(S) @ grasp_in_object(scenario.robot)
+    np.testing.assert_allclose(X.translation(), X_desired.translation(), atol=1e-3)
+
+
+def test_an_unreachable_object_is_reported(scenario, arm):
+    system, _ = arm
+    context = system.CreateDefaultContext()
+    S = scenario.start_state.copy()
+    S[0] -= 1.0  # a metre farther from the base than its reach allows
+    system.GetInputPort("object_state").FixValue(context, S)
+    system.GetInputPort("robot_wrench").FixValue(context, np.zeros(6))
+    _step(system, context, 3)
+    assert system.GetOutputPort("tracking").Eval(context)[3] == 1  # out of reach
+
+
+def test_torques_match_inverse_dynamics(scenario, arm):
+    system, plant = arm
+    context = system.CreateDefaultContext()
+    S = scenario.start_state
+    wrench = np.array([5.0, -12.0, 20.0, 0.7, -0.4, 1.1])  # force W at the CoM, torque in O
+    system.GetInputPort("object_state").FixValue(context, S)
+    system.GetInputPort("robot_wrench").FixValue(context, wrench)
+    tau = system.GetOutputPort("joint_torques").Eval(context)
+
+    # Oracle: static inverse dynamics with the reaction of the object on the flange as an
+    # external force: tau = ID(q, v=0, vdot=0, f_ext = -w at the grasp).
+    q = system.GetOutputPort("joint_positions").Eval(context)
+    pc = plant.CreateDefaultContext()
+    plant.SetPositions(pc, q)
+    X_WO = object_pose(S)
+    frame = plant.GetFrameByName(GRASP_FRAME)
+    X_WG = frame.CalcPoseInWorld(pc)
+    F_W = wrench[0:3]
+    tau_W = X_WO.rotation() @ wrench[3:6] - np.cross(X_WG.translation() - X_WO.translation(), F_W)
+    forces = MultibodyForces(plant)
+    plant.CalcForceElementsContribution(pc, forces)  # gravity
+    body = frame.body()
+    p_BoG_W = X_WG.translation() - body.EvalPoseInWorld(pc).translation()
+    from pydrake.multibody.math import SpatialForce
+    F_Bo_W = SpatialForce(-tau_W, -F_W).Shift(-p_BoG_W)
+    body.AddInForce(pc, np.zeros(3), F_Bo_W, plant.world_frame(), forces)
+    expected = plant.CalcInverseDynamics(pc, np.zeros(6), forces)
+    np.testing.assert_allclose(tau, expected, atol=1e-8)
+    assert np.all(np.abs(tau) < TORQUE_LIMITS_NM)
