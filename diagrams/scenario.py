@@ -217,6 +217,9 @@ class ControllerConfig:
     # ISO 10218-1's 250 mm/s for collaborative operation, and 0.5 rad/s.
     speed_limit_m_per_s: float = 0.25
     angular_speed_limit_rad_per_s: float = 0.5
+    # Rate limits of the planned wrench, N/s and N·m/s.
+    force_rate_limit_N_per_s: float = 100.0
+    torque_rate_limit_Nm_per_s: float = 10.0
     # Terminal cost on S_N: "lqr" adds the infinite-horizon LQR cost-to-go of
     # the model linearised at the target (Q = Q_s, R = Q_i). The paper states
     # none; without it a 1 s horizon with no velocity weight overshoots the
@@ -397,7 +400,8 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _require(0 < c.p < 1, f, "controller.p", f"must be in (0, 1) (Assumption 1), got {c.p}")
     for key in ("d_thr", "v_thr", "K1", "K2", "K3", "nu_thr", "delta_thr",
                 "solve_time_budget_s", "Q_s_position_unit_m", "Q_s_angle_unit_deg",
-                "speed_limit_m_per_s", "angular_speed_limit_rad_per_s"):
+                "speed_limit_m_per_s", "angular_speed_limit_rad_per_s",
+                "force_rate_limit_N_per_s", "torque_rate_limit_Nm_per_s"):
         _require(getattr(c, key) > 0, f, f"controller.{key}", f"must be > 0, got {getattr(c, key)}")
     for key in ("safety_margin_m", "io_weight", "inferred_offset_m"):
         _require(getattr(c, key) >= 0, f, f"controller.{key}", f"must be >= 0, got {getattr(c, key)}")

@@ -41,9 +41,10 @@ Inferred obstacle zone, equation (6), condition (IO): alpha_t < 1/2 and the
 angle between u_hat^h_f,t and u^h_f,t-Ts exceeds nu_thr. Then n virtual
 obstacle points ``H_t - K3 u^h_f,t-Ts + o_i`` are placed (H_t the human's
 grasp point, o_i uniform in a cube of half-side ``inferred_offset_m`` drawn
-from the random input port) and kept for the rest of the run; points closer
-than ``inferred_spacing_m`` to one already kept are dropped and at most
-``max_inferred_points`` are kept, so that a long push does not flood the MPC.
+from the random input port) and kept for the rest of the run. A new set is
+kept only if its centre is at least ``inferred_spacing_m`` from every point
+already kept, and at most ``max_inferred_points`` are kept, so that a long
+push (IO holding for many steps at one place) does not flood the MPC.
 
 Timing. The policy output is computed from the sampled object state and the
 planner's and sensor's held outputs at t, so it is exact at every Ts. The
@@ -273,11 +274,12 @@ class TrustArbiter(LeafSystem):
         if use_io and decision.io_condition and self._settings.n_inferred > 0:
             new = inferred_points_for(self._settings, self._state_port.Eval(context),
                                       self._measured_port.Eval(context), self._offsets_port.Eval(context))
-            for p in new:
-                if len(points) >= self._settings.max_inferred_points:
-                    break
-                if len(points) == 0 or np.min(np.linalg.norm(points - p, axis=1)) >= self._settings.inferred_spacing_m:
-                    points = np.vstack([points, p])
+            centre = new.mean(axis=0)
+            far_from_known = len(points) == 0 or \
+                np.min(np.linalg.norm(points - centre, axis=1)) >= self._settings.inferred_spacing_m
+            room = self._settings.max_inferred_points - len(points)
+            if far_from_known and room > 0:
+                points = np.vstack([points, new[:room]])
         state.get_mutable_abstract_state(self._memory_index).set_value(
             ArbiterMemory(inferred_points=points, safe_stop_latched=decision.mode == MODE_SAFE_STOP))
 

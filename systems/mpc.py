@@ -24,7 +24,11 @@ Two additions the paper does not state, each a scenario option:
   penalty). They keep the plan's forces small while it cruises, which is
   what lets a stiff plan coexist with the trust of equation (5): a plan that
   pulled with 100 N from the first step would read every lagging follower
-  as a disagreement.
+  as a disagreement;
+* a rate limit on the planned wrench (``controller.force_rate_limit_N_per_s``,
+  100 N/s, and ``torque_rate_limit_Nm_per_s``, 10 N·m/s), from the wrench
+  applied last: a partner who jerks 50 N onto the object in one period is
+  one no follower can follow.
 
 Two planners solve it:
 
@@ -98,6 +102,7 @@ class MpcSettings:
     points_O: np.ndarray | None = None  # sample points in O; default: 26 surface points
     terminal_P: np.ndarray | None = None  # (12, 12) terminal cost S_N' P S_N, or None
     route: np.ndarray | None = None  # (k, 3) waypoints over robot-known boxes, ending at the target
+    rate_limit: np.ndarray | None = None  # (6,) |u_k - u_{k-1}| per step, N and N·m; None: free
     speed_limit: float = np.inf  # |v_W,i| <= this on every predicted state, m/s (soft)
     angular_speed_limit: float = np.inf  # |w_B,i| <= this, rad/s (soft)
 
@@ -120,6 +125,8 @@ class MpcSettings:
                            safety_margin=c.safety_margin_m,
                            human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
                            io_weight=c.io_weight, speed_limit=c.speed_limit_m_per_s,
+                           rate_limit=c.time_step * np.repeat([c.force_rate_limit_N_per_s,
+                                                               c.torque_rate_limit_Nm_per_s], 3),
                            angular_speed_limit=c.angular_speed_limit_rad_per_s)
         if c.terminal_cost == "lqr":
             settings = dc.replace(settings, terminal_P=lqr_terminal_cost(settings))
@@ -245,9 +252,15 @@ class FastMpc:
         Qs = s.Qs_full
         self._state_costs = [prog.AddQuadraticCost(2 * Qs, np.zeros(12), self._x[k], is_convex=True)
                              for k in range(N)]
+        self._input_bounds = []
         for k in range(N):
             prog.AddQuadraticCost(2 * np.diag(s.Q_i), np.zeros(6), self._u[k], is_convex=True)
-            prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, self._u[k])
+            self._input_bounds.append(prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, self._u[k]))
+        if s.rate_limit is not None:
+            difference = np.hstack([np.eye(6), -np.eye(6)])
+            for k in range(1, N):
+                prog.AddLinearConstraint(difference, -s.rate_limit, s.rate_limit,
+                                         np.concatenate([self._u[k], self._u[k - 1]]))
         prog.AddLinearCost(s.slack_weight * np.ones(N), 0.0, self._slack)
         prog.AddBoundingBoxConstraint(0.0, np.inf, self._slack)
         prog.AddLinearCost(s.slack_weight * np.ones(6), 0.0, self._speed_slack)
@@ -277,11 +290,15 @@ class FastMpc:
         self._points_O = s.sample_points_O
 
     def solve(self, S: np.ndarray, previous: Plan | None = None,
-              inferred_points: np.ndarray | None = None, target: np.ndarray | None = None) -> Plan:
-        """One real-time iteration from S; ``target`` overrides S_tar (a waypoint)."""
+              inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
+              u_previous: np.ndarray | None = None) -> Plan:
+        """One real-time iteration from S; ``target`` overrides S_tar (a waypoint),
+        ``u_previous`` is the wrench applied last (for the rate limit; None: free)."""
         s = self.settings
         N = s.horizon
         S = np.asarray(S, float)
+        lower, upper = _first_input_bounds(s, u_previous)
+        self._input_bounds[0].evaluator().set_bounds(lower, upper)
         if not np.all(np.isfinite(S)):
             raise FloatingPointError(f"object state is not finite: {S}")
         x_bar, u_bar = shifted_guess(previous, S, N)
@@ -404,7 +421,7 @@ class ReferencePlanner:
 
     def solve(self, S: np.ndarray, previous: Plan | None = None,
               inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
-              initial_guess: Plan | None = None) -> Plan:
+              u_previous: np.ndarray | None = None, initial_guess: Plan | None = None) -> Plan:
         s = self.settings
         N = s.horizon
         S = np.asarray(S, float)
@@ -417,7 +434,7 @@ class ReferencePlanner:
         active = self._active_pairs(x0[1:])
         start = time.perf_counter()
         for _ in range(self._max_outer):
-            plan = self._solve_once(S, x0, u0, inferred_points, active, target)
+            plan = self._solve_once(S, x0, u0, inferred_points, active, target, u_previous)
             # Add every (stage, point, obstacle) pair the solution violates and resolve.
             new_active = active | self._active_pairs(plan.x[1:], distance=s.safety_margin - 1e-6)
             if new_active == active:
@@ -434,7 +451,7 @@ class ReferencePlanner:
         limit = s.activation_distance_m if distance is None else distance
         return {tuple(i) for i in np.argwhere(d < limit)}
 
-    def _solve_once(self, S, x0, u0, inferred_points, active, target=None) -> Plan:
+    def _solve_once(self, S, x0, u0, inferred_points, active, target=None, u_previous=None) -> Plan:
         s = self.settings
         N = s.horizon
         prog = MathematicalProgram()
@@ -445,7 +462,13 @@ class ReferencePlanner:
         for k in range(N):
             prog.AddQuadraticErrorCost(Qs, target, X[k])
             prog.AddQuadraticCost(np.diag(2 * s.Q_i), np.zeros(6), U[k], is_convex=True)
-            prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, U[k])
+            if k == 0:
+                prog.AddBoundingBoxConstraint(*_first_input_bounds(s, u_previous), U[0])
+            else:
+                prog.AddBoundingBoxConstraint(-s.u_max, s.u_max, U[k])
+                if s.rate_limit is not None:
+                    prog.AddLinearConstraint(np.hstack([np.eye(6), -np.eye(6)]), -s.rate_limit,
+                                             s.rate_limit, np.concatenate([U[k], U[k - 1]]))
         if s.terminal_P is not None:
             prog.AddQuadraticErrorCost(s.terminal_P, target, X[N - 1])
         limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
@@ -458,28 +481,26 @@ class ReferencePlanner:
                                    np.zeros(12), np.concatenate([X[k], speed_slack]))
         params, h = s.params, s.time_step
 
-        def dynamics_residual(z, first):
-            if first:
-                xk, uk, xn = S, z[0:6], z[6:18]
-            else:
-                xk, uk, xn = z[0:12], z[12:18], z[18:30]
+        def dynamics_residual(z):
+            """x_{k+1} - f(x_k, u_k) for k = 0..N-1 at once (x_0 = S); z = [U, X] row-major."""
+            zv = ExtractValue(z).ravel() if z.dtype == object else z
+            u, x = zv[:6 * N].reshape(N, 6), zv[6 * N:].reshape(N, 12)
+            x_prev = np.vstack([S, x[:-1]])
+            fx, Ax, Bx = discrete_step_with_jacobians(x_prev, u, h, params)
+            value = (x - fx).ravel()
             if z.dtype != object:
-                return xn - discrete_step(xk, uk, h, params)
-            xv = ExtractValue(xk).ravel() if first is False else S
-            uv, xnv = ExtractValue(uk).ravel(), ExtractValue(xn).ravel()
-            fx, Ax, Bx = discrete_step_with_jacobians(np.atleast_2d(xv), uv[None], h, params)
-            value = xnv - fx[0]
-            if first:
-                J = np.hstack([-Bx[0], np.eye(12)])
-            else:
-                J = np.hstack([-Ax[0], -Bx[0], np.eye(12)])
+                return value
+            J = np.zeros((12 * N, 18 * N))
+            for k in range(N):
+                rows = slice(12 * k, 12 * k + 12)
+                J[rows, 6 * k:6 * k + 6] = -Bx[k]
+                J[rows, 6 * N + 12 * k:6 * N + 12 * k + 12] = np.eye(12)
+                if k > 0:
+                    J[rows, 6 * N + 12 * (k - 1):6 * N + 12 * k] = -Ax[k]
             return InitializeAutoDiff(value, J @ ExtractGradient(z))
 
-        prog.AddConstraint(lambda z: dynamics_residual(z, True), np.zeros(12), np.zeros(12),
-                           np.concatenate([U[0], X[0]]))
-        for k in range(1, N):
-            prog.AddConstraint(lambda z: dynamics_residual(z, False), np.zeros(12), np.zeros(12),
-                               np.concatenate([X[k - 1], U[k], X[k]]))
+        prog.AddConstraint(dynamics_residual, np.zeros(12 * N), np.zeros(12 * N),
+                           np.concatenate([U.ravel(), X.ravel()]))
         by_stage = {}
         for k, i, j in active:
             by_stage.setdefault(k, []).append((i, j))
@@ -491,6 +512,8 @@ class ReferencePlanner:
             pts = np.asarray(inferred_points, float)
             for k in range(N):
                 prog.AddCost(lambda xk: self._io_cost(xk, pts), X[k])
+        # Keep the iterates away from the Euler singularity at pitch = ±90 deg.
+        prog.AddBoundingBoxConstraint(-1.4, 1.4, X[:, 4])
         prog.SetInitialGuess(U, u0)
         prog.SetInitialGuess(X, x0[1:])
         options = SolverOptions()
@@ -528,18 +551,18 @@ class ReferencePlanner:
         s = self.settings
         xv = ExtractValue(xk).ravel() if xk.dtype == object else xk
         Rm, dR = _rotations_and_partials(xv[None, 3:6])
-        pts = self._points_O[pairs[:, 0]]
-        P = xv[0:3] + pts @ Rm[0].T
-        d = np.empty(len(pairs))
-        grad = np.zeros((len(pairs), 12))
-        for row, (i, j) in enumerate(pairs):
-            dd, _, n = s.obstacles.distances(P[row:row + 1])
-            d[row] = dd[0, j]
-            nj = n[0, j]
-            grad[row, 0:3] = nj
-            grad[row, 3:6] = [nj @ (dR[a][0] @ self._points_O[i]) for a in range(3)]
+        r = self._points_O[pairs[:, 0]]
+        P = xv[0:3] + r @ Rm[0].T
+        d_all, _, n_all = s.obstacles.distances(P)
+        rows = np.arange(len(pairs))
+        d = d_all[rows, pairs[:, 1]]
         if xk.dtype != object:
             return d
+        n = n_all[rows, pairs[:, 1]]  # (rows, 3)
+        grad = np.zeros((len(pairs), 12))
+        grad[:, 0:3] = n
+        for a in range(3):
+            grad[:, 3 + a] = np.einsum("ri,ri->r", n, r @ dR[a][0].T)
         return InitializeAutoDiff(d, grad @ ExtractGradient(xk))
 
     def _io_cost(self, xk, pts):
@@ -558,6 +581,15 @@ class ReferencePlanner:
         for a in range(3):
             G[:, 3 + a] = dR[a][0] @ s.human_grasp_O
         return InitializeAutoDiff(np.array([value]), (grad_H @ G)[None, :] @ ExtractGradient(xk))[0, 0]
+
+
+def _first_input_bounds(settings: MpcSettings, u_previous):
+    """Bounds on u_0: U^r (+) U^h, within the rate limit of the last applied wrench."""
+    if settings.rate_limit is None or u_previous is None:
+        return -settings.u_max, settings.u_max
+    u_previous = np.clip(np.asarray(u_previous, float), -settings.u_max, settings.u_max)
+    return (np.maximum(-settings.u_max, u_previous - settings.rate_limit),
+            np.minimum(settings.u_max, u_previous + settings.rate_limit))
 
 
 def braking_input(settings: MpcSettings, S: np.ndarray, time_constant_s: float = 0.5) -> np.ndarray:
@@ -637,7 +669,8 @@ class MpcPlanner(LeafSystem):
                 np.linalg.norm(S[0:3] - route[waypoint]) < _WAYPOINT_REACHED_M:
             waypoint += 1
         try:
-            plan = self._planner.solve(S, old.plan, points, self._settings.waypoint_target(waypoint))
+            plan = self._planner.solve(S, old.plan, points, self._settings.waypoint_target(waypoint),
+                                       old.u_star)
         except Exception as e:  # a solver crash must not reach the actuators
             plan = Plan(u=np.zeros((self._settings.horizon, 6)), x=np.tile(S, (self._settings.horizon + 1, 1)),
                         success=False, status=f"exception: {e}")

@@ -1,0 +1,98 @@
+"""Figures of a run (and of a study), as PNG and PDF, with matplotlib.
+
+``plot_run(result, out_dir)`` writes, like the panels of the paper's Fig. 3
+and Fig. 4:
+
+* ``path.png/pdf``: the object's path in top (x-y) and side (y-z) views, the
+  obstacles coloured by who knows them, start, target and the inferred
+  obstacle points;
+* ``alpha.png/pdf``: alpha vs time with the safe-stop intervals shaded;
+* ``forces.png/pdf``: the human's and the robot's force, each axis and the
+  norm, vs time, with the 30 N intervening-force line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+KNOWER_COLORS = {"human": "#9450d9", "robot": "#ff8c1a", "both": "#737373"}
+
+
+def _save(fig, out: Path, name: str) -> list:
+    paths = []
+    for ext in ("png", "pdf"):
+        path = out / f"{name}.{ext}"
+        fig.savefig(path, dpi=150, bbox_inches="tight")
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def _shade_safe_stop(ax, summary) -> None:
+    for start, end in summary.get("safe_stop_intervals_s", []):
+        ax.axvspan(start, end, color="red", alpha=0.15, lw=0)
+
+
+def plot_run(result, out_dir) -> list:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log, scenario, summary = result.log, result.scenario, result.summary
+    t = log["time"]
+    paths = []
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+    for ax, (i, j), title in ((axes[0], (0, 1), "top view"), (axes[1], (1, 2), "side view")):
+        names = "xyz"
+        for o in scenario.obstacles:
+            color = KNOWER_COLORS[o.known_by]
+            if o.kind == "box":
+                c, s = np.asarray(o.center), np.asarray(o.size)
+                ax.add_patch(Rectangle((c[i] - s[i] / 2, c[j] - s[j] / 2), s[i], s[j], color=color, alpha=0.5,
+                                       label=f"{o.name} (known by {o.known_by})"))
+            else:
+                n, p = np.asarray(o.normal, float), np.asarray(o.point, float)
+                if abs(n[i]) > 0.9:
+                    ax.axvline(p[i], color=color, ls="--", label=f"{o.name} (known by {o.known_by})")
+                elif abs(n[j]) > 0.9:
+                    ax.axhline(p[j], color=color, ls="--", label=f"{o.name} (known by {o.known_by})")
+        ax.plot(log[names[i]], log[names[j]], color="#1f4e9c", lw=1.5, label="object centre")
+        ax.plot(*np.array(scenario.start.xyz)[[i, j]], "ko", label="start")
+        ax.plot(*np.array(scenario.target.xyz)[[i, j]], "g*", ms=12, label="target")
+        ax.set_xlabel(f"{names[i]} [m]")
+        ax.set_ylabel(f"{names[j]} [m]")
+        ax.set_title(title)
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[1].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{scenario.name}: {scenario.controller.policy}")
+    paths += _save(fig, out, "path")
+
+    fig, ax = plt.subplots(figsize=(8, 3))
+    ax.plot(t, log["alpha"], color="k")
+    ax.axhline(0.5, color="grey", ls=":")
+    _shade_safe_stop(ax, summary)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(r"trust $\alpha$")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title("trust (safe stop shaded)")
+    paths += _save(fig, out, "alpha")
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    for ax, prefix, who in ((axes[0], "uh_", "human"), (axes[1], "ur_", "robot")):
+        F = np.column_stack([log[f"{prefix}F{a}"] for a in "xyz"])
+        for k, a in enumerate("xyz"):
+            ax.plot(t, F[:, k], lw=1, label=f"F{a}")
+        ax.plot(t, np.linalg.norm(F, axis=1), "k", lw=1.5, label="|F|")
+        ax.axhline(30, color="red", ls="--", lw=1, label="30 N")
+        _shade_safe_stop(ax, summary)
+        ax.set_ylabel(f"{who} force [N]")
+        ax.legend(fontsize=7, ncol=5, loc="upper right")
+    axes[1].set_xlabel("time [s]")
+    paths += _save(fig, out, "forces")
+    return paths

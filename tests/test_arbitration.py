@@ -1,0 +1,194 @@
+"""The arbiter: equations (5)-(8) and (6) on fixed contexts, and the paper's two experiments."""
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+from hypothesis import given, settings as hsettings, strategies as st
+from pydrake.systems.analysis import Simulator
+
+from cotransport.diagrams.run import simulate
+from cotransport.diagrams.scenario import load_scenario, shipped_scenario
+from cotransport.systems.arbitration import (MODE_NOMINAL, MODE_SAFE_STOP, ArbiterSettings, TrustArbiter,
+                                             decide, inferred_points_for, project_box, trust)
+
+from conftest import wall
+
+
+@pytest.fixture
+def settings(scenario):
+    # A wall the robot knows: the half-space y < -0.2.
+    scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
+    return ArbiterSettings.from_scenario(scenario)
+
+
+def _near_wall(scenario, gap=0.10, speed=-0.2):
+    S = scenario.start_state.copy()
+    S[1] = -0.2 + 0.15 + gap  # the object's -y face `gap` from the wall
+    S[7] = speed
+    return S
+
+
+def test_alpha_is_one_when_agreeing_zero_beyond_delta_thr_and_linear_between():
+    u = np.array([3.0, -1, 2, 0.1, 0, 0])
+    assert trust(u, u, 60.0) == 1.0
+    assert trust(u, u + [70, 0, 0, 0, 0, 0], 60.0) == 0.0
+    for gap in (6.0, 15.0, 30.0, 45.0):
+        assert trust(u, u + [0, gap, 0, 0, 0, 0], 60.0) == pytest.approx(1 - gap / 60.0)
+
+
+def test_nominal_branch_blends_mpc_and_human(settings, scenario):
+    S = scenario.start_state
+    u_star_r, u_hat = np.array([10.0, 0, 0, 0, 0, 0]), np.array([10.0, 0, 0, 0, 0, 0])
+    measured = np.array([10.0, 30, 0, 0, 0, 0])  # 30 N off: alpha = 0.5
+    d = decide(settings, S, u_star_r, u_hat, measured, latched=False)
+    assert d.alpha == pytest.approx(0.5) and d.mode == MODE_NOMINAL
+    np.testing.assert_allclose(d.u_r, 0.5 * u_star_r + settings.K1 * 0.5 * measured)
+
+
+def _safe_stop_case(settings, scenario, **change):
+    case = dict(S=_near_wall(scenario), measured=np.array([0, -50.0, 0, 0, 0, 0]))  # alpha ~ 0.17
+    case.update(change)
+    return decide(settings, case["S"], np.zeros(6), np.zeros(6), case["measured"], latched=False)
+
+
+def test_safe_stop_fires_when_all_three_conditions_hold(settings, scenario):
+    d = _safe_stop_case(settings, scenario)
+    assert d.alpha < 0.5 and d.clearance <= settings.d_thr and d.approach_speed > settings.v_thr
+    assert d.mode == MODE_SAFE_STOP
+    # The brake: -K2 Rdot / Ts, minus the measured human force, projected on U^r.
+    expected = np.clip(-settings.K2 * np.array([0, -0.2, 0]) / settings.time_step - [0, -50, 0], -100, 100)
+    np.testing.assert_allclose(d.u_r[0:3], expected)
+    np.testing.assert_allclose(d.u_r[3:6], 0)
+
+
+def test_safe_stop_needs_low_trust(settings, scenario):
+    d = _safe_stop_case(settings, scenario, measured=np.array([0, -10.0, 0, 0, 0, 0]))
+    assert d.alpha >= 0.5 and d.mode == MODE_NOMINAL
+
+
+def test_safe_stop_needs_the_obstacle_near(settings, scenario):
+    d = _safe_stop_case(settings, scenario, S=_near_wall(scenario, gap=0.30))
+    assert d.clearance > settings.d_thr and d.mode == MODE_NOMINAL
+
+
+def test_safe_stop_needs_the_object_approaching_fast_enough(settings, scenario):
+    d = _safe_stop_case(settings, scenario, S=_near_wall(scenario, speed=-0.03))
+    assert 0 < d.approach_speed < settings.v_thr and d.mode == MODE_NOMINAL
+
+
+def test_latched_safe_stop_holds_while_the_human_still_pushes(settings, scenario):
+    S = _near_wall(scenario, speed=0.0)  # already stopped
+    pushing = np.array([0, -50.0, 0, 0, 0, 0])
+    assert decide(settings, S, np.zeros(6), np.zeros(6), pushing, latched=False).mode == MODE_NOMINAL
+    assert decide(settings, S, np.zeros(6), np.zeros(6), pushing, latched=True).mode == MODE_SAFE_STOP
+    literal = dc.replace(settings, safe_stop_latch=False)
+    assert decide(literal, S, np.zeros(6), np.zeros(6), pushing, latched=True).mode == MODE_NOMINAL
+
+
+def test_policies_switch_alpha_and_safe_stop(settings, scenario):
+    S, measured = _near_wall(scenario), np.array([0, -50.0, 0, 0, 0, 0])
+    for policy, alpha, mode in (("mpc_only", 1.0, MODE_NOMINAL), ("follower", 0.0, MODE_NOMINAL),
+                                ("trust", None, MODE_NOMINAL), ("trust_safe_stop", None, MODE_SAFE_STOP)):
+        d = decide(dc.replace(settings, policy=policy), S, np.zeros(6), np.zeros(6), measured, latched=False)
+        assert d.mode == mode
+        if alpha is not None:
+            assert d.alpha == alpha
+
+
+@hsettings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e4, 1e4), min_size=6, max_size=6),
+       st.lists(st.floats(-1e4, 1e4), min_size=6, max_size=6),
+       st.floats(0.0, 1.0))
+def test_the_policy_output_always_lies_in_U_r(u_star_r, measured, speed):
+    from cotransport.diagrams.scenario import Scenario
+    scenario = Scenario()
+    scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
+    s = ArbiterSettings.from_scenario(scenario)
+    S = scenario.start_state.copy()
+    S[1], S[7] = 0.0, -speed
+    d = decide(s, S, np.array(u_star_r), 0.5 * np.array(u_star_r), np.array(measured), latched=False)
+    assert np.all(np.abs(d.u_r) <= s.u_r_max + 1e-9)
+    # The projection is the Euclidean one onto the box: it is idempotent and moves no inside point.
+    np.testing.assert_array_equal(project_box(d.u_r, s.u_r_max), d.u_r)
+
+
+def test_inferred_points_only_under_io_where_equation_6_puts_them(settings, scenario):
+    S = scenario.start_state
+    u_hat = np.array([0, -10.0, 0, 0, 0, 0])
+    opposite = np.array([0, 60.0, 0, 0, 0, 0])  # alpha = 0 and 180 degrees apart
+    agreeing = np.array([0, -60.0, 0, 0, 0, 0])  # alpha = 0 but the same direction
+    assert decide(settings, S, np.zeros(6), u_hat, opposite, False).io_condition
+    assert not decide(settings, S, np.zeros(6), u_hat, agreeing, False).io_condition
+    assert not decide(settings, S, np.zeros(6), u_hat, u_hat, False).io_condition  # alpha = 1
+    offsets = np.full(3 * settings.n_inferred, 0.5)  # o_i = 0
+    points = inferred_points_for(settings, S, opposite, offsets)
+    H = S[0:3] + settings.human_grasp_O
+    np.testing.assert_allclose(points, np.tile(H - settings.K3 * opposite[0:3], (settings.n_inferred, 1)))
+
+
+def _arbiter_points(settings, scenario, seed):
+    from pydrake.common import RandomGenerator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import RandomSource
+    from pydrake.common import RandomDistribution
+    builder = DiagramBuilder()
+    s = dc.replace(settings, policy="trust_safe_stop_io")
+    arbiter = builder.AddSystem(TrustArbiter(s))
+    source = builder.AddSystem(RandomSource(RandomDistribution.kUniform, 3 * s.n_inferred, s.time_step))
+    builder.Connect(source.get_output_port(), arbiter.GetInputPort("random_offsets"))
+    for name in ("object_state", "u_star_r", "u_hat_h", "measured_human_wrench"):
+        builder.ExportInput(arbiter.GetInputPort(name), name)
+    builder.ExportOutput(arbiter.GetOutputPort("inferred_obstacle_points"), "points")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(seed))
+    diagram.GetInputPort("object_state").FixValue(context, scenario.start_state)
+    diagram.GetInputPort("u_star_r").FixValue(context, np.zeros(6))
+    diagram.GetInputPort("u_hat_h").FixValue(context, np.array([0, -10.0, 0, 0, 0, 0]))
+    diagram.GetInputPort("measured_human_wrench").FixValue(context, np.array([0, 60.0, 0, 0, 0, 0]))
+    simulator.AdvanceTo(2.5 * s.time_step)
+    return diagram.GetOutputPort("points").Eval(context).copy()
+
+
+def test_same_seed_same_inferred_points(settings, scenario):
+    a, b, c = (_arbiter_points(settings, scenario, seed) for seed in (3, 3, 4))
+    assert len(a) >= settings.n_inferred
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def _run(name, policy):
+    scenario = load_scenario(shipped_scenario(name), check_reach=False, **{"controller.policy": policy})
+    scenario.robot.simulate_arm = False
+    return simulate(scenario, duration_s=30.0).summary
+
+
+def test_fig4_without_safe_stop_the_object_hits_the_wall():
+    summary = _run("fig4_wall_unknown_to_human", "trust")
+    assert not summary["collision_free"]
+    assert summary["collisions"][0]["known_by"] == "robot"
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known limitation: with the default 100 N/s rate limit on the plan the trust drops below 1/2 "
+    "only once the object is at the wall, so the safe stop brakes too late (it avoids the wall "
+    "with a 1000 N/s limit, by 0.7 mm); see the README's 'Known limitations'"))
+def test_fig4_with_safe_stop_the_object_stops_short_of_the_wall():
+    summary = _run("fig4_wall_unknown_to_human", "trust_safe_stop")
+    assert summary["collision_free"] and summary["safe_stop_s"] > 0
+
+
+def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
+    summary = _run("fig3_box_known_to_human", "mpc_only")
+    assert not summary["collision_free"]
+    assert any(c["known_by"] == "human" for c in summary["collisions"])
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known limitation: once alpha falls to 0 the robot mirrors the human's measured force (K1 = 1) "
+    "with a sample's delay and the pair oscillates until the run diverges; see the README"))
+def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half():
+    summary = _run("fig3_box_known_to_human", "trust_safe_stop")
+    assert summary["collision_free"] and summary["min_alpha"] < 0.5

@@ -1,0 +1,101 @@
+"""The whole diagram: building, every shipped scenario, the command line, the Meshcat page."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from cotransport.cli import main as cli_main
+from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
+from cotransport.diagrams.run import simulate
+from cotransport.diagrams.scenario import SCENARIO_DIR, load_scenario
+
+SHIPPED = sorted(SCENARIO_DIR.glob("*.yaml"))
+
+
+def test_the_diagram_builds_without_meshcat_with_named_pieces_and_ports(scenario):
+    scenario.robot.simulate_arm = True
+    diagram = MakeCollaborativeTransportDiagram(scenario)
+    for name in ("object", "object_sampler", "human", "sensor", "mpc", "arbiter", "ur5e"):
+        diagram.GetSubsystemByName(name)
+    for port in ("object_state", "human_wrench", "robot_wrench", "measured_human_wrench", "u_star",
+                 "u_hat_h", "arbiter_status", "mpc_diagnostics", "inferred_obstacle_points",
+                 "planned_trajectory", "human_intent", "joint_positions", "joint_torques", "arm_tracking"):
+        assert diagram.HasOutputPort(port), port
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.5)
+    S = diagram.GetOutputPort("object_state").Eval(simulator.get_context())
+    assert np.all(np.isfinite(S)) and np.linalg.norm(S[6:9]) > 0.01  # it moves
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_shipped_scenario_simulates_with_the_arm(path):
+    scenario = load_scenario(path)
+    result = simulate(scenario, duration_s=1.5)
+    assert result.error is None
+    assert result.summary["simulated_s"] == pytest.approx(1.5)
+    assert np.all(np.isfinite(result.log["x"]))
+    assert result.summary["arm"]["peak_torque_fraction"][1] > 0  # the shoulder carries the arm
+    assert result.summary["mpc"]["fallback_brake_steps"] == 0
+
+
+def test_cli_run_writes_the_three_files(tmp_path, capsys):
+    code = cli_main(["run", "--duration", "2", "--out", str(tmp_path)])
+    assert code == 0
+    for name in ("meshcat.html", "log.csv", "summary.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for key in ("policy", "collision_free", "reached_target", "time_to_target_s", "peak_human_force_N",
+                "intervening_force_s", "min_clearance_robot_known_m", "min_clearance_human_known_m",
+                "safe_stop_s", "mean_alpha", "inferred_points", "arm", "mpc"):
+        assert key in summary
+    header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
+    for column in ("time", "x", "yaw", "uh_Fx", "ur_Fz", "alpha", "mode", "q1", "tau6", "human_leadership"):
+        assert column in header
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_cli_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("object: {mass: -2}\n")
+    assert cli_main(["run", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "object.mass" in err and str(bad) in err
+    assert cli_main(["run", "--policy", "reckless", "--out", str(tmp_path / "o")]) == 2
+    assert "--policy" in capsys.readouterr().err
+    assert cli_main(["run", "--scenario", str(tmp_path / "missing.yaml")]) == 2
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    if os.environ.get("COTRANSPORT_REQUIRE_BROWSER"):
+        pytest.fail("COTRANSPORT_REQUIRE_BROWSER is set but no chromium is installed")
+    pytest.skip("no chromium to render the Meshcat page (apt-get install chromium)")
+
+
+def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path):
+    browser = _chromium()
+    assert cli_main(["run", "--duration", "1", "--out", str(tmp_path)]) == 0
+    shot = tmp_path / "shot.png"
+    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                    "--disable-component-update", "--disable-sync", "--no-first-run",
+                    f"--user-data-dir={tempfile.mkdtemp()}", f"--screenshot={shot}", "--window-size=1024,768",
+                    "--virtual-time-budget=15000", (tmp_path / "meshcat.html").resolve().as_uri()],
+                   check=True, capture_output=True, timeout=180)
+    from PIL import Image
+    image = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    wood = (np.abs(r - 184) < 40) & (np.abs(g - 133) < 40) & (np.abs(b - 77) < 40) & (r > g + 20) & (g > b + 20)
+    dark = image.sum(axis=-1) < 150  # the UR5e's black joint covers and cables
+    assert wood.sum() > 300, "the object is not drawn"
+    assert dark.sum() > 500, "the arm is not drawn"
+    assert image.std() > 10, "a blank page"

@@ -1,0 +1,115 @@
+"""Humans and the wrist sensor, each on its own and in the closed loop."""
+
+import numpy as np
+import pytest
+from pydrake.common import RandomGenerator
+from pydrake.systems.analysis import Simulator
+
+from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
+from cotransport.diagrams.run import simulate
+from cotransport.systems.force_sensor import ForceTorqueSensor
+from cotransport.systems.human import (BlendedHuman, HumanSettings, ReplayError, ReplayHuman,
+                                       load_force_profile)
+
+from conftest import box
+
+
+def test_follower_supplies_about_p_of_the_input_and_stays_gentle(scenario):
+    result = simulate(scenario, duration_s=8.0)
+    log = result.log
+    F_h = np.column_stack([log[f"uh_F{a}"] for a in "xyz"])
+    F_total = F_h + np.column_stack([log[f"ur_F{a}"] for a in "xyz"])
+    pushing = np.linalg.norm(F_total, axis=1) > 1.0  # where the pair accelerates or brakes it
+    share = np.sum(F_h[pushing] * F_total[pushing]) / np.sum(F_total[pushing] ** 2)
+    # About p = 0.5: less, because the follower lags (0.15 s delay, 0.2 s low-pass)
+    # and does not feed the motion its arm damps.
+    assert 0.25 < share < 0.75
+    assert result.summary["peak_human_force_N"] < 10.0
+    assert result.summary["min_alpha"] > 0.5
+    assert result.summary["reached_target"]
+
+
+def test_a_box_only_the_human_knows_turns_its_force_away_within_its_limits(scenario):
+    scenario.obstacles = [box("crate", [0.40, 0.0, 0.46], [0.2, 0.1, 0.22], known_by="human")]
+    human = BlendedHuman(HumanSettings.from_scenario(scenario))
+    context = human.CreateDefaultContext()
+    human.GetInputPort("noise").FixValue(context, np.zeros(6))
+    # The object 4 cm from the crate's +y face, moving toward it.
+    S = scenario.start_state.copy()
+    S[1] = 0.05 + 0.15 + 0.04
+    S[7] = -0.25
+    human.GetInputPort("object_state").FixValue(context, S)
+    for _ in range(12):  # long enough to pass the reaction delay and the blend
+        context.SetDiscreteState(human.EvalUniquePeriodicDiscreteUpdate(context))
+    force = human.GetOutputPort("human_wrench").Eval(context)
+    leadership, _, _, nearest = human.GetOutputPort("intent").Eval(context)
+    assert nearest < 0.1 and leadership > 0.5
+    # It does not push on into the crate (-y): it brakes and steers over or under it.
+    assert force[1] > 0 or abs(force[2]) > abs(force[1])
+    assert np.all(np.abs(force[0:3]) <= scenario.human.force_limit_N + 1e-9)
+
+
+def _forces(scenario, seed):
+    diagram = MakeCollaborativeTransportDiagram(scenario)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    diagram.SetRandomContext(context, RandomGenerator(seed))
+    forces = []
+    for k in range(1, 21):
+        simulator.AdvanceTo(k * scenario.controller.time_step)
+        forces.append(diagram.GetOutputPort("human_wrench").Eval(context).copy())
+    return np.array(forces)
+
+
+def test_same_seed_same_forces_other_seed_other_noise(scenario):
+    a, b, c = _forces(scenario, 7), _forces(scenario, 7), _forces(scenario, 8)
+    np.testing.assert_array_equal(a, b)
+    assert np.max(np.abs(a - c)) > 1e-3
+
+
+def test_replay_reproduces_the_csv_at_its_samples(tmp_path):
+    rows = np.array([[0.0, 1, 2, 3, 0.1, 0.2, 0.3], [0.1, -4, 5, 6, 0.0, 0.0, 0.1], [0.25, 7, 8, -9, 0.3, 0.2, 0.1]])
+    path = tmp_path / "push.csv"
+    path.write_text("t,Fx,Fy,Fz,tx,ty,tz\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    profile = load_force_profile(path)
+    human = ReplayHuman(profile, time_step=0.05)
+    for row in rows:
+        np.testing.assert_array_equal(human.wrench_at(row[0]), row[1:])
+    np.testing.assert_allclose(human.wrench_at(0.05), 0.5 * (rows[0, 1:] + rows[1, 1:]))
+    np.testing.assert_array_equal(human.wrench_at(9.0), rows[-1, 1:])  # held after the end
+    simulator = Simulator(human)
+    simulator.AdvanceTo(0.1 + 1e-6)
+    np.testing.assert_array_equal(human.GetOutputPort("human_wrench").Eval(simulator.get_context()), rows[1, 1:])
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("t,Fx,Fy,Fz,tx,ty\n0,1,2,3,4,5\n", "missing column(s) tz"),
+    ("t,Fx,Fy,Fz,tx,ty,tz\n0,1,2,3,4,5,6\n0,1,2,3,4,5,6\n", "time must increase strictly"),
+    ("t,Fx,Fy,Fz,tx,ty,tz\n0,1,2,nan,4,5,6\n", "column Fz is not finite"),
+    ("t,Fx,Fy,Fz,tx,ty,tz\n0,1,2,three,4,5,6\n", "must be a number"),
+    ("t,Fx,Fy,Fz,tx,ty,tz\n", "no data rows"),
+])
+def test_bad_replay_files_are_rejected_with_their_reason(tmp_path, text, reason):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ReplayError) as info:
+        load_force_profile(path)
+    assert reason in str(info.value) and str(path) in str(info.value)
+
+
+def test_sensor_delays_one_sample_and_adds_bias_and_noise():
+    sensor = ForceTorqueSensor(0.05, force_noise=0.5, bias=np.array([1.0, 0, 0, 0, 0, 0]),
+                               dropout_probability=0.5)
+    context = sensor.CreateDefaultContext()
+    true = np.array([10.0, -5, 2, 0.1, 0.2, 0.3])
+    sensor.GetInputPort("true_wrench").FixValue(context, true)
+    sensor.GetInputPort("noise").FixValue(context, np.ones(6))
+    sensor.GetInputPort("dropout").FixValue(context, [0.9])  # kept
+    np.testing.assert_array_equal(sensor.GetOutputPort("measured_wrench").Eval(context), np.zeros(6))
+    context.SetDiscreteState(sensor.EvalUniquePeriodicDiscreteUpdate(context))
+    expected = true + np.array([1.0, 0, 0, 0, 0, 0]) + np.array([0.5, 0.5, 0.5, 0, 0, 0])
+    np.testing.assert_allclose(sensor.GetOutputPort("measured_wrench").Eval(context), expected)
+    sensor.GetInputPort("true_wrench").FixValue(context, 2 * true)
+    sensor.GetInputPort("dropout").FixValue(context, [0.1])  # lost: the last sample stands
+    context.SetDiscreteState(sensor.EvalUniquePeriodicDiscreteUpdate(context))
+    np.testing.assert_allclose(sensor.GetOutputPort("measured_wrench").Eval(context), expected)

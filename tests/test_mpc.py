@@ -1,0 +1,153 @@
+"""The MPC planner: linearisation, closed loop, obstacles, fallback, reference planner."""
+
+import numpy as np
+import pytest
+
+from cotransport.diagrams.scenario import ScenarioError, load_scenario, shipped_scenario
+from cotransport.systems.mpc import (FALLBACK_BRAKE, FALLBACK_SHIFTED, FastMpc, MpcPlanner, MpcSettings,
+                                     Plan, ReferencePlanner, plan_cost, plan_violation)
+from cotransport.systems.object_dynamics import discrete_step
+from cotransport.systems.obstacles import ObstacleSet, object_points_W, object_surface_points
+
+from conftest import box, wall
+
+
+def _closed_loop(settings, steps, S0, planner=None):
+    """The plan applied to the very model it plans with (the total input u*)."""
+    planner = planner or FastMpc(settings)
+    S, previous, history, inputs = np.asarray(S0, float), None, [], []
+    for _ in range(steps):
+        plan = planner.solve(S, previous, None, settings.waypoint_target(0) if settings.route is None else None)
+        assert plan.success, plan.status
+        previous = plan
+        inputs.append(plan.u[0])
+        S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
+        history.append(S)
+    return np.array(history), np.array(inputs)
+
+
+def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scenario):
+    settings = MpcSettings.from_scenario(scenario)
+    states, inputs = _closed_loop(settings, 200, scenario.start_state)
+    final = states[-1]
+    assert np.linalg.norm(final[0:3] - scenario.target_state[0:3]) < 0.01
+    assert np.linalg.norm(final[6:12]) < 0.01
+    assert np.all(np.abs(inputs) <= settings.u_max + 1e-6)
+    # The speed limit holds (soft, so to within a mm/s).
+    speeds = np.max(np.abs(states[:, 6:9]), axis=1)
+    assert speeds.max() <= scenario.controller.speed_limit_m_per_s + 1e-3
+
+
+def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
+    scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.04, 0.3]),
+                          wall("side", [0.0, 0.0, 0.0], [0.0, 0.0, -1.0])]  # the floor: z < 0 is a wall
+    settings = MpcSettings.from_scenario(scenario)
+    assert settings.route is not None and len(settings.route) >= 2
+    states, _ = _closed_loop_with_route(settings, 260, scenario.start_state)
+    half = 0.5 * np.asarray(scenario.object.size)
+    points = object_surface_points(half, per_edge=5)
+    obstacles = ObstacleSet.from_scenario(scenario)
+    clearance = min(obstacles.distances(object_points_W(S, points))[0].min() for S in states)
+    assert clearance >= scenario.controller.safety_margin_m - 1e-3
+    assert np.linalg.norm(states[-1, 0:3] - scenario.target_state[0:3]) < 0.02
+
+
+def _closed_loop_with_route(settings, steps, S0):
+    planner = FastMpc(settings)
+    S, previous, waypoint, history = np.asarray(S0, float), None, 0, []
+    for _ in range(steps):
+        if waypoint < len(settings.route) - 1 and np.linalg.norm(S[0:3] - settings.route[waypoint]) < 0.05:
+            waypoint += 1
+        plan = planner.solve(S, previous, None, settings.waypoint_target(waypoint))
+        assert plan.success, plan.status
+        previous = plan
+        S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
+        history.append(S)
+    return np.array(history), None
+
+
+def test_a_target_inside_an_obstacle_is_rejected_at_load_time(tmp_path):
+    path = tmp_path / "target_in_box.yaml"
+    path.write_text("obstacles:\n  - {name: crate, kind: box, known_by: robot, "
+                    "center: [0.55, -0.35, 0.45], size: [0.3, 0.3, 0.3]}\n")
+    with pytest.raises(ScenarioError, match=r"field 'target.xyz'.*inside obstacle 'crate'"):
+        load_scenario(path)
+
+
+def test_linearisation_matches_finite_differences(scenario):
+    """The QP's dynamics rows are the model's finite-difference Jacobians."""
+    settings = MpcSettings.from_scenario(scenario)
+    planner = FastMpc(settings)
+    S = scenario.start_state + np.array([0, 0, 0, 0.1, -0.05, 0.2, 0.1, 0.0, -0.1, 0.2, 0.1, -0.3])
+    plan = planner.solve(S)
+    A_row = planner._dynamics[3].evaluator().GetDenseA()  # [I, -A_3, -B_3]
+    x3, u3 = plan.x[3], plan.u[3]  # not the linearisation point: recompute it
+    x_bar = np.tile(S, (settings.horizon + 1, 1))
+    h = 1e-6
+    fd = np.empty((12, 12))
+    for i in range(12):
+        e = np.zeros(12)
+        e[i] = h
+        fd[:, i] = (discrete_step(x_bar[3] + e, np.zeros(6), settings.time_step, settings.params)
+                    - discrete_step(x_bar[3] - e, np.zeros(6), settings.time_step, settings.params)) / (2 * h)
+    np.testing.assert_allclose(-A_row[:, 12:24], fd, atol=1e-7)
+    assert np.isfinite(x3).all() and np.isfinite(u3).all()
+
+
+def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
+    settings = MpcSettings.from_scenario(scenario)
+    fast = FastMpc(settings)
+
+    class FailingAfter:
+        """A real FastMpc that reports failure from the n-th call on (injected fault)."""
+
+        def __init__(self, n):
+            self.settings, self.calls, self.n = settings, 0, n
+
+        def solve(self, S, previous=None, points=None, target=None, u_previous=None):
+            self.calls += 1
+            plan = fast.solve(S, previous, points, target, u_previous)
+            if self.calls >= self.n:
+                # Force the solver's infeasibility: an impossible bound on u_0.
+                binding = fast._prog.AddBoundingBoxConstraint(1e9, 1e9, fast._u[0][0])
+                bad = fast.solve(S, previous, points, target, u_previous)
+                fast._prog.RemoveConstraint(binding)
+                assert not bad.success
+                return bad
+            return plan
+
+    from pydrake.systems.analysis import Simulator
+    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step)
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    S = scenario.start_state.copy()
+    S[7] = -0.2  # moving
+    system.GetInputPort("object_state").FixValue(context, S)
+    system.GetInputPort("inferred_obstacle_points").FixValue(context, np.zeros((0, 3)))
+    fallbacks = []
+    for k in range(settings.horizon + 4):
+        simulator.AdvanceTo(k * settings.time_step + 1e-6)  # the update at k Ts has run
+        u = system.GetOutputPort("u_star").Eval(context)
+        diagnostics = system.GetOutputPort("diagnostics").Eval(context)
+        assert np.all(np.isfinite(u)) and np.all(np.isfinite(diagnostics[:5]))
+        fallbacks.append(int(diagnostics[4]))
+    assert fallbacks[:2] == [0, 0]
+    assert fallbacks[2] == FALLBACK_SHIFTED
+    assert fallbacks[-1] == FALLBACK_BRAKE
+    # The brake opposes the motion (v_y < 0, so F_y > 0).
+    assert system.GetOutputPort("u_star").Eval(context)[1] > 0
+
+
+def test_reference_planner_agrees_with_the_fast_plan(scenario):
+    settings = MpcSettings.from_scenario(scenario)
+    fast = FastMpc(settings)
+    S = scenario.start_state.copy()
+    S[7] = -0.1
+    plan = None
+    for _ in range(4):  # let the real-time iteration converge at a fixed state
+        plan = fast.solve(S, plan)
+    reference = ReferencePlanner(settings).solve(S, initial_guess=plan)
+    assert reference.success, reference.status
+    fast_cost = plan_cost(settings, S, plan.u, plan.x)
+    assert fast_cost <= 1.02 * reference.cost
+    assert plan_violation(settings, reference.x) <= 1e-6
