@@ -3,6 +3,8 @@
     cotransport run [--scenario FILE] [--out DIR] [--policy NAME] [--planner NAME]
                     [--duration S] [--seed N] [--no-arm] [--live]
     cotransport bench mpc [--states N] [--out FILE]
+    cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
+                      [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
 
 Exit codes: 0 ok, 1 the run itself failed, 2 bad input.
 """
@@ -93,6 +95,31 @@ def _bench(args) -> int:
     return 0
 
 
+def _study(args) -> int:
+    from cotransport.diagrams.scenario import POLICIES
+    from cotransport.studies.study import run_study
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    bad = [p for p in policies if p not in POLICIES]
+    if bad or not policies:
+        raise BadInput(f"--policies: each must be one of {', '.join(POLICIES)}, got {args.policies!r}")
+    if args.trials < 1:
+        raise BadInput(f"--trials: must be >= 1, got {args.trials}")
+    if args.executor not in ("local", "dask"):
+        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    if args.duration is not None and args.duration <= 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    try:
+        table = run_study(args.trials, args.seed, policies, args.out, resume=args.resume,
+                          executor=args.executor, scheduler=args.scheduler, workers=args.workers,
+                          duration_s=args.duration, simulate_arm=args.arm, progress=sys.stderr.isatty())
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    print(Path(args.out, "table.md").read_text())
+    print(f"wrote {args.out}/results.csv, {args.out}/table.md, {args.out}/table.json "
+          f"in {table['wall_time_s']:.0f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cotransport", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -112,10 +139,23 @@ def main(argv=None) -> int:
     bench.add_argument("what", help="mpc")
     bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
     bench.add_argument("--out", help="also write the JSON here")
+    study = sub.add_parser("study", help="a randomized study of policies")
+    study.add_argument("--trials", type=int, default=100)
+    study.add_argument("--seed", type=int, default=0)
+    study.add_argument("--policies", default="mpc_only,trust_safe_stop")
+    study.add_argument("--out", default="runs/study")
+    study.add_argument("--resume", action="store_true", help="finish the study in --out")
+    study.add_argument("--executor", default="local", help="local (processes) or dask")
+    study.add_argument("--scheduler", help="a dask.distributed scheduler address, e.g. tcp://host:8786")
+    study.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    study.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
+    study.add_argument("--arm", action="store_true", help="also simulate the UR5e (slower)")
     args = parser.parse_args(argv)
     try:
         if args.command == "run":
             return _run(args)
+        if args.command == "study":
+            return _study(args)
         return _bench(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)

@@ -103,6 +103,9 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
         from tqdm import tqdm
         bar = tqdm(total=round(end, 2), unit="sim s", desc=scenario.name, leave=False)
     try:
+        # A diverging run overflows before it is stopped; it is reported in
+        # the summary's "error", so numpy's warnings on the way add nothing.
+        saved_errors = np.seterr(over="ignore", invalid="ignore")
         simulator.Initialize()
         t = 0.0
         while t < end - 1e-9:
@@ -116,6 +119,7 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     except Exception as e:  # e.g. EulerSingularityError: keep what was logged
         error = f"{type(e).__name__}: {e}"
     finally:
+        np.seterr(**saved_errors)
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall_start

@@ -288,7 +288,12 @@ class BlendedHuman(LeafSystem):
             force += s.repulsion * (1.0 / dist - 1.0 / s.influence) / dist**2 * n[i, j]
             carrot, tangent, remaining = self._pursuit(S_p[0:3])
             speed = s.plan_speed * min(1.0, remaining / _LOOKAHEAD_M)
-            force += s.stiffness * (carrot - S_p[0:3]) + s.damping * (speed * tangent - v_p)
+            # The spring pulls across the route only; along it the human sets
+            # the pace through the damper (otherwise a spring to a point always
+            # 0.15 m ahead is a constant pull that runs away with the object).
+            offset = carrot - S_p[0:3]
+            across = offset - (offset @ tangent) * tangent
+            force += s.stiffness * across + s.damping * (speed * tangent - v_p)
         return np.concatenate([force, np.zeros(3)]), nearest
 
     def _pursuit(self, p):

@@ -1,0 +1,238 @@
+"""Randomized studies: every (scenario, policy) pair, in parallel, resumable.
+
+``run_study(...)`` draws (or reuses) the trial scenarios in ``DIR/scenarios``,
+runs every pair not yet in ``DIR/results.csv`` on local processes (or a Dask
+cluster), appends each finished trial to ``results.csv`` at once and writes
+its summary to ``DIR/trials/``, so an interrupted study loses nothing and
+``resume=True`` runs only what is missing. Failed trials (an exception, a
+diverged simulation) are recorded with their error, never dropped. At the end
+it writes ``DIR/table.md`` and ``DIR/table.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+PAPER_TABLE_II = {
+    "mpc_only": {"collision_free_rate": 0.51, "peak_human_force_N_mean": 63.276, "intervening_force_s_mean": 5.934},
+    "trust_safe_stop": {"collision_free_rate": 0.88, "peak_human_force_N_mean": 53.835,
+                        "intervening_force_s_mean": 2.265},
+}
+RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached_target", "success",
+                  "time_to_target_s", "peak_human_force_N", "intervening_force_s", "safe_stop_s",
+                  "mean_alpha", "min_clearance_robot_known_m", "min_clearance_human_known_m",
+                  "wall_time_s", "error")
+
+
+def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
+              simulate_arm: bool = False) -> dict:
+    """Run one (scenario, policy) pair; never raises: errors go into the row."""
+    logging.getLogger("drake").setLevel(logging.WARNING)
+    start = time.perf_counter()
+    row = {"trial": Path(scenario_file).stem, "policy": policy, "scenario_file": str(scenario_file)}
+    try:
+        from cotransport.diagrams.run import simulate
+        from cotransport.diagrams.scenario import load_scenario
+        scenario = load_scenario(scenario_file, check_reach=False, **{"controller.policy": policy})
+        scenario.robot.simulate_arm = simulate_arm
+        result = simulate(scenario, duration_s=duration_s)
+        s = result.summary
+        row.update({k: s.get(k) for k in RESULT_COLUMNS if k in s})
+        row["success"] = bool(s["collision_free"] and s["reached_target"] and not s["error"])
+        row["error"] = s["error"] or ""
+        row["summary"] = s
+    except Exception as e:  # recorded, never dropped
+        row.update({"collision_free": None, "reached_target": None, "success": None,
+                    "error": f"{type(e).__name__}: {e}"})
+    row["wall_time_s"] = time.perf_counter() - start
+    return row
+
+
+def _read_done(results_csv: Path) -> set:
+    if not results_csv.exists():
+        return set()
+    with results_csv.open(newline="") as f:
+        return {(r["trial"], r["policy"]) for r in csv.DictReader(f)}
+
+
+def _append(results_csv: Path, row: dict) -> None:
+    new = not results_csv.exists()
+    with results_csv.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=RESULT_COLUMNS, extrasaction="ignore")
+        if new:
+            writer.writeheader()
+        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in RESULT_COLUMNS})
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, executor: str = "local",
+              scheduler: str | None = None, workers: int | None = None, duration_s: float | None = None,
+              simulate_arm: bool = False, progress: bool = True) -> dict:
+    from cotransport.studies.random_scenarios import draw_scenarios
+    out = Path(out_dir)
+    scenario_dir = out / "scenarios"
+    results_csv = out / "results.csv"
+    (out / "trials").mkdir(parents=True, exist_ok=True)
+    meta_path = out / "study.json"
+    meta = {"trials": trials, "seed": seed, "policies": list(policies), "duration_s": duration_s}
+    if meta_path.exists() and resume:
+        old = json.loads(meta_path.read_text())
+        if (old["trials"], old["seed"]) != (trials, seed):
+            raise ValueError(f"{meta_path}: this folder holds a study of {old['trials']} trials with seed "
+                             f"{old['seed']}; use another --out or the same --trials and --seed")
+    elif results_csv.exists() and not resume:
+        raise ValueError(f"{results_csv} exists: pass --resume to finish that study, or choose another --out")
+    _, rejected, paths = draw_scenarios(trials, seed, scenario_dir)
+    meta["rejected_draws"] = rejected
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    done = _read_done(results_csv)
+    pairs = [(str(p), policy) for p in paths for policy in policies if (p.stem, policy) not in done]
+    bar = None
+    if progress and pairs:
+        from tqdm import tqdm
+        bar = tqdm(total=len(pairs), unit="trial", desc="study")
+    start = time.perf_counter()
+
+    def record(row):
+        summary = row.pop("summary", None)
+        if summary is not None:
+            (out / "trials" / f"{row['trial']}_{row['policy']}.json").write_text(json.dumps(summary, indent=2, default=str))
+        _append(results_csv, row)
+        if bar is not None:
+            bar.update(1)
+
+    if executor == "dask":
+        from dask.distributed import Client, as_completed as dask_completed
+        client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or os.cpu_count())
+        try:
+            futures = [client.submit(run_trial, f, p, duration_s, simulate_arm, pure=False) for f, p in pairs]
+            for future in dask_completed(futures):
+                record(future.result())
+        finally:
+            if not scheduler:
+                client.close()
+    elif workers == 1:
+        for f, p in pairs:
+            record(run_trial(f, p, duration_s, simulate_arm))
+    else:
+        with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
+            futures = [pool.submit(run_trial, f, p, duration_s, simulate_arm) for f, p in pairs]
+            for future in as_completed(futures):
+                record(future.result())
+    if bar is not None:
+        bar.close()
+    table = make_table(results_csv, policies)
+    table["wall_time_s"] = time.perf_counter() - start
+    table["rejected_draws"] = rejected
+    (out / "table.json").write_text(json.dumps(table, indent=2) + "\n")
+    (out / "table.md").write_text(table_markdown(table))
+    return table
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054):
+    """95 % Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return [None, None]
+    p = successes / n
+    denominator = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return [max(0.0, centre - half), min(1.0, centre + half)]
+
+
+def _bootstrap_mean_ci(values, rng, resamples: int = 2000):
+    values = np.asarray(values, float)
+    if len(values) == 0:
+        return [None, None]
+    means = rng.choice(values, size=(resamples, len(values))).mean(axis=1)
+    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+
+
+def _as_float(value):
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def _as_bool(value):
+    return {"True": True, "False": False}.get(value)
+
+
+def make_table(results_csv, policies) -> dict:
+    with Path(results_csv).open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    rng = np.random.default_rng(0)
+    table = {"policies": {}, "paired": {}, "paper": PAPER_TABLE_II}
+    by_policy = {p: {r["trial"]: r for r in rows if r["policy"] == p} for p in policies}
+    for policy, trials in by_policy.items():
+        ok = [r for r in trials.values() if not r["error"]]
+        success = sum(_as_bool(r["success"]) is True for r in ok)
+        peak = [v for v in (_as_float(r["peak_human_force_N"]) for r in ok) if v is not None]
+        intervening = [v for v in (_as_float(r["intervening_force_s"]) for r in ok) if v is not None]
+        reach = [_as_bool(r["reached_target"]) is True for r in ok]
+        ttt = [v for v in (_as_float(r["time_to_target_s"]) for r in ok) if v is not None]
+        table["policies"][policy] = {
+            "trials": len(trials), "failed": len(trials) - len(ok),
+            "collision_free_rate": success / len(ok) if ok else None,
+            "collision_free_ci95": wilson_interval(success, len(ok)),
+            "reached_target_rate": float(np.mean(reach)) if reach else None,
+            "peak_human_force_N_mean": float(np.mean(peak)) if peak else None,
+            "peak_human_force_N_ci95": _bootstrap_mean_ci(peak, rng),
+            "intervening_force_s_mean": float(np.mean(intervening)) if intervening else None,
+            "intervening_force_s_ci95": _bootstrap_mean_ci(intervening, rng),
+            "time_to_target_s_mean": float(np.mean(ttt)) if ttt else None,
+        }
+    for i, a in enumerate(policies):
+        for b in policies[i + 1:]:
+            common = [t for t in by_policy[a] if t in by_policy[b]
+                      and not by_policy[a][t]["error"] and not by_policy[b][t]["error"]]
+            diff = {}
+            for key, convert in (("success", lambda v: float(_as_bool(v) is True)),
+                                 ("peak_human_force_N", _as_float), ("intervening_force_s", _as_float)):
+                d = [convert(by_policy[b][t][key]) - convert(by_policy[a][t][key]) for t in common
+                     if convert(by_policy[a][t][key]) is not None and convert(by_policy[b][t][key]) is not None]
+                diff[key] = {"mean": float(np.mean(d)) if d else None, "ci95": _bootstrap_mean_ci(d, rng)}
+            table["paired"][f"{b} - {a}"] = {"trials": len(common), **diff}
+    return table
+
+
+def _fmt(value, digits=3):
+    if value is None:
+        return "–"
+    if isinstance(value, list):
+        return f"[{_fmt(value[0], digits)}, {_fmt(value[1], digits)}]"
+    return f"{value:.{digits}f}"
+
+
+def table_markdown(table: dict) -> str:
+    lines = ["| policy | trials | failed | collision-free success (95 % CI) | reached target | "
+             "peak human force N (95 % CI) | force > 30 N, s (95 % CI) | time to target s | paper: success, peak N, > 30 N s |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for policy, row in table["policies"].items():
+        paper = table["paper"].get(policy)
+        paper_text = (f"{paper['collision_free_rate']:.2f}, {paper['peak_human_force_N_mean']:.1f}, "
+                      f"{paper['intervening_force_s_mean']:.2f}") if paper else "–"
+        lines.append(f"| {policy} | {row['trials']} | {row['failed']} | {_fmt(row['collision_free_rate'], 2)} "
+                     f"{_fmt(row['collision_free_ci95'], 2)} | {_fmt(row['reached_target_rate'], 2)} | "
+                     f"{_fmt(row['peak_human_force_N_mean'], 1)} {_fmt(row['peak_human_force_N_ci95'], 1)} | "
+                     f"{_fmt(row['intervening_force_s_mean'], 2)} {_fmt(row['intervening_force_s_ci95'], 2)} | "
+                     f"{_fmt(row['time_to_target_s_mean'], 1)} | {paper_text} |")
+    lines += ["", "Paired differences (same scenarios):", "",
+              "| difference | trials | success (95 % CI) | peak force N (95 % CI) | force > 30 N, s (95 % CI) |",
+              "| --- | --- | --- | --- | --- |"]
+    for name, d in table["paired"].items():
+        lines.append(f"| {name} | {d['trials']} | {_fmt(d['success']['mean'], 2)} {_fmt(d['success']['ci95'], 2)} | "
+                     f"{_fmt(d['peak_human_force_N']['mean'], 1)} {_fmt(d['peak_human_force_N']['ci95'], 1)} | "
+                     f"{_fmt(d['intervening_force_s']['mean'], 2)} {_fmt(d['intervening_force_s']['ci95'], 2)} |")
+    return "\n".join(lines) + "\n"
