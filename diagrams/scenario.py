@@ -106,7 +106,7 @@ class HumanConfig:
     leadership: float = 0.0
     # Follower: the share of the needed input the human supplies, and the
     # viscous part of its arm's impedance that it does not compensate.
-    follower_share: float = 0.5
+    follower_share: float = 0.3
     follower_damping_Ns_per_m: float = 10.0
     # Reaction delay of the human's perception, s.
     reaction_delay_s: float = 0.15

@@ -7,6 +7,17 @@ its summary to ``DIR/trials/``, so an interrupted study loses nothing and
 ``resume=True`` runs only what is missing. Failed trials (an exception, a
 diverged simulation) are recorded with their error, never dropped. At the end
 it writes ``DIR/table.md`` and ``DIR/table.json``.
+
+Trials run without the MPC's solve-time budget (a study is not real time, and
+its results must not depend on the machine's load) and, unless asked, without
+the UR5e kinematics.
+
+On a Dask cluster: start a scheduler and workers where the package is
+installed (``dask scheduler`` on one host, ``dask worker tcp://HOST:8786`` on
+each machine), then ``cotransport study --executor dask --scheduler
+tcp://HOST:8786 ...``; the scenario files are read by the workers, so ``--out``
+must be on a file system they share. Without ``--scheduler`` a local cluster
+of processes is started.
 """
 
 from __future__ import annotations
@@ -44,6 +55,9 @@ def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
         from cotransport.diagrams.scenario import load_scenario
         scenario = load_scenario(scenario_file, check_reach=False, **{"controller.policy": policy})
         scenario.robot.simulate_arm = simulate_arm
+        # Batch trials are not real-time: a solve-time budget would make a
+        # trial's result depend on the machine's load. Solve times are still logged.
+        scenario.controller.solve_time_budget_s = math.inf
         result = simulate(scenario, duration_s=duration_s)
         s = result.summary
         row.update({k: s.get(k) for k in RESULT_COLUMNS if k in s})

@@ -82,7 +82,7 @@ _NOISE_TIME_CONSTANT_S = 0.2
 _CONTACT_DISTANCE_M = 0.03
 _LOOKAHEAD_M = 0.15
 _ROUTE_CLEARANCE_M = 0.08  # the clearance a person keeps from what they see
-_FOLLOWER_TIME_CONSTANT_S = 0.2
+_FOLLOWER_TIME_CONSTANT_S = 0.1
 
 
 @dc.dataclass(frozen=True)

@@ -113,3 +113,16 @@ def test_sensor_delays_one_sample_and_adds_bias_and_noise():
     sensor.GetInputPort("dropout").FixValue(context, [0.1])  # lost: the last sample stands
     context.SetDiscreteState(sensor.EvalUniquePeriodicDiscreteUpdate(context))
     np.testing.assert_allclose(sensor.GetOutputPort("measured_wrench").Eval(context), expected)
+
+
+def test_live_human_reads_the_meshcat_sliders():
+    from pydrake.geometry import Meshcat
+    from cotransport.systems.human import LiveHuman
+    meshcat = Meshcat()
+    human = LiveHuman(meshcat, 0.05, np.array([70.0] * 3 + [10.0] * 3))
+    meshcat.SetSliderValue("human Fy [N]", -21.0)  # on the 0.7 N slider grid
+    meshcat.SetSliderValue("human tz [Nm]", 3.0)
+    meshcat.SetSliderValue("human Fz [N]", 500.0)  # the slider clamps to its range, U^h
+    context = human.CreateDefaultContext()
+    context.SetDiscreteState(human.EvalUniquePeriodicDiscreteUpdate(context))
+    np.testing.assert_allclose(human.GetOutputPort("human_wrench").Eval(context), [0, -21, 70, 0, 0, 3])

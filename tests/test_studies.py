@@ -1,0 +1,107 @@
+"""Randomized scenarios and studies: determinism, files, resume after a kill, Dask."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import cotransport.studies.random_scenarios as random_scenarios
+from cotransport.diagrams.scenario import load_scenario
+from cotransport.studies.study import run_study, wilson_interval
+
+
+def test_the_generator_is_deterministic_per_seed_and_files_reload_identically(tmp_path):
+    a, _, paths = random_scenarios.draw_scenarios(5, seed=11, out_dir=tmp_path)
+    b, _, _ = random_scenarios.draw_scenarios(5, seed=11)
+    c, _, _ = random_scenarios.draw_scenarios(5, seed=12)
+    assert a == b and a != c
+    for scenario, path in zip(a, paths):
+        assert load_scenario(path) == scenario
+
+
+def test_the_generator_rejects_infeasible_draws_with_their_reason(monkeypatch):
+    # Widen the region past the arm's reach: many draws must be rejected, and counted.
+    monkeypatch.setattr(random_scenarios, "REGION_LOW", np.array([-0.1, -0.7, 0.2]))
+    monkeypatch.setattr(random_scenarios, "REGION_HIGH", np.array([0.9, 0.7, 0.9]))
+    scenarios, rejected, _ = random_scenarios.draw_scenarios(6, seed=2)
+    assert len(scenarios) == 6
+    assert sum(rejected.values()) > 0
+    assert set(rejected) <= {"start in collision", "target in collision", "start out of the workspace",
+                             "target out of the workspace", "start out of the arm's reach",
+                             "target out of the arm's reach"}
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
+    table = run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop"], out_dir=tmp_path,
+                      workers=2, duration_s=2.0, progress=False)
+    for name in ("results.csv", "table.md", "table.json", "study.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = _rows(tmp_path / "results.csv")
+    assert len(rows) == 8 and len({(r["trial"], r["policy"]) for r in rows}) == 8
+    assert len(list((tmp_path / "scenarios").glob("*.yaml"))) == 4
+    for policy in ("mpc_only", "trust_safe_stop"):
+        entry = table["policies"][policy]
+        assert entry["trials"] == 4
+        for key in ("collision_free_rate", "collision_free_ci95", "reached_target_rate",
+                    "peak_human_force_N_mean", "intervening_force_s_mean", "time_to_target_s_mean", "failed"):
+            assert key in entry
+    assert "trust_safe_stop - mpc_only" in table["paired"]
+    assert table["paper"]["trust_safe_stop"]["collision_free_rate"] == 0.88
+
+
+def test_resume_after_a_kill_finishes_without_rerunning_done_trials(tmp_path):
+    command = [sys.executable, "-m", "cotransport.cli", "study", "--trials", "4", "--seed", "5",
+               "--workers", "1", "--duration", "2", "--out", str(tmp_path)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)
+    results = tmp_path / "results.csv"
+    deadline = time.time() + 300
+    while time.time() < deadline and (not results.exists() or len(_rows(results)) < 2):
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    done = {(r["trial"], r["policy"]): r["wall_time_s"] for r in _rows(results)}
+    assert 2 <= len(done) < 8, "the kill came too late to test resuming"
+    run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop"], out_dir=tmp_path, resume=True,
+              workers=1, duration_s=2.0, progress=False)
+    rows = _rows(results)
+    assert len(rows) == 8 and len({(r["trial"], r["policy"]) for r in rows}) == 8
+    for r in rows:  # what was done before the kill was kept, not rerun
+        key = (r["trial"], r["policy"])
+        if key in done:
+            assert r["wall_time_s"] == done[key]
+
+
+def test_a_finished_study_is_not_overwritten_without_resume(tmp_path):
+    run_study(1, seed=5, policies=["mpc_only"], out_dir=tmp_path, workers=1, duration_s=0.5, progress=False)
+    with pytest.raises(ValueError, match="--resume"):
+        run_study(1, seed=5, policies=["mpc_only"], out_dir=tmp_path, workers=1, duration_s=0.5, progress=False)
+
+
+def test_the_dask_executor_gives_the_same_results_as_local_processes(tmp_path):
+    pytest.importorskip("dask.distributed")
+    columns = ("trial", "policy", "collision_free", "reached_target", "peak_human_force_N",
+               "intervening_force_s", "mean_alpha")
+    run_study(4, seed=9, policies=["mpc_only", "trust_safe_stop"], out_dir=tmp_path / "local",
+              workers=2, duration_s=1.5, progress=False)
+    run_study(4, seed=9, policies=["mpc_only", "trust_safe_stop"], out_dir=tmp_path / "dask",
+              executor="dask", workers=2, duration_s=1.5, progress=False)
+    local = sorted(tuple(r[c] for c in columns) for r in _rows(tmp_path / "local" / "results.csv"))
+    dask = sorted(tuple(r[c] for c in columns) for r in _rows(tmp_path / "dask" / "results.csv"))
+    assert len(local) == 8 and local == dask
+
+
+def test_wilson_interval():
+    low, high = wilson_interval(51, 100)
+    assert low == pytest.approx(0.4134, abs=1e-3) and high == pytest.approx(0.6058, abs=1e-3)
+    assert wilson_interval(0, 4)[0] == 0.0
