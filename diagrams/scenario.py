@@ -201,8 +201,9 @@ class ControllerConfig:
     # Weight of the inferred obstacle zone penalty I_O in the MPC cost.
     io_weight: float = 1.0
     # delta_thr of equation (5), N (and N·m): the estimate/measurement gap at
-    # which trust reaches 0. Not given in the paper; see arbitration.py.
-    delta_thr: float = 60.0
+    # which trust reaches 0. Not given in the paper; we take Table II's 30 N
+    # intervening force (see arbitration.py).
+    delta_thr: float = 30.0
     # Q_s on (x, y, z, roll, pitch, yaw) and Q_i on (F, tau) (Table I).
     Q_s: typing.List[float] = dc.field(default_factory=lambda: [20, 20, 20, 1, 1, 1])
     Q_i: typing.List[float] = dc.field(default_factory=lambda: [10, 10, 10, 100, 100, 100])

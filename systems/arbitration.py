@@ -5,11 +5,12 @@ sensor's measurement of it and shares authority accordingly:
 
 * Trust, equation (5): ``alpha_t = 1 - min(1, ||u_hat^h_t - u^h_{t-Ts}|| / delta_thr)``,
   the norm taken over the whole 6-vector (N and N·m), as the paper does.
-  ``delta_thr`` is not given in the paper. Our default, 20, is about a third of
-  the human's force range U^h (70 N): a deviation the size of a firm
-  deliberate push (the 30 N "intervening force" of Table II gives alpha =
-  0), while sensor noise and the follower's delayed, noisy share (a few N)
-  keep alpha near 1.
+  ``delta_thr`` is not given in the paper. Our default, 30, is Table II's
+  threshold of an intervening force: a human who pushes against the plan as
+  hard as the paper counts as intervening gets full authority (alpha = 0),
+  and alpha < 1/2 once the disagreement exceeds 15 N, while sensor noise and
+  a follower's lag behind the plan's rate-limited wrench (a few N) keep
+  alpha near 1.
 * Policy, equation (7)::
 
       u^r_t = proj_Ur(alpha u*r_t + K1 (1 - alpha) u^h_{t-Ts})      unless (SS)
@@ -17,7 +18,9 @@ sensor's measurement of it and shares authority accordingly:
 
   ``proj_Ur`` onto the box U^r is exact (a clip per axis). R_t is the robot's
   sample point on the object closest to any obstacle of C_r, Rdot_t its
-  velocity in W.
+  velocity in W. We count the faces of the workspace X among C_r: they are
+  constraints of problem (2) that the robot knows, and a floor is as hard to
+  drive into as a wall.
 * Safe stop condition, equation (8): alpha_t < 1/2, the distance from R_t to
   the nearest point o of that obstacle <= d_thr, and
   ``Rdot_t · (o - R_t) / ||o - R_t|| > v_thr`` (we normalise the direction so
@@ -91,7 +94,7 @@ class ArbiterSettings:
     nu_thr: float
     robot_force_limit: float
     robot_torque_limit: float
-    obstacles: ObstacleSet  # C_r (without the workspace)
+    obstacles: ObstacleSet  # C_r and the workspace faces
     points_O: np.ndarray  # the robot's sample points on the object, O frame
     human_grasp_O: np.ndarray
     n_inferred: int = 5
@@ -109,7 +112,7 @@ class ArbiterSettings:
             K3=c.K3, d_thr=c.d_thr, v_thr=c.v_thr, nu_thr=c.nu_thr,
             robot_force_limit=scenario.robot.force_limit_N,
             robot_torque_limit=scenario.robot.torque_limit_Nm,
-            obstacles=ObstacleSet.from_scenario(scenario).known_to("robot"),
+            obstacles=_robot_constraints(scenario),
             points_O=object_surface_points(0.5 * np.asarray(scenario.object.size)),
             human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
             n_inferred=c.inferred_points, inferred_offset_m=c.inferred_offset_m,
@@ -119,6 +122,12 @@ class ArbiterSettings:
     @property
     def u_r_max(self) -> np.ndarray:
         return np.array([self.robot_force_limit] * 3 + [self.robot_torque_limit] * 3)
+
+
+def _robot_constraints(scenario) -> ObstacleSet:
+    """C_r and the faces of the workspace X: every constraint of problem (2) the robot knows."""
+    known = ObstacleSet.from_scenario(scenario).known_to("robot")
+    return ObstacleSet(known.all + known.workspace_walls())
 
 
 def trust(u_hat_h: np.ndarray, u_h_measured: np.ndarray, delta_thr: float) -> float:

@@ -40,7 +40,7 @@ def test_alpha_is_one_when_agreeing_zero_beyond_delta_thr_and_linear_between():
 def test_nominal_branch_blends_mpc_and_human(settings, scenario):
     S = scenario.start_state
     u_star_r, u_hat = np.array([10.0, 0, 0, 0, 0, 0]), np.array([10.0, 0, 0, 0, 0, 0])
-    measured = np.array([10.0, 30, 0, 0, 0, 0])  # 30 N off: alpha = 0.5
+    measured = np.array([10.0, 0.5 * settings.delta_thr, 0, 0, 0, 0])  # alpha = 0.5
     d = decide(settings, S, u_star_r, u_hat, measured, latched=False)
     assert d.alpha == pytest.approx(0.5) and d.mode == MODE_NOMINAL
     np.testing.assert_allclose(d.u_r, 0.5 * u_star_r + settings.K1 * 0.5 * measured)
@@ -171,13 +171,12 @@ def test_fig4_without_safe_stop_the_object_hits_the_wall():
     assert summary["collisions"][0]["known_by"] == "robot"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known limitation: with the default 100 N/s rate limit on the plan the trust drops below 1/2 "
-    "only once the object is at the wall, so the safe stop brakes too late (it avoids the wall "
-    "with a 1000 N/s limit, by 0.7 mm); see the README's 'Known limitations'"))
 def test_fig4_with_safe_stop_the_object_stops_short_of_the_wall():
     summary = _run("fig4_wall_unknown_to_human", "trust_safe_stop")
-    assert summary["collision_free"] and summary["safe_stop_s"] > 0
+    assert summary["collision_free"]
+    assert summary["min_clearance_robot_known_m"] > 0.01
+    assert summary["safe_stop_s"] > 0.5  # it braked, for a while, as in the paper's Fig. 4 (d)
+    assert summary["reached_target"]  # and the human, stopped, gave way to the plan around it
 
 
 def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
@@ -187,8 +186,9 @@ def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "known limitation: once alpha falls to 0 the robot mirrors the human's measured force (K1 = 1) "
-    "with a sample's delay and the pair oscillates until the run diverges; see the README"))
+    "known limitation: near the box the human leads (lambda ~ 0.7), alpha falls to 0 and the robot "
+    "mirrors the human's measured force (K1 = 1) one sample late; the doubled, delayed impedance "
+    "overshoots the human's route and the object hits the box or the wall; see the README"))
 def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half():
     summary = _run("fig3_box_known_to_human", "trust_safe_stop")
     assert summary["collision_free"] and summary["min_alpha"] < 0.5
