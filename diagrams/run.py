@@ -127,7 +127,8 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     for logger in loggers.values():
         logger.ForcedPublish(logger.GetMyContextFromRoot(context))
     log = _assemble_log(loggers, context)
-    summary = summarize(scenario, log, error=error, wall_time_s=wall)
+    with np.errstate(over="ignore", invalid="ignore"):
+        summary = summarize(scenario, log, error=error, wall_time_s=wall)
     return RunResult(scenario=scenario, log=log, summary=summary, error=error)
 
 

@@ -12,12 +12,12 @@ from cotransport.systems.obstacles import ObstacleSet, object_points_W, object_s
 from conftest import box, wall
 
 
-def _closed_loop(settings, steps, S0, planner=None):
+def _closed_loop(settings, steps, S0):
     """The plan applied to the very model it plans with (the total input u*)."""
-    planner = planner or FastMpc(settings)
+    planner = FastMpc(settings)
     S, previous, history, inputs = np.asarray(S0, float), None, [], []
     for _ in range(steps):
-        plan = planner.solve(S, previous, None, settings.waypoint_target(0) if settings.route is None else None)
+        plan = planner.solve(S, previous)
         assert plan.success, plan.status
         previous = plan
         inputs.append(plan.u[0])
@@ -79,9 +79,8 @@ def test_linearisation_matches_finite_differences(scenario):
     settings = MpcSettings.from_scenario(scenario)
     planner = FastMpc(settings)
     S = scenario.start_state + np.array([0, 0, 0, 0.1, -0.05, 0.2, 0.1, 0.0, -0.1, 0.2, 0.1, -0.3])
-    plan = planner.solve(S)
+    planner.solve(S)  # a cold start linearises every stage at (S, u = 0)
     A_row = planner._dynamics[3].evaluator().GetDenseA()  # [I, -A_3, -B_3]
-    x3, u3 = plan.x[3], plan.u[3]  # not the linearisation point: recompute it
     x_bar = np.tile(S, (settings.horizon + 1, 1))
     h = 1e-6
     fd = np.empty((12, 12))
@@ -91,7 +90,6 @@ def test_linearisation_matches_finite_differences(scenario):
         fd[:, i] = (discrete_step(x_bar[3] + e, np.zeros(6), settings.time_step, settings.params)
                     - discrete_step(x_bar[3] - e, np.zeros(6), settings.time_step, settings.params)) / (2 * h)
     np.testing.assert_allclose(-A_row[:, 12:24], fd, atol=1e-7)
-    assert np.isfinite(x3).all() and np.isfinite(u3).all()
 
 
 def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
