@@ -104,8 +104,9 @@ class HumanConfig:
     # Baseline leadership: 0 a pure follower (Assumption 1), 1 a leader that
     # pulls along its own minimum-jerk plan. Obstacles it sees raise it.
     leadership: float = 0.0
-    # Follower: the share of the needed input the human supplies, and the
-    # viscous part of its arm's impedance that it does not compensate.
+    # Follower: the share of the needed input the human supplies (0.3, below
+    # p = 0.5: see systems/human.py), and the viscous part of its arm's
+    # impedance that it does not compensate.
     follower_share: float = 0.3
     follower_damping_Ns_per_m: float = 10.0
     # Reaction delay of the human's perception, s.

@@ -16,8 +16,11 @@ interaction in physical collaborative tasks", 2009)::
   differences of the delayed perceived velocity). It follows the motion the
   robot induces and keeps its felt force small; with share = p it converges to
   u^h = p u*, Assumption 1, without ever reading u*. Its response is
-  low-passed with a 0.2 s time constant (voluntary force control is slow,
-  ~1 Hz). Less the viscous part of
+  low-passed with a 0.1 s time constant (voluntary force control is slow).
+  The default share is 0.3, below the robot's p = 0.5: with a robot that
+  mirrors the human (alpha = 0) a delayed follower supplying half of the
+  acceleration it perceives is unstable (set ``human.follower_share: 0.5``
+  for the human of Assumption 1 exactly). Less the viscous part of
   the arm's impedance, ``follower_damping`` times the velocity: a person
   walking with the object does not feed its motion without limit (without
   it, a robot that mirrors the human, alpha = 0, and a human that supplies
@@ -98,7 +101,7 @@ class HumanSettings:
     force_limit: float = 70.0
     torque_limit: float = 10.0
     leadership: float = 0.0
-    follower_share: float = 0.5
+    follower_share: float = 0.3
     follower_damping: float = 10.0
     reaction_delay_s: float = 0.15
     stiffness: float = 200.0

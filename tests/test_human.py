@@ -14,16 +14,18 @@ from cotransport.systems.human import (BlendedHuman, HumanSettings, ReplayError,
 from conftest import box
 
 
-def test_follower_supplies_about_p_of_the_input_and_stays_gentle(scenario):
+@pytest.mark.parametrize("share", [0.3, 0.5])  # the default, and p of Assumption 1
+def test_follower_supplies_its_share_of_the_input_and_stays_gentle(scenario, share):
+    scenario.human.follower_share = share
     result = simulate(scenario, duration_s=8.0)
     log = result.log
     F_h = np.column_stack([log[f"uh_F{a}"] for a in "xyz"])
     F_total = F_h + np.column_stack([log[f"ur_F{a}"] for a in "xyz"])
     pushing = np.linalg.norm(F_total, axis=1) > 1.0  # where the pair accelerates or brakes it
-    share = np.sum(F_h[pushing] * F_total[pushing]) / np.sum(F_total[pushing] ** 2)
-    # About p = 0.5: less, because the follower lags (0.15 s delay, 0.2 s low-pass)
+    measured = np.sum(F_h[pushing] * F_total[pushing]) / np.sum(F_total[pushing] ** 2)
+    # A little less than its share: the follower lags (0.15 s delay, 0.1 s low-pass)
     # and does not feed the motion its arm damps.
-    assert 0.25 < share < 0.75
+    assert share - 0.1 < measured <= share + 0.02
     assert result.summary["peak_human_force_N"] < 10.0
     assert result.summary["min_alpha"] > 0.5
     assert result.summary["reached_target"]
