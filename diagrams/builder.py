@@ -33,7 +33,6 @@ steps per tick).
 from __future__ import annotations
 
 import numpy as np
-from pydrake.common.value import Value
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 from pydrake.common import RandomDistribution
@@ -127,7 +126,7 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner=None) -> D
         intent_port = builder.AddNamedSystem("no_intent", ConstantVectorSource(np.zeros(4))).get_output_port()
     builder.ExportOutput(intent_port, "human_intent")
 
-    arm = _add_arm(builder, scenario, sampler, arbiter, meshcat)
+    _add_arm(builder, scenario, sampler, arbiter, meshcat)
     if meshcat is not None:
         from cotransport.diagrams.drawing import CotransportDrawing
         drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, Ts))

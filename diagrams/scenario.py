@@ -391,7 +391,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
              f"must be in [0, 1), got {s.dropout_probability}")
     w = scenario.workspace
     lo, hi = _vector(w.lower, 3, f, "workspace.lower"), _vector(w.upper, 3, f, "workspace.upper")
-    _require(bool(np.all(hi > lo)), f, "workspace.upper", f"must exceed workspace.lower on every axis")
+    _require(bool(np.all(hi > lo)), f, "workspace.upper", "must exceed workspace.lower on every axis")
     c = scenario.controller
     _require(c.policy in POLICIES, f, "controller.policy", f"must be one of {POLICIES}, got {c.policy!r}")
     _require(c.planner in PLANNERS, f, "controller.planner", f"must be one of {PLANNERS}, got {c.planner!r}")

@@ -40,7 +40,7 @@ planner uses this very function (and its exact Jacobian,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd

@@ -207,7 +207,6 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
     length = np.linalg.norm(direction)
     if length < 1e-9:
         return np.array([start, goal])
-    d = direction / length
     crossings = []
     for o in boxes:
         if o.kind != "box":

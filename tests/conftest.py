@@ -2,7 +2,6 @@
 
 import logging
 
-import numpy as np
 import pytest
 
 from cotransport.diagrams.scenario import Scenario, ObstacleConfig, load_scenario, shipped_scenario

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from cotransport.diagrams.scenario import ScenarioError, load_scenario, shipped_scenario
+from cotransport.diagrams.scenario import ScenarioError, load_scenario
 from cotransport.systems.mpc import (FALLBACK_BRAKE, FALLBACK_SHIFTED, FastMpc, MpcPlanner, MpcSettings,
-                                     Plan, ReferencePlanner, plan_cost, plan_violation)
+                                     ReferencePlanner, plan_cost, plan_violation)
 from cotransport.systems.object_dynamics import discrete_step
 from cotransport.systems.obstacles import ObstacleSet, object_points_W, object_surface_points
 

@@ -1,6 +1,5 @@
 """The notebooks run, every cell for real, in the shrunken test mode."""
 
-import os
 from pathlib import Path
 
 import nbformat
