@@ -199,14 +199,14 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
                                "first_time_s": float(times[np.argmax(collided[:, j])]),
                                "max_penetration_m": float(depth[:, j].max())})
     points_O = object_surface_points(half, per_edge=5)
+    R = np.stack([rotation_matrix_WB(s[3:6]) for s in S])
+    surface_W = (S[:, None, 0:3] + np.einsum("kij,mj->kmi", R, points_O)).reshape(-1, 3)
 
     def min_clearance(who):
         group = [o for o in obstacles.all if o.known_to(who)]
         if not group:
             return None
-        R = np.stack([rotation_matrix_WB(s[3:6]) for s in S])
-        P = S[:, None, 0:3] + np.einsum("kij,mj->kmi", R, points_O)
-        d, _, _ = ObstacleSet(group).distances(P.reshape(-1, 3))
+        d, _, _ = ObstacleSet(group).distances(surface_W)
         return float(d.min())
 
     at_target = np.array([_at_target(scenario, s) for s in S])

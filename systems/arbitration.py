@@ -63,7 +63,7 @@ import dataclasses as dc
 
 import numpy as np
 from pydrake.common.value import Value
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from cotransport.systems.object_dynamics import rotation_matrix_WB
 from cotransport.systems.obstacles import ObstacleSet, object_surface_points
@@ -163,21 +163,14 @@ def closest_point_to_obstacles(settings: ArbiterSettings, S: np.ndarray):
     P = S[0:3] + settings.points_O @ R_WB.T
     if len(settings.obstacles) == 0:
         return np.full(3, np.nan), np.zeros(3), -1, np.inf, np.full(3, np.nan), 0.0, np.zeros(3)
-    d, q, _ = settings.obstacles.distances(P)
+    d, q, n = settings.obstacles.distances(P)
     i, j = np.unravel_index(np.argmin(d), d.shape)
     R = P[i]
     w_W = R_WB @ S[9:12]
     Rdot = R_WB @ S[6:9] + np.cross(w_W, R - S[0:3])
-    o = q[i, j]
-    gap = o - R
-    norm = np.linalg.norm(gap)
-    if d[i, j] <= 0 or norm < 1e-9:
-        # In contact or inside: the direction toward the obstacle is -normal.
-        _, _, n = settings.obstacles.distances(R[None])
-        direction = -n[0, j]
-    else:
-        direction = gap / norm
-    return R, Rdot, int(j), float(d[i, j]), o, float(Rdot @ direction), direction
+    # Toward the obstacle is against its outward normal (also in contact or inside).
+    direction = -n[i, j]
+    return R, Rdot, int(j), float(d[i, j]), q[i, j], float(Rdot @ direction), direction
 
 
 def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool) -> Decision:
@@ -219,6 +212,10 @@ def inferred_points_for(settings: ArbiterSettings, S, u_h_measured, unit_offsets
     return H - settings.K3 * u_h_measured[0:3] + o
 
 
+_NO_DECISION = Decision(alpha=1.0, mode=MODE_NOMINAL, u_r=np.zeros(6), R=np.full(3, np.nan),
+                        closest_obstacle=-1, clearance=np.inf, approach_speed=0.0, io_condition=False)
+
+
 @dc.dataclass
 class ArbiterMemory:
     inferred_points: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 3)))
@@ -254,6 +251,10 @@ class TrustArbiter(LeafSystem):
         self._measured_port = self.DeclareVectorInputPort("measured_human_wrench", 6)
         self._offsets_port = self.DeclareVectorInputPort("random_offsets", 3 * max(settings.n_inferred, 1))
         self._memory_index = self.DeclareAbstractState(Value(ArbiterMemory()))
+        # One decision per Context, shared by the outputs and the memory update.
+        self._decision = self.DeclareCacheEntry(
+            "decision", ValueProducer(allocate=Value(_NO_DECISION).Clone, calc=self._calc_decision),
+            {self.all_input_ports_ticket(), self.abstract_state_ticket(self._memory_index)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(settings.time_step, 0.0, self._remember)
         self.DeclareVectorOutputPort("robot_wrench", 6, self._calc_robot_wrench)
         self.DeclareVectorOutputPort("status", len(STATUS_NAMES), self._calc_status)
@@ -268,10 +269,13 @@ class TrustArbiter(LeafSystem):
     def _memory(self, context) -> ArbiterMemory:
         return context.get_abstract_state(self._memory_index).get_value()
 
+    def _calc_decision(self, context, value) -> None:
+        value.set_value(decide(self._settings, self._state_port.Eval(context), self._u_star_r_port.Eval(context),
+                               self._u_hat_h_port.Eval(context), self._measured_port.Eval(context),
+                               self._memory(context).safe_stop_latched))
+
     def _decide(self, context) -> Decision:
-        return decide(self._settings, self._state_port.Eval(context), self._u_star_r_port.Eval(context),
-                      self._u_hat_h_port.Eval(context), self._measured_port.Eval(context),
-                      self._memory(context).safe_stop_latched)
+        return self._decision.Eval(context)
 
     def _remember(self, context, state):
         if context.get_time() <= 0.0:

@@ -192,6 +192,11 @@ class BlendedHuman(LeafSystem):
         self._s = s = settings
         self._delay_steps = int(round(s.reaction_delay_s / s.time_step))
         self._path = MinimumJerkPath(plan_waypoints(s), s.plan_speed)
+        waypoints = self._path.waypoints
+        segments = np.diff(waypoints, axis=0)
+        lengths = np.linalg.norm(segments, axis=1)
+        # The route as (waypoints, segments, lengths, arc length at each waypoint).
+        self._route = (waypoints, segments, lengths, np.concatenate([[0.0], np.cumsum(lengths)]))
         self._points_O = object_surface_points(s.half_size)
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._noise_port = self.DeclareVectorInputPort("noise", 6)
@@ -302,9 +307,7 @@ class BlendedHuman(LeafSystem):
     def _pursuit(self, p):
         """The point _LOOKAHEAD_M ahead of p's projection on the route, the
         route's direction there, and the route length left after p."""
-        points = self._path.waypoints
-        seg = np.diff(points, axis=0)
-        lengths = np.linalg.norm(seg, axis=1)
+        points, seg, lengths, along = self._route
         best = (np.inf, 0, 0.0)
         for k, (a, v, L) in enumerate(zip(points[:-1], seg, lengths)):
             t = 0.0 if L < 1e-12 else float(np.clip((p - a) @ v / L**2, 0.0, 1.0))
@@ -312,7 +315,6 @@ class BlendedHuman(LeafSystem):
             if dist < best[0]:
                 best = (dist, k, t)
         _, k, t = best
-        along = np.concatenate([[0.0], np.cumsum(lengths)])
         s_here = along[k] + t * lengths[k]
         s_carrot = min(s_here + _LOOKAHEAD_M, along[-1])
         m = int(np.clip(np.searchsorted(along, s_carrot, side="right") - 1, 0, len(lengths) - 1))

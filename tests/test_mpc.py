@@ -13,11 +13,15 @@ from conftest import box, wall
 
 
 def _closed_loop(settings, steps, S0):
-    """The plan applied to the very model it plans with (the total input u*)."""
+    """The plan applied to the very model it plans with (the total input u*),
+    advancing through the route's waypoints as MpcPlanner does."""
     planner = FastMpc(settings)
-    S, previous, history, inputs = np.asarray(S0, float), None, [], []
+    route = settings.route if settings.route is not None else np.zeros((1, 3))
+    S, previous, waypoint, history, inputs = np.asarray(S0, float), None, 0, [], []
     for _ in range(steps):
-        plan = planner.solve(S, previous)
+        if waypoint < len(route) - 1 and np.linalg.norm(S[0:3] - route[waypoint]) < 0.05:
+            waypoint += 1
+        plan = planner.solve(S, previous, None, settings.waypoint_target(waypoint))
         assert plan.success, plan.status
         previous = plan
         inputs.append(plan.u[0])
@@ -43,27 +47,13 @@ def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
                           wall("side", [0.0, 0.0, 0.0], [0.0, 0.0, -1.0])]  # the floor: z < 0 is a wall
     settings = MpcSettings.from_scenario(scenario)
     assert settings.route is not None and len(settings.route) >= 2
-    states, _ = _closed_loop_with_route(settings, 260, scenario.start_state)
+    states, _ = _closed_loop(settings, 260, scenario.start_state)
     half = 0.5 * np.asarray(scenario.object.size)
     points = object_surface_points(half, per_edge=5)
     obstacles = ObstacleSet.from_scenario(scenario)
     clearance = min(obstacles.distances(object_points_W(S, points))[0].min() for S in states)
     assert clearance >= scenario.controller.safety_margin_m - 1e-3
     assert np.linalg.norm(states[-1, 0:3] - scenario.target_state[0:3]) < 0.02
-
-
-def _closed_loop_with_route(settings, steps, S0):
-    planner = FastMpc(settings)
-    S, previous, waypoint, history = np.asarray(S0, float), None, 0, []
-    for _ in range(steps):
-        if waypoint < len(settings.route) - 1 and np.linalg.norm(S[0:3] - settings.route[waypoint]) < 0.05:
-            waypoint += 1
-        plan = planner.solve(S, previous, None, settings.waypoint_target(waypoint))
-        assert plan.success, plan.status
-        previous = plan
-        S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
-        history.append(S)
-    return np.array(history), None
 
 
 def test_a_target_inside_an_obstacle_is_rejected_at_load_time(tmp_path):
