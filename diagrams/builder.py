@@ -41,7 +41,7 @@ from cotransport.systems.arbitration import ArbiterSettings, TrustArbiter
 from cotransport.systems.force_sensor import ForceTorqueSensor
 from cotransport.systems.human import (BlendedHuman, HumanSettings, LiveHuman, OracleFollowerFixture,
                                        ReplayHuman, load_force_profile)
-from cotransport.systems.mpc import FastMpc, MpcPlanner, MpcSettings, ReferencePlanner
+from cotransport.systems.mpc import FastMpc, SparseMpc, MpcPlanner, MpcSettings, ReferencePlanner
 from cotransport.systems.object_dynamics import ObjectDynamics, RigidBodyParameters
 from cotransport.systems.sampler import SampleAndHold
 
@@ -53,7 +53,8 @@ def object_parameters(scenario) -> RigidBodyParameters:
 
 def make_planner(scenario):
     settings = MpcSettings.from_scenario(scenario)
-    return FastMpc(settings) if scenario.controller.planner == "fast" else ReferencePlanner(settings)
+    planners = {"fast": FastMpc, "sparse": SparseMpc, "reference": ReferencePlanner}
+    return planners[scenario.controller.planner](settings)
 
 
 class _Selector(LeafSystem):

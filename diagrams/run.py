@@ -35,6 +35,7 @@ from cotransport.systems.obstacles import ObstacleSet, object_box_penetration, o
 from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
+_PROGRESS_M = 0.02  # closer to the target by this counts as progress (simulation.stall_timeout_s)
 
 _LOGGED = [  # (exported port, column prefix, column names)
     ("human_wrench", "uh_", WRENCH_NAMES),
@@ -87,11 +88,25 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     simulator.set_target_realtime_rate(realtime_rate)
     transport_context = transport.GetMyContextFromRoot(context)
     state_port = transport.GetOutputPort("object_state")
-    if scenario.simulation.stop_at_target:
+    stall_s = scenario.simulation.stall_timeout_s
+    progress_memory = {"best_m": np.inf, "best_at_s": 0.0}  # run bookkeeping, not a system's state
+    end_reason = {"reason": "time_limit"}
+    if scenario.simulation.stop_at_target or stall_s > 0:
+        goal = np.asarray(scenario.target.xyz, float)
+
         def monitor(root_context):
             S = state_port.Eval(transport_context)
-            if root_context.get_time() > 0 and _at_target(scenario, S):
+            t = root_context.get_time()
+            if scenario.simulation.stop_at_target and t > 0 and _at_target(scenario, S):
+                end_reason["reason"] = "at_target"
                 return EventStatus.ReachedTermination(diagram, "object at the target, at rest")
+            distance = float(np.linalg.norm(S[0:3] - goal))
+            if distance < progress_memory["best_m"] - _PROGRESS_M:
+                progress_memory.update(best_m=distance, best_at_s=t)
+            if stall_s > 0 and t - progress_memory["best_at_s"] > stall_s:
+                end_reason["reason"] = "stalled"
+                return EventStatus.ReachedTermination(
+                    diagram, f"no progress toward the target for {stall_s} s")
             return EventStatus.DidNothing()
         simulator.set_monitor(monitor)
 
@@ -118,6 +133,7 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
                 break
     except Exception as e:  # e.g. EulerSingularityError: keep what was logged
         error = f"{type(e).__name__}: {e}"
+        end_reason["reason"] = "error"
     finally:
         np.seterr(**saved_errors)
         if bar is not None:
@@ -129,6 +145,7 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     log = _assemble_log(loggers, context)
     with np.errstate(over="ignore", invalid="ignore"):
         summary = summarize(scenario, log, error=error, wall_time_s=wall)
+    summary["end_reason"] = end_reason["reason"]
     return RunResult(scenario=scenario, log=log, summary=summary, error=error)
 
 

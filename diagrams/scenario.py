@@ -29,7 +29,7 @@ if not SCENARIO_DIR.is_dir():  # installed (non-editable) layout
 
 KNOWERS = ("human", "robot", "both")
 POLICIES = ("trust_safe_stop", "trust_safe_stop_io", "trust", "mpc_only", "follower")
-PLANNERS = ("fast", "reference")
+PLANNERS = ("fast", "sparse", "reference")
 HUMAN_MODELS = ("blended", "replay", "live", "oracle_follower")
 
 
@@ -176,7 +176,9 @@ class ControllerConfig:
     # "trust_safe_stop_io" (with the inferred obstacle zone, equation (6)),
     # "trust" (no safe stop), "mpc_only" (alpha = 1), "follower" (alpha = 0).
     policy: str = "trust_safe_stop"
-    # "fast" (real-time iteration QP) or "reference" (full nonlinear program).
+    # "fast" (real-time iteration, condensed QP, DAQP), "sparse" (the same
+    # iteration as a sparse QP for Clarabel) or "reference" (full nonlinear
+    # program, SNOPT). See systems/mpc.py.
     planner: str = "fast"
     # Ts, the control period, s, and N, the horizon (Table I).
     time_step: float = 0.05
@@ -199,6 +201,10 @@ class ControllerConfig:
     # it is still needed instead of releasing it the moment the object stops.
     safe_stop_cancels_human: bool = True
     safe_stop_latch: bool = True
+    # Count the faces of the workspace X among the obstacles (8) guards.
+    # The paper's C_r is the obstacles the robot knows, X is a separate
+    # constraint of (2); true also brakes before the workspace's faces.
+    safe_stop_guards_workspace: bool = False
     # Weight of the inferred obstacle zone penalty I_O in the MPC cost.
     io_weight: float = 1.0
     # delta_thr of equation (5), N (and N·m): the estimate/measurement gap at
@@ -229,6 +235,11 @@ class ControllerConfig:
     terminal_cost: str = "lqr"
     # Clearance the planner keeps from every obstacle it knows, m.
     safety_margin_m: float = 0.02
+    # Bound on the planned roll and pitch, rad (soft, like the speed limits,
+    # on every predicted state). The paper states none; a carried box stays near
+    # level, and the Z-Y-X angles of the model are singular at pitch ±90 deg,
+    # where the linearisation fails.
+    max_tilt_rad: float = 0.5
     # Wall-clock budget of one fast MPC update, s; over it the fallback is used.
     solve_time_budget_s: float = 0.04
 
@@ -239,6 +250,10 @@ class SimulationConfig:
     duration_s: float = 100.0
     # Stop the run once the object is at the target and at rest.
     stop_at_target: bool = True
+    # Stop the run when the object has come no closer to the target (by 2 cm)
+    # for this long, s: the pair is stuck, as an experimenter would call it.
+    # The run counts as not reaching the target. 0 runs on to duration_s.
+    stall_timeout_s: float = 15.0
     # The object counts as at the target within these, m and m/s.
     target_tolerance_m: float = 0.03
     target_speed_tolerance_m_per_s: float = 0.02
@@ -403,7 +418,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     for key in ("d_thr", "v_thr", "K1", "K2", "K3", "nu_thr", "delta_thr",
                 "solve_time_budget_s", "Q_s_position_unit_m", "Q_s_angle_unit_deg",
                 "speed_limit_m_per_s", "angular_speed_limit_rad_per_s",
-                "force_rate_limit_N_per_s", "torque_rate_limit_Nm_per_s"):
+                "force_rate_limit_N_per_s", "torque_rate_limit_Nm_per_s", "max_tilt_rad"):
         _require(getattr(c, key) > 0, f, f"controller.{key}", f"must be > 0, got {getattr(c, key)}")
     for key in ("safety_margin_m", "io_weight", "inferred_offset_m"):
         _require(getattr(c, key) >= 0, f, f"controller.{key}", f"must be >= 0, got {getattr(c, key)}")
@@ -413,6 +428,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _require(bool(np.all(Qi > 0)), f, "controller.Q_i", "must be > 0 (Q_i is positive definite)")
     sim = scenario.simulation
     _require(sim.duration_s > 0, f, "simulation.duration_s", f"must be > 0, got {sim.duration_s}")
+    _require(sim.stall_timeout_s >= 0, f, "simulation.stall_timeout_s", f"must be >= 0, got {sim.stall_timeout_s}")
     _require(sim.target_tolerance_m > 0, f, "simulation.target_tolerance_m", "must be > 0")
     _require(sim.target_speed_tolerance_m_per_s > 0, f, "simulation.target_speed_tolerance_m_per_s", "must be > 0")
     _vector(sim.gravity, 3, f, "simulation.gravity")
@@ -443,6 +459,11 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
             _require(depth <= 0, f, f"{name}.xyz",
                      f"the object at the {name} is inside obstacle '{ob.name}' "
                      f"(obstacles[{i}]) by {1000 * depth:.0f} mm")
+            # The planner keeps this clearance; a goal closer than it cannot be reached.
+            _require(-depth >= c.safety_margin_m, f, f"{name}.xyz",
+                     f"the object at the {name} is {-1000 * depth:.0f} mm from obstacle '{ob.name}' "
+                     f"(obstacles[{i}]), closer than controller.safety_margin_m "
+                     f"({1000 * c.safety_margin_m:.0f} mm)")
         depth = obstacles.workspace_violation(S, half)
         _require(depth <= 0, f, f"{name}.xyz",
                  f"the object at the {name} sticks out of the workspace by {1000 * depth:.0f} mm")

@@ -3,18 +3,20 @@
 # half-space Y < -0.2 m). The human follows the robot until it comes near
 # the box, then leads over it. With mpc_only the robot, unaware of the box,
 # keeps pulling toward it; with trust_safe_stop it yields to the human.
+# The paper gives only the box's Z range and the wall; the box stands midway,
+# 6 cm from the object at the start and 5 cm at the target.
 name: fig3_box_known_to_human
 start:
   xyz: [0.55, 0.55, 0.45]
   rpy_deg: [0.0, 0.0, 0.0]
 target:
-  xyz: [0.55, 0.0, 0.45]
+  xyz: [0.55, 0.04, 0.45]
   rpy_deg: [0.0, 0.0, 0.0]
 obstacles:
   - name: box
     kind: box
     known_by: human
-    center: [0.32, 0.20, 0.46]
+    center: [0.32, 0.29, 0.46]
     size: [0.20, 0.10, 0.22]
   - name: wall
     kind: wall

@@ -6,8 +6,10 @@ keep exactly what the planner saw there (the object state, its warm start, the
 inferred points, the waypoint target, the wrench applied last). On those
 states, side by side in one process:
 
-* ``fast_update_ms``: the whole FastMpc update (linearisation, coefficient
-  updates, the QP solve, extraction), wall clock;
+* ``fast_update_ms``: the whole FastMpc update (linearisation, condensing,
+  coefficient updates, the DAQP solves, extraction), wall clock;
+* ``sparse_update_ms``: the same for SparseMpc (Clarabel), on the same
+  states, and ``sparse_over_fast_p50``, the ratio of their medians;
 * ``reference_ms``: the SNOPT reference planner on the same state, warm
   started from the fast plan (rolled out through the nonlinear model), so
   that it measures how far the fast plan is from a local optimum next to it;
@@ -34,7 +36,7 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
-from cotransport.systems.mpc import FastMpc, MpcSettings, ReferencePlanner, plan_cost, plan_violation
+from cotransport.systems.mpc import FastMpc, MpcSettings, ReferencePlanner, SparseMpc, plan_cost, plan_violation
 from cotransport.systems.object_dynamics import discrete_step
 
 BENCH_RUNS = (("default", "trust_safe_stop", 6.0),
@@ -83,7 +85,8 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         in_loop_ms += update_ms
     picks = np.linspace(0, len(samples) - 1, min(n_states, len(samples))).round().astype(int)
     planners = {}
-    fast_ms, reference_ms, ratios, violations = [], [], [], []
+    fast_ms, sparse_ms, reference_ms, ratios, violations = [], [], [], [], []
+    fast_fell_back = 0
     reference_failures = 0
     iterator = picks
     if progress:
@@ -94,12 +97,17 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         key = scenario.name
         if key not in planners:
             settings = MpcSettings.from_scenario(scenario)
-            planners[key] = (settings, FastMpc(settings), ReferencePlanner(settings))
-        settings, fast, reference = planners[key]
+            planners[key] = (settings, FastMpc(settings), SparseMpc(settings), ReferencePlanner(settings))
+        settings, fast, sparse, reference = planners[key]
         target = settings.waypoint_target(waypoint)
+        start = time.perf_counter()
+        sparse.solve(S, previous, points, target, u_previous)
+        sparse_ms.append(1000 * (time.perf_counter() - start))
         start = time.perf_counter()
         plan = fast.solve(S, previous, points, target, u_previous)
         fast_ms.append(1000 * (time.perf_counter() - start))
+        if "then sparse" in plan.status:
+            fast_fell_back += 1
         rollout = [S]
         for u in plan.u:
             rollout.append(discrete_step(rollout[-1], u, settings.time_step, settings.params))
@@ -121,6 +129,9 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
     report = {
         "states": int(len(picks)),
         "fast_update_ms": _percentiles(fast_ms),
+        "fast_steps_solved_by_sparse": fast_fell_back,
+        "sparse_update_ms": _percentiles(sparse_ms),
+        "sparse_over_fast_p50": float(np.median(sparse_ms) / np.median(fast_ms)),
         "max_violation_m": float(max(violations)),
         "closed_loop": {"mpc_update_ms_in_diagram": _percentiles(in_loop_ms)},
         "runs": [f"{name}:{policy}:{duration}s" for name, policy, duration in BENCH_RUNS],

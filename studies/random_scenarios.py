@@ -1,8 +1,8 @@
 """Randomized scenarios for studies, drawn from a seed and written as ordinary files.
 
 ``draw_scenarios(n, seed, out_dir)`` draws start, goal and obstacles, rejects
-infeasible draws (start or goal in collision or out of the workspace, out of
-the UR5e's reach) counting each reason, and writes every accepted scenario as
+infeasible draws (start or goal in collision, within the planner's safety
+margin of an obstacle, out of the workspace or out of the UR5e's reach) counting each reason, and writes every accepted scenario as
 ``out_dir/trial_NNN.yaml``, so that any trial reruns alone with
 ``cotransport run --scenario out_dir/trial_NNN.yaml``.
 
@@ -103,6 +103,8 @@ def draw_scenarios(n: int, seed: int, out_dir=None, base: Scenario | None = None
 def _reason(error: ScenarioError) -> str:
     if "inside obstacle" in error.problem:
         return f"{error.field.split('.')[0]} in collision"
+    if "closer than controller.safety_margin_m" in error.problem:
+        return f"{error.field.split('.')[0]} within the safety margin of an obstacle"
     if "workspace" in error.problem:
         return f"{error.field.split('.')[0]} out of the workspace"
     if "cannot hold" in error.problem:

@@ -15,12 +15,16 @@ sensor's measurement of it and shares authority accordingly:
 
       u^r_t = proj_Ur(alpha u*r_t + K1 (1 - alpha) u^h_{t-Ts})      unless (SS)
       u^r_t = proj_Ur(-K2 Rdot_t / Ts  [- u^h_f,t-Ts])             under (SS)
+      tau^r_t = proj(-(K2 / M) J w_t / Ts  [- u^h_tau,t-Ts])        (our addition)
 
   ``proj_Ur`` onto the box U^r is exact (a clip per axis). R_t is the robot's
   sample point on the object closest to any obstacle of C_r, Rdot_t its
-  velocity in W. We count the faces of the workspace X among C_r: they are
-  constraints of problem (2) that the robot knows, and a floor is as hard to
-  drive into as a wall.
+  velocity in W. C_r is the obstacles the robot knows, as in the paper;
+  ``safe_stop_guards_workspace`` [false] adds the faces of the workspace X.
+  (With them, d_thr = 0.15 m reaches 10 cm above a floor the object may
+  legitimately pass close to, e.g. under a box only the human knows, and the
+  latched brake holds it there while the human still pushes down: Fig. 3's
+  object then never reaches its target.)
 * Safe stop condition, equation (8): alpha_t < 1/2, the distance from R_t to
   the nearest point o of that obstacle <= d_thr, and
   ``Rdot_t · (o - R_t) / ||o - R_t|| > v_thr`` (we normalise the direction so
@@ -31,8 +35,13 @@ Two choices the paper leaves open, each a switch (defaults in brackets):
 * ``safe_stop_cancels_human`` [true]: the paper's Fig. 4 says the braking
   input "cancels out the human inputs", but its formula has only the
   velocity term; with it alone a 50 N push still drives the object into the
-  wall. We subtract the measured human force as well; false gives the
+  wall. We subtract the measured human wrench as well; false gives the
   literal formula.
+
+Equation (7)'s safe stop is a force; we brake the rotation the same way (the
+torque that stops the angular velocity in one period, K2/M times the
+inertia). Without it the robot applies no torque while braking and the
+object keeps whatever spin it had (in Fig. 3 it rolled past 80 deg).
 * ``safe_stop_latch`` [true]: once braking has stopped the object, Rdot is
   below v_thr and (8) releases, the robot follows the still-pushing human for
   one step, and (8) fires again: the object creeps into the wall in
@@ -94,7 +103,9 @@ class ArbiterSettings:
     nu_thr: float
     robot_force_limit: float
     robot_torque_limit: float
-    obstacles: ObstacleSet  # C_r and the workspace faces
+    mass: float  # of the object, kg
+    inertia_diagonal: np.ndarray  # of the object, kg·m²
+    obstacles: ObstacleSet  # C_r (and the workspace faces if asked)
     points_O: np.ndarray  # the robot's sample points on the object, O frame
     human_grasp_O: np.ndarray
     n_inferred: int = 5
@@ -112,6 +123,8 @@ class ArbiterSettings:
             K3=c.K3, d_thr=c.d_thr, v_thr=c.v_thr, nu_thr=c.nu_thr,
             robot_force_limit=scenario.robot.force_limit_N,
             robot_torque_limit=scenario.robot.torque_limit_Nm,
+            mass=scenario.object.mass,
+            inertia_diagonal=np.asarray(scenario.object.inertia_diagonal(), float),
             obstacles=_robot_constraints(scenario),
             points_O=object_surface_points(0.5 * np.asarray(scenario.object.size)),
             human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
@@ -125,8 +138,10 @@ class ArbiterSettings:
 
 
 def _robot_constraints(scenario) -> ObstacleSet:
-    """C_r and the faces of the workspace X: every constraint of problem (2) the robot knows."""
+    """C_r, and the faces of the workspace X if ``safe_stop_guards_workspace``."""
     known = ObstacleSet.from_scenario(scenario).known_to("robot")
+    if not scenario.controller.safe_stop_guards_workspace:
+        return known
     return ObstacleSet(known.all + known.workspace_walls())
 
 
@@ -188,8 +203,11 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
     if safe_stop:
         brake = np.zeros(6)
         brake[0:3] = -settings.K2 * Rdot / settings.time_step
+        # The same one-period stop for the rotation: K2 is a mass (kg), K2/M
+        # scales the inertia alike.
+        brake[3:6] = -settings.K2 / settings.mass * settings.inertia_diagonal * S[9:12] / settings.time_step
         if settings.safe_stop_cancels_human:
-            brake[0:3] -= u_h_measured[0:3]
+            brake -= u_h_measured
         u_r = project_box(brake, u_max)
     else:
         u_r = project_box(alpha * u_star_r + settings.K1 * (1.0 - alpha) * u_h_measured, u_max)

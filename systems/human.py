@@ -34,7 +34,13 @@ interaction in physical collaborative tasks", 2009)::
   a point 0.15 m ahead of the object on the route (pure pursuit, so that it
   acts from wherever the object is, not from where a clock says it should
   be), plus Khatib's repulsive potential (1986) at close range, so that it
-  intervenes near obstacles the robot may not know.
+  intervenes near obstacles the robot may not know. Which obstacle, which
+  route point and the repulsion come from the perceived (delayed) state;
+  the spring-damper is the arm's impedance and acts on the current state,
+  as the plan-following one does. In either role the wrist holds the
+  object's attitude (the rotational spring-damper toward the goal
+  orientation): a person steering around an obstacle does not let the box
+  spin.
 * blend: lambda relaxes (time constant ``blend_time_constant_s``) toward
   min(1, leadership + proximity), proximity rising from 0 at the influence
   distance to 1 at contact with an obstacle the human sees. A leader whose
@@ -240,8 +246,8 @@ class BlendedHuman(LeafSystem):
         p_plan, v_plan = self._path(context.get_time())
         u_plan = np.concatenate([
             s.stiffness * (p_plan - S_now[0:3]) + s.damping * (v_plan - v_now),
-            s.rot_stiffness * _wrap(s.goal_rpy - S_now[3:6]) - s.rot_damping * S_now[9:12]])
-        u_avoid, nearest = self._avoidance(S_p, v_p)
+            self._wrist(S_now)])
+        u_avoid, nearest = self._avoidance(S_p, S_now, v_now)
         proximity = float(np.clip((s.influence - nearest) / (s.influence - _CONTACT_DISTANCE_M), 0.0, 1.0))
 
         plan_weight = s.leadership * resolve
@@ -274,13 +280,24 @@ class BlendedHuman(LeafSystem):
         discrete_state.set_value(self._follow_index, u_follow)
         discrete_state.set_value(self._history_index, history.ravel())
 
-    def _avoidance(self, S_p, v_p):
+    def _wrist(self, S_now):
+        """The wrist's rotational impedance toward the goal orientation, N·m:
+        a person keeps the object's attitude whether it follows its plan or
+        steers around an obstacle."""
+        s = self._s
+        return s.rot_stiffness * _wrap(s.goal_rpy - S_now[3:6]) - s.rot_damping * S_now[9:12]
+
+    def _avoidance(self, S_p, S_now, v_now):
         """The avoidance wrench and the distance to the nearest seen obstacle.
 
         Near what it sees the human steers the object along its own route
         (over or under the boxes in the way): a spring-damper toward a point
         ``_LOOKAHEAD_M`` ahead of the object's projection on the route, at its
         preferred speed (pure pursuit), plus Khatib's repulsion at close range.
+        What it decides (the obstacle, the route point, the repulsion) comes
+        from the perceived, delayed state S_p; the spring-damper is the arm's
+        impedance and acts on the current position and velocity, as the
+        plan-following impedance does.
         """
         s = self._s
         if len(s.seen) == 0:
@@ -299,10 +316,10 @@ class BlendedHuman(LeafSystem):
             # The spring pulls across the route only; along it the human sets
             # the pace through the damper (otherwise a spring to a point always
             # 0.15 m ahead is a constant pull that runs away with the object).
-            offset = carrot - S_p[0:3]
+            offset = carrot - S_now[0:3]
             across = offset - (offset @ tangent) * tangent
-            force += s.stiffness * across + s.damping * (speed * tangent - v_p)
-        return np.concatenate([force, np.zeros(3)]), nearest
+            force += s.stiffness * across + s.damping * (speed * tangent - v_now)
+        return np.concatenate([force, self._wrist(S_now)]), nearest
 
     def _pursuit(self, p):
         """The point _LOOKAHEAD_M ahead of p's projection on the route, the

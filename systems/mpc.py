@@ -15,7 +15,7 @@ read Q_s per cm² and deg² (``controller.Q_s_position_unit_m``,
 position stiffness is sqrt(20/10) = 1.4 N/m and the robot can neither lead
 against nor resist any human force; per cm² it is 141 N/m.
 
-Two additions the paper does not state, each a scenario option:
+Additions the paper does not state, each a scenario option:
 
 * a terminal cost, the LQR cost-to-go at the target (``controller.terminal_cost``);
 * speed limits on every predicted state (``controller.speed_limit_m_per_s``,
@@ -28,29 +28,49 @@ Two additions the paper does not state, each a scenario option:
 * a rate limit on the planned wrench (``controller.force_rate_limit_N_per_s``,
   100 N/s, and ``torque_rate_limit_Nm_per_s``, 10 N·m/s), from the wrench
   applied last: a partner who jerks 50 N onto the object in one period is
-  one no follower can follow.
+  one no follower can follow;
+* a bound on the planned roll and pitch (``controller.max_tilt_rad``, 0.5
+  rad, soft): a carried box stays near level, and the Z-Y-X angles are
+  singular at pitch ±90 deg.
 
-Two planners solve it:
+Three planners solve it:
 
-* :class:`FastMpc` (real-time iteration): one convex QP per step, solved by
-  Clarabel (interior point) through a ``MathematicalProgram`` that is built once and updated in
-  place. The dynamics are linearised with their exact analytic Jacobians
+* :class:`FastMpc` (real-time iteration, the default): one convex QP per step.
+  The dynamics are linearised with their exact analytic Jacobians
   (``discrete_step_with_jacobians``, the RK4 model the simulator runs) around
-  the previous plan shifted by one step. Each obstacle constraint becomes the
-  tangent half-space at the obstacle point closest to the sample point on the
-  previous plan, ``n' P_i(S_k) >= n' q + margin``, itself linearised in S_k;
-  for every stage the `rows_per_stage` most critical (point, obstacle) pairs
-  closer than `activation_distance_m` are kept. The rows of a stage share one
-  slack with an exact L1 penalty, so that a start already inside the margin
-  gives a plan that pushes out instead of an infeasible QP. The inferred
-  obstacle zone (equation (6)) is convexified: each term w/||H - o_j|| on the
-  human's grasp point H is replaced by its second-order model around the
-  previous plan with the Hessian's negative curvature dropped (its PSD part
-  2w/d^3 n n'), which keeps the QP convex and exact to first order.
+  the previous plan shifted by one step, and the states are eliminated
+  (condensing, S_{k+1} = G_k U + h_k), which leaves a dense QP in the 6N
+  inputs and nine slacks. It lives in a ``MathematicalProgram`` built once and
+  updated in place, and is solved by DAQP, a dual active-set solver
+  (:mod:`cotransport.systems.daqp_qp`), started from the shifted plan. Rows
+  far from their bounds at the linearisation point (by more than 0.2 m for
+  obstacle rows, 70 % of the limit for speed, tilt and rate rows) are left
+  out; a solution violating a left-out row is solved again with it, so this
+  screening changes how many rows DAQP carries, not the solution. When DAQP
+  hits its iteration limit (states already deep in a violation) the step is
+  solved by :class:`SparseMpc`.
+* :class:`SparseMpc`: the same iteration with the states kept as variables
+  and the dynamics as equality constraints, a sparse QP for Drake's Clarabel
+  (interior point). Slower; a second planner to compare with.
+
+  In both, each obstacle constraint becomes the tangent half-space at the
+  obstacle point closest to the sample point on the previous plan,
+  ``n' P_i(S_k) >= n' q + margin``, itself linearised in S_k; for every stage
+  the `rows_per_stage` most critical (point, obstacle) pairs closer than
+  `activation_distance_m` are kept. Obstacle, speed and tilt rows are soft:
+  slacks with an exact L1 penalty (``slack_weight``), so that a start already
+  inside the margin gives a plan that pushes out instead of an infeasible QP
+  (FastMpc shares one slack per kind over the horizon, SparseMpc one per
+  stage for the obstacles; they differ only when a row must be violated).
+  The inferred obstacle zone (equation (6)) is convexified: each term
+  w/||H - o_j|| on the human's grasp point H is replaced by its second-order
+  model around the previous plan with the Hessian's negative curvature
+  dropped (its PSD part 2w/d^3 n n'), which keeps the QP convex and exact to
+  first order.
 * :class:`ReferencePlanner`: the same problem as a full nonlinear program
   (SNOPT), nonlinear RK4 dynamics as equality constraints, true signed
   distances to the obstacle boxes and walls, and the exact I_O term. It is
-  slow (tens to hundreds of ms) and is the yardstick of the fast planner.
+  slow (tens to hundreds of ms) and is the yardstick of the fast planners.
 
 Where we differ from the paper: equation (6) writes the I_O term as a
 function of S_t, a constant of the problem; we read it as a penalty on the
@@ -61,6 +81,7 @@ obstacle points, summed over the horizon (each stage weighted ``io_weight``).
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import time
 
 import numpy as np
@@ -72,12 +93,24 @@ from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.object_dynamics import (RigidBodyParameters, _rotations_and_partials,
                                                  discrete_step, discrete_step_with_jacobians)
+from cotransport.systems.daqp_qp import DaqpQpSolver
 from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
 
 DIAGNOSTIC_NAMES = ("solver_success", "solve_ms", "update_ms", "iterations", "fallback", "cost")
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_BRAKE = 0, 1, 2
 FALLBACK_NAMES = {0: "none", 1: "shifted_plan", 2: "brake"}
 _WAYPOINT_REACHED_M = 0.05
+_SLACK_CURVATURE = 1.0  # quadratic weight on the slacks, per m² (their L1 weight is slack_weight)
+# Screening (FastMpc): a row enters the QP only if, at the linearisation
+# point, it is within this of its bound: obstacle rows in metres, speed,
+# tilt and rate rows as a fraction of their limit. A solution that violates a
+# row left out is solved again with it, so the screening never changes the
+# solution, only how many rows the solver carries.
+_OBSTACLE_BAND_M = 0.20
+# Beyond this many active-set changes (states already deep in a violation
+# take thousands) FastMpc solves the step with SparseMpc instead.
+_DAQP_ITERATION_LIMIT = 400
+_BAND_FRACTION = 0.7
 
 
 @dc.dataclass(frozen=True)
@@ -105,6 +138,7 @@ class MpcSettings:
     rate_limit: np.ndarray | None = None  # (6,) |u_k - u_{k-1}| per step, N and N·m; None: free
     speed_limit: float = np.inf  # |v_W,i| <= this on every predicted state, m/s (soft)
     angular_speed_limit: float = np.inf  # |w_B,i| <= this, rad/s (soft)
+    max_tilt: float = 1.4  # |roll|, |pitch| <= this on every predicted state, rad (soft)
 
     @staticmethod
     def from_scenario(scenario) -> "MpcSettings":
@@ -127,7 +161,8 @@ class MpcSettings:
                            io_weight=c.io_weight, speed_limit=c.speed_limit_m_per_s,
                            rate_limit=c.time_step * np.repeat([c.force_rate_limit_N_per_s,
                                                                c.torque_rate_limit_Nm_per_s], 3),
-                           angular_speed_limit=c.angular_speed_limit_rad_per_s)
+                           angular_speed_limit=c.angular_speed_limit_rad_per_s,
+                           max_tilt=min(c.max_tilt_rad, 1.4))
         if c.terminal_cost == "lqr":
             settings = dc.replace(settings, terminal_P=lqr_terminal_cost(settings))
         boxes = [o for o in known.all if o.kind == "box"]
@@ -147,7 +182,7 @@ class MpcSettings:
         target[0:3] = self.route[index]
         return target
 
-    @property
+    @functools.cached_property
     def sample_points_O(self) -> np.ndarray:
         return object_surface_points(self.half_size) if self.points_O is None else self.points_O
 
@@ -229,19 +264,306 @@ def shifted_guess(previous: Plan | None, S: np.ndarray, horizon: int):
     return x, u
 
 
-class FastMpc:
-    """Real-time iteration of problem (2): one Clarabel QP per step (see module doc).
+def linearisation(settings: MpcSettings, S: np.ndarray, previous: Plan | None):
+    """The linearisation point (x_bar, u_bar: the previous plan shifted from S)
+    and the dynamics around it, x_{k+1} = A_k x_k + B_k u_k + c_k (k = 0..N-1)."""
+    s, N = settings, settings.horizon
+    x_bar, u_bar = shifted_guess(previous, S, N)
+    with np.errstate(over="ignore", invalid="ignore"):
+        f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        x_bar, u_bar = shifted_guess(None, S, N)  # a diverged warm start: linearise at S
+        f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+    c = f - np.einsum("kij,kj->ki", A, x_bar[:N]) - np.einsum("kij,kj->ki", B, u_bar)
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise FloatingPointError("the linearised dynamics are not finite")
+    return x_bar, u_bar, A, B, c
 
-    The MathematicalProgram is built once; ``solve`` overwrites all of its
+
+def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
+    """Tangent half-spaces a_r' S_k + slack_k >= lb_r at the predicted states.
+
+    For every stage the ``rows_per_stage`` (sample point, obstacle) pairs of
+    smallest distance on x_bar are kept if closer than ``activation_distance_m``:
+    n' P_i(S_k) >= n' q + margin, linearised in S_k. Returns (a (N, R, 12),
+    lb (N, R)); unused rows have a = 0 and lb = -inf.
+    """
+    s = settings
+    N, R = x_bar.shape[0], s.rows_per_stage
+    points_O = s.sample_points_O
+    Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
+    P = x_bar[:, None, 0:3] + np.einsum("kij,mj->kmi", Rm, points_O)  # (N, m, 3)
+    m = P.shape[1]
+    d, q, n = s.obstacles.distances(P.reshape(-1, 3))
+    n_obs = d.shape[1]
+    d, q, n = d.reshape(N, m * n_obs), q.reshape(N, m * n_obs, 3), n.reshape(N, m * n_obs, 3)
+    # dP_i/dS = [I, dR/droll r_i, dR/dpitch r_i, dR/dyaw r_i, 0] for each point
+    dP_drpy = np.stack([np.einsum("kij,mj->kmi", dR[a], points_O) for a in range(3)], axis=-1)
+    R = min(R, m * n_obs)
+    order = np.argsort(d, axis=1)[:, :R]
+    stage = np.repeat(np.arange(N), R)
+    pair = order.ravel()
+    point = pair // n_obs
+    normal = n[stage, pair]
+    a = np.zeros((N * R, 12))
+    a[:, 0:3] = normal
+    a[:, 3:6] = np.einsum("ri,rij->rj", normal, dP_drpy[stage, point])
+    lb = (s.safety_margin + np.einsum("ri,ri->r", normal, q[stage, pair] - P[stage, point])
+          + np.einsum("ri,ri->r", a, x_bar[stage]))
+    unused = d[stage, pair] > s.activation_distance_m
+    a[unused], lb[unused] = 0.0, -np.inf
+    a_full = np.zeros((N, s.rows_per_stage, 12))
+    lb_full = np.full((N, s.rows_per_stage), -np.inf)
+    a_full[:, :R], lb_full[:, :R] = a.reshape(N, R, 12), lb.reshape(N, R)
+    return a_full, lb_full
+
+
+def speed_rows(x_bar: np.ndarray):
+    """(v_W, w_B) of the predicted states linearised: J_k S_k + offset_k.
+    Returns (J (N, 6, 12), offset (N, 6)); v_W = R v_B, so turning the body
+    does not buy speed."""
+    N = x_bar.shape[0]
+    Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
+    v_B = x_bar[:, 6:9]
+    J = np.zeros((N, 6, 12))
+    for a in range(3):
+        J[:, 0:3, 3 + a] = np.einsum("kij,kj->ki", dR[a], v_B)
+    J[:, 0:3, 6:9] = Rm
+    J[:, 3:6, 9:12] = np.eye(3)
+    value = np.concatenate([np.einsum("kij,kj->ki", Rm, v_B), x_bar[:, 9:12]], axis=1)
+    return J, value - np.einsum("kai,ki->ka", J, x_bar)
+
+
+def state_cost_terms(settings: MpcSettings, S, x_bar, inferred_points, target=None):
+    """The stage costs 0.5 S_k' Q_k S_k + b_k' S_k (k = 1..N) of problem (2),
+    with the terminal cost on S_N and the convexified I_O term (see module doc)."""
+    s = settings
+    target = _wrapped_target(s, S, target)
+    Qs = s.Qs_full
+    Q = np.broadcast_to(2 * Qs, (s.horizon, 12, 12)).copy()
+    b = np.broadcast_to(-2 * Qs @ target, (s.horizon, 12)).copy()
+    if s.terminal_P is not None:
+        Q[-1] += 2 * s.terminal_P
+        b[-1] -= 2 * s.terminal_P @ target
+    if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
+        Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
+        H = x_bar[:, 0:3] + Rm @ s.human_grasp_O  # (N, 3)
+        G = np.zeros((s.horizon, 3, 12))
+        G[:, :, 0:3] = np.eye(3)
+        for a in range(3):
+            G[:, :, 3 + a] = dR[a] @ s.human_grasp_O
+        for o in np.asarray(inferred_points, float):
+            diff = H - o
+            dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-3)
+            nrm = diff / dist[:, None]
+            grad_H = -s.io_weight * nrm / dist[:, None] ** 2
+            hess_H = (2 * s.io_weight / dist**3)[:, None, None] * np.einsum("ki,kj->kij", nrm, nrm)
+            # Second-order model in x around x_bar: g'(x - x_bar) + 1/2 (x - x_bar)' H (x - x_bar).
+            Hx = np.einsum("kai,kab,kbj->kij", G, hess_H, G)
+            gx = np.einsum("kai,ka->ki", G, grad_H)
+            Q += Hx
+            b += gx - np.einsum("kij,kj->ki", Hx, x_bar)
+    return Q, b
+
+
+def _iterations_and_time(result):
+    details = result.get_solver_details()
+    iterations = getattr(details, "iter", getattr(details, "iterations", 0))
+    solve_time = getattr(details, "run_time", getattr(details, "solve_time", 0.0))
+    return int(iterations), float(solve_time)
+
+
+class FastMpc:
+    """Real-time iteration of problem (2) as one condensed QP per step (see module doc).
+
+    The states are eliminated through the linearised dynamics, S_{k+1} =
+    G_k U + h_k, so the QP's variables are the N inputs and the slacks. The
+    ``MathematicalProgram`` is built once; ``solve`` overwrites all of its
     coefficients from its arguments, so it carries nothing from call to call
     (the warm start is the ``previous`` plan the caller keeps in its Context).
+    ``qp_solver`` "daqp" (default) solves it with DAQP's dual active set
+    (:mod:`cotransport.systems.daqp_qp`), "clarabel" with Drake's Clarabel.
+    """
+
+    def __init__(self, settings: MpcSettings, qp_solver: str = "daqp"):
+        self.settings = s = settings
+        N = s.horizon
+        nu = 6 * N
+        prog = self._prog = MathematicalProgram()
+        self._u = prog.NewContinuousVariables(nu, "u")
+        # One slack for all obstacle rows, one per speed axis, one per tilt
+        # angle, each shared by the horizon: the largest excess over the limit.
+        self._slack = prog.NewContinuousVariables(1, "obstacle_slack")
+        self._speed_slack = prog.NewContinuousVariables(6, "speed_slack")
+        self._tilt_slack = prog.NewContinuousVariables(2, "tilt_slack")
+        slacks = np.concatenate([self._slack, self._speed_slack, self._tilt_slack])
+        self._cost = prog.AddQuadraticCost(np.eye(nu), np.zeros(nu), self._u, is_convex=True)
+        # Exact L1 penalty on every slack, plus a small quadratic term that keeps
+        # the Hessian positive definite (DAQP factorises it).
+        prog.AddLinearCost(s.slack_weight * np.ones(len(slacks)), 0.0, slacks)
+        prog.AddQuadraticCost(2 * _SLACK_CURVATURE * np.eye(len(slacks)), np.zeros(len(slacks)), slacks,
+                              is_convex=True)
+        prog.AddBoundingBoxConstraint(0.0, np.inf, slacks)
+        self._input_bounds = prog.AddBoundingBoxConstraint(np.tile(-s.u_max, N), np.tile(s.u_max, N), self._u)
+        if s.rate_limit is not None:
+            D = np.zeros((6 * (N - 1), nu))
+            for k in range(1, N):
+                D[6 * (k - 1):6 * k, 6 * k:6 * k + 6] = np.eye(6)
+                D[6 * (k - 1):6 * k, 6 * (k - 1):6 * k] = -np.eye(6)
+            self._rate_A, self._rate_lower = D, np.tile(-s.rate_limit, N - 1)
+            self._rate_rows = prog.AddLinearConstraint(D, self._rate_lower, -self._rate_lower, self._u)
+        else:
+            self._rate_rows = None
+        # Where each group's variables sit in the program's decision vector.
+        self._obstacle_columns = np.arange(nu + 1)
+        self._speed_columns = np.concatenate([np.arange(nu), nu + 1 + np.arange(6)])
+        self._tilt_columns = np.concatenate([np.arange(nu), nu + 7 + np.arange(2)])
+        assert list(prog.FindDecisionVariableIndices(self._tilt_slack)) == list(nu + 7 + np.arange(2))
+        R = s.rows_per_stage
+        self._obstacle_rows = prog.AddLinearConstraint(
+            np.zeros((N * R, nu + 1)), np.full(N * R, -np.inf), np.full(N * R, np.inf),
+            np.concatenate([self._u, self._slack]))
+        self._speed_limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
+        self._speed_rows = None
+        if np.all(np.isfinite(self._speed_limits)):
+            # |v_W,i| <= limit + slack_i and |w_B,i| <= limit + slack_i.
+            self._speed_rows = prog.AddLinearConstraint(
+                np.zeros((12 * N, nu + 6)), np.full(12 * N, -np.inf), np.zeros(12 * N),
+                np.concatenate([self._u, self._speed_slack]))
+        # |roll|, |pitch| <= max_tilt + slack.
+        self._tilt_rows = prog.AddLinearConstraint(
+            np.zeros((4 * N, nu + 2)), np.full(4 * N, -np.inf), np.zeros(4 * N),
+            np.concatenate([self._u, self._tilt_slack]))
+        if qp_solver not in ("daqp", "clarabel"):
+            raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
+        self._daqp = DaqpQpSolver(prog, iter_limit=_DAQP_ITERATION_LIMIT) if qp_solver == "daqp" else None
+        self._fallback = SparseMpc(settings) if qp_solver == "daqp" else None
+        self._clarabel = ClarabelSolver()
+        self._options = SolverOptions()
+        self._options.SetOption(ClarabelSolver.id(), "iterative_refinement_enable", False)
+
+    def solve(self, S: np.ndarray, previous: Plan | None = None,
+              inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
+              u_previous: np.ndarray | None = None) -> Plan:
+        """One real-time iteration from S; ``target`` overrides S_tar (a waypoint),
+        ``u_previous`` is the wrench applied last (for the rate limit; None: free)."""
+        s = self.settings
+        N, nu = s.horizon, 6 * s.horizon
+        S = np.asarray(S, float)
+        if not np.all(np.isfinite(S)):
+            raise FloatingPointError(f"object state is not finite: {S}")
+        lower, upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
+        lower[:6], upper[:6] = _first_input_bounds(s, u_previous)
+        self._input_bounds.evaluator().set_bounds(lower, upper)
+        x_bar, u_bar, A, B, c = linearisation(s, S, previous)
+        # Condense: S_{k+1} = G[k] U + h[k].
+        G = np.zeros((N, 12, nu))
+        h = np.zeros((N, 12))
+        G_k, h_k = np.zeros((12, nu)), S
+        for k in range(N):
+            G_k = A[k] @ G_k
+            G_k[:, 6 * k:6 * k + 6] += B[k]
+            h_k = A[k] @ h_k + c[k]
+            G[k], h[k] = G_k, h_k
+        Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
+        GtQ = np.swapaxes(G, 1, 2) @ Q  # (N, nu, 12)
+        H = GtQ.transpose(1, 0, 2).reshape(nu, 12 * N) @ G.reshape(12 * N, nu)
+        H[np.diag_indices(nu)] += np.tile(2 * s.Q_i, N)
+        g = np.einsum("kib,kb->i", GtQ, h) + np.einsum("kai,ka->i", G, b)
+        self._cost.evaluator().UpdateCoefficients(0.5 * (H + H.T), g, 0.0, is_convex=True)
+
+        groups = []  # (binding, variable columns, A, lower, upper, screening band)
+        a, lb = obstacle_rows(s, x_bar[1:])  # (N, R, 12), (N, R)
+        R = s.rows_per_stage
+        rows = np.zeros((N, R, nu + 1))
+        rows[:, :, :nu] = np.einsum("kra,kai->kri", a, G)
+        rows[:, :, nu] = np.isfinite(lb)
+        groups.append((self._obstacle_rows, self._obstacle_columns, rows.reshape(N * R, nu + 1),
+                       (lb - np.einsum("kra,ka->kr", a, h)).ravel(), np.full(N * R, np.inf), _OBSTACLE_BAND_M))
+        if self._speed_rows is not None:
+            J, offset = speed_rows(x_bar[1:])
+            JG = np.einsum("kai,kij->kaj", J, G)
+            Jh = np.einsum("kai,ki->ka", J, h) + offset
+            rows = np.zeros((N, 12, nu + 6))
+            rows[:, 0:6, :nu], rows[:, 6:12, :nu] = JG, -JG
+            rows[:, :, nu:] = -np.vstack([np.eye(6), np.eye(6)])
+            bound = np.concatenate([self._speed_limits - Jh, self._speed_limits + Jh], axis=1)
+            groups.append((self._speed_rows, self._speed_columns, rows.reshape(12 * N, nu + 6),
+                           np.full(12 * N, -np.inf), bound.ravel(), _BAND_FRACTION * np.tile(self._speed_limits, 2 * N)))
+        tilt = G[:, 3:5, :]
+        rows = np.zeros((N, 4, nu + 2))
+        rows[:, 0:2, :nu], rows[:, 2:4, :nu] = tilt, -tilt
+        rows[:, :, nu:] = -np.vstack([np.eye(2), np.eye(2)])
+        bound = np.concatenate([s.max_tilt - h[:, 3:5], s.max_tilt + h[:, 3:5]], axis=1)
+        groups.append((self._tilt_rows, self._tilt_columns, rows.reshape(4 * N, nu + 2),
+                       np.full(4 * N, -np.inf), bound.ravel(), _BAND_FRACTION * s.max_tilt))
+        if self._rate_rows is not None:
+            groups.append((self._rate_rows, slice(0, nu), self._rate_A, self._rate_lower, -self._rate_lower,
+                           -_BAND_FRACTION * self._rate_lower))
+
+        guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
+        # Rows far from their bounds at the linearisation point are left out of
+        # the QP; a solution that violates one of them is solved again with it.
+        keep = [_near_bounds(A @ guess[columns], lower, upper, band)
+                for _, columns, A, lower, upper, band in groups]
+        for attempt in range(4):
+            for (binding, _, A, lower, upper, _), kept in zip(groups, keep):
+                binding.evaluator().UpdateCoefficients(A, np.where(kept, lower, -np.inf),
+                                                       np.where(kept, upper, np.inf))
+            if self._daqp is not None:
+                result = self._daqp.solve(initial_guess=guess)
+                z, success, iterations, solve_time = result.z, result.success, result.iterations, result.solve_time_s
+                cost, status = result.cost, result.status
+                if not success:
+                    # DAQP's iteration limit (states deep in a violation): the
+                    # same iteration, sparse, with Clarabel.
+                    plan = self._fallback.solve(S, previous, inferred_points, target, u_previous)
+                    plan.status = f"{status}; then sparse: {plan.status}"
+                    return plan
+            else:
+                result = self._clarabel.Solve(self._prog, guess, self._options)
+                z, success = result.get_x_val(), bool(result.is_success())
+                iterations, solve_time = _iterations_and_time(result)
+                cost, status = float(result.get_optimal_cost()), str(result.get_solution_result())
+            if not success:
+                break
+            added = False
+            for g, (_, columns, A, lower, upper, _) in enumerate(groups):
+                value = A @ z[columns]
+                violated = ~keep[g] & ((value > upper + 1e-6) | (value < lower - 1e-6))
+                if np.any(violated):
+                    keep[g] = keep[g] | violated
+                    added = True
+            if not added:
+                break
+            guess = z
+        success = success and bool(np.all(np.isfinite(z)))
+        u = z[:nu].reshape(N, 6)
+        x = np.vstack([S, np.einsum("kai,i->ka", G, z[:nu]) + h])
+        return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
+                    cost=cost, status=status)
+
+
+def _near_bounds(value, lower, upper, band):
+    """Rows whose value is within `band` of a bound (or past it)."""
+    return (value > upper - band) | (value < lower + band)
+
+
+class SparseMpc:
+    """The same real-time iteration as :class:`FastMpc`, with the states kept
+    as variables: a sparse QP (dynamics as equality constraints) for Drake's
+    Clarabel interior-point solver. Slower (see ``cotransport bench mpc``); a
+    second planner to compare against, selected by ``controller.planner: sparse``.
     """
 
     def __init__(self, settings: MpcSettings, solver_options: SolverOptions | None = None):
         self.settings = s = settings
         N = s.horizon
         self._solver = ClarabelSolver()
-        self._options = solver_options or SolverOptions()
+        if solver_options is None:
+            solver_options = SolverOptions()
+            solver_options.SetOption(ClarabelSolver.id(), "iterative_refinement_enable", False)
+        self._options = solver_options
         prog = self._prog = MathematicalProgram()
         self._u = [prog.NewContinuousVariables(6, f"u{k}") for k in range(N)]
         self._x = [prog.NewContinuousVariables(12, f"x{k + 1}") for k in range(N)]
@@ -268,12 +590,11 @@ class FastMpc:
         self._speed_limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
         self._speed_rows = []
         if np.all(np.isfinite(self._speed_limits)):
-            # |v_W,i| <= limit + slack_i (v_W = R v_B linearised, so that turning
-            # the body does not buy speed) and |w_B,i| <= limit + slack_i.
             for k in range(N):
                 self._speed_rows.append(prog.AddLinearConstraint(
                     np.zeros((12, 18)), np.full(12, -np.inf), np.zeros(12),
                     np.concatenate([self._x[k], self._speed_slack])))
+        _add_tilt_limit(prog, s, self._x)
         eye = np.eye(12)
         self._dynamics = [prog.AddLinearEqualityConstraint(
             np.hstack([eye, np.zeros((12, 6))]), np.zeros(12),
@@ -287,127 +608,46 @@ class FastMpc:
             np.zeros((R, 13)), -np.inf * np.ones(R), np.inf * np.ones(R),
             np.concatenate([self._x[k], [self._slack[k]]])) for k in range(N)]
 
-        self._points_O = s.sample_points_O
-
     def solve(self, S: np.ndarray, previous: Plan | None = None,
               inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
               u_previous: np.ndarray | None = None) -> Plan:
-        """One real-time iteration from S; ``target`` overrides S_tar (a waypoint),
-        ``u_previous`` is the wrench applied last (for the rate limit; None: free)."""
+        """As :meth:`FastMpc.solve`."""
         s = self.settings
         N = s.horizon
         S = np.asarray(S, float)
-        lower, upper = _first_input_bounds(s, u_previous)
-        self._input_bounds[0].evaluator().set_bounds(lower, upper)
         if not np.all(np.isfinite(S)):
             raise FloatingPointError(f"object state is not finite: {S}")
-        x_bar, u_bar = shifted_guess(previous, S, N)
-        with np.errstate(over="ignore", invalid="ignore"):
-            f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
-        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
-            x_bar, u_bar = shifted_guess(None, S, N)  # a diverged warm start: linearise at S
-            f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
-        c = f - np.einsum("kij,kj->ki", A, x_bar[:N]) - np.einsum("kij,kj->ki", B, u_bar)
-        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
-            raise FloatingPointError("the linearised dynamics are not finite")
-        self._dynamics[0].evaluator().UpdateCoefficients(
-            np.hstack([np.eye(12), -B[0]]), c[0] + A[0] @ S)
+        self._input_bounds[0].evaluator().set_bounds(*_first_input_bounds(s, u_previous))
+        x_bar, u_bar, A, B, c = linearisation(s, S, previous)
+        self._dynamics[0].evaluator().UpdateCoefficients(np.hstack([np.eye(12), -B[0]]), c[0] + A[0] @ S)
         for k in range(1, N):
-            self._dynamics[k].evaluator().UpdateCoefficients(
-                np.hstack([np.eye(12), -A[k], -B[k]]), c[k])
-        self._update_obstacle_rows(x_bar[1:])
-        self._update_speed_rows(x_bar[1:])
-        self._update_state_costs(S, x_bar[1:], inferred_points, target)
+            self._dynamics[k].evaluator().UpdateCoefficients(np.hstack([np.eye(12), -A[k], -B[k]]), c[k])
+        a, lb = obstacle_rows(s, x_bar[1:])
+        slack_column = np.isfinite(lb)[:, :, None].astype(float)
+        for k in range(N):
+            self._obstacle_rows[k].evaluator().UpdateCoefficients(
+                np.hstack([a[k], slack_column[k]]), lb[k], np.full(s.rows_per_stage, np.inf))
+        if self._speed_rows:
+            J, offset = speed_rows(x_bar[1:])
+            for k, binding in enumerate(self._speed_rows):
+                rows = np.zeros((12, 18))
+                rows[0:6, 0:12], rows[6:12, 0:12] = J[k], -J[k]
+                rows[0:6, 12:18] = rows[6:12, 12:18] = -np.eye(6)
+                bound = np.concatenate([self._speed_limits - offset[k], self._speed_limits + offset[k]])
+                binding.evaluator().UpdateCoefficients(rows, np.full(12, -np.inf), bound)
+        Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
+        for k in range(N):
+            self._state_costs[k].evaluator().UpdateCoefficients(Q[k], b[k], 0.0, is_convex=True)
 
-        guess = np.concatenate([u_bar.ravel(), x_bar[1:].ravel(), np.zeros(N + 6)])
+        guess = np.concatenate([u_bar.ravel(), x_bar[1:].ravel(), np.zeros(self._prog.num_vars() - 18 * N)])
         result = self._solver.Solve(self._prog, guess, self._options)
-        details = result.get_solver_details()
         z = result.get_x_val()
         u = z[:6 * N].reshape(N, 6)
         x = np.vstack([S, z[6 * N:18 * N].reshape(N, 12)])
         success = bool(result.is_success()) and bool(np.all(np.isfinite(z)))
-        iterations = getattr(details, "iter", getattr(details, "iterations", 0))
-        solve_time = getattr(details, "run_time", getattr(details, "solve_time", 0.0))
-        return Plan(u=u, x=x, success=success, solve_time_s=float(solve_time),
-                    iterations=int(iterations), cost=float(result.get_optimal_cost()),
-                    status=str(result.get_solution_result()))
-
-    def _update_obstacle_rows(self, x_bar: np.ndarray) -> None:
-        s = self.settings
-        N, R = s.horizon, s.rows_per_stage
-        Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
-        P = x_bar[:, None, 0:3] + np.einsum("kij,mj->kmi", Rm, self._points_O)  # (N, m, 3)
-        m = P.shape[1]
-        d, q, n = s.obstacles.distances(P.reshape(-1, 3))
-        n_obs = d.shape[1]
-        d, q, n = d.reshape(N, m * n_obs), q.reshape(N, m * n_obs, 3), n.reshape(N, m * n_obs, 3)
-        # dP_i/dS = [I, dR/droll r_i, dR/dpitch r_i, dR/dyaw r_i, 0] for each point
-        dP_drpy = np.stack([np.einsum("kij,mj->kmi", dR[a], self._points_O) for a in range(3)],
-                           axis=-1)  # (N, m, 3, 3)
-        order = np.argsort(d, axis=1)[:, :R]
-        inf = np.full(R, np.inf)
-        for k in range(N):
-            A = np.zeros((R, 13))
-            lb = -inf.copy()
-            for row, idx in enumerate(order[k]):
-                if d[k, idx] > s.activation_distance_m:
-                    break
-                i_point = idx // n_obs
-                nk = n[k, idx]
-                A[row, 0:3] = nk
-                A[row, 3:6] = nk @ dP_drpy[k, i_point]
-                A[row, 12] = 1.0  # the stage's slack
-                P_bar = P[k, i_point]
-                lb[row] = s.safety_margin + nk @ q[k, idx] - nk @ P_bar + A[row, 0:12] @ x_bar[k]
-            self._obstacle_rows[k].evaluator().UpdateCoefficients(A, lb, inf)
-
-    def _update_speed_rows(self, x_bar: np.ndarray) -> None:
-        if not self._speed_rows:
-            return
-        Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
-        v_B = x_bar[:, 6:9]
-        for k, binding in enumerate(self._speed_rows):
-            J = np.zeros((6, 12))  # d(v_W, w_B)/dS at x_bar_k
-            for a in range(3):
-                J[0:3, 3 + a] = dR[a][k] @ v_B[k]
-            J[0:3, 6:9] = Rm[k]
-            J[3:6, 9:12] = np.eye(3)
-            offset = np.concatenate([Rm[k] @ v_B[k], x_bar[k, 9:12]]) - J @ x_bar[k]
-            A = np.zeros((12, 18))
-            A[0:6, 0:12], A[6:12, 0:12] = J, -J
-            A[0:6, 12:18] = A[6:12, 12:18] = -np.eye(6)
-            ub = np.concatenate([self._speed_limits - offset, self._speed_limits + offset])
-            binding.evaluator().UpdateCoefficients(A, np.full(12, -np.inf), ub)
-
-    def _update_state_costs(self, S, x_bar, inferred_points, target=None) -> None:
-        s = self.settings
-        target = _wrapped_target(s, S, target)
-        Qs = s.Qs_full
-        Q = np.broadcast_to(2 * Qs, (s.horizon, 12, 12)).copy()
-        b = np.broadcast_to(-2 * Qs @ target, (s.horizon, 12)).copy()
-        if s.terminal_P is not None:
-            Q[-1] += 2 * s.terminal_P
-            b[-1] -= 2 * s.terminal_P @ target
-        if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
-            Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
-            H = x_bar[:, 0:3] + Rm @ s.human_grasp_O  # (N, 3)
-            G = np.zeros((s.horizon, 3, 12))
-            G[:, :, 0:3] = np.eye(3)
-            for a in range(3):
-                G[:, :, 3 + a] = dR[a] @ s.human_grasp_O
-            for o in np.asarray(inferred_points, float):
-                diff = H - o
-                dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-3)
-                nrm = diff / dist[:, None]
-                grad_H = -s.io_weight * nrm / dist[:, None] ** 2
-                hess_H = (2 * s.io_weight / dist**3)[:, None, None] * np.einsum("ki,kj->kij", nrm, nrm)
-                # Second-order model in x around x_bar: g'(x - x_bar) + 1/2 (x - x_bar)' H (x - x_bar).
-                Hx = np.einsum("kai,kab,kbj->kij", G, hess_H, G)
-                gx = np.einsum("kai,ka->ki", G, grad_H)
-                Q += Hx
-                b += gx - np.einsum("kij,kj->ki", Hx, x_bar)
-        for k in range(s.horizon):
-            self._state_costs[k].evaluator().UpdateCoefficients(Q[k], b[k], 0.0, is_convex=True)
+        iterations, solve_time = _iterations_and_time(result)
+        return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
+                    cost=float(result.get_optimal_cost()), status=str(result.get_solution_result()))
 
 
 class ReferencePlanner:
@@ -512,7 +752,8 @@ class ReferencePlanner:
             pts = np.asarray(inferred_points, float)
             for k in range(N):
                 prog.AddCost(lambda xk: self._io_cost(xk, pts), X[k])
-        # Keep the iterates away from the Euler singularity at pitch = ±90 deg.
+        _add_tilt_limit(prog, s, X)
+        # Keep the iterates off the Euler singularity at pitch = ±90 deg.
         prog.AddBoundingBoxConstraint(-1.4, 1.4, X[:, 4])
         prog.SetInitialGuess(U, u0)
         prog.SetInitialGuess(X, x0[1:])
@@ -581,6 +822,21 @@ class ReferencePlanner:
         for a in range(3):
             G[:, 3 + a] = dR[a][0] @ s.human_grasp_O
         return InitializeAutoDiff(np.array([value]), (grad_H @ G)[None, :] @ ExtractGradient(xk))[0, 0]
+
+
+def _add_tilt_limit(prog: MathematicalProgram, settings: MpcSettings, states):
+    """|roll|, |pitch| <= max_tilt + slack on every predicted state, one slack
+    per angle shared by the horizon with an exact L1 penalty (soft, so that a
+    start already tilted past it gives a plan back instead of an infeasible one)."""
+    slack = prog.NewContinuousVariables(2, "tilt_slack")
+    prog.AddLinearCost(settings.slack_weight * np.ones(2), 0.0, slack)
+    prog.AddBoundingBoxConstraint(0.0, np.inf, slack)
+    eye = np.eye(2)
+    A = np.block([[eye, -eye], [-eye, -eye]])
+    for x in states:
+        prog.AddLinearConstraint(A, np.full(4, -np.inf), np.full(4, settings.max_tilt),
+                                 np.concatenate([x[3:5], slack]))
+    return slack
 
 
 def _first_input_bounds(settings: MpcSettings, u_previous):

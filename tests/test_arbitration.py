@@ -62,6 +62,20 @@ def test_safe_stop_fires_when_all_three_conditions_hold(settings, scenario):
     np.testing.assert_allclose(d.u_r[3:6], 0)
 
 
+def test_safe_stop_also_brakes_the_rotation_and_cancels_the_human_torque(settings, scenario):
+    S = _near_wall(scenario)
+    S[9:12] = [0.2, -0.1, 0.05]  # rad/s, body axes
+    measured = np.array([0, -50.0, 0, 0.5, 0, -0.3])
+    d = _safe_stop_case(settings, scenario, S=S, measured=measured)
+    assert d.mode == MODE_SAFE_STOP
+    J = settings.inertia_diagonal
+    expected = -settings.K2 / settings.mass * J * S[9:12] / settings.time_step - measured[3:6]
+    np.testing.assert_allclose(d.u_r[3:6], np.clip(expected, -settings.robot_torque_limit,
+                                                   settings.robot_torque_limit))
+    # The torque stops the spin in about one period (it opposes every axis).
+    assert np.all(np.sign(d.u_r[3:6] + measured[3:6]) == -np.sign(S[9:12]))
+
+
 def test_safe_stop_needs_low_trust(settings, scenario):
     d = _safe_stop_case(settings, scenario, measured=np.array([0, -10.0, 0, 0, 0, 0]))
     assert d.alpha >= 0.5 and d.mode == MODE_NOMINAL
@@ -185,10 +199,14 @@ def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
     assert any(c["known_by"] == "human" for c in summary["collisions"])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known limitation: near the box the human leads (lambda ~ 0.7), alpha falls to 0 and the robot "
-    "mirrors the human's measured force (K1 = 1) one sample late; the doubled, delayed impedance "
-    "overshoots the human's route and the object hits the box or the wall; see the README"))
 def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half():
-    summary = _run("fig3_box_known_to_human", "trust_safe_stop")
-    assert summary["collision_free"] and summary["min_alpha"] < 0.5
+    scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
+                             **{"controller.policy": "trust_safe_stop"})
+    scenario.robot.simulate_arm = False
+    result = simulate(scenario, duration_s=30.0)
+    assert result.summary["collision_free"] and result.summary["reached_target"]
+    log = result.log
+    near_box = log["human_nearest_seen_obstacle_m"] < 0.15
+    assert np.any(near_box)
+    # Trust falls below 1/2 where the human leads around the box.
+    assert np.min(log["alpha"][near_box]) < 0.5

@@ -97,3 +97,20 @@ def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path):
     assert wood.sum() > 300, "the object is not drawn"
     assert dark.sum() > 500, "the arm is not drawn"
     assert image.std() > 10, "a blank page"
+
+
+def test_a_run_where_nobody_leads_stops_as_stalled(scenario):
+    # A follower robot (alpha = 0) and a follower human: nobody moves the object.
+    scenario.controller.policy = "follower"
+    scenario.robot.simulate_arm = False
+    scenario.simulation.stall_timeout_s = 2.0
+    summary = simulate(scenario, duration_s=20.0).summary
+    assert summary["end_reason"] == "stalled" and not summary["reached_target"]
+    assert 2.0 <= summary["simulated_s"] <= 3.0
+
+
+def test_a_run_that_arrives_ends_at_the_target(scenario):
+    scenario.robot.simulate_arm = False
+    summary = simulate(scenario, duration_s=20.0).summary
+    assert summary["end_reason"] == "at_target" and summary["reached_target"]
+    assert summary["simulated_s"] == pytest.approx(summary["time_to_target_s"], abs=0.06)

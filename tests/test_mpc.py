@@ -5,7 +5,7 @@ import pytest
 
 from cotransport.diagrams.scenario import ScenarioError, load_scenario
 from cotransport.systems.mpc import (FALLBACK_BRAKE, FALLBACK_SHIFTED, FastMpc, MpcPlanner, MpcSettings,
-                                     ReferencePlanner, plan_cost, plan_violation)
+                                     ReferencePlanner, SparseMpc, linearisation, plan_cost, plan_violation)
 from cotransport.systems.object_dynamics import discrete_step
 from cotransport.systems.obstacles import ObstacleSet, object_points_W, object_surface_points
 
@@ -64,30 +64,68 @@ def test_a_target_inside_an_obstacle_is_rejected_at_load_time(tmp_path):
         load_scenario(path)
 
 
-def test_linearisation_matches_finite_differences(scenario):
-    """The QP's dynamics rows are the model's finite-difference Jacobians."""
+def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
+    # A target rolled 1 rad and pitched -0.8 rad: the plan turns toward it only as far as the bound.
     settings = MpcSettings.from_scenario(scenario)
+    target = settings.target.copy()
+    target[3:5] = [1.0, -0.8]
     planner = FastMpc(settings)
+    S = scenario.start_state.copy()
+    previous, largest = None, 0.0
+    for _ in range(60):
+        plan = planner.solve(S, previous, None, target)
+        assert plan.success, plan.status
+        largest = max(largest, float(np.max(np.abs(plan.x[:, 3:5]))))
+        previous = plan
+        S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
+    bound = scenario.controller.max_tilt_rad
+    assert bound - 0.05 < largest <= bound + 1e-6  # it leans against the bound, not past it
+
+
+def test_linearisation_matches_finite_differences(scenario):
+    """The QP's dynamics are the model's finite-difference Jacobians."""
+    settings = MpcSettings.from_scenario(scenario)
     S = scenario.start_state + np.array([0, 0, 0, 0.1, -0.05, 0.2, 0.1, 0.0, -0.1, 0.2, 0.1, -0.3])
-    planner.solve(S)  # a cold start linearises every stage at (S, u = 0)
-    A_row = planner._dynamics[3].evaluator().GetDenseA()  # [I, -A_3, -B_3]
-    x_bar = np.tile(S, (settings.horizon + 1, 1))
+    x_bar, u_bar, A, B, c = linearisation(settings, S, None)  # a cold start: every stage at (S, u = 0)
     h = 1e-6
-    fd = np.empty((12, 12))
+    step = lambda x, u: discrete_step(x, u, settings.time_step, settings.params)  # noqa: E731
+    fd_x, fd_u = np.empty((12, 12)), np.empty((12, 6))
     for i in range(12):
         e = np.zeros(12)
         e[i] = h
-        fd[:, i] = (discrete_step(x_bar[3] + e, np.zeros(6), settings.time_step, settings.params)
-                    - discrete_step(x_bar[3] - e, np.zeros(6), settings.time_step, settings.params)) / (2 * h)
-    np.testing.assert_allclose(-A_row[:, 12:24], fd, atol=1e-7)
+        fd_x[:, i] = (step(x_bar[3] + e, u_bar[3]) - step(x_bar[3] - e, u_bar[3])) / (2 * h)
+    for i in range(6):
+        e = np.zeros(6)
+        e[i] = h
+        fd_u[:, i] = (step(x_bar[3], u_bar[3] + e) - step(x_bar[3], u_bar[3] - e)) / (2 * h)
+    np.testing.assert_allclose(A[3], fd_x, atol=1e-7)
+    np.testing.assert_allclose(B[3], fd_u, atol=1e-7)
+    np.testing.assert_allclose(A[3] @ x_bar[3] + B[3] @ u_bar[3] + c[3], step(x_bar[3], u_bar[3]), atol=1e-12)
+
+
+def test_condensed_daqp_and_sparse_clarabel_plans_agree(scenario):
+    """Two formulations of the same QP and two solvers: the plans coincide."""
+    scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.04, 0.3], known_by="robot")]
+    settings = MpcSettings.from_scenario(scenario)
+    fast, sparse, condensed_clarabel = FastMpc(settings), SparseMpc(settings), FastMpc(settings, "clarabel")
+    S, previous = scenario.start_state.copy(), None
+    for k in range(40):
+        target = settings.waypoint_target(0)
+        plans = [planner.solve(S, previous, None, target) for planner in (fast, sparse, condensed_clarabel)]
+        assert all(plan.success for plan in plans), [plan.status for plan in plans]
+        costs = [plan_cost(settings, S, plan.u, plan.x, None, target) for plan in plans]
+        assert costs[0] == pytest.approx(costs[1], rel=1e-3) and costs[0] == pytest.approx(costs[2], rel=1e-3)
+        np.testing.assert_allclose(plans[0].u, plans[1].u, atol=0.05)  # N, of inputs up to ~100 N
+        previous = plans[0]
+        S = discrete_step(S, plans[0].u[0], settings.time_step, settings.params)
 
 
 def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
     settings = MpcSettings.from_scenario(scenario)
-    fast = FastMpc(settings)
+    fast = SparseMpc(settings)
 
     class FailingAfter:
-        """A real FastMpc that reports failure from the n-th call on (injected fault)."""
+        """A real planner that reports failure from the n-th call on (injected fault)."""
 
         def __init__(self, n):
             self.settings, self.calls, self.n = settings, 0, n
@@ -126,9 +164,10 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
     assert system.GetOutputPort("u_star").Eval(context)[1] > 0
 
 
-def test_reference_planner_agrees_with_the_fast_plan(scenario):
+@pytest.mark.parametrize("planner_class", [FastMpc, SparseMpc])
+def test_reference_planner_agrees_with_the_fast_plan(scenario, planner_class):
     settings = MpcSettings.from_scenario(scenario)
-    fast = FastMpc(settings)
+    fast = planner_class(settings)
     S = scenario.start_state.copy()
     S[7] = -0.1
     plan = None

@@ -65,6 +65,10 @@ def _write(tmp_path, text):
      workspace: {lower: [-1.5, -1.5, 0.0], upper: [2.0, 1.5, 2.0]}
      target: {xyz: [-0.3, -0.35, 0.45]}
      """, "target.xyz", "cannot hold the object there"),
+    ("""
+     obstacles:
+       - {name: beside_goal, kind: box, center: [0.55, -0.56, 0.45], size: [0.1, 0.1, 0.1]}
+     """, "target.xyz", "closer than controller.safety_margin_m"),
     ("controller: {policy: bold}\n", "controller.policy", "must be one of"),
     ("obstacles: [{kind: cone}]\n", "obstacles[0].kind", "must be 'box' or 'wall'"),
     ("obstacles: [{kind: wall, normal: [0, 0, 0], point: [0, 0, -1]}]\n", "obstacles[0].normal", "nonzero"),

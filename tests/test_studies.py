@@ -31,7 +31,9 @@ def test_the_generator_rejects_infeasible_draws_with_their_reason(monkeypatch):
     scenarios, rejected, _ = random_scenarios.draw_scenarios(6, seed=2)
     assert len(scenarios) == 6
     assert sum(rejected.values()) > 0
-    assert set(rejected) <= {"start in collision", "target in collision", "start out of the workspace",
+    assert set(rejected) <= {"start in collision", "target in collision",
+                             "start within the safety margin of an obstacle",
+                             "target within the safety margin of an obstacle", "start out of the workspace",
                              "target out of the workspace", "start out of the arm's reach",
                              "target out of the arm's reach"}
 
