@@ -1,10 +1,11 @@
 """The ``cotransport`` command line.
 
     cotransport run [--scenario FILE] [--out DIR] [--policy NAME] [--planner NAME]
-                    [--duration S] [--seed N] [--no-arm] [--live]
+                    [--duration S] [--seed N] [--no-arm] [--live] [--set KEY=VALUE ...]
     cotransport bench mpc [--states N] [--out FILE]
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
+                      [--set KEY=VALUE ...]
 
 Exit codes: 0 ok, 1 the run itself failed, 2 bad input.
 """
@@ -39,10 +40,22 @@ def _load(args):
         overrides["robot.simulate_arm"] = False
     if getattr(args, "live", False):
         overrides["human.model"] = "live"
+    overrides.update(_parse_set(getattr(args, "set", None)))
     try:
         return load_scenario(path, **overrides)
     except ScenarioError as e:
         raise BadInput(str(e)) from None
+
+
+def _parse_set(items) -> dict:
+    """--set KEY=VALUE pairs (dotted scenario fields, YAML values)."""
+    overrides = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise BadInput(f"--set: expected KEY=VALUE (e.g. human.obstacle_reaction=khatib), got {item!r}")
+        overrides[key.strip()] = value.strip()
+    return overrides
 
 
 def _run(args) -> int:
@@ -108,10 +121,16 @@ def _study(args) -> int:
         raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
     if args.duration is not None and args.duration <= 0:
         raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    overrides = _parse_set(args.set)
     try:
+        from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides
+        apply_overrides(Scenario(), overrides)  # a bad key or value fails here, before any trial
         table = run_study(args.trials, args.seed, policies, args.out, resume=args.resume,
                           executor=args.executor, scheduler=args.scheduler, workers=args.workers,
-                          duration_s=args.duration, simulate_arm=args.arm, progress=sys.stderr.isatty())
+                          duration_s=args.duration, simulate_arm=args.arm, progress=sys.stderr.isatty(),
+                          overrides=overrides)
+    except ScenarioError as e:
+        raise BadInput(str(e)) from None
     except ValueError as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "table.md").read_text())
@@ -128,13 +147,15 @@ def main(argv=None) -> int:
     run.add_argument("--scenario", help="scenario YAML (default: the shipped scenarios/default.yaml)")
     run.add_argument("--out", default="runs/latest", help="output folder (default: runs/latest)")
     run.add_argument("--policy", help="override controller.policy")
-    run.add_argument("--planner", help="override controller.planner (fast, reference)")
+    run.add_argument("--planner", help="override controller.planner (fast, sparse, reference)")
     run.add_argument("--seed", type=int, help="override simulation.seed")
     run.add_argument("--duration", type=float, help="simulate at most this many seconds")
     run.add_argument("--no-arm", action="store_true", help="skip the UR5e kinematics")
     run.add_argument("--no-html", action="store_true", help="do not record meshcat.html")
     run.add_argument("--plots", action="store_true", help="also write the run's figures (PNG and PDF)")
     run.add_argument("--live", action="store_true", help="play the human in the Meshcat page, in real time")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override a scenario field, e.g. human.obstacle_reaction=khatib (repeatable)")
     bench = sub.add_parser("bench", help="benchmarks (mpc)")
     bench.add_argument("what", help="mpc")
     bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
@@ -150,6 +171,8 @@ def main(argv=None) -> int:
     study.add_argument("--workers", type=int, help="local processes (default: all cores)")
     study.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
     study.add_argument("--arm", action="store_true", help="also simulate the UR5e (slower)")
+    study.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a field of every trial's scenario (repeatable)")
     args = parser.parse_args(argv)
     try:
         if args.command == "run":

@@ -31,7 +31,7 @@ from cotransport.systems.arbitration import STATUS_NAMES
 from cotransport.systems.human import INTENT_NAMES
 from cotransport.systems.mpc import DIAGNOSTIC_NAMES
 from cotransport.systems.object_dynamics import STATE_NAMES, WRENCH_NAMES, rotation_matrix_WB
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetration, object_surface_points
+from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_surface_points
 from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
@@ -206,7 +206,7 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
     S = np.column_stack([log[n] for n in STATE_NAMES])
     half = 0.5 * np.asarray(scenario.object.size, float)
     obstacles = ObstacleSet.from_scenario(scenario)
-    depth = np.array([[object_box_penetration(s, half, o) for o in obstacles.all] for s in S]) \
+    depth = np.column_stack([object_box_penetrations(S, half, o) for o in obstacles.all]) \
         if len(obstacles) else np.zeros((len(S), 0))
     collided = depth > 1e-9
     collisions = []

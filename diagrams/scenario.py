@@ -119,10 +119,21 @@ class HumanConfig:
     rot_damping_Nms_per_rad: float = 0.2
     # Average speed of the leader's minimum-jerk plan to its goal, m/s.
     plan_speed_m_per_s: float = 0.2
-    # Obstacle the human sees: distance at which it starts to react, m, and
-    # the gain eta of its repulsive force eta (1/d - 1/d0) / d² (Khatib's
-    # potential field), N·m²; 0.002 reaches the 70 N force limit at 3 cm.
+    # Obstacle the human sees: distance at which it starts to react (steering
+    # along its route), m; and its bracing at close range, a spring of this
+    # stiffness, N/m, within this distance of the obstacle, m (1000 N/m, the
+    # top of the arm endpoint stiffness a co-contracting person reaches; 70 N,
+    # the force limit, at contact).
     obstacle_influence_m: float = 0.25
+    # How it pushes away at close range: "brace" (the default) or "khatib",
+    # Khatib's potential eta (1/d - 1/d0) / d² on the perceived (150 ms old)
+    # gap, with eta = obstacle_repulsion_Nm2 (0.002: 70 N at 3 cm). The
+    # latter is the model of earlier versions; its effective stiffness near
+    # contact (~5000 N/m) behind the perception delay makes the pair
+    # oscillate (see systems/human.py).
+    obstacle_reaction: str = "brace"
+    obstacle_brace_stiffness_N_per_m: float = 1000.0
+    obstacle_brace_distance_m: float = 0.07
     obstacle_repulsion_Nm2: float = 0.002
     # Time constant of the leadership blend, s.
     blend_time_constant_s: float = 0.3
@@ -382,6 +393,8 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _require(r.torque_limit_Nm > 0, f, "robot.torque_limit_Nm", f"must be > 0, got {r.torque_limit_Nm}")
     h = scenario.human
     _require(h.model in HUMAN_MODELS, f, "human.model", f"must be one of {HUMAN_MODELS}, got {h.model!r}")
+    _require(h.obstacle_reaction in ("brace", "khatib"), f, "human.obstacle_reaction",
+             f"must be 'brace' or 'khatib', got {h.obstacle_reaction!r}")
     _vector(h.grasp_offset_O, 3, f, "human.grasp_offset_O")
     if h.goal_xyz:
         _vector(h.goal_xyz, 3, f, "human.goal_xyz")
@@ -389,7 +402,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
                 "plan_speed_m_per_s", "obstacle_influence_m", "blend_time_constant_s"):
         _require(getattr(h, key) > 0, f, f"human.{key}", f"must be > 0, got {getattr(h, key)}")
     for key in ("damping_Ns_per_m", "rot_stiffness_Nm_per_rad", "rot_damping_Nms_per_rad",
-                "obstacle_repulsion_Nm2", "follower_damping_Ns_per_m", "yield_after_s", "force_noise_N",
+                "obstacle_brace_stiffness_N_per_m", "obstacle_brace_distance_m", "obstacle_repulsion_Nm2", "follower_damping_Ns_per_m", "yield_after_s", "force_noise_N",
                 "torque_noise_Nm", "reaction_delay_s"):
         _require(getattr(h, key) >= 0, f, f"human.{key}", f"must be >= 0, got {getattr(h, key)}")
     _require(0 <= h.leadership <= 1, f, "human.leadership", f"must be in [0, 1], got {h.leadership}")
@@ -502,15 +515,47 @@ def load_scenario(filename, check_reach: bool = True, **overrides) -> Scenario:
 
 
 def apply_overrides(scenario: Scenario, overrides: dict) -> None:
-    """Set dotted fields, e.g. {"controller.policy": "mpc_only"}."""
+    """Set dotted fields, e.g. {"controller.policy": "mpc_only"}.
+
+    A value given as text (from the command line's ``--set KEY=VALUE``) is
+    read as YAML and must match the field's type (an integer is taken for a
+    float field)."""
     for dotted, value in overrides.items():
         target = scenario
         *parents, leaf = dotted.split(".")
         for p in parents:
+            if not dc.is_dataclass(target) or not hasattr(target, p):
+                raise ScenarioError("--set", dotted, "unknown field")
             target = getattr(target, p)
-        if not hasattr(target, leaf):
-            raise ScenarioError("<override>", dotted, "unknown field")
+        if not dc.is_dataclass(target) or not hasattr(target, leaf) or dc.is_dataclass(getattr(target, leaf)):
+            raise ScenarioError("--set", dotted, "unknown field")
+        if isinstance(value, str) and not isinstance(getattr(target, leaf), str):
+            value = _typed_override(dotted, value, getattr(target, leaf))
         setattr(target, leaf, value)
+
+
+def _typed_override(dotted: str, text: str, current):
+    import yaml
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise ScenarioError("--set", dotted, f"not a YAML value: {text!r}") from None
+    if isinstance(current, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(current, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif isinstance(current, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(current, list):
+        ok = isinstance(value, list)
+    else:
+        ok = True
+    if not ok:
+        expected = {bool: "true or false", float: "a number", int: "an integer", list: "a list"}
+        raise ScenarioError("--set", dotted, f"expected {expected.get(type(current), type(current).__name__)}, "
+                                             f"got {text!r}")
+    return value
 
 
 def save_scenario(scenario: Scenario, filename) -> None:

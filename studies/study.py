@@ -26,6 +26,7 @@ import csv
 import json
 import logging
 import math
+import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -41,11 +42,11 @@ PAPER_TABLE_II = {
 RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached_target", "success",
                   "time_to_target_s", "peak_human_force_N", "intervening_force_s", "safe_stop_s",
                   "mean_alpha", "min_clearance_robot_known_m", "min_clearance_human_known_m",
-                  "wall_time_s", "error")
+                  "end_reason", "simulated_s", "wall_time_s", "error")
 
 
 def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
-              simulate_arm: bool = False) -> dict:
+              simulate_arm: bool = False, overrides: dict | None = None) -> dict:
     """Run one (scenario, policy) pair; never raises: errors go into the row."""
     logging.getLogger("drake").setLevel(logging.WARNING)
     start = time.perf_counter()
@@ -53,7 +54,8 @@ def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
     try:
         from cotransport.diagrams.run import simulate
         from cotransport.diagrams.scenario import load_scenario
-        scenario = load_scenario(scenario_file, check_reach=False, **{"controller.policy": policy})
+        scenario = load_scenario(scenario_file, check_reach=False,
+                                 **{**(overrides or {}), "controller.policy": policy})
         scenario.robot.simulate_arm = simulate_arm
         # Batch trials are not real-time: a solve-time budget would make a
         # trial's result depend on the machine's load. Solve times are still logged.
@@ -91,19 +93,22 @@ def _append(results_csv: Path, row: dict) -> None:
 
 def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, executor: str = "local",
               scheduler: str | None = None, workers: int | None = None, duration_s: float | None = None,
-              simulate_arm: bool = False, progress: bool = True) -> dict:
+              simulate_arm: bool = False, progress: bool = True, overrides: dict | None = None) -> dict:
     from cotransport.studies.random_scenarios import draw_scenarios
     out = Path(out_dir)
     scenario_dir = out / "scenarios"
     results_csv = out / "results.csv"
     (out / "trials").mkdir(parents=True, exist_ok=True)
     meta_path = out / "study.json"
-    meta = {"trials": trials, "seed": seed, "policies": list(policies), "duration_s": duration_s}
+    overrides = dict(overrides or {})
+    meta = {"trials": trials, "seed": seed, "policies": list(policies), "duration_s": duration_s,
+            "overrides": overrides}
     if meta_path.exists() and resume:
         old = json.loads(meta_path.read_text())
-        if (old["trials"], old["seed"]) != (trials, seed):
+        if (old["trials"], old["seed"], old.get("overrides", {})) != (trials, seed, overrides):
             raise ValueError(f"{meta_path}: this folder holds a study of {old['trials']} trials with seed "
-                             f"{old['seed']}; use another --out or the same --trials and --seed")
+                             f"{old['seed']} and overrides {old.get('overrides', {})}; use another --out "
+                             f"or the same --trials, --seed and --set")
     elif results_csv.exists() and not resume:
         raise ValueError(f"{results_csv} exists: pass --resume to finish that study, or choose another --out")
     _, rejected, paths = draw_scenarios(trials, seed, scenario_dir)
@@ -125,11 +130,16 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
         if bar is not None:
             bar.update(1)
 
+    # One BLAS thread per trial process: numpy's OpenBLAS spins a thread per
+    # core in every process, and two processes on two cores ran 3x slower.
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
     if executor == "dask":
         from dask.distributed import Client, as_completed as dask_completed
         client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or os.cpu_count())
         try:
-            futures = [client.submit(run_trial, f, p, duration_s, simulate_arm, pure=False) for f, p in pairs]
+            futures = [client.submit(run_trial, f, p, duration_s, simulate_arm, overrides, pure=False)
+                       for f, p in pairs]
             for future in dask_completed(futures):
                 record(future.result())
         finally:
@@ -137,10 +147,12 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
                 client.close()
     elif workers == 1:
         for f, p in pairs:
-            record(run_trial(f, p, duration_s, simulate_arm))
+            record(run_trial(f, p, duration_s, simulate_arm, overrides))
     else:
-        with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
-            futures = [pool.submit(run_trial, f, p, duration_s, simulate_arm) for f, p in pairs]
+        # Spawned (not forked) workers start with the environment above.
+        with ProcessPoolExecutor(max_workers=workers or os.cpu_count(),
+                                 mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(run_trial, f, p, duration_s, simulate_arm, overrides) for f, p in pairs]
             for future in as_completed(futures):
                 record(future.result())
     if bar is not None:

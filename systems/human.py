@@ -33,14 +33,26 @@ interaction in physical collaborative tasks", 2009)::
   obstacle it sees, steering along that route: the same spring-damper toward
   a point 0.15 m ahead of the object on the route (pure pursuit, so that it
   acts from wherever the object is, not from where a clock says it should
-  be), plus Khatib's repulsive potential (1986) at close range, so that it
-  intervenes near obstacles the robot may not know. Which obstacle, which
-  route point and the repulsion come from the perceived (delayed) state;
-  the spring-damper is the arm's impedance and acts on the current state,
-  as the plan-following one does. In either role the wrist holds the
-  object's attitude (the rotational spring-damper toward the goal
-  orientation): a person steering around an obstacle does not let the box
-  spin.
+  be), plus, at close range, bracing: the arm co-contracts and pushes away
+  from the obstacle as a spring of ``obstacle_brace_stiffness_N_per_m``
+  (1000 N/m, the top of the endpoint stiffness a co-contracting arm reaches,
+  Burdet et al. 2001) within ``obstacle_brace_distance_m`` (7 cm: the force
+  limit at contact), so that it intervenes near obstacles the robot may not
+  know. Which obstacle, which route point and which way to push come from
+  the perceived (delayed) state; the spring-dampers are the arm's impedance
+  and act on the current state, as the plan-following one does. In either
+  role the wrist holds the object's attitude (the rotational spring-damper
+  toward the goal orientation): a person steering around an obstacle does
+  not let the box spin.
+
+  ``obstacle_reaction: khatib`` replaces the bracing by Khatib's repulsive
+  potential (1986), eta (1/d - 1/d0) / d² on the perceived gap (the model of
+  earlier versions). Its stiffness near contact, ~5000 N/m at 3 cm, behind
+  the 150 ms perception delay, is an unstable loop: a start 2 cm from a wall
+  the human sees throws the 10 kg object 0.4 m away in 0.5 s and back
+  through the wall, and with a robot that mirrors the human (alpha = 0) Fig.
+  3 diverges. It is kept to measure how much the study's numbers depend on
+  the human (README, *Reproducing the paper*).
 * blend: lambda relaxes (time constant ``blend_time_constant_s``) toward
   min(1, leadership + proximity), proximity rising from 0 at the influence
   distance to 1 at contact with an obstacle the human sees. A leader whose
@@ -63,9 +75,9 @@ Default parameters (scenario ``human.*``): U^h 70 N per axis and 10 N·m (the
 co-manipulation, ~100-500 N/m), 1 N·m/rad and 0.2 N·m·s/rad in rotation
 (softer than a wrist, ~5 N·m/rad, because a 20 Hz sampled impedance on the
 object's small roll inertia, 0.025 kg·m², is unstable above ~3 N·m/rad),
-plan speed 0.2 m/s (a careful carry; people walk objects at 0.2-0.5 m/s), influence distance 0.25 m,
-repulsion gain 0.002 N·m² (the force limit, 70 N, at 3 cm), follower
-damping 10 N·s/m, blend time constant 0.3 s, yield after 1.5 s, force
+plan speed 0.2 m/s (a careful carry; people walk objects at 0.2-0.5 m/s),
+influence distance 0.25 m, bracing 1000 N/m within 7 cm, follower damping
+10 N·s/m, blend time constant 0.3 s, yield after 1.5 s, force
 noise 0.5 N and 0.05 N·m.
 
 Other humans here: :class:`ReplayHuman` (a recorded CSV profile),
@@ -116,6 +128,9 @@ class HumanSettings:
     rot_damping: float = 0.2
     plan_speed: float = 0.2
     influence: float = 0.25
+    obstacle_reaction: str = "brace"
+    brace_stiffness: float = 1000.0
+    brace_distance: float = 0.07
     repulsion: float = 0.002
     blend_time_constant: float = 0.3
     yield_after_s: float = 1.5
@@ -138,7 +153,10 @@ class HumanSettings:
             stiffness=h.stiffness_N_per_m, damping=h.damping_Ns_per_m,
             rot_stiffness=h.rot_stiffness_Nm_per_rad, rot_damping=h.rot_damping_Nms_per_rad,
             plan_speed=h.plan_speed_m_per_s, influence=h.obstacle_influence_m,
-            repulsion=h.obstacle_repulsion_Nm2, blend_time_constant=h.blend_time_constant_s,
+            obstacle_reaction=h.obstacle_reaction,
+            brace_stiffness=h.obstacle_brace_stiffness_N_per_m, brace_distance=h.obstacle_brace_distance_m,
+            repulsion=h.obstacle_repulsion_Nm2,
+            blend_time_constant=h.blend_time_constant_s,
             yield_after_s=h.yield_after_s, force_noise=h.force_noise_N, torque_noise=h.torque_noise_Nm)
 
     @property
@@ -309,8 +327,16 @@ class BlendedHuman(LeafSystem):
         nearest = float(d[i, j])
         force = np.zeros(3)
         if nearest < s.influence:
-            dist = max(nearest, 0.01)
-            force += s.repulsion * (1.0 / dist - 1.0 / s.influence) / dist**2 * n[i, j]
+            if s.obstacle_reaction == "brace":
+                # The arm stiffens against the obstacle: the push follows the
+                # gap as the arm has it now (which obstacle and which way come
+                # from what it perceived).
+                P_now = S_now[0:3] + self._points_O[i] @ rotation_matrix_WB(S_now[3:6]).T
+                gap = float(s.seen.distances(P_now[None, :])[0][0, j])
+                force += s.brace_stiffness * max(0.0, s.brace_distance - gap) * n[i, j]
+            else:  # "khatib": the potential field on the perceived, delayed gap
+                dist = max(nearest, 0.01)
+                force += s.repulsion * (1.0 / dist - 1.0 / s.influence) / dist**2 * n[i, j]
             carrot, tangent, remaining = self._pursuit(S_p[0:3])
             speed = s.plan_speed * min(1.0, remaining / _LOOKAHEAD_M)
             # The spring pulls across the route only; along it the human sets

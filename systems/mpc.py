@@ -94,7 +94,8 @@ from pydrake.systems.framework import LeafSystem
 from cotransport.systems.object_dynamics import (RigidBodyParameters, _rotations_and_partials,
                                                  discrete_step, discrete_step_with_jacobians)
 from cotransport.systems.daqp_qp import DaqpQpSolver
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
+from cotransport.systems.obstacles import (ObstacleSet, box_separation_and_gradient, object_surface_points,
+                                          route_over_boxes)
 
 DIAGNOSTIC_NAMES = ("solver_success", "solve_ms", "update_ms", "iterations", "fallback", "cost")
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_BRAKE = 0, 1, 2
@@ -181,6 +182,20 @@ class MpcSettings:
         target = self.target.copy()
         target[0:3] = self.route[index]
         return target
+
+    @functools.cached_property
+    def boxes(self) -> list:
+        """The box obstacles of C_r: one separating-axis row per stage each."""
+        return [o for o in self.obstacles.all if o.kind == "box"]
+
+    @functools.cached_property
+    def half_spaces(self) -> ObstacleSet:
+        """The walls of C_r and the workspace faces: rows on the sample points."""
+        return ObstacleSet([o for o in self.obstacles.all if o.kind != "box"])
+
+    @property
+    def obstacle_rows_per_stage(self) -> int:
+        return self.rows_per_stage + len(self.boxes)
 
     @functools.cached_property
     def sample_points_O(self) -> np.ndarray:
@@ -281,40 +296,52 @@ def linearisation(settings: MpcSettings, S: np.ndarray, previous: Plan | None):
 
 
 def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
-    """Tangent half-spaces a_r' S_k + slack_k >= lb_r at the predicted states.
+    """Linearised obstacle constraints a_r' S_k + slack >= lb_r at the predicted states.
 
-    For every stage the ``rows_per_stage`` (sample point, obstacle) pairs of
-    smallest distance on x_bar are kept if closer than ``activation_distance_m``:
-    n' P_i(S_k) >= n' q + margin, linearised in S_k. Returns (a (N, R, 12),
-    lb (N, R)); unused rows have a = 0 and lb = -inf.
+    Walls and workspace faces: for every stage the ``rows_per_stage``
+    (sample point, half-space) pairs of smallest distance on x_bar closer than
+    ``activation_distance_m``, n' P_i(S_k) >= n' q + margin linearised in S_k
+    (exact for a half-space: the corners are sample points). Boxes: one row
+    per (stage, box), the separation along the best separating axis at x_bar
+    (:func:`box_separation_and_gradient`) >= margin, linearised with the axis
+    held, so that a panel thinner than the points' spacing is kept out too.
+    Returns (a (N, R, 12), lb (N, R)) with R = ``obstacle_rows_per_stage``;
+    unused rows have a = 0 and lb = -inf.
     """
     s = settings
-    N, R = x_bar.shape[0], s.rows_per_stage
-    points_O = s.sample_points_O
+    N, R_points = x_bar.shape[0], s.rows_per_stage
+    a_full = np.zeros((N, s.obstacle_rows_per_stage, 12))
+    lb_full = np.full((N, s.obstacle_rows_per_stage), -np.inf)
     Rm, dR = _rotations_and_partials(x_bar[:, 3:6])
-    P = x_bar[:, None, 0:3] + np.einsum("kij,mj->kmi", Rm, points_O)  # (N, m, 3)
-    m = P.shape[1]
-    d, q, n = s.obstacles.distances(P.reshape(-1, 3))
-    n_obs = d.shape[1]
-    d, q, n = d.reshape(N, m * n_obs), q.reshape(N, m * n_obs, 3), n.reshape(N, m * n_obs, 3)
-    # dP_i/dS = [I, dR/droll r_i, dR/dpitch r_i, dR/dyaw r_i, 0] for each point
-    dP_drpy = np.stack([np.einsum("kij,mj->kmi", dR[a], points_O) for a in range(3)], axis=-1)
-    R = min(R, m * n_obs)
-    order = np.argsort(d, axis=1)[:, :R]
-    stage = np.repeat(np.arange(N), R)
-    pair = order.ravel()
-    point = pair // n_obs
-    normal = n[stage, pair]
-    a = np.zeros((N * R, 12))
-    a[:, 0:3] = normal
-    a[:, 3:6] = np.einsum("ri,rij->rj", normal, dP_drpy[stage, point])
-    lb = (s.safety_margin + np.einsum("ri,ri->r", normal, q[stage, pair] - P[stage, point])
-          + np.einsum("ri,ri->r", a, x_bar[stage]))
-    unused = d[stage, pair] > s.activation_distance_m
-    a[unused], lb[unused] = 0.0, -np.inf
-    a_full = np.zeros((N, s.rows_per_stage, 12))
-    lb_full = np.full((N, s.rows_per_stage), -np.inf)
-    a_full[:, :R], lb_full[:, :R] = a.reshape(N, R, 12), lb.reshape(N, R)
+    if len(s.half_spaces):
+        points_O = s.sample_points_O
+        P = x_bar[:, None, 0:3] + np.einsum("kij,mj->kmi", Rm, points_O)  # (N, m, 3)
+        m = P.shape[1]
+        d, q, n = s.half_spaces.distances(P.reshape(-1, 3))
+        n_obs = d.shape[1]
+        d, q, n = d.reshape(N, m * n_obs), q.reshape(N, m * n_obs, 3), n.reshape(N, m * n_obs, 3)
+        # dP_i/dS = [I, dR/droll r_i, dR/dpitch r_i, dR/dyaw r_i, 0] for each point
+        dP_drpy = np.stack([np.einsum("kij,mj->kmi", dR[a], points_O) for a in range(3)], axis=-1)
+        R = min(R_points, m * n_obs)
+        order = np.argsort(d, axis=1)[:, :R]
+        stage = np.repeat(np.arange(N), R)
+        pair = order.ravel()
+        point = pair // n_obs
+        normal = n[stage, pair]
+        a = np.zeros((N * R, 12))
+        a[:, 0:3] = normal
+        a[:, 3:6] = np.einsum("ri,rij->rj", normal, dP_drpy[stage, point])
+        lb = (s.safety_margin + np.einsum("ri,ri->r", normal, q[stage, pair] - P[stage, point])
+              + np.einsum("ri,ri->r", a, x_bar[stage]))
+        unused = d[stage, pair] > s.activation_distance_m
+        a[unused], lb[unused] = 0.0, -np.inf
+        a_full[:, :R], lb_full[:, :R] = a.reshape(N, R, 12), lb.reshape(N, R)
+    for j, box in enumerate(s.boxes):
+        g, gradient, _ = box_separation_and_gradient(x_bar, s.half_size, box, dR, Rm)
+        used = g <= s.activation_distance_m
+        column = R_points + j
+        a_full[used, column] = gradient[used]
+        lb_full[used, column] = (s.safety_margin - g + np.einsum("ki,ki->k", gradient, x_bar))[used]
     return a_full, lb_full
 
 
@@ -419,7 +446,7 @@ class FastMpc:
         self._speed_columns = np.concatenate([np.arange(nu), nu + 1 + np.arange(6)])
         self._tilt_columns = np.concatenate([np.arange(nu), nu + 7 + np.arange(2)])
         assert list(prog.FindDecisionVariableIndices(self._tilt_slack)) == list(nu + 7 + np.arange(2))
-        R = s.rows_per_stage
+        R = s.obstacle_rows_per_stage
         self._obstacle_rows = prog.AddLinearConstraint(
             np.zeros((N * R, nu + 1)), np.full(N * R, -np.inf), np.full(N * R, np.inf),
             np.concatenate([self._u, self._slack]))
@@ -474,7 +501,7 @@ class FastMpc:
 
         groups = []  # (binding, variable columns, A, lower, upper, screening band)
         a, lb = obstacle_rows(s, x_bar[1:])  # (N, R, 12), (N, R)
-        R = s.rows_per_stage
+        R = s.obstacle_rows_per_stage
         rows = np.zeros((N, R, nu + 1))
         rows[:, :, :nu] = np.einsum("kra,kai->kri", a, G)
         rows[:, :, nu] = np.isfinite(lb)
@@ -603,7 +630,7 @@ class SparseMpc:
             self._dynamics.append(prog.AddLinearEqualityConstraint(
                 np.hstack([eye, -eye, np.zeros((12, 6))]), np.zeros(12),
                 np.concatenate([self._x[k], self._x[k - 1], self._u[k]])))
-        R = s.rows_per_stage
+        R = s.obstacle_rows_per_stage
         self._obstacle_rows = [prog.AddLinearConstraint(
             np.zeros((R, 13)), -np.inf * np.ones(R), np.inf * np.ones(R),
             np.concatenate([self._x[k], [self._slack[k]]])) for k in range(N)]
@@ -626,7 +653,7 @@ class SparseMpc:
         slack_column = np.isfinite(lb)[:, :, None].astype(float)
         for k in range(N):
             self._obstacle_rows[k].evaluator().UpdateCoefficients(
-                np.hstack([a[k], slack_column[k]]), lb[k], np.full(s.rows_per_stage, np.inf))
+                np.hstack([a[k], slack_column[k]]), lb[k], np.full(s.obstacle_rows_per_stage, np.inf))
         if self._speed_rows:
             J, offset = speed_rows(x_bar[1:])
             for k, binding in enumerate(self._speed_rows):

@@ -162,6 +162,84 @@ def object_points_W(S, points_O: np.ndarray) -> np.ndarray:
     return np.asarray(S[0:3], float) + points_O @ R.T
 
 
+def object_box_penetrations(S: np.ndarray, half, o: Obstacle) -> np.ndarray:
+    """:func:`object_box_penetration` for many states at once: S (n, 12) -> (n,)."""
+    from cotransport.systems.object_dynamics import _rotations_and_partials
+    S = np.atleast_2d(np.asarray(S, float))
+    R, _ = _rotations_and_partials(S[:, 3:6])  # (n, 3, 3), columns are the body axes
+    p = S[:, 0:3]
+    a = np.asarray(half, float)
+    if o.kind == "wall":
+        corners = p[:, None, :] + np.einsum("nij,cj->nci", R, box_corners(a))
+        return np.max((corners - o.point) @ o.normal, axis=1)
+    body = np.swapaxes(R, 1, 2)  # (n, 3 axes, 3)
+    axes = _separating_axes(R)  # (n, 15, 3)
+    norm = np.linalg.norm(axes, axis=2)
+    usable = norm > 1e-9
+    L = axes / np.where(usable, norm, 1.0)[:, :, None]
+    r_a = np.einsum("j,nkj->nk", a, np.abs(np.einsum("nji,nki->nkj", body, L)))
+    r_b = np.abs(L) @ o.half_size
+    gap = np.abs(np.einsum("nki,ni->nk", L, o.center - p)) - r_a - r_b
+    return -np.max(np.where(usable, gap, -np.inf), axis=1)
+
+
+def _separating_axes(R: np.ndarray) -> np.ndarray:
+    """The 15 candidate separating axes of the object (rotations R, n×3×3)
+    and an axis-aligned box: 3 body axes, 3 world axes, their 9 cross
+    products (unnormalised; a cross product is zero for parallel axes)."""
+    body = np.swapaxes(R, 1, 2)  # (n, 3 axes, 3)
+    world = np.broadcast_to(np.eye(3), body.shape)
+    crosses = np.cross(body[:, :, None, :], np.eye(3)[None, None, :, :]).reshape(-1, 9, 3)
+    return np.concatenate([body, world, crosses], axis=1)
+
+
+def box_separation_and_gradient(S: np.ndarray, half, o: Obstacle, dR: tuple, R: np.ndarray):
+    """The object's separation from a box along its best separating axis, and
+    the gradient of that separation in S with the axis held fixed.
+
+    For a fixed unit direction L in W, with sigma the side the object is on,
+    g(S) = sigma L·(p - c) - sum_i a_i |L·R_i| - sum_j b_j |L_j| is a lower
+    bound on the distance between the object and the box (> 0 iff separated
+    along L). L is the one of the 15 SAT axes that maximises g at S. Unlike
+    constraints on sample points, g >= margin also holds against a panel
+    thinner than the spacing of the points.
+
+    Args:
+        S: (n, 12); half: the object's half-sizes; o: a box; R, dR: rotations
+        of S and their partials in roll, pitch, yaw (n×3×3 each).
+    Returns:
+        (g (n,), dg/dS (n, 12), the signed axis sigma L (n, 3)).
+    """
+    a = np.asarray(half, float)
+    axes = _separating_axes(R)
+    norm = np.linalg.norm(axes, axis=2)
+    usable = norm > 1e-6
+    L = axes / np.where(usable, norm, 1.0)[:, :, None]  # (n, 15, 3)
+    offset = S[:, None, 0:3] - o.center  # p - c
+    along = np.einsum("nki,nki->nk", L, offset)
+    LR = np.einsum("nki,nij->nkj", L, R)  # L·R_j for body axis j
+    gap = np.abs(along) - np.abs(LR) @ a - np.abs(L) @ o.half_size
+    best = np.argmax(np.where(usable, gap, -np.inf), axis=1)
+    rows = np.arange(len(S))
+    Lb, sigma, LRb = L[rows, best], np.sign(along[rows, best]), LR[rows, best]
+    gradient = np.zeros((len(S), 12))
+    gradient[:, 0:3] = sigma[:, None] * Lb
+    for angle in range(3):
+        d_LR = np.einsum("ni,nij->nj", Lb, dR[angle])
+        gradient[:, 3 + angle] = -np.einsum("nj,nj->n", np.sign(LRb) * a, d_LR)
+    return gap[rows, best], gradient, Lb * sigma[:, None]
+
+
+def separation_along(S: np.ndarray, half, o: Obstacle, direction: np.ndarray) -> np.ndarray:
+    """g(S) of :func:`box_separation_and_gradient` for fixed signed unit
+    directions (n, 3) in W (the object on their positive side)."""
+    from cotransport.systems.object_dynamics import _rotations_and_partials
+    R, _ = _rotations_and_partials(S[:, 3:6])
+    LR = np.einsum("ni,nij->nj", direction, R)
+    return (np.einsum("ni,ni->n", direction, S[:, 0:3] - o.center) - np.abs(LR) @ np.asarray(half, float)
+            - np.abs(direction) @ o.half_size)
+
+
 def object_box_penetration(S, half, o: Obstacle) -> float:
     """Exact overlap test of the object at S with one obstacle.
 

@@ -194,14 +194,22 @@ def test_fig4_with_safe_stop_the_object_stops_short_of_the_wall():
 
 
 def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
-    summary = _run("fig3_box_known_to_human", "mpc_only")
+    # With the human whose repulsion acts on the perceived gap (Khatib's
+    # potential), as the paper's Fig. 3 shows. The default, bracing human
+    # steers the object around the box even against mpc_only (see the README).
+    scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
+                             **{"controller.policy": "mpc_only", "human.obstacle_reaction": "khatib"})
+    scenario.robot.simulate_arm = False
+    summary = simulate(scenario, duration_s=30.0).summary
     assert not summary["collision_free"]
     assert any(c["known_by"] == "human" for c in summary["collisions"])
 
 
-def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half():
+@pytest.mark.parametrize("obstacle_reaction", ["brace", "khatib"])
+def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half(obstacle_reaction):
     scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
-                             **{"controller.policy": "trust_safe_stop"})
+                             **{"controller.policy": "trust_safe_stop",
+                                "human.obstacle_reaction": obstacle_reaction})
     scenario.robot.simulate_arm = False
     result = simulate(scenario, duration_s=30.0)
     assert result.summary["collision_free"] and result.summary["reached_target"]

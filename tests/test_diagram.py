@@ -114,3 +114,17 @@ def test_a_run_that_arrives_ends_at_the_target(scenario):
     summary = simulate(scenario, duration_s=20.0).summary
     assert summary["end_reason"] == "at_target" and summary["reached_target"]
     assert summary["simulated_s"] == pytest.approx(summary["time_to_target_s"], abs=0.06)
+
+
+def test_set_overrides_a_field_and_rejects_a_bad_key_or_value(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli_main(["run", "--no-arm", "--no-html", "--duration", "0.5", "--out", str(out),
+                     "--set", "human.obstacle_reaction=khatib", "--set", "simulation.stall_timeout_s=3"]) == 0
+    for bad, words in (("human.obstacle_reactin=khatib", "unknown field"),
+                       ("simulation.stall_timeout_s=soon", "expected a number"),
+                       ("simulation.seed=1.5", "expected an integer"),
+                       ("no_equals_sign", "KEY=VALUE")):
+        capsys.readouterr()
+        assert cli_main(["run", "--no-arm", "--no-html", "--out", str(out), "--set", bad]) == 2
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1, err

@@ -7,7 +7,7 @@ from cotransport.diagrams.scenario import ScenarioError, load_scenario
 from cotransport.systems.mpc import (FALLBACK_BRAKE, FALLBACK_SHIFTED, FastMpc, MpcPlanner, MpcSettings,
                                      ReferencePlanner, SparseMpc, linearisation, plan_cost, plan_violation)
 from cotransport.systems.object_dynamics import discrete_step
-from cotransport.systems.obstacles import ObstacleSet, object_points_W, object_surface_points
+from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_points_W, object_surface_points
 
 from conftest import box, wall
 
@@ -43,7 +43,8 @@ def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scen
 
 
 def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
-    scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.04, 0.3]),
+    # A panel 2 cm thick, thinner than the spacing of the sample points.
+    scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.02, 0.3]),
                           wall("side", [0.0, 0.0, 0.0], [0.0, 0.0, -1.0])]  # the floor: z < 0 is a wall
     settings = MpcSettings.from_scenario(scenario)
     assert settings.route is not None and len(settings.route) >= 2
@@ -53,6 +54,9 @@ def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
     obstacles = ObstacleSet.from_scenario(scenario)
     clearance = min(obstacles.distances(object_points_W(S, points))[0].min() for S in states)
     assert clearance >= scenario.controller.safety_margin_m - 1e-3
+    # And by the exact box-box test (a lower bound on the distance to the panel).
+    panel = obstacles.all[0]
+    assert -object_box_penetrations(states, half, panel).max() >= scenario.controller.safety_margin_m - 1e-3
     assert np.linalg.norm(states[-1, 0:3] - scenario.target_state[0:3]) < 0.02
 
 

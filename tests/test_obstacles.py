@@ -1,0 +1,77 @@
+"""Obstacle geometry: the exact overlap test that judges every run."""
+
+import numpy as np
+
+from cotransport.diagrams.scenario import ObstacleConfig, Scenario
+from cotransport.systems.object_dynamics import rotation_matrix_WB
+from cotransport.systems.obstacles import ObstacleSet, object_box_penetration, object_box_penetrations
+
+
+def _obstacles():
+    scenario = Scenario()
+    scenario.obstacles = [
+        ObstacleConfig(name="crate", kind="box", known_by="both", center=[0.1, 0.0, 0.05], size=[0.2, 0.3, 0.1]),
+        ObstacleConfig(name="side", kind="wall", known_by="both", point=[0, 0.1, 0], normal=[0, 1, 0])]
+    return ObstacleSet.from_scenario(scenario).all
+
+
+def _random_states(n, seed):
+    rng = np.random.default_rng(seed)
+    S = np.zeros((n, 12))
+    S[:, 0:3] = rng.uniform(-0.5, 0.5, (n, 3))
+    S[:, 3:6] = rng.uniform(-1.2, 1.2, (n, 3))
+    return S
+
+
+def test_batched_overlap_equals_the_one_state_test():
+    half = np.array([0.3, 0.15, 0.05])
+    S = _random_states(300, 1)
+    for o in _obstacles():
+        one = np.array([object_box_penetration(s, half, o) for s in S])
+        np.testing.assert_allclose(object_box_penetrations(S, half, o), one, atol=1e-12)
+
+
+def test_overlap_agrees_with_a_dense_sampling_of_the_object():
+    """Oracle: the object overlaps the obstacle iff some point of a fine grid
+    of the object's volume lies inside it (away from grazing contact)."""
+    half = np.array([0.3, 0.15, 0.05])
+    grid = np.stack(np.meshgrid(*[np.linspace(-h, h, 13) for h in half], indexing="ij"), -1).reshape(-1, 3)
+    S = _random_states(400, 2)
+    checked = 0
+    for o in _obstacles():
+        depth = object_box_penetrations(S, half, o)
+        for s, d in zip(S, depth):
+            if abs(d) < 0.01:
+                continue  # within a grid cell of touching: the sampling cannot tell
+            points = s[0:3] + grid @ rotation_matrix_WB(s[3:6]).T
+            if o.kind == "box":
+                inside = np.all(np.abs(points - o.center) <= o.half_size, axis=1)
+            else:
+                inside = (points - o.point) @ o.normal > 0
+            assert bool(inside.any()) == (d > 0)
+            checked += 1
+    assert checked > 300
+
+
+def test_box_separation_gradient_matches_finite_differences():
+    """The row's gradient is that of the separation along the axis it holds."""
+    from cotransport.systems.object_dynamics import _rotations_and_partials
+    from cotransport.systems.obstacles import box_separation_and_gradient, separation_along
+    half = np.array([0.3, 0.15, 0.05])
+    crate = _obstacles()[0]
+    S = _random_states(40, 3)
+    S[:, 0:3] += np.array([0.0, 0.0, 0.6])  # mostly separated, some overlapping
+    R, dR = _rotations_and_partials(S[:, 3:6])
+    g, gradient, axis = box_separation_and_gradient(S, half, crate, dR, R)
+    np.testing.assert_allclose(g, -object_box_penetrations(S, half, crate), atol=1e-12)  # the best SAT gap
+    np.testing.assert_allclose(separation_along(S, half, crate, axis), g, atol=1e-12)
+    # |L·R_j| has a kink where the axis is perpendicular to a body axis (a body
+    # or cross-product axis always is): there only one-sided derivatives exist.
+    smooth = np.all(np.abs(np.einsum("ni,nij->nj", axis, R)) > 1e-6, axis=1)
+    assert 5 <= np.count_nonzero(smooth) < len(S)
+    h = 1e-7
+    for i in range(12):
+        e = np.zeros(12)
+        e[i] = h
+        fd = (separation_along(S + e, half, crate, axis) - separation_along(S - e, half, crate, axis)) / (2 * h)
+        np.testing.assert_allclose(gradient[smooth, i], fd[smooth], atol=1e-6)
