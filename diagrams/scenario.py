@@ -262,9 +262,10 @@ class SimulationConfig:
     # Stop the run once the object is at the target and at rest.
     stop_at_target: bool = True
     # Stop the run when the object has come no closer to the target (by 2 cm)
-    # for this long, s: the pair is stuck, as an experimenter would call it.
+    # for this long, s: the pair is stuck, as an experimenter would call it
+    # (8 s at the human's 0.2 m/s is 1.6 m, more than any task's length).
     # The run counts as not reaching the target. 0 runs on to duration_s.
-    stall_timeout_s: float = 15.0
+    stall_timeout_s: float = 8.0
     # The object counts as at the target within these, m and m/s.
     target_tolerance_m: float = 0.03
     target_speed_tolerance_m_per_s: float = 0.02

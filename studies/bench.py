@@ -38,6 +38,7 @@ from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
 from cotransport.systems.mpc import FastMpc, MpcSettings, ReferencePlanner, SparseMpc, plan_cost, plan_violation
 from cotransport.systems.object_dynamics import discrete_step
+from cotransport.systems.obstacles import object_box_penetrations, object_points_W, object_surface_points
 
 BENCH_RUNS = (("default", "trust_safe_stop", 6.0),
               ("fig3_box_known_to_human", "mpc_only", 6.0),
@@ -60,7 +61,7 @@ def sample_planner_inputs(name: str, policy: str, duration_s: float):
     diagram.SetRandomContext(context, RandomGenerator(scenario.simulation.seed))
     mpc = diagram.GetSubsystemByName("mpc")
     mpc_context = mpc.GetMyContextFromRoot(context)
-    samples, update_ms = [], []
+    samples, update_ms, states = [], [], []
     Ts = scenario.controller.time_step
     for k in range(1, int(round(duration_s / Ts))):
         try:
@@ -71,18 +72,38 @@ def sample_planner_inputs(name: str, policy: str, duration_s: float):
         S = mpc.GetInputPort("object_state").Eval(mpc_context).copy()
         points = mpc.GetInputPort("inferred_obstacle_points").Eval(mpc_context).copy()
         samples.append((scenario, S, memory.plan, points, memory.waypoint, memory.u_star.copy()))
+        states.append(S)
         if k > 1:
             update_ms.append(float(memory.diagnostics[2]))
-    return scenario, samples, update_ms
+    return scenario, samples, update_ms, _robot_known_clearance(scenario, np.array(states))
 
 
-def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: bool = True) -> dict:
+def _robot_known_clearance(scenario, states: np.ndarray) -> float:
+    """The closed loop's smallest clearance, m, to what the robot knows: boxes
+    by the exact box-box test (a lower bound on the distance), walls and the
+    workspace faces on a fine grid of the object's surface."""
+    settings = MpcSettings.from_scenario(scenario)
+    half = settings.half_size
+    clearance = [-object_box_penetrations(states, half, box).max() for box in settings.boxes]
+    if len(settings.half_spaces):
+        points = object_surface_points(half, per_edge=7)
+        for S in states:
+            clearance.append(settings.half_spaces.distances(object_points_W(S, points))[0].min())
+    return float(min(clearance))
+
+
+def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: bool = True,
+                  run_seconds: float | None = None) -> dict:
+    """The report described in the module doc; ``run_seconds`` shortens the
+    sampled runs (default: BENCH_RUNS' 6 s each)."""
     logging.getLogger("drake").setLevel(logging.WARNING)
-    samples, in_loop_ms = [], []
+    samples, in_loop_ms, clearances = [], [], {}
     for name, policy, duration in BENCH_RUNS:
-        _, run_samples, update_ms = sample_planner_inputs(name, policy, duration)
+        duration = duration if run_seconds is None else run_seconds
+        _, run_samples, update_ms, clearance = sample_planner_inputs(name, policy, duration)
         samples += run_samples
         in_loop_ms += update_ms
+        clearances[f"{name}:{policy}"] = clearance
     picks = np.linspace(0, len(samples) - 1, min(n_states, len(samples))).round().astype(int)
     planners = {}
     fast_ms, sparse_ms, reference_ms, ratios, violations = [], [], [], [], []
@@ -133,7 +154,8 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         "sparse_update_ms": _percentiles(sparse_ms),
         "sparse_over_fast_p50": float(np.median(sparse_ms) / np.median(fast_ms)),
         "max_violation_m": float(max(violations)),
-        "closed_loop": {"mpc_update_ms_in_diagram": _percentiles(in_loop_ms)},
+        "closed_loop": {"mpc_update_ms_in_diagram": _percentiles(in_loop_ms),
+                        "min_clearance_robot_known_m": clearances},
         "runs": [f"{name}:{policy}:{duration}s" for name, policy, duration in BENCH_RUNS],
     }
     if with_reference:

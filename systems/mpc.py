@@ -464,7 +464,7 @@ class FastMpc:
         if qp_solver not in ("daqp", "clarabel"):
             raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
         self._daqp = DaqpQpSolver(prog, iter_limit=_DAQP_ITERATION_LIMIT) if qp_solver == "daqp" else None
-        self._fallback = SparseMpc(settings) if qp_solver == "daqp" else None
+        self._fallback = None  # a SparseMpc, built when first needed
         self._clarabel = ClarabelSolver()
         self._options = SolverOptions()
         self._options.SetOption(ClarabelSolver.id(), "iterative_refinement_enable", False)
@@ -530,7 +530,8 @@ class FastMpc:
 
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
         # Rows far from their bounds at the linearisation point are left out of
-        # the QP; a solution that violates one of them is solved again with it.
+        # the QP; a solution that violates one of them is solved again with
+        # every row of that group.
         keep = [_near_bounds(A @ guess[columns], lower, upper, band)
                 for _, columns, A, lower, upper, band in groups]
         for attempt in range(4):
@@ -544,6 +545,8 @@ class FastMpc:
                 if not success:
                     # DAQP's iteration limit (states deep in a violation): the
                     # same iteration, sparse, with Clarabel.
+                    if self._fallback is None:
+                        self._fallback = SparseMpc(s)
                     plan = self._fallback.solve(S, previous, inferred_points, target, u_previous)
                     plan.status = f"{status}; then sparse: {plan.status}"
                     return plan
@@ -559,7 +562,7 @@ class FastMpc:
                 value = A @ z[columns]
                 violated = ~keep[g] & ((value > upper + 1e-6) | (value < lower - 1e-6))
                 if np.any(violated):
-                    keep[g] = keep[g] | violated
+                    keep[g] = np.ones_like(keep[g])  # the whole group: one more solve at most
                     added = True
             if not added:
                 break

@@ -272,12 +272,15 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
                      z_range=(0.1, np.inf)) -> np.ndarray:
     """A route for the object's centre from start to goal over (or under) boxes.
 
-    For every box that the straight path would sweep the object (half-sizes
-    ``half_size``, axis-aligned, plus ``margin``) through, two via points are
-    inserted, where the object enters and leaves the box's shadow along the
-    path, at a height that clears its top (or its bottom, whichever is the
-    shorter detour and stays within ``z_range``). Boxes are taken in the order
-    the path meets them. Returns (k, 3) waypoints, start first, goal last.
+    The boxes that the straight path would sweep the object (half-sizes
+    ``half_size``, axis-aligned, plus ``margin``) through are grouped where
+    their shadows on the path overlap (or lie closer than the object's
+    length apart); each group gets two via points, where the object enters
+    and leaves the group's shadow, at one height that clears every box of the
+    group: above the highest top or below the lowest bottom, whichever is the
+    shorter detour within ``z_range``. A group with neither is left to the
+    local planner. Returns (k, 3) waypoints, start first, goal last, in the
+    order the path meets them.
     """
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     half = np.asarray(half_size, float)
@@ -285,24 +288,28 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
     length = np.linalg.norm(direction)
     if length < 1e-9:
         return np.array([start, goal])
-    crossings = []
+    shadows = []
     for o in boxes:
         if o.kind != "box":
             continue
         lo, hi = o.center - o.half_size - half - margin, o.center + o.half_size + half + margin
         hit = _segment_box_interval(start, goal, lo, hi)
-        if hit is None:
-            continue
-        t_in, t_out = hit
-        over = o.center[2] + o.half_size[2] + half[2] + margin
-        under = o.center[2] - o.half_size[2] - half[2] - margin
+        if hit is not None:
+            shadows.append((hit[0], hit[1], hi[2], lo[2]))  # t_in, t_out, over, under
+    gap = 2.0 * float(np.max(half)) / length  # closer than the object's length: one detour
+    groups = []
+    for t_in, t_out, over, under in sorted(shadows):
+        if groups and t_in <= groups[-1][1] + gap:
+            g = groups[-1]
+            groups[-1] = (g[0], max(g[1], t_out), max(g[2], over), min(g[3], under))
+        else:
+            groups.append((t_in, t_out, over, under))
+    points = [start]
+    for t_in, t_out, over, under in groups:
         candidates = [z for z in (over, under) if z_range[0] <= z <= z_range[1]]
         if not candidates:
             continue
         z = min(candidates, key=lambda v: abs(v - start[2]) + abs(v - goal[2]))
-        crossings.append((t_in, t_out, z))
-    points = [start]
-    for t_in, t_out, z in sorted(crossings):
         for t in (t_in, t_out):
             p = start + t * direction
             points.append(np.array([p[0], p[1], z]))

@@ -75,3 +75,23 @@ def test_box_separation_gradient_matches_finite_differences():
         e[i] = h
         fd = (separation_along(S + e, half, crate, axis) - separation_along(S - e, half, crate, axis)) / (2 * h)
         np.testing.assert_allclose(gradient[smooth, i], fd[smooth], atol=1e-6)
+
+
+def test_a_route_past_two_overlapping_boxes_is_one_detour_clear_of_both():
+    from cotransport.systems.obstacles import route_over_boxes
+    scenario = Scenario()
+    scenario.obstacles = [
+        ObstacleConfig(name="low", kind="box", known_by="both", center=[0.5, 0.2, 0.45], size=[0.8, 0.02, 0.2]),
+        ObstacleConfig(name="high", kind="box", known_by="both", center=[0.55, 0.27, 0.5], size=[1.1, 0.02, 0.27])]
+    boxes = ObstacleSet.from_scenario(scenario).all
+    half = np.array([0.3, 0.15, 0.05])
+    start, goal = np.array([0.46, -0.13, 0.43]), np.array([0.55, 0.52, 0.53])
+    route = route_over_boxes(start, goal, boxes, half, margin=0.03)
+    along = (route - start) @ (goal - start)
+    assert np.all(np.diff(along) >= 0)  # never back along the path
+    for a, b in zip(route[:-1], route[1:]):
+        for t in np.linspace(0, 1, 50):
+            p = a + t * (b - a)
+            for o in boxes:
+                overlap = np.all(np.abs(p - o.center) < o.half_size + half)
+                assert not overlap, (p, o.name)

@@ -107,3 +107,17 @@ def test_wilson_interval():
     low, high = wilson_interval(51, 100)
     assert low == pytest.approx(0.4134, abs=1e-3) and high == pytest.approx(0.6058, abs=1e-3)
     assert wilson_interval(0, 4)[0] == 0.0
+
+
+def test_the_mpc_benchmark_reports_every_required_key():
+    from cotransport.studies.bench import BENCH_RUNS, benchmark_mpc
+    report = benchmark_mpc(n_states=4, run_seconds=0.5)
+    assert report["states"] == 4
+    for key in ("fast_update_ms", "sparse_update_ms", "reference_ms"):
+        assert set(report[key]) == {"p50", "p99", "max"} and report[key]["p50"] > 0
+    assert report["speedup_p50"] > 0 and report["sparse_over_fast_p50"] > 0
+    assert report["cost_ratio"]["states_compared"] + report["reference_failures"] == 4
+    assert report["cost_ratio"]["median"] == pytest.approx(1.0, abs=0.05)
+    assert report["max_violation_m"] >= 0
+    assert set(report["closed_loop"]["min_clearance_robot_known_m"]) == {
+        f"{name}:{policy}" for name, policy, _ in BENCH_RUNS}
