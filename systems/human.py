@@ -311,11 +311,11 @@ class BlendedHuman(LeafSystem):
         Near what it sees the human steers the object along its own route
         (over or under the boxes in the way): a spring-damper toward a point
         ``_LOOKAHEAD_M`` ahead of the object's projection on the route, at its
-        preferred speed (pure pursuit), plus Khatib's repulsion at close range.
-        What it decides (the obstacle, the route point, the repulsion) comes
-        from the perceived, delayed state S_p; the spring-damper is the arm's
-        impedance and acts on the current position and velocity, as the
-        plan-following impedance does.
+        preferred speed (pure pursuit), plus bracing (or Khatib's repulsion)
+        at close range. What it decides (the obstacle, the route point, the
+        direction of the push) comes from the perceived, delayed state S_p;
+        the spring-dampers are the arm's impedance and act on the current
+        position and velocity, as the plan-following impedance does.
         """
         s = self._s
         if len(s.seen) == 0:

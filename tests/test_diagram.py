@@ -84,13 +84,22 @@ def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path):
     browser = _chromium()
     assert cli_main(["run", "--duration", "1", "--out", str(tmp_path)]) == 0
     shot = tmp_path / "shot.png"
-    subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                    "--disable-component-update", "--disable-sync", "--no-first-run",
-                    f"--user-data-dir={tempfile.mkdtemp()}", f"--screenshot={shot}", "--window-size=1024,768",
-                    "--virtual-time-budget=15000", (tmp_path / "meshcat.html").resolve().as_uri()],
-                   check=True, capture_output=True, timeout=180)
     from PIL import Image
-    image = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    for attempt in range(2):  # headless chromium on a loaded machine now and then hangs or shoots early
+        try:
+            subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                            "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                            "--no-first-run", f"--user-data-dir={tempfile.mkdtemp()}", f"--screenshot={shot}",
+                            "--window-size=1024,768", "--virtual-time-budget=15000",
+                            (tmp_path / "meshcat.html").resolve().as_uri()],
+                           check=True, capture_output=True, timeout=120)
+        except subprocess.TimeoutExpired:
+            if attempt == 1:
+                raise
+            continue
+        image = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+        if image.std() > 10:
+            break
     r, g, b = image[..., 0], image[..., 1], image[..., 2]
     wood = (np.abs(r - 184) < 40) & (np.abs(g - 133) < 40) & (np.abs(b - 77) < 40) & (r > g + 20) & (g > b + 20)
     dark = image.sum(axis=-1) < 150  # the UR5e's black joint covers and cables
