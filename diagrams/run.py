@@ -36,6 +36,7 @@ from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
 _PROGRESS_M = 0.02  # closer to the target by this counts as progress (simulation.stall_timeout_s)
+_DIVERGED_M = 1.0  # this far out of the workspace the run has diverged: it stops with an error
 
 _LOGGED = [  # (exported port, column prefix, column names)
     ("human_wrench", "uh_", WRENCH_NAMES),
@@ -91,24 +92,30 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     stall_s = scenario.simulation.stall_timeout_s
     progress_memory = {"best_m": np.inf, "best_at_s": 0.0}  # run bookkeeping, not a system's state
     end_reason = {"reason": "time_limit"}
-    if scenario.simulation.stop_at_target or stall_s > 0:
-        goal = np.asarray(scenario.target.xyz, float)
+    goal = np.asarray(scenario.target.xyz, float)
+    lower, upper = np.asarray(scenario.workspace.lower, float), np.asarray(scenario.workspace.upper, float)
+    # The monitor also stops a diverging run.
 
-        def monitor(root_context):
-            S = state_port.Eval(transport_context)
-            t = root_context.get_time()
-            if scenario.simulation.stop_at_target and t > 0 and _at_target(scenario, S):
-                end_reason["reason"] = "at_target"
-                return EventStatus.ReachedTermination(diagram, "object at the target, at rest")
-            distance = float(np.linalg.norm(S[0:3] - goal))
-            if distance < progress_memory["best_m"] - _PROGRESS_M:
-                progress_memory.update(best_m=distance, best_at_s=t)
-            if stall_s > 0 and t - progress_memory["best_at_s"] > stall_s:
-                end_reason["reason"] = "stalled"
-                return EventStatus.ReachedTermination(
-                    diagram, f"no progress toward the target for {stall_s} s")
-            return EventStatus.DidNothing()
-        simulator.set_monitor(monitor)
+    def monitor(root_context):
+        S = state_port.Eval(transport_context)
+        t = root_context.get_time()
+        if not np.all(np.isfinite(S)) or max(np.max(lower - S[0:3]), np.max(S[0:3] - upper)) > _DIVERGED_M:
+            end_reason["reason"] = "diverged"
+            return EventStatus.ReachedTermination(
+                diagram, f"the object left the workspace by more than {_DIVERGED_M} m")
+        if scenario.simulation.stop_at_target and t > 0 and _at_target(scenario, S):
+            end_reason["reason"] = "at_target"
+            return EventStatus.ReachedTermination(diagram, "object at the target, at rest")
+        distance = float(np.linalg.norm(S[0:3] - goal))
+        if distance < progress_memory["best_m"] - _PROGRESS_M:
+            progress_memory.update(best_m=distance, best_at_s=t)
+        if stall_s > 0 and t - progress_memory["best_at_s"] > stall_s:
+            end_reason["reason"] = "stalled"
+            return EventStatus.ReachedTermination(
+                diagram, f"no progress toward the target for {stall_s} s")
+        return EventStatus.DidNothing()
+
+    simulator.set_monitor(monitor)
 
     end = scenario.simulation.duration_s if duration_s is None else duration_s
     error = None
@@ -146,6 +153,8 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     with np.errstate(over="ignore", invalid="ignore"):
         summary = summarize(scenario, log, error=error, wall_time_s=wall)
     summary["end_reason"] = end_reason["reason"]
+    if end_reason["reason"] == "diverged" and not summary["error"]:
+        summary["error"] = error = f"diverged: the object left the workspace by more than {_DIVERGED_M} m"
     return RunResult(scenario=scenario, log=log, summary=summary, error=error)
 
 

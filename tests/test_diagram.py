@@ -137,3 +137,16 @@ def test_set_overrides_a_field_and_rejects_a_bad_key_or_value(tmp_path, capsys):
         assert cli_main(["run", "--no-arm", "--no-html", "--out", str(out), "--set", bad]) == 2
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1, err
+
+
+def test_a_run_that_leaves_the_workspace_stops_as_diverged(scenario, tmp_path):
+    # A recorded human pushing 60 N along x forever, and a robot that mirrors it.
+    profile = tmp_path / "push.csv"
+    profile.write_text("t,Fx,Fy,Fz,tx,ty,tz\n0,60,0,0,0,0,0\n100,60,0,0,0,0,0\n")
+    scenario.human.model = "replay"
+    scenario.human.replay_csv = str(profile)
+    scenario.controller.policy = "follower"
+    scenario.robot.simulate_arm = False
+    summary = simulate(scenario, duration_s=30.0).summary
+    assert summary["end_reason"] == "diverged" and "left the workspace" in summary["error"]
+    assert summary["simulated_s"] < 30.0
