@@ -479,27 +479,68 @@ class FastMpc:
         S = np.asarray(S, float)
         if not np.all(np.isfinite(S)):
             raise FloatingPointError(f"object state is not finite: {S}")
-        lower, upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
-        lower[:6], upper[:6] = _first_input_bounds(s, u_previous)
-        self._input_bounds.evaluator().set_bounds(lower, upper)
+        input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
+        input_lower[:6], input_upper[:6] = _first_input_bounds(s, u_previous)
+        self._input_bounds.evaluator().set_bounds(input_lower, input_upper)
         x_bar, u_bar, A, B, c = linearisation(s, S, previous)
-        # Condense: S_{k+1} = G[k] U + h[k].
-        G = np.zeros((N, 12, nu))
-        h = np.zeros((N, 12))
-        G_k, h_k = np.zeros((12, nu)), S
-        for k in range(N):
-            G_k = A[k] @ G_k
-            G_k[:, 6 * k:6 * k + 6] += B[k]
-            h_k = A[k] @ h_k + c[k]
-            G[k], h[k] = G_k, h_k
+        G, h = _condense(S, A, B, c)
         Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
         GtQ = np.swapaxes(G, 1, 2) @ Q  # (N, nu, 12)
         H = GtQ.transpose(1, 0, 2).reshape(nu, 12 * N) @ G.reshape(12 * N, nu)
         H[np.diag_indices(nu)] += np.tile(2 * s.Q_i, N)
-        g = np.einsum("kib,kb->i", GtQ, h) + np.einsum("kai,ka->i", G, b)
-        self._cost.evaluator().UpdateCoefficients(0.5 * (H + H.T), g, 0.0, is_convex=True)
+        gradient = np.einsum("kib,kb->i", GtQ, h) + np.einsum("kai,ka->i", G, b)
+        self._cost.evaluator().UpdateCoefficients(0.5 * (H + H.T), gradient, 0.0, is_convex=True)
+        groups = self._row_groups(x_bar, G, h)
 
-        groups = []  # (binding, variable columns, A, lower, upper, screening band)
+        guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
+        # Rows far from their bounds at the linearisation point are left out of
+        # the QP; a solution that violates one of them is solved again with
+        # every row of that group (so at most one solve more per group).
+        keep = [_near_bounds(rows @ guess[columns], lower, upper, band)
+                for _, columns, rows, lower, upper, band in groups]
+        for _ in range(len(groups) + 1):
+            for (binding, _, rows, lower, upper, _), kept in zip(groups, keep):
+                binding.evaluator().UpdateCoefficients(rows, np.where(kept, lower, -np.inf),
+                                                       np.where(kept, upper, np.inf))
+            if self._daqp is not None:
+                result = self._daqp.solve(initial_guess=guess)
+                z, success, iterations, solve_time = result.z, result.success, result.iterations, result.solve_time_s
+                cost, status = result.cost, result.status
+                if not success:
+                    # DAQP's iteration limit (states deep in a violation): the
+                    # same iteration, sparse, with Clarabel.
+                    if self._fallback is None:
+                        self._fallback = SparseMpc(s)
+                    plan = self._fallback.solve(S, previous, inferred_points, target, u_previous)
+                    plan.status = f"{status}; then sparse: {plan.status}"
+                    return plan
+            else:
+                result = self._clarabel.Solve(self._prog, guess, self._options)
+                z, success = result.get_x_val(), bool(result.is_success())
+                iterations, solve_time = _iterations_and_time(result)
+                cost, status = float(result.get_optimal_cost()), str(result.get_solution_result())
+            if not success:
+                break
+            violated_groups = [index for index, (_, columns, rows, lower, upper, _) in enumerate(groups)
+                               if np.any(~keep[index] & ((rows @ z[columns] > upper + 1e-6)
+                                                        | (rows @ z[columns] < lower - 1e-6)))]
+            if not violated_groups:
+                break
+            for index in violated_groups:
+                keep[index] = np.ones_like(keep[index])
+            guess = z
+        success = success and bool(np.all(np.isfinite(z)))
+        u = z[:nu].reshape(N, 6)
+        x = np.vstack([S, np.einsum("kai,i->ka", G, z[:nu]) + h])
+        return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
+                    cost=cost, status=status)
+
+    def _row_groups(self, x_bar, G, h) -> list:
+        """The QP's rows in the inputs (and slacks), by kind: (binding, its
+        columns in the decision vector, rows, lower, upper, screening band)."""
+        s = self.settings
+        N, nu = s.horizon, 6 * s.horizon
+        groups = []
         a, lb = obstacle_rows(s, x_bar[1:])  # (N, R, 12), (N, R)
         R = s.obstacle_rows_per_stage
         rows = np.zeros((N, R, nu + 1))
@@ -527,51 +568,22 @@ class FastMpc:
         if self._rate_rows is not None:
             groups.append((self._rate_rows, slice(0, nu), self._rate_A, self._rate_lower, -self._rate_lower,
                            -_BAND_FRACTION * self._rate_lower))
+        return groups
 
-        guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
-        # Rows far from their bounds at the linearisation point are left out of
-        # the QP; a solution that violates one of them is solved again with
-        # every row of that group.
-        keep = [_near_bounds(A @ guess[columns], lower, upper, band)
-                for _, columns, A, lower, upper, band in groups]
-        for attempt in range(4):
-            for (binding, _, A, lower, upper, _), kept in zip(groups, keep):
-                binding.evaluator().UpdateCoefficients(A, np.where(kept, lower, -np.inf),
-                                                       np.where(kept, upper, np.inf))
-            if self._daqp is not None:
-                result = self._daqp.solve(initial_guess=guess)
-                z, success, iterations, solve_time = result.z, result.success, result.iterations, result.solve_time_s
-                cost, status = result.cost, result.status
-                if not success:
-                    # DAQP's iteration limit (states deep in a violation): the
-                    # same iteration, sparse, with Clarabel.
-                    if self._fallback is None:
-                        self._fallback = SparseMpc(s)
-                    plan = self._fallback.solve(S, previous, inferred_points, target, u_previous)
-                    plan.status = f"{status}; then sparse: {plan.status}"
-                    return plan
-            else:
-                result = self._clarabel.Solve(self._prog, guess, self._options)
-                z, success = result.get_x_val(), bool(result.is_success())
-                iterations, solve_time = _iterations_and_time(result)
-                cost, status = float(result.get_optimal_cost()), str(result.get_solution_result())
-            if not success:
-                break
-            added = False
-            for g, (_, columns, A, lower, upper, _) in enumerate(groups):
-                value = A @ z[columns]
-                violated = ~keep[g] & ((value > upper + 1e-6) | (value < lower - 1e-6))
-                if np.any(violated):
-                    keep[g] = np.ones_like(keep[g])  # the whole group: one more solve at most
-                    added = True
-            if not added:
-                break
-            guess = z
-        success = success and bool(np.all(np.isfinite(z)))
-        u = z[:nu].reshape(N, 6)
-        x = np.vstack([S, np.einsum("kai,i->ka", G, z[:nu]) + h])
-        return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
-                    cost=cost, status=status)
+
+def _condense(S, A, B, c):
+    """The predicted states as affine functions of the inputs U = (u_0..u_{N-1}):
+    S_{k+1} = G[k] U + h[k], from S_{k+1} = A_k S_k + B_k u_k + c_k and S_0 = S."""
+    N = A.shape[0]
+    G = np.zeros((N, 12, 6 * N))
+    h = np.zeros((N, 12))
+    G_k, h_k = np.zeros((12, 6 * N)), S
+    for k in range(N):
+        G_k = A[k] @ G_k
+        G_k[:, 6 * k:6 * k + 6] += B[k]
+        h_k = A[k] @ h_k + c[k]
+        G[k], h[k] = G_k, h_k
+    return G, h
 
 
 def _near_bounds(value, lower, upper, band):

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cotransport.systems.object_dynamics import rotation_matrix_WB
+from cotransport.systems.object_dynamics import _rotations_and_partials, rotation_matrix_WB
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,6 @@ def object_points_W(S, points_O: np.ndarray) -> np.ndarray:
 
 def object_box_penetrations(S: np.ndarray, half, o: Obstacle) -> np.ndarray:
     """:func:`object_box_penetration` for many states at once: S (n, 12) -> (n,)."""
-    from cotransport.systems.object_dynamics import _rotations_and_partials
     S = np.atleast_2d(np.asarray(S, float))
     R, _ = _rotations_and_partials(S[:, 3:6])  # (n, 3, 3), columns are the body axes
     p = S[:, 0:3]
@@ -172,25 +171,28 @@ def object_box_penetrations(S: np.ndarray, half, o: Obstacle) -> np.ndarray:
     if o.kind == "wall":
         corners = p[:, None, :] + np.einsum("nij,cj->nci", R, box_corners(a))
         return np.max((corners - o.point) @ o.normal, axis=1)
-    body = np.swapaxes(R, 1, 2)  # (n, 3 axes, 3)
-    axes = _separating_axes(R)  # (n, 15, 3)
-    norm = np.linalg.norm(axes, axis=2)
-    usable = norm > 1e-9
-    L = axes / np.where(usable, norm, 1.0)[:, :, None]
-    r_a = np.einsum("j,nkj->nk", a, np.abs(np.einsum("nji,nki->nkj", body, L)))
-    r_b = np.abs(L) @ o.half_size
-    gap = np.abs(np.einsum("nki,ni->nk", L, o.center - p)) - r_a - r_b
-    return -np.max(np.where(usable, gap, -np.inf), axis=1)
+    return -_separating_axis_gaps(S, R, a, o)[0]
 
 
-def _separating_axes(R: np.ndarray) -> np.ndarray:
-    """The 15 candidate separating axes of the object (rotations R, n×3×3)
-    and an axis-aligned box: 3 body axes, 3 world axes, their 9 cross
-    products (unnormalised; a cross product is zero for parallel axes)."""
+def _separating_axis_gaps(S: np.ndarray, R: np.ndarray, half: np.ndarray, o: Obstacle):
+    """The object's gap to a box along the best of the 15 separating axes
+    (3 body axes, 3 world axes, their 9 cross products), and that axis.
+
+    Returns (gap (n,), unit axis L (n, 3), L·(p - c) (n,), L·R_j (n, 3)).
+    """
     body = np.swapaxes(R, 1, 2)  # (n, 3 axes, 3)
     world = np.broadcast_to(np.eye(3), body.shape)
     crosses = np.cross(body[:, :, None, :], np.eye(3)[None, None, :, :]).reshape(-1, 9, 3)
-    return np.concatenate([body, world, crosses], axis=1)
+    axes = np.concatenate([body, world, crosses], axis=1)  # (n, 15, 3); a cross product of parallel axes is 0
+    norm = np.linalg.norm(axes, axis=2)
+    usable = norm > 1e-6
+    L = axes / np.where(usable, norm, 1.0)[:, :, None]
+    along = np.einsum("nki,ni->nk", L, S[:, 0:3] - o.center)
+    LR = np.einsum("nki,nij->nkj", L, R)  # L·R_j for body axis j
+    gap = np.abs(along) - np.abs(LR) @ half - np.abs(L) @ o.half_size
+    best = np.argmax(np.where(usable, gap, -np.inf), axis=1)
+    rows = np.arange(len(S))
+    return gap[rows, best], L[rows, best], along[rows, best], LR[rows, best]
 
 
 def box_separation_and_gradient(S: np.ndarray, half, o: Obstacle, dR: tuple, R: np.ndarray):
@@ -211,29 +213,19 @@ def box_separation_and_gradient(S: np.ndarray, half, o: Obstacle, dR: tuple, R: 
         (g (n,), dg/dS (n, 12), the signed axis sigma L (n, 3)).
     """
     a = np.asarray(half, float)
-    axes = _separating_axes(R)
-    norm = np.linalg.norm(axes, axis=2)
-    usable = norm > 1e-6
-    L = axes / np.where(usable, norm, 1.0)[:, :, None]  # (n, 15, 3)
-    offset = S[:, None, 0:3] - o.center  # p - c
-    along = np.einsum("nki,nki->nk", L, offset)
-    LR = np.einsum("nki,nij->nkj", L, R)  # L·R_j for body axis j
-    gap = np.abs(along) - np.abs(LR) @ a - np.abs(L) @ o.half_size
-    best = np.argmax(np.where(usable, gap, -np.inf), axis=1)
-    rows = np.arange(len(S))
-    Lb, sigma, LRb = L[rows, best], np.sign(along[rows, best]), LR[rows, best]
+    g, Lb, along, LRb = _separating_axis_gaps(S, R, a, o)
+    sigma = np.sign(along)
     gradient = np.zeros((len(S), 12))
     gradient[:, 0:3] = sigma[:, None] * Lb
     for angle in range(3):
         d_LR = np.einsum("ni,nij->nj", Lb, dR[angle])
         gradient[:, 3 + angle] = -np.einsum("nj,nj->n", np.sign(LRb) * a, d_LR)
-    return gap[rows, best], gradient, Lb * sigma[:, None]
+    return g, gradient, Lb * sigma[:, None]
 
 
 def separation_along(S: np.ndarray, half, o: Obstacle, direction: np.ndarray) -> np.ndarray:
     """g(S) of :func:`box_separation_and_gradient` for fixed signed unit
     directions (n, 3) in W (the object on their positive side)."""
-    from cotransport.systems.object_dynamics import _rotations_and_partials
     R, _ = _rotations_and_partials(S[:, 3:6])
     LR = np.einsum("ni,nij->nj", direction, R)
     return (np.einsum("ni,ni->n", direction, S[:, 0:3] - o.center) - np.abs(LR) @ np.asarray(half, float)
@@ -245,27 +237,9 @@ def object_box_penetration(S, half, o: Obstacle) -> float:
 
     Returns the penetration depth (m, > 0 when they overlap). A value <= 0 is
     minus a lower bound on their distance (the separating axis gap for boxes,
-    exact for walls).
+    exact for walls). See :func:`object_box_penetrations` for many states.
     """
-    R = rotation_matrix_WB(np.asarray(S[3:6], float))
-    p = np.asarray(S[0:3], float)
-    a = np.asarray(half, float)
-    if o.kind == "wall":
-        corners = p + box_corners(a) @ R.T
-        return float(np.max((corners - o.point) @ o.normal))
-    axes = [R[:, i] for i in range(3)] + [np.eye(3)[i] for i in range(3)]
-    axes += [np.cross(R[:, i], np.eye(3)[j]) for i in range(3) for j in range(3)]
-    t = o.center - p
-    best_gap = -np.inf
-    for L in axes:
-        norm = np.linalg.norm(L)
-        if norm < 1e-9:
-            continue
-        L = L / norm
-        r_a = np.sum(a * np.abs(R.T @ L))
-        r_b = np.sum(o.half_size * np.abs(L))
-        best_gap = max(best_gap, abs(L @ t) - r_a - r_b)
-    return float(-best_gap)
+    return float(object_box_penetrations(np.asarray(S, float)[None, :], half, o)[0])
 
 
 def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: float = 0.05,

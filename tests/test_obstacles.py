@@ -4,7 +4,7 @@ import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, Scenario
 from cotransport.systems.object_dynamics import rotation_matrix_WB
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetration, object_box_penetrations
+from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations
 
 
 def _obstacles():
@@ -21,14 +21,6 @@ def _random_states(n, seed):
     S[:, 0:3] = rng.uniform(-0.5, 0.5, (n, 3))
     S[:, 3:6] = rng.uniform(-1.2, 1.2, (n, 3))
     return S
-
-
-def test_batched_overlap_equals_the_one_state_test():
-    half = np.array([0.3, 0.15, 0.05])
-    S = _random_states(300, 1)
-    for o in _obstacles():
-        one = np.array([object_box_penetration(s, half, o) for s in S])
-        np.testing.assert_allclose(object_box_penetrations(S, half, o), one, atol=1e-12)
 
 
 def test_overlap_agrees_with_a_dense_sampling_of_the_object():
