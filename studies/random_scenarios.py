@@ -2,7 +2,9 @@
 
 ``draw_scenarios(n, seed, out_dir)`` draws start, goal and obstacles, rejects
 infeasible draws (start or goal in collision, within the planner's safety
-margin of an obstacle, out of the workspace or out of the UR5e's reach) counting each reason, and writes every accepted scenario as
+margin of an obstacle, out of the workspace or out of the UR5e's reach, or
+closer to an obstacle the human sees than its bracing distance, 7 cm: it would
+push the object away from its own goal) counting each reason, and writes every accepted scenario as
 ``out_dir/trial_NNN.yaml``, so that any trial reruns alone with
 ``cotransport run --scenario out_dir/trial_NNN.yaml``.
 
@@ -30,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, PoseConfig, Scenario, ScenarioError, save_scenario, validate
+from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations
 
 KNOWER_PROBABILITIES = {"human": 1 / 3, "robot": 1 / 3, "both": 1 / 3}
 BOX_PROBABILITY = 0.75
@@ -91,6 +94,10 @@ def draw_scenarios(n: int, seed: int, out_dir=None, base: Scenario | None = None
         except ScenarioError as e:
             rejected[_reason(e)] += 1
             continue
+        crowded = _within_bracing(candidate)
+        if crowded:
+            rejected[f"{crowded} within the human's bracing distance of an obstacle it sees"] += 1
+            continue
         accepted.append(candidate)
         if out_dir is not None:
             path = Path(out_dir) / f"{candidate.name}.yaml"
@@ -98,6 +105,19 @@ def draw_scenarios(n: int, seed: int, out_dir=None, base: Scenario | None = None
             save_scenario(candidate, path)
             paths.append(path)
     return accepted, dict(rejected), paths
+
+
+def _within_bracing(scenario: Scenario) -> str | None:
+    """'start' or 'target' if the object there is closer to an obstacle the
+    human sees than its bracing distance (it would push the object away from
+    its own goal), else None."""
+    half = 0.5 * np.asarray(scenario.object.size, float)
+    seen = ObstacleSet.from_scenario(scenario).known_to("human").all
+    for name in ("start", "target"):
+        S = getattr(scenario, f"{name}_state")[None, :]
+        if any(-object_box_penetrations(S, half, o)[0] < scenario.human.obstacle_brace_distance_m for o in seen):
+            return name
+    return None
 
 
 def _reason(error: ScenarioError) -> str:

@@ -33,7 +33,9 @@ def test_the_generator_rejects_infeasible_draws_with_their_reason(monkeypatch):
     assert sum(rejected.values()) > 0
     assert set(rejected) <= {"start in collision", "target in collision",
                              "start within the safety margin of an obstacle",
-                             "target within the safety margin of an obstacle", "start out of the workspace",
+                             "target within the safety margin of an obstacle",
+                             "start within the human's bracing distance of an obstacle it sees",
+                             "target within the human's bracing distance of an obstacle it sees", "start out of the workspace",
                              "target out of the workspace", "start out of the arm's reach",
                              "target out of the arm's reach"}
 
