@@ -134,8 +134,8 @@ def _study(args) -> int:
     except ValueError as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "table.md").read_text())
-    print(f"wrote {args.out}/results.csv, {args.out}/table.md, {args.out}/table.json "
-          f"in {table['wall_time_s']:.0f} s")
+    print(f"wrote {args.out}/results.csv, table.md, table.json, study_metrics.png/pdf and "
+          f"peak_force_distribution.png/pdf in {table['wall_time_s']:.0f} s")
     return 0
 
 

@@ -9,6 +9,10 @@ and Fig. 4:
 * ``alpha.png/pdf``: alpha vs time with the safe-stop intervals shaded;
 * ``forces.png/pdf``: the human's and the robot's force, each axis and the
   norm, vs time, with the 30 N intervening-force line.
+
+``plot_study(table, results_csv, out_dir)`` writes a study's
+``study_metrics`` (success, peak force, time above 30 N per policy, with
+intervals and the paper's values) and ``peak_force_distribution``.
 """
 
 from __future__ import annotations
@@ -96,3 +100,53 @@ def plot_run(result, out_dir) -> list:
     axes[1].set_xlabel("time [s]")
     paths += _save(fig, out, "forces")
     return paths
+
+
+def plot_study(table: dict, results_csv, out_dir) -> list:
+    """A study's figures: ``study_metrics.png/pdf``, per policy the
+    collision-free success rate, the mean peak human force and the mean time
+    above 30 N, each with its 95 % interval and the paper's Table II value
+    where it has one; ``peak_force_distribution.png/pdf``, the distribution
+    of the peak human force per policy."""
+    import csv
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    policies = list(table["policies"])
+    metrics = (("collision_free_rate", "collision_free_ci95", "collision-free success"),
+               ("peak_human_force_N_mean", "peak_human_force_N_ci95", "peak human force, N"),
+               ("intervening_force_s_mean", "intervening_force_s_ci95", "time above 30 N, s"))
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.6))
+    x = np.arange(len(policies))
+    for ax, (key, ci_key, label) in zip(axes, metrics):
+        values = np.array([np.nan if table["policies"][p][key] is None else table["policies"][p][key]
+                           for p in policies])
+        low_high = np.array([[np.nan if v is None else v for v in table["policies"][p][ci_key]] for p in policies])
+        errors = np.abs(np.vstack([values - low_high[:, 0], low_high[:, 1] - values]))
+        ax.bar(x, values, yerr=errors, capsize=4, color="#4a7ab5", label="this study (95 % CI)")
+        paper = [table["paper"].get(p, {}).get(key) for p in policies]
+        if any(v is not None for v in paper):
+            ax.scatter(x, [np.nan if v is None else v for v in paper], marker="D", color="k", zorder=3,
+                       label="paper, Table II")
+        ax.set_xticks(x, policies, rotation=15)
+        ax.set_title(label)
+    axes[0].set_ylim(0, 1)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    paths = _save(fig, out, "study_metrics")
+
+    with Path(results_csv).open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    peaks = {p: [float(r["peak_human_force_N"]) for r in rows
+                 if r["policy"] == p and r["peak_human_force_N"] not in ("", None)] for p in policies}
+    top = max([max(v) for v in peaks.values() if v] + [1.0])
+    bins = np.linspace(0, top, 25)
+    for p in policies:
+        ax.hist(peaks[p], bins=bins, histtype="step", lw=1.6, label=f"{p} (n = {len(peaks[p])})")
+    ax.axvline(30.0, color="k", ls="--", lw=0.8, label="30 N")
+    ax.set_xlabel("peak human force per trial, N")
+    ax.set_ylabel("trials")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return paths + _save(fig, out, "peak_force_distribution")

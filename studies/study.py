@@ -162,6 +162,8 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
     table["rejected_draws"] = rejected
     (out / "table.json").write_text(json.dumps(table, indent=2) + "\n")
     (out / "table.md").write_text(table_markdown(table))
+    from cotransport.studies.plots import plot_study
+    plot_study(table, results_csv, out)
     return table
 
 

@@ -48,7 +48,8 @@ def _rows(path):
 def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
     table = run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop"], out_dir=tmp_path,
                       workers=2, duration_s=2.0, progress=False)
-    for name in ("results.csv", "table.md", "table.json", "study.json"):
+    for name in ("results.csv", "table.md", "table.json", "study.json", "study_metrics.png",
+                 "study_metrics.pdf", "peak_force_distribution.png", "peak_force_distribution.pdf"):
         assert (tmp_path / name).stat().st_size > 0
     rows = _rows(tmp_path / "results.csv")
     assert len(rows) == 8 and len({(r["trial"], r["policy"]) for r in rows}) == 8
