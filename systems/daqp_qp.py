@@ -40,7 +40,6 @@ class QpResult:
     cost: float
     status: str
     solve_time_s: float
-    dual: np.ndarray | None  # DAQP's multipliers, bounds first, then the rows kept
 
 
 class DaqpQpSolver:
@@ -66,7 +65,9 @@ class DaqpQpSolver:
         self._rows += [(b, np.asarray(index(b.variables())), True)
                        for b in prog.linear_equality_constraints()]
 
-    def solve(self, initial_guess: np.ndarray | None = None, dual_start: np.ndarray | None = None) -> QpResult:
+    def solve(self, initial_guess: np.ndarray | None = None) -> QpResult:
+        """Solve with the program's current coefficients; ``initial_guess``
+        (a primal point) sets DAQP's starting active set."""
         n = self._prog.num_vars()
         H = np.zeros((n, n))
         f = np.zeros(n)
@@ -105,9 +106,7 @@ class DaqpQpSolver:
         blower = np.clip(np.nan_to_num(blower, neginf=-_INFINITY), -_INFINITY, _INFINITY)
         bupper = np.clip(np.nan_to_num(bupper, posinf=_INFINITY), -_INFINITY, _INFINITY)
         kwargs = dict(self._settings)
-        if dual_start is not None and len(dual_start) == len(blower):
-            kwargs["dual_start"] = np.ascontiguousarray(dual_start, float)
-        elif initial_guess is not None:
+        if initial_guess is not None:
             kwargs["primal_start"] = np.ascontiguousarray(initial_guess, float)
         start = time.perf_counter()
         z, fval, exitflag, info = self._daqp.solve(np.ascontiguousarray(H), f, np.ascontiguousarray(A),
@@ -117,4 +116,4 @@ class DaqpQpSolver:
         success = exitflag == 1 and bool(np.all(np.isfinite(z)))
         return QpResult(z=z, success=success, iterations=int(info.get("iterations", 0)),
                         cost=float(fval) + constant, status=f"daqp exitflag {exitflag}",
-                        solve_time_s=elapsed, dual=np.asarray(info.get("lam", []), float))
+                        solve_time_s=elapsed)
