@@ -71,7 +71,8 @@ def sample_planner_inputs(name: str, policy: str, duration_s: float):
         memory = mpc_context.get_abstract_state(0).get_value()
         S = mpc.GetInputPort("object_state").Eval(mpc_context).copy()
         points = mpc.GetInputPort("inferred_obstacle_points").Eval(mpc_context).copy()
-        samples.append((scenario, S, memory.plan, points, memory.waypoint, memory.u_star.copy()))
+        target = mpc.settings.waypoint_target(memory.waypoint, memory.route)
+        samples.append((scenario, S, memory.plan, points, target, memory.u_star.copy()))
         states.append(S)
         if k > 1:
             update_ms.append(float(memory.diagnostics[2]))
@@ -114,13 +115,12 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         from tqdm import tqdm
         iterator = tqdm(picks, desc="bench mpc", unit="state")
     for i in iterator:
-        scenario, S, previous, points, waypoint, u_previous = samples[i]
+        scenario, S, previous, points, target, u_previous = samples[i]
         key = scenario.name
         if key not in planners:
             settings = MpcSettings.from_scenario(scenario)
             planners[key] = (settings, FastMpc(settings), SparseMpc(settings), ReferencePlanner(settings))
         settings, fast, sparse, reference = planners[key]
-        target = settings.waypoint_target(waypoint)
         start = time.perf_counter()
         sparse.solve(S, previous, points, target, u_previous)
         sparse_ms.append(1000 * (time.perf_counter() - start))

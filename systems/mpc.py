@@ -101,6 +101,7 @@ DIAGNOSTIC_NAMES = ("solver_success", "solve_ms", "update_ms", "iterations", "fa
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_BRAKE = 0, 1, 2
 FALLBACK_NAMES = {0: "none", 1: "shifted_plan", 2: "brake"}
 _WAYPOINT_REACHED_M = 0.05
+_REPLAN_DEVIATION_M = 0.10  # farther than this from the route, it is planned again from where the object is
 _SLACK_CURVATURE = 1.0  # quadratic weight on the slacks, per m² (their L1 weight is slack_weight)
 # Screening (FastMpc): a row enters the QP only if, at the linearisation
 # point, it is within this of its bound: obstacle rows in metres, speed,
@@ -136,6 +137,8 @@ class MpcSettings:
     points_O: np.ndarray | None = None  # sample points in O; default: 26 surface points
     terminal_P: np.ndarray | None = None  # (12, 12) terminal cost S_N' P S_N, or None
     route: np.ndarray | None = None  # (k, 3) waypoints over robot-known boxes, ending at the target
+    route_margin: float = 0.05  # the route's clearance from the boxes, m
+    route_z_range: tuple = (-np.inf, np.inf)  # heights the route's detours may use, m
     rate_limit: np.ndarray | None = None  # (6,) |u_k - u_{k-1}| per step, N and N·m; None: free
     speed_limit: float = np.inf  # |v_W,i| <= this on every predicted state, m/s (soft)
     angular_speed_limit: float = np.inf  # |w_B,i| <= this, rad/s (soft)
@@ -166,21 +169,29 @@ class MpcSettings:
                            max_tilt=min(c.max_tilt_rad, 1.4))
         if c.terminal_cost == "lqr":
             settings = dc.replace(settings, terminal_P=lqr_terminal_cost(settings))
-        boxes = [o for o in known.all if o.kind == "box"]
-        if boxes:
-            route = route_over_boxes(scenario.start.xyz, scenario.target.xyz, boxes,
-                                     settings.half_size, margin=settings.safety_margin + 0.03,
-                                     z_range=(scenario.workspace.lower[2] + settings.half_size[2] + 0.02,
-                                              scenario.workspace.upper[2] - settings.half_size[2] - 0.02))
-            settings = dc.replace(settings, route=route[1:])
-        return settings
+        settings = dc.replace(
+            settings, route_margin=settings.safety_margin + 0.03,
+            route_z_range=(scenario.workspace.lower[2] + settings.half_size[2] + 0.02,
+                           scenario.workspace.upper[2] - settings.half_size[2] - 0.02))
+        return dc.replace(settings, route=settings.route_from(scenario.start.xyz))
 
-    def waypoint_target(self, index: int) -> np.ndarray:
-        """S_tar for the index-th waypoint of the route (the target itself at the end)."""
-        if self.route is None or index >= len(self.route) - 1:
+    def route_from(self, position) -> np.ndarray | None:
+        """Waypoints from ``position`` over (or under) the boxes of C_r to the
+        target (:func:`route_over_boxes`), the position itself left out; None
+        without boxes."""
+        if not self.boxes:
+            return None
+        return route_over_boxes(position, self.target[0:3], self.boxes, self.half_size,
+                                margin=self.route_margin, z_range=self.route_z_range)[1:]
+
+    def waypoint_target(self, index: int, route: np.ndarray | None = None) -> np.ndarray:
+        """S_tar for the index-th waypoint of ``route`` (default: the route
+        from the start), the target itself at its end."""
+        route = self.route if route is None else route
+        if route is None or index >= len(route) - 1:
             return self.target
         target = self.target.copy()
-        target[0:3] = self.route[index]
+        target[0:3] = route[index]
         return target
 
     @functools.cached_property
@@ -899,6 +910,15 @@ def braking_input(settings: MpcSettings, S: np.ndarray, time_constant_s: float =
     return np.clip(u, -settings.u_max, settings.u_max)
 
 
+def _distance_to_polyline(p: np.ndarray, points: np.ndarray) -> float:
+    a, b = points[:-1], points[1:]
+    if len(a) == 0:
+        return float(np.linalg.norm(p - points[0]))
+    ab = b - a
+    t = np.clip(np.einsum("ki,ki->k", p - a, ab) / np.maximum(np.einsum("ki,ki->k", ab, ab), 1e-12), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - p, axis=1)))
+
+
 @dc.dataclass
 class MpcMemory:
     """The planner's abstract state: its last plan (the warm start) and outputs."""
@@ -907,7 +927,9 @@ class MpcMemory:
     u_star: np.ndarray = dc.field(default_factory=lambda: np.zeros(6))
     diagnostics: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(DIAGNOSTIC_NAMES)))
     fallback_streak: int = 0
-    waypoint: int = 0  # index into settings.route
+    waypoint: int = 0  # index into the route
+    route: np.ndarray | None = None  # the route in use (None: settings.route, from the start)
+    route_origin: np.ndarray | None = None  # where it was planned from (None: the start)
 
 
 class MpcPlanner(LeafSystem):
@@ -927,6 +949,14 @@ class MpcPlanner(LeafSystem):
 
     A failed or over-budget solve never reaches the outputs: the previous
     plan shifted by one step is used while it lasts, then a braking input.
+
+    The plan tracks the waypoints of a route over (or under) the boxes the
+    robot knows, then the target (``MpcSettings.route_from``). When the
+    object is led more than 10 cm off that route (the human took another
+    way), the route is planned again from where the object is, so that the
+    robot adopts the human's detour instead of pulling back to its own. The
+    route, where it was planned from and the waypoint reached live in the
+    Context (the abstract state), with the last plan.
     """
 
     def __init__(self, planner, p: float, time_step: float, solve_time_budget_s: float = 0.04):
@@ -962,12 +992,18 @@ class MpcPlanner(LeafSystem):
         points = self._points_port.Eval(context)
         old = self._memory(context)
         waypoint = old.waypoint
-        route = self._settings.route
+        route = self._settings.route if old.route is None else old.route
+        origin = S[0:3].copy() if old.route_origin is None else old.route_origin  # the first tick: the start
+        if route is not None and _distance_to_polyline(
+                S[0:3], np.vstack([origin if waypoint == 0 else route[waypoint - 1], route[waypoint:]])) \
+                > _REPLAN_DEVIATION_M:
+            # Led off the route (the human took another way): plan it again from here.
+            route, origin, waypoint = self._settings.route_from(S[0:3]), S[0:3].copy(), 0
         if route is not None and waypoint < len(route) - 1 and \
                 np.linalg.norm(S[0:3] - route[waypoint]) < _WAYPOINT_REACHED_M:
             waypoint += 1
         try:
-            plan = self._planner.solve(S, old.plan, points, self._settings.waypoint_target(waypoint),
+            plan = self._planner.solve(S, old.plan, points, self._settings.waypoint_target(waypoint, route),
                                        old.u_star)
         except Exception as e:  # a solver crash must not reach the actuators
             plan = Plan(u=np.zeros((self._settings.horizon, 6)), x=np.tile(S, (self._settings.horizon + 1, 1)),
@@ -992,7 +1028,7 @@ class MpcPlanner(LeafSystem):
                                 plan.cost if plan else np.nan])
         state.get_mutable_abstract_state(self._memory_index).set_value(
             MpcMemory(plan=plan, u_star=np.asarray(u_star, float).copy(), diagnostics=diagnostics,
-                      fallback_streak=streak, waypoint=waypoint))
+                      fallback_streak=streak, waypoint=waypoint, route=route, route_origin=origin))
 
     def _calc_u_star(self, context, output):
         output.SetFromVector(self._memory(context).u_star)

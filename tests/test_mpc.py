@@ -182,3 +182,27 @@ def test_reference_planner_agrees_with_the_fast_plan(scenario, planner_class):
     fast_cost = plan_cost(settings, S, plan.u, plan.x)
     assert fast_cost <= 1.02 * reference.cost
     assert plan_violation(settings, reference.x) <= 1e-6
+
+
+def test_the_route_is_planned_again_when_the_object_is_led_off_it(scenario):
+    """The route over the boxes the robot knows follows the human's choice:
+    led far off it (here 20 cm down), the planner routes from where the object is."""
+    from pydrake.systems.analysis import Simulator
+    scenario.obstacles = [box("panel", [0.55, 0.0, 0.40], [1.2, 0.02, 0.3], known_by="robot")]
+    settings = MpcSettings.from_scenario(scenario)
+    assert settings.route[0][2] > 0.6  # from the start (z = 0.45) the shorter detour is over the panel
+    system = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step)
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    S = scenario.start_state.copy()
+    system.GetInputPort("object_state").FixValue(context, S)
+    system.GetInputPort("inferred_obstacle_points").FixValue(context, np.zeros((0, 3)))
+    simulator.AdvanceTo(1e-6)
+    memory = context.get_abstract_state(0).get_value()
+    np.testing.assert_allclose(memory.route, settings.route)
+    S[2] -= 0.20
+    system.GetInputPort("object_state").FixValue(context, S)
+    simulator.AdvanceTo(settings.time_step + 1e-6)
+    memory = context.get_abstract_state(0).get_value()
+    np.testing.assert_allclose(memory.route_origin, S[0:3])
+    assert memory.route[0][2] < 0.2 and memory.waypoint == 0  # now under the panel
