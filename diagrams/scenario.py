@@ -519,8 +519,8 @@ def apply_overrides(scenario: Scenario, overrides: dict) -> None:
     """Set dotted fields, e.g. {"controller.policy": "mpc_only"}.
 
     A value given as text (from the command line's ``--set KEY=VALUE``) is
-    read as YAML and must match the field's type (an integer is taken for a
-    float field)."""
+    read as YAML; every value goes through the same schema check as a file's
+    (an integer is taken for a float field)."""
     for dotted, value in overrides.items():
         target = scenario
         *parents, leaf = dotted.split(".")
@@ -528,35 +528,17 @@ def apply_overrides(scenario: Scenario, overrides: dict) -> None:
             if not dc.is_dataclass(target) or not hasattr(target, p):
                 raise ScenarioError("--set", dotted, "unknown field")
             target = getattr(target, p)
-        if not dc.is_dataclass(target) or not hasattr(target, leaf) or dc.is_dataclass(getattr(target, leaf)):
+        hints = typing.get_type_hints(type(target)) if dc.is_dataclass(target) else {}
+        if leaf not in hints or dc.is_dataclass(hints[leaf]):
             raise ScenarioError("--set", dotted, "unknown field")
-        if isinstance(value, str) and not isinstance(getattr(target, leaf), str):
-            value = _typed_override(dotted, value, getattr(target, leaf))
-        setattr(target, leaf, value)
-
-
-def _typed_override(dotted: str, text: str, current):
-    import yaml
-    try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
-        raise ScenarioError("--set", dotted, f"not a YAML value: {text!r}") from None
-    if isinstance(current, bool):
-        ok = isinstance(value, bool)
-    elif isinstance(current, float):
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        value = float(value) if ok else value
-    elif isinstance(current, int):
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif isinstance(current, list):
-        ok = isinstance(value, list)
-    else:
-        ok = True
-    if not ok:
-        expected = {bool: "true or false", float: "a number", int: "an integer", list: "a list"}
-        raise ScenarioError("--set", dotted, f"expected {expected.get(type(current), type(current).__name__)}, "
-                                             f"got {text!r}")
-    return value
+        if isinstance(value, str) and hints[leaf] is not str:
+            import yaml
+            try:
+                value = yaml.safe_load(value)
+            except yaml.YAMLError:
+                raise ScenarioError("--set", dotted, f"not a YAML value: {value!r}") from None
+        _check_schema(value, hints[leaf], dotted, "--set")
+        setattr(target, leaf, float(value) if hints[leaf] is float else value)
 
 
 def save_scenario(scenario: Scenario, filename) -> None:

@@ -37,17 +37,17 @@ Two choices the paper leaves open, each a switch (defaults in brackets):
   velocity term; with it alone a 50 N push still drives the object into the
   wall. We subtract the measured human wrench as well; false gives the
   literal formula.
-
-Equation (7)'s safe stop is a force; we brake the rotation the same way (the
-torque that stops the angular velocity in one period, K2/M times the
-inertia). Without it the robot applies no torque while braking and the
-object keeps whatever spin it had (in Fig. 3 it rolled past 80 deg).
 * ``safe_stop_latch`` [true]: once braking has stopped the object, Rdot is
   below v_thr and (8) releases, the robot follows the still-pushing human for
   one step, and (8) fires again: the object creeps into the wall in
   increments. Latched, safe stop holds while alpha < 1/2, R_t stays within
   d_thr, and the object still approaches or the human still pushes toward
   the obstacle. False gives the literal, memoryless condition.
+
+Equation (7)'s safe stop is a force; we brake the rotation the same way (the
+torque that stops the angular velocity in one period, K2/M times the
+inertia). Without it the robot applies no torque while braking and the
+object keeps whatever spin it had (in Fig. 3 it rolled past 80 deg).
 
 Inferred obstacle zone, equation (6), condition (IO): alpha_t < 1/2 and the
 angle between u_hat^h_f,t and u^h_f,t-Ts exceeds nu_thr. Then n virtual

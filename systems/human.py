@@ -262,10 +262,9 @@ class BlendedHuman(LeafSystem):
         S_now = history[0]
         v_now = rotation_matrix_WB(S_now[3:6]) @ S_now[6:9]
         p_plan, v_plan = self._path(context.get_time())
-        u_plan = np.concatenate([
-            s.stiffness * (p_plan - S_now[0:3]) + s.damping * (v_plan - v_now),
-            self._wrist(S_now)])
-        u_avoid, nearest = self._avoidance(S_p, S_now, v_now)
+        wrist = self._wrist(S_now)
+        u_plan = np.concatenate([s.stiffness * (p_plan - S_now[0:3]) + s.damping * (v_plan - v_now), wrist])
+        u_avoid, nearest = self._avoidance(S_p, S_now, v_now, wrist)
         proximity = float(np.clip((s.influence - nearest) / (s.influence - _CONTACT_DISTANCE_M), 0.0, 1.0))
 
         plan_weight = s.leadership * resolve
@@ -305,7 +304,7 @@ class BlendedHuman(LeafSystem):
         s = self._s
         return s.rot_stiffness * _wrap(s.goal_rpy - S_now[3:6]) - s.rot_damping * S_now[9:12]
 
-    def _avoidance(self, S_p, S_now, v_now):
+    def _avoidance(self, S_p, S_now, v_now, wrist):
         """The avoidance wrench and the distance to the nearest seen obstacle.
 
         Near what it sees the human steers the object along its own route
@@ -345,7 +344,7 @@ class BlendedHuman(LeafSystem):
             offset = carrot - S_now[0:3]
             across = offset - (offset @ tangent) * tangent
             force += s.stiffness * across + s.damping * (speed * tangent - v_now)
-        return np.concatenate([force, self._wrist(S_now)]), nearest
+        return np.concatenate([force, wrist]), nearest
 
     def _pursuit(self, p):
         """The point _LOOKAHEAD_M ahead of p's projection on the route, the

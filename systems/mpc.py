@@ -476,9 +476,10 @@ class FastMpc:
             raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
         self._daqp = DaqpQpSolver(prog, iter_limit=_DAQP_ITERATION_LIMIT) if qp_solver == "daqp" else None
         self._fallback = None  # a SparseMpc, built when first needed
-        self._clarabel = ClarabelSolver()
-        self._options = SolverOptions()
-        self._options.SetOption(ClarabelSolver.id(), "iterative_refinement_enable", False)
+        if qp_solver == "clarabel":
+            self._clarabel = ClarabelSolver()
+            self._options = SolverOptions()
+            self._options.SetOption(ClarabelSolver.id(), "iterative_refinement_enable", False)
 
     def solve(self, S: np.ndarray, previous: Plan | None = None,
               inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
