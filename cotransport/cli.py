@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 
@@ -23,16 +24,17 @@ class BadInput(Exception):
 
 
 def _load(args):
-    from cotransport.diagrams.scenario import POLICIES, PLANNERS, ScenarioError, load_scenario, shipped_scenario
+    from cotransport.diagrams.scenario import (PLANNER_NAMES, POLICY_NAMES, ScenarioError, load_scenario,
+                                              shipped_scenario)
     path = Path(args.scenario) if args.scenario else shipped_scenario("default")
     overrides = {}
     if getattr(args, "policy", None):
-        if args.policy not in POLICIES:
-            raise BadInput(f"--policy: must be one of {', '.join(POLICIES)}, got {args.policy!r}")
+        if args.policy not in POLICY_NAMES:
+            raise BadInput(f"--policy: must be one of {', '.join(POLICY_NAMES)}, got {args.policy!r}")
         overrides["controller.policy"] = args.policy
     if getattr(args, "planner", None):
-        if args.planner not in PLANNERS:
-            raise BadInput(f"--planner: must be one of {', '.join(PLANNERS)}, got {args.planner!r}")
+        if args.planner not in PLANNER_NAMES:
+            raise BadInput(f"--planner: must be one of {', '.join(PLANNER_NAMES)}, got {args.planner!r}")
         overrides["controller.planner"] = args.planner
     if getattr(args, "seed", None) is not None:
         overrides["simulation.seed"] = args.seed
@@ -60,7 +62,7 @@ def _parse_set(items) -> dict:
 
 def _run(args) -> int:
     from cotransport.diagrams.run import record_run, simulate, write_run
-    from cotransport.systems.human import ReplayError
+    from cotransport.systems.humans import ReplayError
     scenario = _load(args)
     out = Path(args.out)
     if args.duration is not None and args.duration <= 0:
@@ -109,12 +111,12 @@ def _bench(args) -> int:
 
 
 def _study(args) -> int:
-    from cotransport.diagrams.scenario import POLICIES
+    from cotransport.diagrams.scenario import POLICY_NAMES
     from cotransport.studies.study import run_study
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    bad = [p for p in policies if p not in POLICIES]
+    bad = [p for p in policies if p not in POLICY_NAMES]
     if bad or not policies:
-        raise BadInput(f"--policies: each must be one of {', '.join(POLICIES)}, got {args.policies!r}")
+        raise BadInput(f"--policies: each must be one of {', '.join(POLICY_NAMES)}, got {args.policies!r}")
     if args.trials < 1:
         raise BadInput(f"--trials: must be >= 1, got {args.trials}")
     if args.executor not in ("local", "dask"):
@@ -137,6 +139,19 @@ def _study(args) -> int:
     print(f"wrote {args.out}/results.csv, table.md, table.json, study_metrics.png/pdf and "
           f"peak_force_distribution.png/pdf in {table['wall_time_s']:.0f} s")
     return 0
+
+
+def _show_scenario_warnings_on_one_line() -> None:
+    from cotransport.diagrams.scenario import ScenarioDeprecationWarning
+    show = warnings.showwarning
+
+    def one_line(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, ScenarioDeprecationWarning):
+            print(f"cotransport: deprecated: {message}", file=sys.stderr)
+        else:
+            show(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = one_line
 
 
 def main(argv=None) -> int:
@@ -174,6 +189,7 @@ def main(argv=None) -> int:
     study.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a field of every trial's scenario (repeatable)")
     args = parser.parse_args(argv)
+    _show_scenario_warnings_on_one_line()
     try:
         if args.command == "run":
             return _run(args)

@@ -33,63 +33,42 @@ steps per tick).
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 from pydrake.common import RandomDistribution
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 
-from cotransport.systems.arbitration import ArbiterSettings, TrustArbiter
-from cotransport.systems.force_sensor import ForceTorqueSensor
-from cotransport.systems.human import (BlendedHuman, HumanSettings, LiveHuman, OracleFollowerFixture,
-                                       ReplayHuman, load_force_profile)
-from cotransport.systems.mpc import FastMpc, SparseMpc, MpcPlanner, MpcSettings, ReferencePlanner
-from cotransport.systems.object_dynamics import ObjectDynamics, RigidBodyParameters
+from cotransport.diagrams.settings import (arbiter_settings, human_task, make_planner, make_sensor,
+                                           rigid_body_parameters, ur5e_mount)
+from cotransport.systems.arbitration import TrustArbiter
+from cotransport.systems.humans import INTENT_NAMES
+from cotransport.systems.mpc import MpcPlanner, Planner
+from cotransport.systems.object_dynamics import ObjectDynamics
 from cotransport.systems.sampler import SampleAndHold
 
 
-def object_parameters(scenario) -> RigidBodyParameters:
-    return RigidBodyParameters(scenario.object.mass, scenario.object.inertia_diagonal(),
-                               tuple(scenario.simulation.gravity))
-
-
-def make_planner(scenario):
-    settings = MpcSettings.from_scenario(scenario)
-    planners = {"fast": FastMpc, "sparse": SparseMpc, "reference": ReferencePlanner}
-    return planners[scenario.controller.planner](settings)
-
-
-class _Selector(LeafSystem):
-    """Picks entries of a vector (for the drawing's leadership and mode inputs)."""
-
-    def __init__(self, size: int, index: int):
-        super().__init__()
-        self._port = self.DeclareVectorInputPort("input", size)
-        self.DeclareVectorOutputPort("output", 1, lambda c, o: o.SetFromVector([self._port.Eval(c)[index]]))
-
-
-def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner=None) -> Diagram:
+def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner | None = None) -> Diagram:
     """Build the diagram of a scenario (see module doc).
 
     Args:
         scenario: a validated :class:`cotransport.diagrams.scenario.Scenario`.
         meshcat: a ``pydrake.geometry.Meshcat`` to draw in, or None.
-        planner: replace the scenario's planner by any object with the
-            FastMpc interface (``settings`` and ``solve(S, previous, points)``).
+        planner: replace the scenario's planner by any
+            :class:`~cotransport.systems.mpc.Planner`.
     """
     c = scenario.controller
     Ts = c.time_step
     builder = DiagramBuilder()
     S0 = scenario.start_state
 
-    obj = builder.AddNamedSystem("object", ObjectDynamics(object_parameters(scenario), S0))
+    obj = builder.AddNamedSystem("object", ObjectDynamics(rigid_body_parameters(scenario), S0))
     sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(Ts, S0))
     builder.Connect(obj.get_output_port(), sampler.get_input_port())
 
-    planner = planner or make_planner(scenario)
-    mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner, c.p, Ts, c.solve_time_budget_s))
+    mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner or make_planner(scenario), c.p, Ts,
+                                                   c.solve_time_budget_s))
     builder.Connect(obj.get_output_port(), mpc.GetInputPort("object_state"))
 
-    arbiter_settings = ArbiterSettings.from_scenario(scenario)
-    arbiter = builder.AddNamedSystem("arbiter", TrustArbiter(arbiter_settings))
+    arbiter = builder.AddNamedSystem("arbiter", TrustArbiter(arbiter_settings(scenario)))
     builder.Connect(sampler.get_output_port(), arbiter.GetInputPort("object_state"))
     builder.Connect(mpc.GetOutputPort("u_star_r"), arbiter.GetInputPort("u_star_r"))
     builder.Connect(mpc.GetOutputPort("u_hat_h"), arbiter.GetInputPort("u_hat_h"))
@@ -100,7 +79,7 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner=None) -> D
     builder.Connect(offsets.get_output_port(), arbiter.GetInputPort("random_offsets"))
 
     human = _add_human(builder, scenario, obj, mpc, meshcat)
-    sensor = builder.AddNamedSystem("sensor", ForceTorqueSensor.from_scenario(scenario))
+    sensor = builder.AddNamedSystem("sensor", make_sensor(scenario))
     builder.Connect(human.GetOutputPort("human_wrench"), sensor.GetInputPort("true_wrench"))
     noise = builder.AddNamedSystem("sensor_noise", RandomSource(RandomDistribution.kGaussian, 6, Ts))
     dropout = builder.AddNamedSystem("sensor_dropout", RandomSource(RandomDistribution.kUniform, 1, Ts))
@@ -124,7 +103,8 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner=None) -> D
     if human.HasOutputPort("intent"):
         intent_port = human.GetOutputPort("intent")
     else:
-        intent_port = builder.AddNamedSystem("no_intent", ConstantVectorSource(np.zeros(4))).get_output_port()
+        intent_port = builder.AddNamedSystem(
+            "no_intent", ConstantVectorSource(np.zeros(len(INTENT_NAMES)))).get_output_port()
     builder.ExportOutput(intent_port, "human_intent")
 
     _add_arm(builder, scenario, sampler, arbiter, meshcat)
@@ -134,12 +114,8 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner=None) -> D
         builder.Connect(obj.get_output_port(), drawing.GetInputPort("object_state"))
         builder.Connect(human.GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
         builder.Connect(arbiter.GetOutputPort("robot_wrench"), drawing.GetInputPort("robot_wrench"))
-        lead = builder.AddNamedSystem("leadership_selector", _Selector(4, 0))
-        builder.Connect(intent_port, lead.get_input_port())
-        builder.Connect(lead.get_output_port(), drawing.GetInputPort("leadership"))
-        mode = builder.AddNamedSystem("mode_selector", _Selector(arbiter.GetOutputPort("status").size(), 1))
-        builder.Connect(arbiter.GetOutputPort("status"), mode.get_input_port())
-        builder.Connect(mode.get_output_port(), drawing.GetInputPort("mode"))
+        builder.Connect(intent_port, drawing.GetInputPort("human_intent"))
+        builder.Connect(arbiter.GetOutputPort("status"), drawing.GetInputPort("arbiter_status"))
         builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"),
                         drawing.GetInputPort("inferred_obstacle_points"))
         builder.Connect(mpc.GetOutputPort("planned_trajectory"), drawing.GetInputPort("planned_trajectory"))
@@ -149,24 +125,16 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner=None) -> D
 
 
 def _add_human(builder, scenario, obj, mpc, meshcat):
-    h, Ts = scenario.human, scenario.controller.time_step
-    u_max = np.array([h.force_limit_N] * 3 + [h.torque_limit_Nm] * 3)
-    if h.model == "blended":
-        human = builder.AddNamedSystem("human", BlendedHuman(HumanSettings.from_scenario(scenario)))
+    """The scenario's human model, its declared input ports connected."""
+    human = builder.AddNamedSystem("human", scenario.human.model.make(human_task(scenario, meshcat)))
+    if human.HasInputPort("object_state"):
         builder.Connect(obj.get_output_port(), human.GetInputPort("object_state"))
-        noise = builder.AddNamedSystem("human_noise", RandomSource(RandomDistribution.kGaussian, 6, Ts))
+    if human.HasInputPort("noise"):
+        noise = builder.AddNamedSystem("human_noise", RandomSource(
+            RandomDistribution.kGaussian, human.GetInputPort("noise").size(), scenario.controller.time_step))
         builder.Connect(noise.get_output_port(), human.GetInputPort("noise"))
-    elif h.model == "oracle_follower":
-        human = builder.AddNamedSystem("human", OracleFollowerFixture(scenario.controller.p, Ts, u_max))
+    if human.HasInputPort("u_star"):
         builder.Connect(mpc.GetOutputPort("u_star"), human.GetInputPort("u_star"))
-    elif h.model == "replay":
-        human = builder.AddNamedSystem("human", ReplayHuman(load_force_profile(h.replay_csv), Ts))
-    elif h.model == "live":
-        if meshcat is None:
-            raise ValueError("human.model 'live' needs a Meshcat (run with --live)")
-        human = builder.AddNamedSystem("human", LiveHuman(meshcat, Ts, u_max))
-    else:
-        raise ValueError(f"unknown human.model {h.model!r}")
     return human
 
 
@@ -174,17 +142,18 @@ def _add_arm(builder, scenario, sampler, arbiter, meshcat):
     if not scenario.robot.simulate_arm:
         return None
     from pydrake.multibody.plant import MultibodyPlant
-    from cotransport.systems.ur5e import Ur5eArm, add_ur5e, base_pose, initial_joint_positions
+    from cotransport.systems.ur5e import Ur5eArm, add_ur5e, initial_joint_positions
+    mount = ur5e_mount(scenario)
     plant = MultibodyPlant(time_step=0.0)
     scene_graph = None
     if meshcat is not None:
         from pydrake.geometry import SceneGraph
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-    add_ur5e(plant, base_pose(scenario.robot))
+    add_ur5e(plant, mount.X_W_base)
     plant.Finalize()
-    q0 = initial_joint_positions(scenario, scenario.start_state)
-    arm = builder.AddNamedSystem("ur5e", Ur5eArm(plant, scenario.robot, scenario.controller.time_step, q0))
+    q0 = initial_joint_positions(mount, scenario.start_state)
+    arm = builder.AddNamedSystem("ur5e", Ur5eArm(plant, mount, scenario.controller.time_step, q0))
     builder.Connect(sampler.get_output_port(), arm.GetInputPort("object_state"))
     builder.Connect(arbiter.GetOutputPort("robot_wrench"), arm.GetInputPort("robot_wrench"))
     builder.ExportOutput(arm.GetOutputPort("joint_positions"), "joint_positions")

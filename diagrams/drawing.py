@@ -23,6 +23,8 @@ from pydrake.geometry import Box, Cylinder, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
+from cotransport.systems.arbitration import MODE_SAFE_STOP, STATUS_NAMES, ArbiterStatus
+from cotransport.systems.humans import INTENT_NAMES, HumanIntent
 from cotransport.systems.ur5e import object_pose
 
 KNOWER_COLORS = {"human": Rgba(0.58, 0.30, 0.85, 0.55), "robot": Rgba(1.0, 0.55, 0.10, 0.55),
@@ -55,8 +57,10 @@ class CotransportDrawing(LeafSystem):
     Input ports:
         object_state (12), human_wrench (6), robot_wrench (6): as in the diagram.
         human_grasp_W is derived from object_state and the scenario.
-        leadership (1): the human's lambda (0 when the human has none).
-        mode (1): 0 nominal, 1 safe stop.
+        human_intent (4): the human's intent (``HumanIntent``; zeros for a
+            human without one): the hand's colour shows its leadership.
+        arbiter_status (10): the arbiter's status (``ArbiterStatus``): the
+            robot's arrow turns red in safe stop.
         inferred_obstacle_points (abstract (k, 3)), planned_trajectory (abstract (N+1, 12)).
     """
 
@@ -67,8 +71,8 @@ class CotransportDrawing(LeafSystem):
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._human_port = self.DeclareVectorInputPort("human_wrench", 6)
         self._robot_port = self.DeclareVectorInputPort("robot_wrench", 6)
-        self._leadership_port = self.DeclareVectorInputPort("leadership", 1)
-        self._mode_port = self.DeclareVectorInputPort("mode", 1)
+        self._intent_port = self.DeclareVectorInputPort("human_intent", len(INTENT_NAMES))
+        self._status_port = self.DeclareVectorInputPort("arbiter_status", len(STATUS_NAMES))
         self._points_port = self.DeclareAbstractInputPort("inferred_obstacle_points", Value(np.zeros((0, 3))))
         self._plan_port = self.DeclareAbstractInputPort("planned_trajectory", Value(np.zeros((0, 12))))
         self._horizon = scenario.controller.horizon
@@ -125,11 +129,11 @@ class CotransportDrawing(LeafSystem):
         m.SetTransform(f"{ROOT}/object", X_WO, t)
         hand = X_WO @ self._human_grasp_O
         m.SetTransform(f"{ROOT}/human_hand", RigidTransform(hand), t)
-        lead = float(np.clip(self._leadership_port.Eval(context)[0], 0, 1))
+        lead = float(np.clip(HumanIntent(self._intent_port.Eval(context)).leadership, 0, 1))
         m.SetProperty(f"{ROOT}/human_hand/<object>", "color",
                       [0.15 + 0.75 * lead, 0.35 * (1 - lead), 0.95 * (1 - lead), 1.0], t)
         self._set_arrow(f"{ROOT}/human_force", hand, self._human_port.Eval(context)[0:3], t)
-        safe_stop = self._mode_port.Eval(context)[0] > 0.5
+        safe_stop = ArbiterStatus(self._status_port.Eval(context)).mode == MODE_SAFE_STOP
         color = SAFE_STOP_COLOR if safe_stop else ROBOT_COLOR
         m.SetProperty(f"{ROOT}/robot_force/body/<object>", "color",
                       [color.r(), color.g(), color.b(), 1.0], t)

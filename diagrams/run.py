@@ -16,25 +16,22 @@ from __future__ import annotations
 import csv
 import dataclasses as dc
 import json
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 from pydrake.common import RandomGenerator
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
+from cotransport.diagrams.metrics import at_target, finite_or_none, summarize
 from cotransport.systems.arbitration import STATUS_NAMES
-from cotransport.systems.human import INTENT_NAMES
+from cotransport.systems.humans import INTENT_NAMES
 from cotransport.systems.mpc import DIAGNOSTIC_NAMES
-from cotransport.systems.object_dynamics import STATE_NAMES, WRENCH_NAMES, rotation_matrix_WB
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_surface_points
-from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
+from cotransport.systems.object_dynamics import STATE_NAMES, WRENCH_NAMES
 
-INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
 _PROGRESS_M = 0.02  # closer to the target by this counts as progress (simulation.stall_timeout_s)
 _DIVERGED_M = 1.0  # this far out of the workspace the run has diverged: it stops with an error
 
@@ -61,11 +58,12 @@ class RunResult:
     error: str | None = None
 
 
-def _at_target(scenario, S) -> bool:
-    sim = scenario.simulation
-    position_error = np.linalg.norm(S[0:3] - np.asarray(scenario.target.xyz))
-    speed = np.linalg.norm(S[6:9])
-    return position_error <= sim.target_tolerance_m and speed <= sim.target_speed_tolerance_m_per_s
+def simulator_config(scenario, realtime_rate: float = 0.0) -> SimulatorConfig:
+    """Fixed-step Runge-Kutta 3, ``simulation.integration_substeps`` steps per Ts."""
+    substeps = max(1, int(scenario.simulation.integration_substeps))
+    return SimulatorConfig(integration_scheme="runge_kutta3",
+                           max_step_size=scenario.controller.time_step / substeps,
+                           use_error_control=False, target_realtime_rate=realtime_rate)
 
 
 def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: float = 0.0,
@@ -81,12 +79,9 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
             loggers[port] = LogVectorOutput(transport.GetOutputPort(port), builder, Ts)
     diagram = builder.Build()
     simulator = Simulator(diagram)
-    substeps = max(1, int(scenario.simulation.integration_substeps))
-    integrator = ResetIntegratorFromFlags(simulator, "runge_kutta3", Ts / substeps)
-    integrator.set_fixed_step_mode(True)
+    ApplySimulatorConfig(simulator_config(scenario, realtime_rate), simulator)
     context = simulator.get_mutable_context()
     diagram.SetRandomContext(context, RandomGenerator(int(scenario.simulation.seed)))
-    simulator.set_target_realtime_rate(realtime_rate)
     transport_context = transport.GetMyContextFromRoot(context)
     state_port = transport.GetOutputPort("object_state")
     stall_s = scenario.simulation.stall_timeout_s
@@ -103,7 +98,7 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
             end_reason["reason"] = "diverged"
             return EventStatus.ReachedTermination(
                 diagram, f"the object left the workspace by more than {_DIVERGED_M} m")
-        if scenario.simulation.stop_at_target and t > 0 and _at_target(scenario, S):
+        if scenario.simulation.stop_at_target and t > 0 and at_target(scenario, S):
             end_reason["reason"] = "at_target"
             return EventStatus.ReachedTermination(diagram, "object at the target, at rest")
         distance = float(np.linalg.norm(S[0:3] - goal))
@@ -188,115 +183,6 @@ def _assemble_log(loggers, context) -> dict:
     return log
 
 
-def _finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _intervals(times, mask, step) -> list:
-    out, start = [], None
-    for t, m in zip(times, mask):
-        if m and start is None:
-            start = t
-        if not m and start is not None:
-            out.append([round(float(start), 3), round(float(t), 3)])
-            start = None
-    if start is not None:
-        out.append([round(float(start), 3), round(float(times[-1] + step), 3)])
-    return out
-
-
-def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float | None = None) -> dict:
-    """The per-run summary (summary.json); see the README for every key."""
-    Ts = scenario.controller.time_step
-    times = log["time"]
-    S = np.column_stack([log[n] for n in STATE_NAMES])
-    half = 0.5 * np.asarray(scenario.object.size, float)
-    obstacles = ObstacleSet.from_scenario(scenario)
-    depth = np.column_stack([object_box_penetrations(S, half, o) for o in obstacles.all]) \
-        if len(obstacles) else np.zeros((len(S), 0))
-    collided = depth > 1e-9
-    collisions = []
-    for j, o in enumerate(obstacles.all):
-        if np.any(collided[:, j]):
-            collisions.append({"obstacle": o.name, "known_by": o.known_by,
-                               "first_time_s": float(times[np.argmax(collided[:, j])]),
-                               "max_penetration_m": float(depth[:, j].max())})
-    points_O = object_surface_points(half, per_edge=5)
-    R = np.stack([rotation_matrix_WB(s[3:6]) for s in S])
-    surface_W = (S[:, None, 0:3] + np.einsum("kij,mj->kmi", R, points_O)).reshape(-1, 3)
-
-    def min_clearance(who):
-        group = [o for o in obstacles.all if o.known_to(who)]
-        if not group:
-            return None
-        d, _, _ = ObstacleSet(group).distances(surface_W)
-        return float(d.min())
-
-    at_target = np.array([_at_target(scenario, s) for s in S])
-    reached = bool(at_target.any())
-    F_h = np.column_stack([log["uh_Fx"], log["uh_Fy"], log["uh_Fz"]])
-    force_norm = np.linalg.norm(F_h, axis=1)
-    valid = np.isfinite(force_norm)
-    mode = log.get("mode", np.zeros(len(times)))
-    alpha = log.get("alpha", np.ones(len(times)))
-    summary = {
-        "scenario": scenario.name,
-        "policy": scenario.controller.policy,
-        "planner": scenario.controller.planner,
-        "human_model": scenario.human.model,
-        "seed": int(scenario.simulation.seed),
-        "collision_free": not collisions,
-        "collisions": collisions,
-        "reached_target": reached,
-        "time_to_target_s": float(times[np.argmax(at_target)]) if reached else None,
-        "final_distance_to_target_m": float(np.linalg.norm(S[-1, 0:3] - np.asarray(scenario.target.xyz))),
-        "peak_human_force_N": float(force_norm[valid].max()) if valid.any() else None,
-        "intervening_force_s": float(Ts * np.count_nonzero(force_norm[valid] > INTERVENING_FORCE_N)),
-        "min_clearance_robot_known_m": min_clearance("robot"),
-        "min_clearance_human_known_m": min_clearance("human"),
-        "workspace_violation_m": float(max(obstacles.workspace_violation(s, half) for s in S)),
-        "safe_stop_s": float(Ts * np.count_nonzero(np.nan_to_num(mode) > 0.5)),
-        "safe_stop_intervals_s": _intervals(times, np.nan_to_num(mode) > 0.5, Ts),
-        "mean_alpha": _finite_or_none(np.nanmean(alpha)),
-        "min_alpha": _finite_or_none(np.nanmin(alpha)),
-        "inferred_points": int(np.nan_to_num(log.get("inferred_points", [0])[-1])),
-        "simulated_s": float(times[-1]),
-        "steps": int(len(times)),
-        "wall_time_s": wall_time_s,
-        "error": error,
-    }
-    if "mpc_update_ms" in log:
-        update = log["mpc_update_ms"][np.isfinite(log["mpc_update_ms"])]
-        fallback = np.nan_to_num(log["mpc_fallback"])
-        summary["mpc"] = {
-            "update_ms_p50": _finite_or_none(np.percentile(update, 50)) if len(update) else None,
-            "update_ms_p99": _finite_or_none(np.percentile(update, 99)) if len(update) else None,
-            "update_ms_max": _finite_or_none(update.max()) if len(update) else None,
-            "solver_failures": int(np.count_nonzero(np.nan_to_num(log["mpc_solver_success"], nan=1) < 0.5)),
-            "fallback_shifted_plan_steps": int(np.count_nonzero(fallback == 1)),
-            "fallback_brake_steps": int(np.count_nonzero(fallback == 2)),
-        }
-    if "tau1" in log:
-        tau = np.column_stack([log[f"tau{i}"] for i in range(1, 7)])
-        q = np.column_stack([log[f"q{i}"] for i in range(1, 7)])
-        speed = np.abs(np.diff(q, axis=0)) / Ts if len(q) > 1 else np.zeros((1, 6))
-        status = np.nan_to_num(log["arm_status"]).astype(int)
-        cannot = []
-        for code in (1, 2, 3):
-            for interval in _intervals(times, status == code, Ts):
-                cannot.append({"start_s": interval[0], "end_s": interval[1], "reason": ARM_STATUS[code]})
-        summary["arm"] = {
-            "peak_torque_fraction": [_finite_or_none(v) for v in np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM],
-            "peak_speed_fraction": [_finite_or_none(v) for v in np.nanmax(speed, axis=0) / SPEED_LIMIT_RAD_PER_S],
-            "max_position_error_m": _finite_or_none(np.nanmax(log["arm_position_error_m"])),
-            "cannot_follow": sorted(cannot, key=lambda c: c["start_s"]),
-        }
-    return summary
-
-
 def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
     """Write log.csv, summary.json (and meshcat.html with a Meshcat); returns the paths."""
     out = Path(out_dir)
@@ -307,7 +193,7 @@ def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
         writer.writerow(columns)
         for row in zip(*(result.log[c] for c in columns)):
             writer.writerow([f"{v:.9g}" for v in row])
-    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, default=_finite_or_none) + "\n")
+    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, default=finite_or_none) + "\n")
     paths = {"log": out / "log.csv", "summary": out / "summary.json"}
     if meshcat is not None:
         (out / "meshcat.html").write_text(meshcat.StaticHtml())

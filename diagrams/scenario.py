@@ -1,9 +1,18 @@
 """Typed scenarios: what a run simulates, loaded from YAML.
 
 A scenario file overrides the defaults of :class:`Scenario` (Drake's
-``yaml_load_typed`` convention, as in its ``hardware_sim`` example). Every
-field is documented where it is declared. Units are SI; angles in files are in
-degrees where the field name ends in ``_deg`` and in radians elsewhere.
+``yaml_load_typed`` convention, as in its ``hardware_sim`` example); the
+schema, every field documented where it is declared, is
+:mod:`cotransport.diagrams.schema` (its names are offered here too). Units
+are SI; angles in files are in degrees where the field name ends in ``_deg``
+and in radians elsewhere.
+
+Variants (the human model, the policy, the planner) are config dataclasses
+chosen by a YAML tag (``policy: !MpcOnlyConfig {}``), see
+:mod:`cotransport.diagrams.variants`. Files of the earlier schema, whose
+variants were names (``policy: mpc_only``, ``human: {model: replay,
+replay_csv: ...}``), load as the variants they name, with one
+:class:`ScenarioDeprecationWarning` line per key.
 
 Frames: W is the world (z up), O the object's body frame at its centre of mass,
 with its axes along the box's edges. The robot holds the object at the point
@@ -17,323 +26,71 @@ import dataclasses as dc
 import math
 import os
 import typing
+import warnings
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_load, yaml_load_typed
+from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_file, yaml_load_typed
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
-if not SCENARIO_DIR.is_dir():  # installed (non-editable) layout
-    import cotransport.scenarios as _shipped
-    SCENARIO_DIR = Path(_shipped.__file__).resolve().parent
+from cotransport.diagrams.schema import (HUMAN_MODEL_NAMES, KNOWERS, PLANNER_NAMES, POLICY_NAMES,
+                                         SCENARIO_DIR, ControllerConfig, HumanConfig, ObjectConfig,
+                                         ObstacleConfig, PoseConfig, RobotConfig, Scenario,
+                                         ScenarioDeprecationWarning, ScenarioError, SensorConfig,
+                                         SimulationConfig, WorkspaceConfig)
+from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, from_shorthand, shorthands,
+                                           union_members)
+from cotransport.systems.humans import ReplayHumanConfig
 
-KNOWERS = ("human", "robot", "both")
-POLICIES = ("trust_safe_stop", "trust_safe_stop_io", "trust", "mpc_only", "follower")
-PLANNERS = ("fast", "sparse", "reference")
-HUMAN_MODELS = ("blended", "replay", "live", "oracle_follower")
-
-
-class ScenarioError(ValueError):
-    """A scenario file is malformed; the message names file, field and problem."""
-
-    def __init__(self, filename, field: str, problem: str):
-        self.filename, self.field, self.problem = str(filename), field, problem
-        super().__init__(f"{filename}: field '{field}': {problem}")
-
-
-@dc.dataclass
-class ObjectConfig:
-    # Side lengths of the box-shaped object along O's x, y, z axes, m.
-    size: typing.List[float] = dc.field(default_factory=lambda: [0.60, 0.30, 0.10])
-    # Mass, kg. 10 kg by default: Table I's K2 = 10 makes the safe stop of
-    # equation (7), -K2 Rdot / Ts held for one period, a dead-beat stop when
-    # K2 equals the mass (and an unstable one, over-braking into oscillation,
-    # below half of it).
-    mass: float = 10.0
-    # Principal moments of inertia about the centre of mass (O's axes), kg·m².
-    # Empty: those of a solid box of `size` and `mass`.
-    inertia: typing.List[float] = dc.field(default_factory=list)
-
-    def inertia_diagonal(self) -> typing.Tuple[float, float, float]:
-        if self.inertia:
-            return tuple(float(v) for v in self.inertia)
-        a, b, c = self.size
-        m = self.mass
-        return (m * (b * b + c * c) / 12, m * (a * a + c * c) / 12,
-                m * (a * a + b * b) / 12)
-
-
-@dc.dataclass
-class PoseConfig:
-    # Position, m, in the world.
-    xyz: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    # Z-Y-X roll, pitch, yaw, degrees.
-    rpy_deg: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-
-
-@dc.dataclass
-class RobotConfig:
-    # Pose of the UR5e's base_link in the world.
-    base: PoseConfig = dc.field(default_factory=lambda: PoseConfig(
-        xyz=[1.25, 0.0, 0.0], rpy_deg=[0.0, 0.0, 0.0]))
-    # The robot's grasp point (its tool flange) in the object frame O, m.
-    grasp_offset_O: typing.List[float] = dc.field(default_factory=lambda: [0.30, 0.0, 0.0])
-    # Orientation of the flange frame relative to O, Z-Y-X degrees. The
-    # default points the flange's z axis along -x of O (into the object).
-    grasp_rpy_deg: typing.List[float] = dc.field(default_factory=lambda: [0.0, -90.0, 0.0])
-    # U^r: the box of robot wrenches, |F_i| <= force_limit_N, |tau_i| <= torque_limit_Nm.
-    force_limit_N: float = 100.0
-    torque_limit_Nm: float = 15.0
-    # Whether to run the UR5e kinematics and torque check during the run.
-    simulate_arm: bool = True
-
-
-@dc.dataclass
-class HumanConfig:
-    # Which human drives the object: "blended" (leader/follower model),
-    # "replay" (a recorded force profile, see replay_csv), "live" (Meshcat
-    # sliders and gamepad) or "oracle_follower" (a test fixture reading u*).
-    model: str = "blended"
-    # The human's grasp point in the object frame O, m.
-    grasp_offset_O: typing.List[float] = dc.field(default_factory=lambda: [-0.30, 0.0, 0.0])
-    # U^h: the box of human wrenches, |F_i| <= force_limit_N, |tau_i| <= torque_limit_Nm.
-    force_limit_N: float = 70.0
-    torque_limit_Nm: float = 10.0
-    # The human's own goal for the object's centre of mass, m; empty: the target.
-    goal_xyz: typing.List[float] = dc.field(default_factory=list)
-    # Baseline leadership: 0 a pure follower (Assumption 1), 1 a leader that
-    # pulls along its own minimum-jerk plan. Obstacles it sees raise it.
-    leadership: float = 0.0
-    # Follower: the share of the needed input the human supplies (0.3, below
-    # p = 0.5: see systems/human.py), and the viscous part of its arm's
-    # impedance that it does not compensate.
-    follower_share: float = 0.3
-    follower_damping_Ns_per_m: float = 10.0
-    # Reaction delay of the human's perception, s.
-    reaction_delay_s: float = 0.15
-    # Leader impedance: stiffness N/m and damping N·s/m on position,
-    # N·m/rad and N·m·s/rad on orientation.
-    stiffness_N_per_m: float = 200.0
-    damping_Ns_per_m: float = 40.0
-    rot_stiffness_Nm_per_rad: float = 1.0
-    rot_damping_Nms_per_rad: float = 0.2
-    # Average speed of the leader's minimum-jerk plan to its goal, m/s.
-    plan_speed_m_per_s: float = 0.2
-    # Obstacle the human sees: distance at which it starts to react (steering
-    # along its route), m; and its bracing at close range, a spring of this
-    # stiffness, N/m, within this distance of the obstacle, m (1000 N/m, the
-    # top of the arm endpoint stiffness a co-contracting person reaches; 70 N,
-    # the force limit, at contact).
-    obstacle_influence_m: float = 0.25
-    # How it pushes away at close range: "brace" (the default) or "khatib",
-    # Khatib's potential eta (1/d - 1/d0) / d² on the perceived (150 ms old)
-    # gap, with eta = obstacle_repulsion_Nm2 (0.002: 70 N at 3 cm). The
-    # latter is the model of earlier versions; its effective stiffness near
-    # contact (~5000 N/m) behind the perception delay makes the pair
-    # oscillate (see systems/human.py).
-    obstacle_reaction: str = "brace"
-    obstacle_brace_stiffness_N_per_m: float = 1000.0
-    obstacle_brace_distance_m: float = 0.07
-    obstacle_repulsion_Nm2: float = 0.002
-    # Time constant of the leadership blend, s.
-    blend_time_constant_s: float = 0.3
-    # A leader that feels sustained resistance (pushing hard, object not
-    # moving its way) for this long yields and becomes a follower; 0 disables.
-    yield_after_s: float = 1.5
-    # Standard deviation of the human's force noise (tremor/drift), N and N·m.
-    force_noise_N: float = 0.1
-    torque_noise_Nm: float = 0.002
-    # For model "replay": CSV file with columns t,Fx,Fy,Fz,tx,ty,tz (relative
-    # paths are relative to the scenario file).
-    replay_csv: str = ""
-
-
-@dc.dataclass
-class SensorConfig:
-    # Wrist force/torque sensor between the human's true wrench and the robot.
-    force_noise_N: float = 0.2
-    torque_noise_Nm: float = 0.02
-    force_bias_N: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    torque_bias_Nm: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    # Probability that a sample is lost (the sensor then repeats its last one).
-    dropout_probability: float = 0.0
-
-
-@dc.dataclass
-class ObstacleConfig:
-    # A name for logs and drawings.
-    name: str = "obstacle"
-    # "box": an axis-aligned box at `center` with side lengths `size`.
-    # "wall": the half-space on the side of `point` that `normal` points to.
-    kind: str = "box"
-    # Who knows it: "human" (C_h only), "robot" (C_r only) or "both".
-    known_by: str = "both"
-    center: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    size: typing.List[float] = dc.field(default_factory=lambda: [0.1, 0.1, 0.1])
-    point: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    normal: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.0])
-
-
-@dc.dataclass
-class WorkspaceConfig:
-    # The box X the whole object must stay in, world frame, m.
-    lower: typing.List[float] = dc.field(default_factory=lambda: [-0.2, -0.9, 0.05])
-    upper: typing.List[float] = dc.field(default_factory=lambda: [1.2, 0.9, 1.2])
-
-
-@dc.dataclass
-class ControllerConfig:
-    # The robot's policy: "trust_safe_stop" (equation (7), the paper's),
-    # "trust_safe_stop_io" (with the inferred obstacle zone, equation (6)),
-    # "trust" (no safe stop), "mpc_only" (alpha = 1), "follower" (alpha = 0).
-    policy: str = "trust_safe_stop"
-    # "fast" (real-time iteration, condensed QP, DAQP), "sparse" (the same
-    # iteration as a sparse QP for Clarabel) or "reference" (full nonlinear
-    # program, SNOPT). See systems/mpc.py.
-    planner: str = "fast"
-    # Ts, the control period, s, and N, the horizon (Table I).
-    time_step: float = 0.05
-    horizon: int = 20
-    # p of Assumption 1: u_hat^h = p u*.
-    p: float = 0.5
-    # Safe stop thresholds, m, m/s (Table I), and K2.
-    d_thr: float = 0.15
-    v_thr: float = 0.05
-    K1: float = 1.0
-    K2: float = 10.0
-    # Inferred obstacle zone: angle threshold, rad, gain, number of points,
-    # scale of the random offsets o_i, m (Table I leaves the last two open).
-    nu_thr: float = math.pi / 6
-    K3: float = 0.005
-    inferred_points: int = 5
-    inferred_offset_m: float = 0.02
-    # Safe stop choices the paper leaves open (see systems/arbitration.py):
-    # brake against the measured human force too, and hold safe stop while
-    # it is still needed instead of releasing it the moment the object stops.
-    safe_stop_cancels_human: bool = True
-    safe_stop_latch: bool = True
-    # Count the faces of the workspace X among the obstacles (8) guards.
-    # The paper's C_r is the obstacles the robot knows, X is a separate
-    # constraint of (2); true also brakes before the workspace's faces.
-    safe_stop_guards_workspace: bool = False
-    # Weight of the inferred obstacle zone penalty I_O in the MPC cost.
-    io_weight: float = 1.0
-    # delta_thr of equation (5), N (and N·m): the estimate/measurement gap at
-    # which trust reaches 0. Not given in the paper; we take Table II's 30 N
-    # intervening force (see arbitration.py).
-    delta_thr: float = 30.0
-    # Q_s on (x, y, z, roll, pitch, yaw) and Q_i on (F, tau) (Table I).
-    Q_s: typing.List[float] = dc.field(default_factory=lambda: [20, 20, 20, 1, 1, 1])
-    Q_i: typing.List[float] = dc.field(default_factory=lambda: [10, 10, 10, 100, 100, 100])
-    # The units Q_s is written in (Table I states none); Q_i is per N² and
-    # (N·m)². We read Q_s per cm² and per deg²: in metres and radians Table I
-    # gives the plan a stiffness of 1.4 N/m (a 1 N push moves the object
-    # 0.7 m), with which no robot leads or resists anything. Set 1.0 and
-    # 57.2958 for the literal SI reading. See systems/mpc.py.
-    Q_s_position_unit_m: float = 0.01
-    Q_s_angle_unit_deg: float = 1.0
-    # Speed limits of the plan (soft constraints on every predicted state):
-    # ISO 10218-1's 250 mm/s for collaborative operation, and 0.5 rad/s.
-    speed_limit_m_per_s: float = 0.25
-    angular_speed_limit_rad_per_s: float = 0.5
-    # Rate limits of the planned wrench, N/s and N·m/s.
-    force_rate_limit_N_per_s: float = 100.0
-    torque_rate_limit_Nm_per_s: float = 10.0
-    # Terminal cost on S_N: "lqr" adds the infinite-horizon LQR cost-to-go of
-    # the model linearised at the target (Q = Q_s, R = Q_i). The paper states
-    # none; without it a 1 s horizon with no velocity weight overshoots the
-    # target by about its own distance. "none" is the paper's literal cost.
-    terminal_cost: str = "lqr"
-    # Clearance the planner keeps from every obstacle it knows, m.
-    safety_margin_m: float = 0.02
-    # Bound on the planned roll and pitch, rad (soft, like the speed limits,
-    # on every predicted state). The paper states none; a carried box stays near
-    # level, and the Z-Y-X angles of the model are singular at pitch ±90 deg,
-    # where the linearisation fails.
-    max_tilt_rad: float = 0.5
-    # Wall-clock budget of one fast MPC update, s; over it the fallback is used.
-    solve_time_budget_s: float = 0.04
-
-
-@dc.dataclass
-class SimulationConfig:
-    # T, the task duration limit, s (Table I).
-    duration_s: float = 100.0
-    # Stop the run once the object is at the target and at rest.
-    stop_at_target: bool = True
-    # Stop the run when the object has come no closer to the target (by 2 cm)
-    # for this long, s: the pair is stuck, as an experimenter would call it
-    # (8 s at the human's 0.2 m/s is 1.6 m, more than any task's length).
-    # The run counts as not reaching the target. 0 runs on to duration_s.
-    stall_timeout_s: float = 8.0
-    # The object counts as at the target within these, m and m/s.
-    target_tolerance_m: float = 0.03
-    target_speed_tolerance_m_per_s: float = 0.02
-    # Gravity on the object, m/s² (the paper's model has none: both carry it).
-    gravity: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    # The simulator integrates the object between ticks with fixed-step
-    # Runge-Kutta 3 in this many steps per Ts.
-    integration_substeps: int = 1
-    # Seed of every random source in the run.
-    seed: int = 0
-
-
-@dc.dataclass
-class Scenario:
-    name: str = "default"
-    object: ObjectConfig = dc.field(default_factory=ObjectConfig)
-    robot: RobotConfig = dc.field(default_factory=RobotConfig)
-    human: HumanConfig = dc.field(default_factory=HumanConfig)
-    sensor: SensorConfig = dc.field(default_factory=SensorConfig)
-    # S_0 and S_tar: poses of the object (at rest).
-    start: PoseConfig = dc.field(default_factory=lambda: PoseConfig(
-        xyz=[0.55, 0.35, 0.45], rpy_deg=[0.0, 0.0, 0.0]))
-    target: PoseConfig = dc.field(default_factory=lambda: PoseConfig(
-        xyz=[0.55, -0.35, 0.45], rpy_deg=[0.0, 0.0, 0.0]))
-    workspace: WorkspaceConfig = dc.field(default_factory=WorkspaceConfig)
-    obstacles: typing.List[ObstacleConfig] = dc.field(default_factory=list)
-    controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
-    simulation: SimulationConfig = dc.field(default_factory=SimulationConfig)
-
-    # Where the scenario came from (not a YAML field): for messages and
-    # relative paths.
-    def pose_state(self, pose: PoseConfig) -> np.ndarray:
-        S = np.zeros(12)
-        S[0:3] = pose.xyz
-        S[3:6] = np.radians(pose.rpy_deg)
-        return S
-
-    @property
-    def start_state(self) -> np.ndarray:
-        return self.pose_state(self.start)
-
-    @property
-    def target_state(self) -> np.ndarray:
-        return self.pose_state(self.target)
-
-
-# --------------------------------------------------------------------------
-# Loading and validation
-# --------------------------------------------------------------------------
+__all__ = ["HUMAN_MODEL_NAMES", "KNOWERS", "PLANNER_NAMES", "POLICY_NAMES", "SCENARIO_DIR", "ControllerConfig",
+           "HumanConfig", "ObjectConfig", "ObstacleConfig", "PoseConfig", "RobotConfig", "Scenario",
+           "ScenarioDeprecationWarning", "ScenarioError", "SensorConfig", "SimulationConfig", "WorkspaceConfig",
+           "apply_overrides", "load_scenario", "save_scenario", "shipped_scenario", "validate"]
 
 def _type_name(t) -> str:
     return getattr(t, "__name__", str(t))
 
 
+def _fields(schema) -> dict:
+    """The YAML fields of a config dataclass and their types (not its ClassVars)."""
+    hints = typing.get_type_hints(schema)
+    return {f.name: hints[f.name] for f in dc.fields(schema)}
+
+
+def _tagged_member(raw, members: tuple, path: str, filename):
+    """The Union member a raw mapping's YAML tag names (the first, untagged)."""
+    tag = raw.get("_tag") if isinstance(raw, dict) else None
+    if tag is None:
+        return members[0]
+    for cls in members:
+        if "!" + cls.__name__ == tag:
+            return cls
+    known = ", ".join("!" + c.__name__ for c in members)
+    raise ScenarioError(filename, path, f"unknown tag {tag} (known: {known})")
+
+
 def _check_schema(raw, schema, path: str, filename) -> None:
     """Walk the raw YAML against the dataclass schema, naming the bad field."""
     origin = typing.get_origin(schema)
-    if dc.is_dataclass(schema):
+    members = union_members(schema)
+    if members:
+        if not isinstance(raw, dict):
+            names = ", ".join("!" + c.__name__ for c in members)
+            raise ScenarioError(filename, path, f"expected one of {names}, got {raw!r}")
+        cls = _tagged_member(raw, members, path, filename)
+        _check_schema({k: v for k, v in raw.items() if k != "_tag"}, cls, path, filename)
+    elif dc.is_dataclass(schema):
         if not isinstance(raw, dict):
             raise ScenarioError(filename, path or "<top>",
                                 f"expected a mapping of {_type_name(schema)} fields, got {raw!r}")
-        hints = typing.get_type_hints(schema)
+        fields = _fields(schema)
         for key, value in raw.items():
             sub = f"{path}.{key}" if path else str(key)
-            if key not in hints:
-                known = ", ".join(hints)
+            if key == "_tag":
+                raise ScenarioError(filename, path or "<top>", f"a tag ({value}) is not allowed here")
+            if key not in fields:
+                known = ", ".join(fields)
                 raise ScenarioError(filename, sub, f"unknown field (known: {known})")
-            _check_schema(value, hints[key], sub, filename)
+            _check_schema(value, fields[key], sub, filename)
     elif origin in (list, typing.List):
         if not isinstance(raw, list):
             raise ScenarioError(filename, path, f"expected a list, got {raw!r}")
@@ -356,6 +113,66 @@ def _check_schema(raw, schema, path: str, filename) -> None:
             raise ScenarioError(filename, path, f"expected a string, got {raw!r}")
 
 
+# --------------------------------------------------------------------------
+# The earlier schema: string-valued variants and a flat human
+# --------------------------------------------------------------------------
+
+def _deprecated(filename, field: str, message: str) -> None:
+    warnings.warn(f"{filename}: field '{field}': {message}", ScenarioDeprecationWarning, stacklevel=4)
+
+
+def _tagged(kinds: tuple, name, filename, field: str) -> dict:
+    """A shorthand name as the raw tagged mapping it stands for."""
+    table = shorthands(kinds)
+    if name not in table:
+        raise ScenarioError(filename, field, f"must be one of {', '.join(table)}, got {name!r}")
+    cls, fields = table[name]
+    return {"_tag": "!" + cls.__name__, **fields}
+
+
+def _translate_legacy(raw: dict, filename) -> dict:
+    """Map the keys of the earlier schema onto the variants (see module doc),
+    with one deprecation warning per key."""
+    controller = raw.get("controller")
+    if isinstance(controller, dict):
+        for key, kinds in (("policy", POLICIES), ("planner", PLANNERS)):
+            if isinstance(controller.get(key), str):
+                name = controller[key]
+                controller[key] = _tagged(kinds, name, filename, f"controller.{key}")
+                _deprecated(filename, f"controller.{key}",
+                            f"a name is the earlier schema; read as {controller[key]['_tag']} "
+                            f"(write `{key}: {controller[key]['_tag']} {{}}`)")
+    human = raw.get("human")
+    if isinstance(human, dict):
+        common = set(_fields(HumanConfig)) - {"model"}
+        flat = {k: v for k, v in human.items() if k not in common and k != "model"}
+        model = human.get("model")
+        if isinstance(model, str) or flat:
+            if isinstance(model, dict):
+                tagged = dict(model)
+            else:
+                tagged = _tagged(HUMAN_MODELS, model or "blended", filename, "human.model")
+            moved = ", ".join(sorted(flat)) or "model"
+            if "replay_csv" in flat:
+                flat["csv"] = flat.pop("replay_csv")
+            member = _tagged_member(tagged, HUMAN_MODELS, "human.model", filename)
+            tagged.update({k: v for k, v in flat.items() if k in _fields(member)})
+            leftover = [k for k in flat if k not in _fields(member)]
+            if leftover:
+                known = ", ".join(sorted(common | {"model"} | set(_fields(member))))
+                raise ScenarioError(filename, f"human.{leftover[0]}", f"unknown field (known: {known})")
+            raw["human"] = {**{k: v for k, v in human.items() if k in common}, "model": tagged}
+            _deprecated(filename, "human.model",
+                        f"the flat human schema is the earlier one; read as human.model: {tagged['_tag']} "
+                        f"with {moved} inside it")
+    return raw
+
+
+def _validate_variant(variant, filename, field: str) -> None:
+    for key, problem in getattr(variant, "problems", lambda: ())():
+        raise ScenarioError(filename, f"{field}.{key}", problem)
+
+
 def _require(cond: bool, filename, field: str, problem: str) -> None:
     if not cond:
         raise ScenarioError(filename, field, problem)
@@ -369,6 +186,8 @@ def _vector(values, n: int, filename, field: str) -> np.ndarray:
 
 def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True) -> None:
     """Check a loaded scenario; raises ScenarioError naming the bad field."""
+    from cotransport.diagrams.settings import half_size, obstacle_set, ur5e_mount
+    from cotransport.systems.obstacles import object_box_penetration
     f = filename
     o = scenario.object
     _vector(o.size, 3, f, "object.size")
@@ -393,24 +212,12 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _require(r.force_limit_N > 0, f, "robot.force_limit_N", f"must be > 0, got {r.force_limit_N}")
     _require(r.torque_limit_Nm > 0, f, "robot.torque_limit_Nm", f"must be > 0, got {r.torque_limit_Nm}")
     h = scenario.human
-    _require(h.model in HUMAN_MODELS, f, "human.model", f"must be one of {HUMAN_MODELS}, got {h.model!r}")
-    _require(h.obstacle_reaction in ("brace", "khatib"), f, "human.obstacle_reaction",
-             f"must be 'brace' or 'khatib', got {h.obstacle_reaction!r}")
     _vector(h.grasp_offset_O, 3, f, "human.grasp_offset_O")
     if h.goal_xyz:
         _vector(h.goal_xyz, 3, f, "human.goal_xyz")
-    for key in ("force_limit_N", "torque_limit_Nm", "stiffness_N_per_m",
-                "plan_speed_m_per_s", "obstacle_influence_m", "blend_time_constant_s"):
+    for key in ("force_limit_N", "torque_limit_Nm"):
         _require(getattr(h, key) > 0, f, f"human.{key}", f"must be > 0, got {getattr(h, key)}")
-    for key in ("damping_Ns_per_m", "rot_stiffness_Nm_per_rad", "rot_damping_Nms_per_rad",
-                "obstacle_brace_stiffness_N_per_m", "obstacle_brace_distance_m", "obstacle_repulsion_Nm2", "follower_damping_Ns_per_m", "yield_after_s", "force_noise_N",
-                "torque_noise_Nm", "reaction_delay_s"):
-        _require(getattr(h, key) >= 0, f, f"human.{key}", f"must be >= 0, got {getattr(h, key)}")
-    _require(0 <= h.leadership <= 1, f, "human.leadership", f"must be in [0, 1], got {h.leadership}")
-    _require(0 <= h.follower_share < 1, f, "human.follower_share",
-             f"must be in [0, 1), got {h.follower_share}")
-    if h.model == "replay":
-        _require(bool(h.replay_csv), f, "human.replay_csv", "model 'replay' needs a CSV file")
+    _validate_variant(h.model, f, "human.model")
     s = scenario.sensor
     for key in ("force_noise_N", "torque_noise_Nm"):
         _require(getattr(s, key) >= 0, f, f"sensor.{key}", f"must be >= 0, got {getattr(s, key)}")
@@ -422,8 +229,8 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     lo, hi = _vector(w.lower, 3, f, "workspace.lower"), _vector(w.upper, 3, f, "workspace.upper")
     _require(bool(np.all(hi > lo)), f, "workspace.upper", "must exceed workspace.lower on every axis")
     c = scenario.controller
-    _require(c.policy in POLICIES, f, "controller.policy", f"must be one of {POLICIES}, got {c.policy!r}")
-    _require(c.planner in PLANNERS, f, "controller.planner", f"must be one of {PLANNERS}, got {c.planner!r}")
+    _validate_variant(c.policy, f, "controller.policy")
+    _validate_variant(c.planner, f, "controller.planner")
     _require(c.terminal_cost in ("lqr", "none"), f, "controller.terminal_cost",
              f"must be 'lqr' or 'none', got {c.terminal_cost!r}")
     _require(c.time_step > 0, f, "controller.time_step", f"must be > 0, got {c.time_step}")
@@ -449,7 +256,6 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _require(sim.integration_substeps >= 1, f, "simulation.integration_substeps", "must be >= 1")
     _require(sim.seed >= 0, f, "simulation.seed", f"must be >= 0, got {sim.seed}")
 
-    from cotransport.systems.obstacles import ObstacleSet, object_box_penetration
     for i, ob in enumerate(scenario.obstacles):
         field = f"obstacles[{i}]"
         _require(ob.kind in ("box", "wall"), f, f"{field}.kind", f"must be 'box' or 'wall', got {ob.kind!r}")
@@ -464,8 +270,8 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
             _vector(ob.point, 3, f, f"{field}.point")
             n = _vector(ob.normal, 3, f, f"{field}.normal")
             _require(np.linalg.norm(n) > 1e-9, f, f"{field}.normal", "must be a nonzero vector")
-    obstacles = ObstacleSet.from_scenario(scenario)
-    half = 0.5 * np.asarray(o.size)
+    obstacles = obstacle_set(scenario)
+    half = half_size(scenario)
     for name in ("start", "target"):
         S = getattr(scenario, f"{name}_state")
         for i, ob in enumerate(obstacles.all):
@@ -484,12 +290,16 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     if check_reach and r.simulate_arm:
         from cotransport.systems.ur5e import check_reachable
         for name in ("start", "target"):
-            reason = check_reachable(scenario, getattr(scenario, f"{name}_state"))
+            reason = check_reachable(ur5e_mount(scenario), getattr(scenario, f"{name}_state"))
             _require(reason is None, f, f"{name}.xyz", f"the UR5e cannot hold the object there: {reason}")
 
 
 def load_scenario(filename, check_reach: bool = True, **overrides) -> Scenario:
-    """Load and validate a scenario file.
+    """Load and validate a scenario file; ``overrides`` as :func:`apply_overrides`.
+
+    Keys of the earlier, string-valued schema (``controller.policy:
+    mpc_only``, a flat ``human`` with ``model: blended``) are read as the
+    variants they name, with a :class:`ScenarioDeprecationWarning`.
 
     Raises:
         ScenarioError: naming the file, the field and what is wrong.
@@ -498,21 +308,54 @@ def load_scenario(filename, check_reach: bool = True, **overrides) -> Scenario:
     if not path.is_file():
         raise ScenarioError(filename, "<file>", "no such file")
     try:
-        raw = yaml_load(filename=str(path))
+        raw = yaml_load_file(str(path))
     except Exception as e:  # malformed YAML syntax
         raise ScenarioError(filename, "<file>", f"not valid YAML: {e}") from None
     if raw is None:
         raw = {}
+    if not isinstance(raw, dict):
+        raise ScenarioError(filename, "<top>", f"expected a mapping of Scenario fields, got {raw!r}")
+    raw = _translate_legacy(raw, filename)
     _check_schema(raw, Scenario, "", filename)
     try:
-        scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
+        scenario = yaml_load_typed(schema=Scenario, data=yaml_dump(raw), defaults=Scenario())
     except Exception as e:
         raise ScenarioError(filename, "<file>", str(e)) from None
-    if scenario.human.replay_csv and not os.path.isabs(scenario.human.replay_csv):
-        scenario.human.replay_csv = str((path.parent / scenario.human.replay_csv).resolve())
+    model = scenario.human.model
+    if isinstance(model, ReplayHumanConfig) and model.csv and not os.path.isabs(model.csv):
+        model.csv = str((path.parent / model.csv).resolve())
     apply_overrides(scenario, overrides)
     validate(scenario, filename, check_reach=check_reach)
     return scenario
+
+
+_VARIANT_KINDS = {"controller.policy": POLICIES, "controller.planner": PLANNERS, "human.model": HUMAN_MODELS}
+
+
+def _parse_value(dotted: str, value, schema):
+    """A --set value given as text, read as YAML (tags allowed for variants)."""
+    if not isinstance(value, str) or schema is str:
+        return value
+    try:
+        return yaml_load_data(value, private=True) if value.lstrip().startswith("!") else \
+            yaml_load_data(f"value: {value}")["value"]
+    except Exception:
+        raise ScenarioError("--set", dotted, f"not a YAML value: {value!r}") from None
+
+
+def _variant_value(dotted: str, value, kinds: tuple):
+    """A variant from a shorthand name or a tagged mapping."""
+    if isinstance(value, str):
+        table = shorthands(kinds)
+        if value not in table:
+            raise ScenarioError("--set", dotted, f"must be one of {', '.join(table)}, got {value!r}")
+        return from_shorthand(kinds, value)
+    if dc.is_dataclass(value):
+        return value
+    _check_schema(value, typing.Union[kinds], dotted, "--set")
+    cls = _tagged_member(value, kinds, dotted, "--set")
+    body = {k: v for k, v in value.items() if k != "_tag"}
+    return yaml_load_typed(schema=cls, data=yaml_dump(body) if body else "{}")
 
 
 def apply_overrides(scenario: Scenario, overrides: dict) -> None:
@@ -520,25 +363,34 @@ def apply_overrides(scenario: Scenario, overrides: dict) -> None:
 
     A value given as text (from the command line's ``--set KEY=VALUE``) is
     read as YAML; every value goes through the same schema check as a file's
-    (an integer is taken for a float field)."""
+    (an integer is taken for a float field). A variant field takes a
+    shorthand name or a tagged mapping (``'!TrustSafeStopConfig {inferred_zone:
+    true}'``); the fields inside a variant are reached through it
+    (``human.model.leadership``) or, as in the earlier schema, directly
+    (``human.leadership``, ``human.replay_csv``)."""
     for dotted, value in overrides.items():
+        if dotted in _VARIANT_KINDS:
+            *parents, leaf = dotted.split(".")
+            setattr(getattr(scenario, parents[0]), leaf,
+                    _variant_value(dotted, _parse_value(dotted, value, None), _VARIANT_KINDS[dotted]))
+            continue
         target = scenario
         *parents, leaf = dotted.split(".")
         for p in parents:
             if not dc.is_dataclass(target) or not hasattr(target, p):
                 raise ScenarioError("--set", dotted, "unknown field")
             target = getattr(target, p)
-        hints = typing.get_type_hints(type(target)) if dc.is_dataclass(target) else {}
-        if leaf not in hints or dc.is_dataclass(hints[leaf]):
+        fields = _fields(type(target)) if dc.is_dataclass(target) else {}
+        if isinstance(target, HumanConfig) and leaf not in fields:
+            # The earlier schema's flat human: its model's fields under human.
+            leaf = "csv" if leaf == "replay_csv" else leaf
+            target = target.model
+            fields = _fields(type(target))
+        if leaf not in fields or dc.is_dataclass(fields[leaf]) or union_members(fields[leaf]):
             raise ScenarioError("--set", dotted, "unknown field")
-        if isinstance(value, str) and hints[leaf] is not str:
-            import yaml
-            try:
-                value = yaml.safe_load(value)
-            except yaml.YAMLError:
-                raise ScenarioError("--set", dotted, f"not a YAML value: {value!r}") from None
-        _check_schema(value, hints[leaf], dotted, "--set")
-        setattr(target, leaf, float(value) if hints[leaf] is float else value)
+        value = _parse_value(dotted, value, fields[leaf])
+        _check_schema(value, fields[leaf], dotted, "--set")
+        setattr(target, leaf, float(value) if fields[leaf] is float else value)
 
 
 def save_scenario(scenario: Scenario, filename) -> None:

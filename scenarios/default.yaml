@@ -8,7 +8,7 @@ target:
   xyz: [0.55, -0.35, 0.45]
   rpy_deg: [0.0, 0.0, 0.0]
 controller:
-  policy: trust_safe_stop
+  policy: !TrustSafeStopConfig {}
 simulation:
   duration_s: 100.0
   seed: 0

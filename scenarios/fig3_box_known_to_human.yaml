@@ -24,9 +24,9 @@ obstacles:
     point: [0.0, -0.2, 0.0]
     normal: [0.0, -1.0, 0.0]
 human:
-  leadership: 0.0
+  model: !BlendedHumanConfig {leadership: 0.0}
 controller:
-  policy: trust_safe_stop
+  policy: !TrustSafeStopConfig {}
 simulation:
   duration_s: 60.0
   seed: 3

@@ -19,9 +19,9 @@ obstacles:
     center: [0.55, -0.2, 0.45]
     size: [1.2, 0.02, 0.30]
 human:
-  leadership: 1.0
+  model: !BlendedHumanConfig {leadership: 1.0}
 controller:
-  policy: trust_safe_stop
+  policy: !TrustSafeStopConfig {}
 simulation:
   duration_s: 60.0
   seed: 4

@@ -36,7 +36,9 @@ from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
-from cotransport.systems.mpc import FastMpc, MpcSettings, ReferencePlanner, SparseMpc, plan_cost, plan_violation
+from cotransport.diagrams.settings import mpc_settings
+from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, SparseMpc, plan_cost,
+                                     plan_violation)
 from cotransport.systems.object_dynamics import discrete_step
 from cotransport.systems.obstacles import object_box_penetrations, object_points_W, object_surface_points
 
@@ -75,7 +77,7 @@ def sample_planner_inputs(name: str, policy: str, duration_s: float):
         samples.append((scenario, S, memory.plan, points, target, memory.u_star.copy()))
         states.append(S)
         if k > 1:
-            update_ms.append(float(memory.diagnostics[2]))
+            update_ms.append(float(MpcDiagnostics(memory.diagnostics).update_ms))
     return scenario, samples, update_ms, _robot_known_clearance(scenario, np.array(states))
 
 
@@ -83,7 +85,7 @@ def _robot_known_clearance(scenario, states: np.ndarray) -> float:
     """The closed loop's smallest clearance, m, to what the robot knows: boxes
     by the exact box-box test (a lower bound on the distance), walls and the
     workspace faces on a fine grid of the object's surface."""
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     half = settings.half_size
     clearance = [-object_box_penetrations(states, half, box).max() for box in settings.boxes]
     if len(settings.half_spaces):
@@ -118,7 +120,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         scenario, S, previous, points, target, u_previous = samples[i]
         key = scenario.name
         if key not in planners:
-            settings = MpcSettings.from_scenario(scenario)
+            settings = mpc_settings(scenario)
             planners[key] = (settings, FastMpc(settings), SparseMpc(settings), ReferencePlanner(settings))
         settings, fast, sparse, reference = planners[key]
         start = time.perf_counter()

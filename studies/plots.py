@@ -74,7 +74,7 @@ def plot_run(result, out_dir) -> list:
         ax.set_title(title)
         ax.set_aspect("equal", adjustable="datalim")
     axes[1].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{scenario.name}: {scenario.controller.policy}")
+    fig.suptitle(f"{scenario.name}: {scenario.controller.policy.name}")
     paths += _save(fig, out, "path")
 
     fig, ax = plt.subplots(figsize=(8, 3))

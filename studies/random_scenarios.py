@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, PoseConfig, Scenario, ScenarioError, save_scenario, validate
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations
+from cotransport.diagrams.settings import bracing_distance, half_size, obstacle_set
+from cotransport.systems.obstacles import object_box_penetrations
 
 KNOWER_PROBABILITIES = {"human": 1 / 3, "robot": 1 / 3, "both": 1 / 3}
 BOX_PROBABILITY = 0.75
@@ -111,11 +112,12 @@ def _within_bracing(scenario: Scenario) -> str | None:
     """'start' or 'target' if the object there is closer to an obstacle the
     human sees than its bracing distance (it would push the object away from
     its own goal), else None."""
-    half = 0.5 * np.asarray(scenario.object.size, float)
-    seen = ObstacleSet.from_scenario(scenario).known_to("human").all
+    half = half_size(scenario)
+    seen = obstacle_set(scenario).known_to("human").all
+    bracing = bracing_distance(scenario)
     for name in ("start", "target"):
         S = getattr(scenario, f"{name}_state")[None, :]
-        if any(-object_box_penetrations(S, half, o)[0] < scenario.human.obstacle_brace_distance_m for o in seen):
+        if any(-object_box_penetrations(S, half, o)[0] < bracing for o in seen):
             return name
     return None
 

@@ -199,7 +199,9 @@ def _as_bool(value):
 
 def make_table(results_csv, policies) -> dict:
     with Path(results_csv).open(newline="") as f:
-        rows = list(csv.DictReader(f))
+        # In trial order: workers append rows as they finish, and the
+        # bootstrap's resamples must not depend on which finished first.
+        rows = sorted(csv.DictReader(f), key=lambda r: (r["trial"], r["policy"]))
     rng = np.random.default_rng(0)
     table = {"policies": {}, "paired": {}, "paper": PAPER_TABLE_II}
     by_policy = {p: {r["trial"]: r for r in rows if r["policy"] == p} for p in policies}

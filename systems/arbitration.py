@@ -74,80 +74,46 @@ import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from cotransport.systems.object_dynamics import rotation_matrix_WB
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points
+from pydrake.common.containers import namedview
+
+from cotransport.systems.obstacles import ObstacleSet
+from cotransport.systems.policies import Policy
+from cotransport.systems.rotations import rotation_matrix_WB
 
 MODE_NOMINAL, MODE_SAFE_STOP = 0, 1
 STATUS_NAMES = ("alpha", "mode", "R_x", "R_y", "R_z", "closest_obstacle", "clearance_robot_m",
                 "approach_speed_m_per_s", "io_condition", "inferred_points")
-POLICY_SWITCHES = {
-    # policy: (trust from (5), safe stop (8), inferred obstacle zone (6), fixed alpha)
-    "trust_safe_stop": (True, True, False, None),
-    "trust_safe_stop_io": (True, True, True, None),
-    "trust": (True, False, False, None),
-    "mpc_only": (False, False, False, 1.0),
-    "follower": (False, False, False, 0.0),
-}
+ArbiterStatus = namedview("ArbiterStatus", STATUS_NAMES)
+"""Named entries of the arbiter's ``status`` port (see :class:`TrustArbiter`)."""
 
 
 @dc.dataclass(frozen=True)
 class ArbiterSettings:
-    policy: str
-    time_step: float
-    delta_thr: float
+    """Everything the arbiter needs, in SI units (built from a scenario by
+    ``cotransport.diagrams.settings.arbiter_settings``)."""
+
+    policy: Policy
+    time_step: float  # Ts, s
+    delta_thr: float  # equation (5), N (and N·m)
     K1: float
-    K2: float
-    K3: float
-    d_thr: float
-    v_thr: float
-    nu_thr: float
-    robot_force_limit: float
-    robot_torque_limit: float
+    K2: float  # kg: the safe stop's gain, equation (7)
+    K3: float  # m/N: equation (6)
+    d_thr: float  # m
+    v_thr: float  # m/s
+    nu_thr: float  # rad
+    u_r_max: np.ndarray  # (6,) half-widths of the box U^r, N and N·m
     mass: float  # of the object, kg
     inertia_diagonal: np.ndarray  # of the object, kg·m²
     obstacles: ObstacleSet  # C_r (and the workspace faces if asked)
     points_O: np.ndarray  # the robot's sample points on the object, O frame
-    human_grasp_O: np.ndarray
-    n_inferred: int = 5
-    inferred_offset_m: float = 0.02
-    inferred_spacing_m: float = 0.03
+    human_grasp_O: np.ndarray  # the human's grasp point, O frame, m
+    n_inferred: int  # n of equation (6)
+    inferred_offset_m: float  # half-side of the cube the offsets o_i are drawn in, m
+    safe_stop_cancels_human: bool
+    safe_stop_latch: bool
+    inferred_spacing_m: float = 0.03  # a new set of points this far from every kept one, m
     max_inferred_points: int = 60
-    safe_stop_cancels_human: bool = True
-    safe_stop_latch: bool = True
 
-    @staticmethod
-    def from_scenario(scenario) -> "ArbiterSettings":
-        c = scenario.controller
-        return ArbiterSettings(
-            policy=c.policy, time_step=c.time_step, delta_thr=c.delta_thr, K1=c.K1, K2=c.K2,
-            K3=c.K3, d_thr=c.d_thr, v_thr=c.v_thr, nu_thr=c.nu_thr,
-            robot_force_limit=scenario.robot.force_limit_N,
-            robot_torque_limit=scenario.robot.torque_limit_Nm,
-            mass=scenario.object.mass,
-            inertia_diagonal=np.asarray(scenario.object.inertia_diagonal(), float),
-            obstacles=_robot_constraints(scenario),
-            points_O=object_surface_points(0.5 * np.asarray(scenario.object.size)),
-            human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
-            n_inferred=c.inferred_points, inferred_offset_m=c.inferred_offset_m,
-            safe_stop_cancels_human=c.safe_stop_cancels_human,
-            safe_stop_latch=c.safe_stop_latch)
-
-    @property
-    def u_r_max(self) -> np.ndarray:
-        return np.array([self.robot_force_limit] * 3 + [self.robot_torque_limit] * 3)
-
-
-def _robot_constraints(scenario) -> ObstacleSet:
-    """C_r, and the faces of the workspace X if ``safe_stop_guards_workspace``."""
-    known = ObstacleSet.from_scenario(scenario).known_to("robot")
-    if not scenario.controller.safe_stop_guards_workspace:
-        return known
-    return ObstacleSet(known.all + known.workspace_walls())
-
-
-def trust(u_hat_h: np.ndarray, u_h_measured: np.ndarray, delta_thr: float) -> float:
-    """Equation (5)."""
-    return 1.0 - min(1.0, float(np.linalg.norm(u_hat_h - u_h_measured)) / delta_thr)
 
 
 def project_box(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
@@ -190,15 +156,14 @@ def closest_point_to_obstacles(settings: ArbiterSettings, S: np.ndarray):
 
 def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool) -> Decision:
     """Equations (5), (7), (8) and condition (IO) for one time step."""
-    use_trust, use_safe_stop, _, fixed_alpha = POLICY_SWITCHES[settings.policy]
-    alpha = trust(u_hat_h, u_h_measured, settings.delta_thr) if use_trust else fixed_alpha
+    alpha = settings.policy.alpha(u_hat_h, u_h_measured, settings.delta_thr)
     R, Rdot, j, dist, _, approach, direction = closest_point_to_obstacles(settings, S)
     near = alpha < 0.5 and dist <= settings.d_thr
     triggered = near and approach > settings.v_thr
     if settings.safe_stop_latch and latched and near:
         pushing = float(u_h_measured[0:3] @ direction) > 0.0
         triggered = triggered or approach > 0.0 or pushing
-    safe_stop = use_safe_stop and triggered
+    safe_stop = settings.policy.safe_stop and triggered
     u_max = settings.u_r_max
     if safe_stop:
         brake = np.zeros(6)
@@ -260,8 +225,6 @@ class TrustArbiter(LeafSystem):
 
     def __init__(self, settings: ArbiterSettings):
         super().__init__()
-        if settings.policy not in POLICY_SWITCHES:
-            raise ValueError(f"unknown policy {settings.policy!r}; one of {list(POLICY_SWITCHES)}")
         self._settings = settings
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._u_star_r_port = self.DeclareVectorInputPort("u_star_r", 6)
@@ -301,8 +264,7 @@ class TrustArbiter(LeafSystem):
         decision = self._decide(context)
         memory = self._memory(context)
         points = memory.inferred_points
-        _, _, use_io, _ = POLICY_SWITCHES[self._settings.policy]
-        if use_io and decision.io_condition and self._settings.n_inferred > 0:
+        if self._settings.policy.inferred_zone and decision.io_condition and self._settings.n_inferred > 0:
             new = inferred_points_for(self._settings, self._state_port.Eval(context),
                                       self._measured_port.Eval(context), self._offsets_port.Eval(context))
             centre = new.mean(axis=0)

@@ -35,13 +35,6 @@ class ForceTorqueSensor(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._sample)
         self.DeclareStateOutputPort("measured_wrench", self._measured_index)
 
-    @staticmethod
-    def from_scenario(scenario) -> "ForceTorqueSensor":
-        s = scenario.sensor
-        return ForceTorqueSensor(scenario.controller.time_step, s.force_noise_N, s.torque_noise_Nm,
-                                 np.concatenate([s.force_bias_N, s.torque_bias_Nm]),
-                                 s.dropout_probability)
-
     def _sample(self, context, discrete_state):
         if self._dropout > 0 and self._dropout_port.Eval(context)[0] < self._dropout:
             return  # a lost sample: the last measurement stands

@@ -16,15 +16,17 @@ Where this differs from the paper, and why:
 
 * Rotation. The printed matrix ``Q_{B/I}`` mixes up its angles (its (1,2)
   entry reads ``c phi s theta s phi - c phi s psi``). We use the standard
-  Z-Y-X convention, ``R_WB = Rz(yaw) Ry(pitch) Rx(roll)``, which is also
-  Drake's ``RollPitchYaw``.
+  Z-Y-X convention, ``R_WB = Rz(yaw) Ry(pitch) Rx(roll)``, Drake's
+  ``RollPitchYaw`` (:mod:`cotransport.systems.rotations`).
 * Euler rates. The printed ``W^{-1}`` is the Z-Y-X rate matrix for the angle
   order (yaw, pitch, roll), not for the state order (roll, pitch, yaw). We use
   ``roll' = w_x + sin(roll) tan(pitch) w_y + cos(roll) tan(pitch) w_z``,
   ``pitch' = cos(roll) w_y - sin(roll) w_z``,
   ``yaw' = (sin(roll) w_y + cos(roll) w_z) / cos(pitch)``.
   They are singular at pitch = ±90°; we raise :class:`EulerSingularityError`
-  rather than integrate NaNs.
+  rather than integrate NaNs. (Drake's ``CalcRpyDtFromAngularVelocityInChild``
+  computes the same rates, equal to ours within 1e-14, tested; the simulator
+  keeps this form, which the batched Jacobians below differentiate.)
 * Translational dynamics. The paper writes ``v' = F / M - Omega v`` with F in
   world axes and v in body axes; the force must be rotated into the body
   frame: ``v' = R_WB^T (F / M + g_W) - w × v``.
@@ -47,6 +49,8 @@ from pydrake.autodiffutils import AutoDiffXd
 from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
+
+from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
 STATE_SIZE = 12
 INPUT_SIZE = 6
@@ -73,23 +77,6 @@ class RigidBodyParameters:
     @property
     def inertia(self) -> np.ndarray:
         return np.diag(self.inertia_diagonal)
-
-
-def _is_float_array(a) -> bool:
-    return np.asarray(a).dtype != object
-
-
-def rotation_matrix_WB(rpy) -> np.ndarray:
-    """R_WB = Rz(yaw) Ry(pitch) Rx(roll) for any scalar type (3×3)."""
-    roll, pitch, yaw = rpy[0], rpy[1], rpy[2]
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
 
 
 def _check_pitch(pitch) -> None:
@@ -169,30 +156,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rotations_and_partials(rpy: np.ndarray):
-    """R_WB and its partials with respect to roll, pitch, yaw (each n×3×3)."""
-    cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
-    cp, sp = np.cos(rpy[:, 1]), np.sin(rpy[:, 1])
-    cy, sy = np.cos(rpy[:, 2]), np.sin(rpy[:, 2])
-    n = rpy.shape[0]
-    R = np.empty((n, 3, 3))
-    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sp, cp * sr, cp * cr
-    d_roll = np.zeros((n, 3, 3))
-    d_roll[:, 0, 1], d_roll[:, 0, 2] = cy * sp * cr + sy * sr, -cy * sp * sr + sy * cr
-    d_roll[:, 1, 1], d_roll[:, 1, 2] = sy * sp * cr - cy * sr, -sy * sp * sr - cy * cr
-    d_roll[:, 2, 1], d_roll[:, 2, 2] = cp * cr, -cp * sr
-    d_pitch = np.empty((n, 3, 3))
-    d_pitch[:, 0, 0], d_pitch[:, 0, 1], d_pitch[:, 0, 2] = -cy * sp, cy * cp * sr, cy * cp * cr
-    d_pitch[:, 1, 0], d_pitch[:, 1, 1], d_pitch[:, 1, 2] = -sy * sp, sy * cp * sr, sy * cp * cr
-    d_pitch[:, 2, 0], d_pitch[:, 2, 1], d_pitch[:, 2, 2] = -cp, -sp * sr, -sp * cr
-    d_yaw = np.zeros((n, 3, 3))
-    d_yaw[:, 0, :] = -R[:, 1, :]
-    d_yaw[:, 1, :] = R[:, 0, :]
-    return R, (d_roll, d_pitch, d_yaw)
-
-
 def batched_dynamics_and_jacobians(S: np.ndarray, u: np.ndarray,
                                    params: RigidBodyParameters):
     """f_c, df_c/dS and df_c/du for n states at once.
@@ -208,7 +171,7 @@ def batched_dynamics_and_jacobians(S: np.ndarray, u: np.ndarray,
     if np.any(np.abs(cp) < _MIN_COS_PITCH):
         _check_pitch(rpy[np.argmin(np.abs(cp)), 1])
     J = np.asarray(params.inertia_diagonal, dtype=float)
-    R, dR = _rotations_and_partials(rpy)
+    R, dR = rotation_matrices_and_partials(rpy)
     a_W = u[:, 0:3] / params.mass + np.asarray(params.gravity_W)
     cr, sr = np.cos(rpy[:, 0]), np.sin(rpy[:, 0])
     sp = np.sin(rpy[:, 1])

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cotransport.systems.object_dynamics import _rotations_and_partials, rotation_matrix_WB
+from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
 
 @dataclass(frozen=True)
@@ -47,21 +47,6 @@ class ObstacleSet:
         self.all = list(obstacles)
         self.workspace_lower = None if workspace_lower is None else np.asarray(workspace_lower, float)
         self.workspace_upper = None if workspace_upper is None else np.asarray(workspace_upper, float)
-
-    @staticmethod
-    def from_scenario(scenario) -> "ObstacleSet":
-        obs = []
-        for o in scenario.obstacles:
-            if o.kind == "box":
-                obs.append(Obstacle(o.name, "box", o.known_by,
-                                    center=np.asarray(o.center, float),
-                                    half_size=0.5 * np.asarray(o.size, float)))
-            else:
-                n = np.asarray(o.normal, float)
-                obs.append(Obstacle(o.name, "wall", o.known_by,
-                                    point=np.asarray(o.point, float),
-                                    normal=n / np.linalg.norm(n)))
-        return ObstacleSet(obs, scenario.workspace.lower, scenario.workspace.upper)
 
     def known_to(self, who: str) -> "ObstacleSet":
         return ObstacleSet([o for o in self.all if o.known_to(who)],
@@ -165,7 +150,7 @@ def object_points_W(S, points_O: np.ndarray) -> np.ndarray:
 def object_box_penetrations(S: np.ndarray, half, o: Obstacle) -> np.ndarray:
     """:func:`object_box_penetration` for many states at once: S (n, 12) -> (n,)."""
     S = np.atleast_2d(np.asarray(S, float))
-    R, _ = _rotations_and_partials(S[:, 3:6])  # (n, 3, 3), columns are the body axes
+    R, _ = rotation_matrices_and_partials(S[:, 3:6])  # (n, 3, 3), columns are the body axes
     p = S[:, 0:3]
     a = np.asarray(half, float)
     if o.kind == "wall":
@@ -226,7 +211,7 @@ def box_separation_and_gradient(S: np.ndarray, half, o: Obstacle, dR: tuple, R: 
 def separation_along(S: np.ndarray, half, o: Obstacle, direction: np.ndarray) -> np.ndarray:
     """g(S) of :func:`box_separation_and_gradient` for fixed signed unit
     directions (n, 3) in W (the object on their positive side)."""
-    R, _ = _rotations_and_partials(S[:, 3:6])
+    R, _ = rotation_matrices_and_partials(S[:, 3:6])
     LR = np.einsum("ni,nij->nj", direction, R)
     return (np.einsum("ni,ni->n", direction, S[:, 0:3] - o.center) - np.abs(LR) @ np.asarray(half, float)
             - np.abs(direction) @ o.half_size)

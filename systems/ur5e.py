@@ -28,6 +28,7 @@ The torques are judged against the UR5e's rated limits (150, 150, 150, 28,
 
 from __future__ import annotations
 
+import dataclasses as dc
 import functools
 
 import numpy as np
@@ -39,7 +40,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import Solve
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.object_dynamics import rotation_matrix_WB
+from cotransport.systems.rotations import rotation_matrix_WB
 
 TORQUE_LIMITS_NM = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
 SPEED_LIMIT_RAD_PER_S = np.pi  # 180 deg/s on every joint
@@ -68,15 +69,23 @@ def add_ur5e(plant: MultibodyPlant, X_W_base: RigidTransform):
     return instance
 
 
-def base_pose(robot_config) -> RigidTransform:
-    return RigidTransform(RollPitchYaw(np.radians(robot_config.base.rpy_deg)),
-                          np.asarray(robot_config.base.xyz, float))
+@dc.dataclass(frozen=True)
+class Ur5eMount:
+    """Where the arm stands and how it holds the object."""
 
+    base_xyz: tuple  # base_link's position in W, m
+    base_rpy_deg: tuple  # base_link's Z-Y-X angles in W, degrees
+    grasp_offset_O: tuple  # the flange's point in the object frame O, m
+    grasp_rpy_deg: tuple  # the flange frame's Z-Y-X angles relative to O, degrees
 
-def grasp_in_object(robot_config) -> RigidTransform:
-    """X_OG: the flange (grasp) frame G in the object frame O."""
-    return RigidTransform(RollPitchYaw(np.radians(robot_config.grasp_rpy_deg)),
-                          np.asarray(robot_config.grasp_offset_O, float))
+    @property
+    def X_W_base(self) -> RigidTransform:
+        return RigidTransform(RollPitchYaw(np.radians(self.base_rpy_deg)), np.asarray(self.base_xyz, float))
+
+    @property
+    def X_OG(self) -> RigidTransform:
+        """The flange (grasp) frame G in the object frame O."""
+        return RigidTransform(RollPitchYaw(np.radians(self.grasp_rpy_deg)), np.asarray(self.grasp_offset_O, float))
 
 
 def object_pose(S) -> RigidTransform:
@@ -85,9 +94,9 @@ def object_pose(S) -> RigidTransform:
                           np.asarray(S[0:3], float))
 
 
-def make_standalone_plant(robot_config) -> MultibodyPlant:
+def make_standalone_plant(mount: Ur5eMount) -> MultibodyPlant:
     plant = MultibodyPlant(time_step=0.0)
-    add_ur5e(plant, base_pose(robot_config))
+    add_ur5e(plant, mount.X_W_base)
     plant.Finalize()
     return plant
 
@@ -122,34 +131,31 @@ def solve_grasp_ik(plant: MultibodyPlant, X_WG: RigidTransform, q_seed=None):
 
 
 @functools.lru_cache(maxsize=64)
-def _cached_plant(base_xyz, base_rpy):
-    from types import SimpleNamespace
-    cfg = SimpleNamespace(base=SimpleNamespace(xyz=list(base_xyz), rpy_deg=list(base_rpy)))
-    return make_standalone_plant(cfg)
+def _cached_plant(base_xyz: tuple, base_rpy_deg: tuple) -> MultibodyPlant:
+    return make_standalone_plant(Ur5eMount(base_xyz, base_rpy_deg, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
 
 
-def _plant_for(robot_config) -> MultibodyPlant:
-    return _cached_plant(tuple(robot_config.base.xyz), tuple(robot_config.base.rpy_deg))
+def _plant_for(mount: Ur5eMount) -> MultibodyPlant:
+    return _cached_plant(tuple(mount.base_xyz), tuple(mount.base_rpy_deg))
 
 
-def check_reachable(scenario, S) -> str | None:
+def check_reachable(mount: Ur5eMount, S) -> str | None:
     """None if the UR5e can hold the object at state S, else the reason."""
-    robot = scenario.robot
-    X_WG = object_pose(S) @ grasp_in_object(robot)
-    shoulder = base_pose(robot) @ np.array([0.0, 0.0, 0.1625])
+    X_WG = object_pose(S) @ mount.X_OG
+    shoulder = mount.X_W_base @ np.array([0.0, 0.0, 0.1625])
     distance = float(np.linalg.norm(X_WG.translation() - shoulder))
     if distance > REACH_M:
         return (f"the grasp point {np.round(X_WG.translation(), 3).tolist()} is "
                 f"{distance:.3f} m from the shoulder, beyond the UR5e's {REACH_M} m reach")
-    q, pos_err, ang_err = solve_grasp_ik(_plant_for(robot), X_WG)
+    q, pos_err, ang_err = solve_grasp_ik(_plant_for(mount), X_WG)
     if pos_err > 1e-3 or ang_err > np.radians(0.5):
         return (f"no joint configuration within the joint limits reaches the grasp pose "
                 f"(best: {1000 * pos_err:.1f} mm, {np.degrees(ang_err):.1f} deg off)")
     return None
 
 
-def initial_joint_positions(scenario, S) -> np.ndarray:
-    q, _, _ = solve_grasp_ik(_plant_for(scenario.robot), object_pose(S) @ grasp_in_object(scenario.robot))
+def initial_joint_positions(mount: Ur5eMount, S) -> np.ndarray:
+    q, _, _ = solve_grasp_ik(_plant_for(mount), object_pose(S) @ mount.X_OG)
     return q
 
 
@@ -166,14 +172,14 @@ class Ur5eArm(LeafSystem):
         tracking (4): [position error m, angle error rad, min singular value, status].
     """
 
-    def __init__(self, plant: MultibodyPlant, robot_config, time_step: float, q0):
+    def __init__(self, plant: MultibodyPlant, mount: Ur5eMount, time_step: float, q0):
         super().__init__()
         self._plant = plant
         # A workspace for kinematics only; every use first sets its positions
         # from this system's own Context, so it carries no state between calls.
         self._plant_context = plant.CreateDefaultContext()
         self._frame = plant.GetFrameByName(GRASP_FRAME)
-        self._X_OG = grasp_in_object(robot_config)
+        self._X_OG = mount.X_OG
         self._time_step = time_step
         self._q_lower = plant.GetPositionLowerLimits()
         self._q_upper = plant.GetPositionUpperLimits()

@@ -9,8 +9,11 @@ from pydrake.systems.analysis import Simulator
 
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
-from cotransport.systems.arbitration import (MODE_NOMINAL, MODE_SAFE_STOP, ArbiterSettings, TrustArbiter,
-                                             decide, inferred_points_for, project_box, trust)
+from cotransport.diagrams.settings import arbiter_settings
+from cotransport.systems.arbitration import (MODE_NOMINAL, MODE_SAFE_STOP, TrustArbiter, decide,
+                                             inferred_points_for, project_box)
+from cotransport.systems.policies import (FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig,
+                                          trust)
 
 from conftest import wall
 
@@ -19,7 +22,7 @@ from conftest import wall
 def settings(scenario):
     # A wall the robot knows: the half-space y < -0.2.
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
-    return ArbiterSettings.from_scenario(scenario)
+    return arbiter_settings(scenario)
 
 
 def _near_wall(scenario, gap=0.10, speed=-0.2):
@@ -70,8 +73,7 @@ def test_safe_stop_also_brakes_the_rotation_and_cancels_the_human_torque(setting
     assert d.mode == MODE_SAFE_STOP
     J = settings.inertia_diagonal
     expected = -settings.K2 / settings.mass * J * S[9:12] / settings.time_step - measured[3:6]
-    np.testing.assert_allclose(d.u_r[3:6], np.clip(expected, -settings.robot_torque_limit,
-                                                   settings.robot_torque_limit))
+    np.testing.assert_allclose(d.u_r[3:6], np.clip(expected, -settings.u_r_max[3:6], settings.u_r_max[3:6]))
     # The torque stops the spin in about one period (it opposes every axis).
     assert np.all(np.sign(d.u_r[3:6] + measured[3:6]) == -np.sign(S[9:12]))
 
@@ -102,8 +104,8 @@ def test_latched_safe_stop_holds_while_the_human_still_pushes(settings, scenario
 
 def test_policies_switch_alpha_and_safe_stop(settings, scenario):
     S, measured = _near_wall(scenario), np.array([0, -50.0, 0, 0, 0, 0])
-    for policy, alpha, mode in (("mpc_only", 1.0, MODE_NOMINAL), ("follower", 0.0, MODE_NOMINAL),
-                                ("trust", None, MODE_NOMINAL), ("trust_safe_stop", None, MODE_SAFE_STOP)):
+    for policy, alpha, mode in ((MpcOnlyConfig(), 1.0, MODE_NOMINAL), (FollowerConfig(), 0.0, MODE_NOMINAL),
+                                (TrustConfig(), None, MODE_NOMINAL), (TrustSafeStopConfig(), None, MODE_SAFE_STOP)):
         d = decide(dc.replace(settings, policy=policy), S, np.zeros(6), np.zeros(6), measured, latched=False)
         assert d.mode == mode
         if alpha is not None:
@@ -118,7 +120,7 @@ def test_the_policy_output_always_lies_in_U_r(u_star_r, measured, speed):
     from cotransport.diagrams.scenario import Scenario
     scenario = Scenario()
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
-    s = ArbiterSettings.from_scenario(scenario)
+    s = arbiter_settings(scenario)
     S = scenario.start_state.copy()
     S[1], S[7] = 0.0, -speed
     d = decide(s, S, np.array(u_star_r), 0.5 * np.array(u_star_r), np.array(measured), latched=False)
@@ -147,7 +149,7 @@ def _arbiter_points(settings, scenario, seed):
     from pydrake.systems.primitives import RandomSource
     from pydrake.common import RandomDistribution
     builder = DiagramBuilder()
-    s = dc.replace(settings, policy="trust_safe_stop_io")
+    s = dc.replace(settings, policy=TrustSafeStopConfig(inferred_zone=True))
     arbiter = builder.AddSystem(TrustArbiter(s))
     source = builder.AddSystem(RandomSource(RandomDistribution.kUniform, 3 * s.n_inferred, s.time_step))
     builder.Connect(source.get_output_port(), arbiter.GetInputPort("random_offsets"))

@@ -14,6 +14,8 @@ from cotransport.cli import main as cli_main
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import SCENARIO_DIR, load_scenario
+from cotransport.systems.humans import ReplayHumanConfig
+from cotransport.systems.policies import FollowerConfig
 
 SHIPPED = sorted(SCENARIO_DIR.glob("*.yaml"))
 
@@ -110,7 +112,7 @@ def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path):
 
 def test_a_run_where_nobody_leads_stops_as_stalled(scenario):
     # A follower robot (alpha = 0) and a follower human: nobody moves the object.
-    scenario.controller.policy = "follower"
+    scenario.controller.policy = FollowerConfig()
     scenario.robot.simulate_arm = False
     scenario.simulation.stall_timeout_s = 2.0
     summary = simulate(scenario, duration_s=20.0).summary
@@ -143,9 +145,8 @@ def test_a_run_that_leaves_the_workspace_stops_as_diverged(scenario, tmp_path):
     # A recorded human pushing 60 N along x forever, and a robot that mirrors it.
     profile = tmp_path / "push.csv"
     profile.write_text("t,Fx,Fy,Fz,tx,ty,tz\n0,60,0,0,0,0,0\n100,60,0,0,0,0,0\n")
-    scenario.human.model = "replay"
-    scenario.human.replay_csv = str(profile)
-    scenario.controller.policy = "follower"
+    scenario.human.model = ReplayHumanConfig(csv=str(profile))
+    scenario.controller.policy = FollowerConfig()
     scenario.robot.simulate_arm = False
     summary = simulate(scenario, duration_s=30.0).summary
     assert summary["end_reason"] == "diverged" and "left the workspace" in summary["error"]

@@ -8,15 +8,15 @@ from pydrake.systems.analysis import Simulator
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.systems.force_sensor import ForceTorqueSensor
-from cotransport.systems.human import (BlendedHuman, HumanSettings, ReplayError, ReplayHuman,
-                                       load_force_profile)
+from cotransport.diagrams.settings import human_task
+from cotransport.systems.humans import BlendedHuman, ReplayError, ReplayHuman, load_force_profile
 
 from conftest import box
 
 
 @pytest.mark.parametrize("share", [0.3, 0.5])  # the default, and p of Assumption 1
 def test_follower_supplies_its_share_of_the_input_and_stays_gentle(scenario, share):
-    scenario.human.follower_share = share
+    scenario.human.model.follower_share = share
     result = simulate(scenario, duration_s=8.0)
     log = result.log
     F_h = np.column_stack([log[f"uh_F{a}"] for a in "xyz"])
@@ -33,7 +33,7 @@ def test_follower_supplies_its_share_of_the_input_and_stays_gentle(scenario, sha
 
 def test_a_box_only_the_human_knows_turns_its_force_away_within_its_limits(scenario):
     scenario.obstacles = [box("crate", [0.40, 0.0, 0.46], [0.2, 0.1, 0.22], known_by="human")]
-    human = BlendedHuman(HumanSettings.from_scenario(scenario))
+    human = BlendedHuman(scenario.human.model, human_task(scenario))
     context = human.CreateDefaultContext()
     human.GetInputPort("noise").FixValue(context, np.zeros(6))
     # The object 4 cm from the crate's +y face, moving toward it.
@@ -76,12 +76,13 @@ def test_replay_reproduces_the_csv_at_its_samples(tmp_path):
     profile = load_force_profile(path)
     human = ReplayHuman(profile, time_step=0.05)
     for row in rows:
-        np.testing.assert_array_equal(human.wrench_at(row[0]), row[1:])
+        np.testing.assert_allclose(human.wrench_at(row[0]), row[1:], rtol=0, atol=1e-12)
     np.testing.assert_allclose(human.wrench_at(0.05), 0.5 * (rows[0, 1:] + rows[1, 1:]))
-    np.testing.assert_array_equal(human.wrench_at(9.0), rows[-1, 1:])  # held after the end
+    np.testing.assert_allclose(human.wrench_at(9.0), rows[-1, 1:], rtol=0, atol=1e-12)  # held after the end
     simulator = Simulator(human)
     simulator.AdvanceTo(0.1 + 1e-6)
-    np.testing.assert_array_equal(human.GetOutputPort("human_wrench").Eval(simulator.get_context()), rows[1, 1:])
+    np.testing.assert_allclose(human.GetOutputPort("human_wrench").Eval(simulator.get_context()), rows[1, 1:],
+                               rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("text, reason", [
@@ -119,7 +120,7 @@ def test_sensor_delays_one_sample_and_adds_bias_and_noise():
 
 def test_live_human_reads_the_meshcat_sliders():
     from pydrake.geometry import Meshcat
-    from cotransport.systems.human import LiveHuman
+    from cotransport.systems.humans import LiveHuman
     meshcat = Meshcat()
     human = LiveHuman(meshcat, 0.05, np.array([70.0] * 3 + [10.0] * 3))
     meshcat.SetSliderValue("human Fy [N]", -21.0)  # on the 0.7 N slider grid

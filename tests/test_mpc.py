@@ -4,10 +4,13 @@ import numpy as np
 import pytest
 
 from cotransport.diagrams.scenario import ScenarioError, load_scenario
-from cotransport.systems.mpc import (FALLBACK_BRAKE, FALLBACK_SHIFTED, FastMpc, MpcPlanner, MpcSettings,
-                                     ReferencePlanner, SparseMpc, linearisation, plan_cost, plan_violation)
+from cotransport.diagrams.settings import mpc_settings, obstacle_set
+from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, MpcPlanner, ReferencePlanner, SparseMpc, plan_cost,
+                                     plan_violation)
+from cotransport.systems.mpc.system import FALLBACK_BRAKE, FALLBACK_SHIFTED
+from cotransport.systems.mpc.terms import linearisation
 from cotransport.systems.object_dynamics import discrete_step
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_points_W, object_surface_points
+from cotransport.systems.obstacles import object_box_penetrations, object_points_W, object_surface_points
 
 from conftest import box, wall
 
@@ -31,7 +34,7 @@ def _closed_loop(settings, steps, S0):
 
 
 def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scenario):
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     states, inputs = _closed_loop(settings, 200, scenario.start_state)
     final = states[-1]
     assert np.linalg.norm(final[0:3] - scenario.target_state[0:3]) < 0.01
@@ -46,12 +49,12 @@ def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
     # A panel 2 cm thick, thinner than the spacing of the sample points.
     scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.02, 0.3]),
                           wall("side", [0.0, 0.0, 0.0], [0.0, 0.0, -1.0])]  # the floor: z < 0 is a wall
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     assert settings.route is not None and len(settings.route) >= 2
     states, _ = _closed_loop(settings, 260, scenario.start_state)
     half = 0.5 * np.asarray(scenario.object.size)
     points = object_surface_points(half, per_edge=5)
-    obstacles = ObstacleSet.from_scenario(scenario)
+    obstacles = obstacle_set(scenario)
     clearance = min(obstacles.distances(object_points_W(S, points))[0].min() for S in states)
     assert clearance >= scenario.controller.safety_margin_m - 1e-3
     # And by the exact box-box test (a lower bound on the distance to the panel).
@@ -70,7 +73,7 @@ def test_a_target_inside_an_obstacle_is_rejected_at_load_time(tmp_path):
 
 def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
     # A target rolled 1 rad and pitched -0.8 rad: the plan turns toward it only as far as the bound.
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     target = settings.target.copy()
     target[3:5] = [1.0, -0.8]
     planner = FastMpc(settings)
@@ -88,7 +91,7 @@ def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
 
 def test_linearisation_matches_finite_differences(scenario):
     """The QP's dynamics are the model's finite-difference Jacobians."""
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     S = scenario.start_state + np.array([0, 0, 0, 0.1, -0.05, 0.2, 0.1, 0.0, -0.1, 0.2, 0.1, -0.3])
     x_bar, u_bar, A, B, c = linearisation(settings, S, None)  # a cold start: every stage at (S, u = 0)
     h = 1e-6
@@ -110,7 +113,7 @@ def test_linearisation_matches_finite_differences(scenario):
 def test_condensed_daqp_and_sparse_clarabel_plans_agree(scenario):
     """Two formulations of the same QP and two solvers: the plans coincide."""
     scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.04, 0.3], known_by="robot")]
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     fast, sparse, condensed_clarabel = FastMpc(settings), SparseMpc(settings), FastMpc(settings, "clarabel")
     S, previous = scenario.start_state.copy(), None
     for k in range(40):
@@ -125,7 +128,7 @@ def test_condensed_daqp_and_sparse_clarabel_plans_agree(scenario):
 
 
 def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     fast = SparseMpc(settings)
 
     class FailingAfter:
@@ -147,7 +150,7 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
             return plan
 
     from pydrake.systems.analysis import Simulator
-    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step)
+    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step, solve_time_budget_s=0.04)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     S = scenario.start_state.copy()
@@ -158,9 +161,9 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
     for k in range(settings.horizon + 4):
         simulator.AdvanceTo(k * settings.time_step + 1e-6)  # the update at k Ts has run
         u = system.GetOutputPort("u_star").Eval(context)
-        diagnostics = system.GetOutputPort("diagnostics").Eval(context)
+        diagnostics = MpcDiagnostics(system.GetOutputPort("diagnostics").Eval(context))
         assert np.all(np.isfinite(u)) and np.all(np.isfinite(diagnostics[:5]))
-        fallbacks.append(int(diagnostics[4]))
+        fallbacks.append(int(diagnostics.fallback))
     assert fallbacks[:2] == [0, 0]
     assert fallbacks[2] == FALLBACK_SHIFTED
     assert fallbacks[-1] == FALLBACK_BRAKE
@@ -170,7 +173,7 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
 
 @pytest.mark.parametrize("planner_class", [FastMpc, SparseMpc])
 def test_reference_planner_agrees_with_the_fast_plan(scenario, planner_class):
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     fast = planner_class(settings)
     S = scenario.start_state.copy()
     S[7] = -0.1
@@ -189,9 +192,9 @@ def test_the_route_is_planned_again_when_the_object_is_led_off_it(scenario):
     led far off it (here 20 cm down), the planner routes from where the object is."""
     from pydrake.systems.analysis import Simulator
     scenario.obstacles = [box("panel", [0.55, 0.0, 0.40], [1.2, 0.02, 0.3], known_by="robot")]
-    settings = MpcSettings.from_scenario(scenario)
+    settings = mpc_settings(scenario)
     assert settings.route[0][2] > 0.6  # from the start (z = 0.45) the shorter detour is over the panel
-    system = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step)
+    system = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step, solve_time_budget_s=0.04)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     S = scenario.start_state.copy()

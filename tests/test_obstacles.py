@@ -3,8 +3,9 @@
 import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, Scenario
-from cotransport.systems.object_dynamics import rotation_matrix_WB
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations
+from cotransport.diagrams.settings import obstacle_set
+from cotransport.systems.obstacles import object_box_penetrations
+from cotransport.systems.rotations import rotation_matrix_WB
 
 
 def _obstacles():
@@ -12,7 +13,7 @@ def _obstacles():
     scenario.obstacles = [
         ObstacleConfig(name="crate", kind="box", known_by="both", center=[0.1, 0.0, 0.05], size=[0.2, 0.3, 0.1]),
         ObstacleConfig(name="side", kind="wall", known_by="both", point=[0, 0.1, 0], normal=[0, 1, 0])]
-    return ObstacleSet.from_scenario(scenario).all
+    return obstacle_set(scenario).all
 
 
 def _random_states(n, seed):
@@ -47,13 +48,13 @@ def test_overlap_agrees_with_a_dense_sampling_of_the_object():
 
 def test_box_separation_gradient_matches_finite_differences():
     """The row's gradient is that of the separation along the axis it holds."""
-    from cotransport.systems.object_dynamics import _rotations_and_partials
+    from cotransport.systems.rotations import rotation_matrices_and_partials
     from cotransport.systems.obstacles import box_separation_and_gradient, separation_along
     half = np.array([0.3, 0.15, 0.05])
     crate = _obstacles()[0]
     S = _random_states(40, 3)
     S[:, 0:3] += np.array([0.0, 0.0, 0.6])  # mostly separated, some overlapping
-    R, dR = _rotations_and_partials(S[:, 3:6])
+    R, dR = rotation_matrices_and_partials(S[:, 3:6])
     g, gradient, axis = box_separation_and_gradient(S, half, crate, dR, R)
     np.testing.assert_allclose(g, -object_box_penetrations(S, half, crate), atol=1e-12)  # the best SAT gap
     np.testing.assert_allclose(separation_along(S, half, crate, axis), g, atol=1e-12)
@@ -75,7 +76,7 @@ def test_a_route_past_two_overlapping_boxes_is_one_detour_clear_of_both():
     scenario.obstacles = [
         ObstacleConfig(name="low", kind="box", known_by="both", center=[0.5, 0.2, 0.45], size=[0.8, 0.02, 0.2]),
         ObstacleConfig(name="high", kind="box", known_by="both", center=[0.55, 0.27, 0.5], size=[1.1, 0.02, 0.27])]
-    boxes = ObstacleSet.from_scenario(scenario).all
+    boxes = obstacle_set(scenario).all
     half = np.array([0.3, 0.15, 0.05])
     start, goal = np.array([0.46, -0.13, 0.43]), np.array([0.55, 0.52, 0.53])
     route = route_over_boxes(start, goal, boxes, half, margin=0.03)

@@ -124,3 +124,21 @@ def test_the_mpc_benchmark_reports_every_required_key():
     assert report["max_violation_m"] >= 0
     assert set(report["closed_loop"]["min_clearance_robot_known_m"]) == {
         f"{name}:{policy}" for name, policy, _ in BENCH_RUNS}
+
+
+def test_the_table_does_not_depend_on_the_order_trials_finished_in(tmp_path):
+    from cotransport.studies.study import RESULT_COLUMNS, make_table
+    rng = np.random.default_rng(3)
+    rows = [{"trial": f"trial_{i:03d}", "policy": p, "success": str(bool(rng.random() < 0.7)),
+             "reached_target": "True", "peak_human_force_N": str(rng.uniform(5, 60)),
+             "intervening_force_s": str(rng.uniform(0, 3)), "time_to_target_s": "5.0", "error": ""}
+            for i in range(30) for p in ("a", "b")]
+    tables = []
+    for order in (rows, rows[::-1], list(rng.permutation(rows))):
+        path = tmp_path / f"{len(tables)}.csv"
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=RESULT_COLUMNS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(order)
+        tables.append(make_table(path, ["a", "b"]))
+    assert tables[0] == tables[1] == tables[2]

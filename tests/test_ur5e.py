@@ -4,15 +4,17 @@ import numpy as np
 import pytest
 from pydrake.multibody.tree import MultibodyForces
 
-from cotransport.systems.ur5e import (GRASP_FRAME, TORQUE_LIMITS_NM, Ur5eArm, grasp_in_object,
-                                      initial_joint_positions, make_standalone_plant, object_pose)
+from cotransport.diagrams.settings import ur5e_mount
+from cotransport.systems.ur5e import (GRASP_FRAME, TORQUE_LIMITS_NM, Ur5eArm, initial_joint_positions,
+                                      make_standalone_plant, object_pose)
 
 
 @pytest.fixture
 def arm(scenario):
-    plant = make_standalone_plant(scenario.robot)
-    q0 = initial_joint_positions(scenario, scenario.start_state)
-    return Ur5eArm(plant, scenario.robot, scenario.controller.time_step, q0), plant
+    mount = ur5e_mount(scenario)
+    plant = make_standalone_plant(mount)
+    q0 = initial_joint_positions(mount, scenario.start_state)
+    return Ur5eArm(plant, mount, scenario.controller.time_step, q0), plant
 
 
 def _step(arm, context, times=1):
@@ -41,7 +43,7 @@ def test_the_arm_holds_and_follows_the_grasp_pose(scenario, arm):
     plant_context = plant.CreateDefaultContext()
     plant.SetPositions(plant_context, q)
     X = plant.GetFrameByName(GRASP_FRAME).CalcPoseInWorld(plant_context)
-    X_desired = object_pose(S) @ grasp_in_object(scenario.robot)
+    X_desired = object_pose(S) @ ur5e_mount(scenario).X_OG
     np.testing.assert_allclose(X.translation(), X_desired.translation(), atol=1e-3)
 
 

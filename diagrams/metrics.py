@@ -1,0 +1,138 @@
+"""What a run measured: the summary of its log (``summary.json``).
+
+Every key is listed in the README. Collisions are judged exactly (the
+separating-axis test, whoever knows the obstacle); clearances on a fine grid
+of the object's surface.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cotransport.diagrams.settings import half_size, obstacle_set
+from cotransport.systems.object_dynamics import STATE_NAMES
+from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_surface_points
+from cotransport.systems.rotations import rotation_matrices
+from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
+
+INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
+
+
+def at_target(scenario, S) -> bool:
+    sim = scenario.simulation
+    position_error = np.linalg.norm(S[0:3] - np.asarray(scenario.target.xyz))
+    speed = np.linalg.norm(S[6:9])
+    return position_error <= sim.target_tolerance_m and speed <= sim.target_speed_tolerance_m_per_s
+
+
+def finite_or_none(x):
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _intervals(times, mask, step) -> list:
+    out, start = [], None
+    for t, m in zip(times, mask):
+        if m and start is None:
+            start = t
+        if not m and start is not None:
+            out.append([round(float(start), 3), round(float(t), 3)])
+            start = None
+    if start is not None:
+        out.append([round(float(start), 3), round(float(times[-1] + step), 3)])
+    return out
+
+
+def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float | None = None) -> dict:
+    """The per-run summary (summary.json); see the README for every key."""
+    Ts = scenario.controller.time_step
+    times = log["time"]
+    S = np.column_stack([log[n] for n in STATE_NAMES])
+    half = half_size(scenario)
+    obstacles = obstacle_set(scenario)
+    depth = np.column_stack([object_box_penetrations(S, half, o) for o in obstacles.all]) \
+        if len(obstacles) else np.zeros((len(S), 0))
+    collided = depth > 1e-9
+    collisions = []
+    for j, o in enumerate(obstacles.all):
+        if np.any(collided[:, j]):
+            collisions.append({"obstacle": o.name, "known_by": o.known_by,
+                               "first_time_s": float(times[np.argmax(collided[:, j])]),
+                               "max_penetration_m": float(depth[:, j].max())})
+    points_O = object_surface_points(half, per_edge=5)
+    R = rotation_matrices(S[:, 3:6])
+    surface_W = (S[:, None, 0:3] + np.einsum("kij,mj->kmi", R, points_O)).reshape(-1, 3)
+
+    def min_clearance(who):
+        group = [o for o in obstacles.all if o.known_to(who)]
+        if not group:
+            return None
+        d, _, _ = ObstacleSet(group).distances(surface_W)
+        return float(d.min())
+
+    arrived = np.array([at_target(scenario, s) for s in S])
+    reached = bool(arrived.any())
+    F_h = np.column_stack([log["uh_Fx"], log["uh_Fy"], log["uh_Fz"]])
+    force_norm = np.linalg.norm(F_h, axis=1)
+    valid = np.isfinite(force_norm)
+    mode = log.get("mode", np.zeros(len(times)))
+    alpha = log.get("alpha", np.ones(len(times)))
+    summary = {
+        "scenario": scenario.name,
+        "policy": scenario.controller.policy.name,
+        "planner": scenario.controller.planner.name,
+        "human_model": scenario.human.model.name,
+        "seed": int(scenario.simulation.seed),
+        "collision_free": not collisions,
+        "collisions": collisions,
+        "reached_target": reached,
+        "time_to_target_s": float(times[np.argmax(arrived)]) if reached else None,
+        "final_distance_to_target_m": float(np.linalg.norm(S[-1, 0:3] - np.asarray(scenario.target.xyz))),
+        "peak_human_force_N": float(force_norm[valid].max()) if valid.any() else None,
+        "intervening_force_s": float(Ts * np.count_nonzero(force_norm[valid] > INTERVENING_FORCE_N)),
+        "min_clearance_robot_known_m": min_clearance("robot"),
+        "min_clearance_human_known_m": min_clearance("human"),
+        "workspace_violation_m": float(max(obstacles.workspace_violation(s, half) for s in S)),
+        "safe_stop_s": float(Ts * np.count_nonzero(np.nan_to_num(mode) > 0.5)),
+        "safe_stop_intervals_s": _intervals(times, np.nan_to_num(mode) > 0.5, Ts),
+        "mean_alpha": finite_or_none(np.nanmean(alpha)),
+        "min_alpha": finite_or_none(np.nanmin(alpha)),
+        "inferred_points": int(np.nan_to_num(log.get("inferred_points", [0])[-1])),
+        "simulated_s": float(times[-1]),
+        "steps": int(len(times)),
+        "wall_time_s": wall_time_s,
+        "error": error,
+    }
+    if "mpc_update_ms" in log:
+        update = log["mpc_update_ms"][np.isfinite(log["mpc_update_ms"])]
+        fallback = np.nan_to_num(log["mpc_fallback"])
+        summary["mpc"] = {
+            "update_ms_p50": finite_or_none(np.percentile(update, 50)) if len(update) else None,
+            "update_ms_p99": finite_or_none(np.percentile(update, 99)) if len(update) else None,
+            "update_ms_max": finite_or_none(update.max()) if len(update) else None,
+            "solver_failures": int(np.count_nonzero(np.nan_to_num(log["mpc_solver_success"], nan=1) < 0.5)),
+            "fallback_shifted_plan_steps": int(np.count_nonzero(fallback == 1)),
+            "fallback_brake_steps": int(np.count_nonzero(fallback == 2)),
+        }
+    if "tau1" in log:
+        tau = np.column_stack([log[f"tau{i}"] for i in range(1, 7)])
+        q = np.column_stack([log[f"q{i}"] for i in range(1, 7)])
+        speed = np.abs(np.diff(q, axis=0)) / Ts if len(q) > 1 else np.zeros((1, 6))
+        status = np.nan_to_num(log["arm_status"]).astype(int)
+        cannot = []
+        for code in (1, 2, 3):
+            for interval in _intervals(times, status == code, Ts):
+                cannot.append({"start_s": interval[0], "end_s": interval[1], "reason": ARM_STATUS[code]})
+        summary["arm"] = {
+            "peak_torque_fraction": [finite_or_none(v) for v in np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM],
+            "peak_speed_fraction": [finite_or_none(v) for v in np.nanmax(speed, axis=0) / SPEED_LIMIT_RAD_PER_S],
+            "max_position_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
+            "cannot_follow": sorted(cannot, key=lambda c: c["start_s"]),
+        }
+    return summary
+
+

@@ -1,0 +1,23 @@
+"""Simulated humans: systems that output the human's wrench u^h on the object.
+
+See :mod:`~cotransport.systems.humans.base` for what a human is and is
+given. The models, each chosen by its config dataclass:
+
+* :class:`BlendedHuman` (``BlendedHumanConfig``): the leader/follower model
+  of the project's studies;
+* :class:`ReplayHuman` (``ReplayHumanConfig``): a recorded CSV profile;
+* :class:`LiveHuman` (``LiveHumanConfig``): a person in the Meshcat page;
+* :class:`OracleFollowerFixture` (``OracleFollowerConfig``): a test fixture
+  that reads u*.
+"""
+
+from cotransport.systems.humans.base import INTENT_NAMES, HumanIntent, HumanTask
+from cotransport.systems.humans.blended import BlendedHuman, BlendedHumanConfig, plan_waypoints
+from cotransport.systems.humans.live import LiveHuman, LiveHumanConfig
+from cotransport.systems.humans.minimum_jerk import MinimumJerkPath
+from cotransport.systems.humans.oracle import OracleFollowerConfig, OracleFollowerFixture
+from cotransport.systems.humans.replay import ReplayError, ReplayHuman, ReplayHumanConfig, load_force_profile
+
+__all__ = ["INTENT_NAMES", "BlendedHuman", "BlendedHumanConfig", "HumanIntent", "HumanTask", "LiveHuman",
+           "LiveHumanConfig", "MinimumJerkPath", "OracleFollowerConfig", "OracleFollowerFixture",
+           "ReplayError", "ReplayHuman", "ReplayHumanConfig", "load_force_profile", "plan_waypoints"]

@@ -1,0 +1,170 @@
+"""Problem (2)'s data and its solutions: :class:`MpcSettings`, :class:`Plan`,
+the :class:`Planner` interface every planner implements, and the true cost
+and violation of a plan (for comparisons)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import functools
+import typing
+
+import numpy as np
+
+from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
+from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
+from cotransport.systems.rotations import rotation_matrices_and_partials
+
+
+@dc.dataclass(frozen=True)
+class MpcSettings:
+    """Everything problem (2) needs, in SI units."""
+
+    params: RigidBodyParameters
+    time_step: float
+    horizon: int
+    Q_s: np.ndarray  # (6,) on x, y, z (per m²), roll, pitch, yaw (per rad²)
+    Q_i: np.ndarray  # (6,) on F (per N²), tau (per (N·m)²)
+    target: np.ndarray  # (12,) S_tar
+    u_max: np.ndarray  # (6,) half-widths of U^r (+) U^h
+    obstacles: ObstacleSet  # C_r and the workspace faces, as boxes and walls
+    half_size: np.ndarray  # (3,) of the object
+    safety_margin: float  # clearance kept from every obstacle, m
+    human_grasp_O: np.ndarray  # (3,) the human's grasp point in O, m
+    io_weight: float  # weight of the I_O term
+    speed_limit: float  # |v_W,i| <= this on every predicted state, m/s (soft; inf: none)
+    angular_speed_limit: float  # |w_B,i| <= this, rad/s (soft; inf: none)
+    max_tilt: float  # |roll|, |pitch| <= this on every predicted state, rad (soft)
+    rate_limit: np.ndarray | None  # (6,) |u_k - u_{k-1}| per step, N and N·m; None: free
+    rows_per_stage: int = 8
+    activation_distance_m: float = 0.30
+    slack_weight: float = 1e8
+    points_O: np.ndarray | None = None  # sample points in O; default: 26 surface points
+    terminal_P: np.ndarray | None = None  # (12, 12) terminal cost S_N' P S_N, or None
+    route: np.ndarray | None = None  # (k, 3) waypoints over robot-known boxes, ending at the target
+    route_margin: float = 0.05  # the route's clearance from the boxes, m
+    route_z_range: tuple = (-np.inf, np.inf)  # heights the route's detours may use, m
+
+    def route_from(self, position) -> np.ndarray | None:
+        """Waypoints from ``position`` over (or under) the boxes of C_r to the
+        target (:func:`route_over_boxes`), the position itself left out; None
+        without boxes."""
+        if not self.boxes:
+            return None
+        return route_over_boxes(position, self.target[0:3], self.boxes, self.half_size,
+                                margin=self.route_margin, z_range=self.route_z_range)[1:]
+
+    def waypoint_target(self, index: int, route: np.ndarray | None = None) -> np.ndarray:
+        """S_tar for the index-th waypoint of ``route`` (default: the route
+        from the start), the target itself at its end."""
+        route = self.route if route is None else route
+        if route is None or index >= len(route) - 1:
+            return self.target
+        target = self.target.copy()
+        target[0:3] = route[index]
+        return target
+
+    @functools.cached_property
+    def boxes(self) -> list:
+        """The box obstacles of C_r: one separating-axis row per stage each."""
+        return [o for o in self.obstacles.all if o.kind == "box"]
+
+    @functools.cached_property
+    def half_spaces(self) -> ObstacleSet:
+        """The walls of C_r and the workspace faces: rows on the sample points."""
+        return ObstacleSet([o for o in self.obstacles.all if o.kind != "box"])
+
+    @property
+    def obstacle_rows_per_stage(self) -> int:
+        return self.rows_per_stage + len(self.boxes)
+
+    @functools.cached_property
+    def sample_points_O(self) -> np.ndarray:
+        return object_surface_points(self.half_size) if self.points_O is None else self.points_O
+
+    @property
+    def Qs_full(self) -> np.ndarray:
+        return np.diag(np.concatenate([self.Q_s, np.zeros(6)]))
+
+
+@dc.dataclass
+class Plan:
+    """A solution of problem (2): inputs u_0..u_{N-1} and states S_0..S_N."""
+
+    u: np.ndarray  # (N, 6)
+    x: np.ndarray  # (N + 1, 12)
+    success: bool
+    solve_time_s: float = 0.0
+    iterations: int = 0
+    cost: float = np.nan
+    status: str = ""
+
+
+class Planner(typing.Protocol):
+    """What :class:`~cotransport.systems.mpc.system.MpcPlanner` calls: one
+    solve of problem (2) per tick. ``FastMpc``, ``SparseMpc`` and
+    ``ReferencePlanner`` implement it; so may any object a user passes to
+    ``MakeCollaborativeTransportDiagram(..., planner=...)``."""
+
+    settings: MpcSettings
+
+    def solve(self, S: np.ndarray, previous: Plan | None = None,
+              inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
+              u_previous: np.ndarray | None = None) -> Plan:
+        """Plan from state S: ``previous`` is the last plan (the warm start, kept
+        by the caller in its Context), ``inferred_points`` the (k, 3) virtual
+        obstacle points of equation (6), ``target`` the S_tar to track (a route
+        waypoint; None: ``settings.target``), ``u_previous`` the wrench applied
+        last (for the rate limit; None: free)."""
+        ...
+
+
+def lqr_terminal_cost(settings: MpcSettings) -> np.ndarray:
+    """P of the discrete-time LQR for the model linearised at rest at the target.
+
+    Q is Qs (zero on the velocities: detectable through the positions), R is Q_i.
+    """
+    from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
+    _, A, B = discrete_step_with_jacobians(settings.target[None], np.zeros((1, 6)),
+                                           settings.time_step, settings.params)
+    _, P = DiscreteTimeLinearQuadraticRegulator(A[0], B[0], settings.Qs_full, np.diag(settings.Q_i))
+    return 0.5 * (P + P.T)
+
+
+def wrapped_target(settings: MpcSettings, S: np.ndarray, target=None) -> np.ndarray:
+    target = (settings.target if target is None else target).copy()
+    target[3:6] = S[3:6] + (target[3:6] - S[3:6] + np.pi) % (2 * np.pi) - np.pi
+    return target
+
+
+def plan_cost(settings: MpcSettings, S0, u, x, inferred_points=None, target=None) -> float:
+    """The true (nonlinear) cost of problem (2) of a plan, for comparisons."""
+    target = wrapped_target(settings, S0, target)
+    e = x[1:] - target
+    cost = float(np.einsum("ki,ij,kj->", e, settings.Qs_full, e)
+                 + np.einsum("ki,i,ki->", u, settings.Q_i, u))
+    if settings.terminal_P is not None:
+        cost += float(e[-1] @ settings.terminal_P @ e[-1])
+    if inferred_points is not None and len(inferred_points):
+        H = human_points(settings, x[1:])
+        d = np.linalg.norm(H[:, None, :] - inferred_points[None, :, :], axis=2)
+        cost += settings.io_weight * float(np.sum(1.0 / np.maximum(d, 1e-6)))
+    return cost
+
+
+def plan_violation(settings: MpcSettings, x: np.ndarray) -> float:
+    """Largest penetration (m) of any sample point into any robot-known obstacle
+    or out of the workspace along the plan (<= 0: none); the margin is not counted."""
+    P = points_W(settings, x)  # (K, m, 3)
+    d, _, _ = settings.obstacles.distances(P.reshape(-1, 3))
+    return float(-np.min(d)) if d.size else -np.inf
+
+
+def points_W(settings: MpcSettings, x: np.ndarray) -> np.ndarray:
+    R, _ = rotation_matrices_and_partials(x[:, 3:6])
+    return x[:, None, 0:3] + np.einsum("kij,mj->kmi", R, settings.sample_points_O)
+
+
+def human_points(settings: MpcSettings, x: np.ndarray) -> np.ndarray:
+    R, _ = rotation_matrices_and_partials(x[:, 3:6])
+    return x[:, 0:3] + R @ settings.human_grasp_O
+

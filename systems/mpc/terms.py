@@ -1,0 +1,198 @@
+"""The terms of problem (2)'s QP at one linearisation point, shared by the
+fast (condensed) and the sparse planner: the linearised dynamics, the
+obstacle, speed and tilt rows, the stage costs with the convexified I_O term,
+the bounds on the first input, and the braking fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.solvers import MathematicalProgram
+
+from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
+from cotransport.systems.object_dynamics import discrete_step_with_jacobians
+from cotransport.systems.obstacles import box_separation_and_gradient
+from cotransport.systems.rotations import rotation_matrices_and_partials
+
+
+def shifted_guess(previous: Plan | None, S: np.ndarray, horizon: int):
+    """Linearisation point: the previous plan shifted by one step, from S."""
+    if previous is None or not previous.success:
+        return np.tile(S, (horizon + 1, 1)), np.zeros((horizon, 6))
+    x = np.vstack([S, previous.x[2:], previous.x[-1:]])
+    u = np.vstack([previous.u[1:], previous.u[-1:]])
+    return x, u
+
+
+def linearisation(settings: MpcSettings, S: np.ndarray, previous: Plan | None):
+    """The linearisation point (x_bar, u_bar: the previous plan shifted from S)
+    and the dynamics around it, x_{k+1} = A_k x_k + B_k u_k + c_k (k = 0..N-1)."""
+    s, N = settings, settings.horizon
+    x_bar, u_bar = shifted_guess(previous, S, N)
+    with np.errstate(over="ignore", invalid="ignore"):
+        f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        x_bar, u_bar = shifted_guess(None, S, N)  # a diverged warm start: linearise at S
+        f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+    c = f - np.einsum("kij,kj->ki", A, x_bar[:N]) - np.einsum("kij,kj->ki", B, u_bar)
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise FloatingPointError("the linearised dynamics are not finite")
+    return x_bar, u_bar, A, B, c
+
+
+def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
+    """Linearised obstacle constraints a_r' S_k + slack >= lb_r at the predicted states.
+
+    Walls and workspace faces: for every stage the ``rows_per_stage``
+    (sample point, half-space) pairs of smallest distance on x_bar closer than
+    ``activation_distance_m``, n' P_i(S_k) >= n' q + margin linearised in S_k
+    (exact for a half-space: the corners are sample points). Boxes: one row
+    per (stage, box), the separation along the best separating axis at x_bar
+    (:func:`box_separation_and_gradient`) >= margin, linearised with the axis
+    held, so that a panel thinner than the points' spacing is kept out too.
+    Returns (a (N, R, 12), lb (N, R)) with R = ``obstacle_rows_per_stage``;
+    unused rows have a = 0 and lb = -inf.
+    """
+    s = settings
+    N, R_points = x_bar.shape[0], s.rows_per_stage
+    a_full = np.zeros((N, s.obstacle_rows_per_stage, 12))
+    lb_full = np.full((N, s.obstacle_rows_per_stage), -np.inf)
+    Rm, dR = rotation_matrices_and_partials(x_bar[:, 3:6])
+    if len(s.half_spaces):
+        points_O = s.sample_points_O
+        P = x_bar[:, None, 0:3] + np.einsum("kij,mj->kmi", Rm, points_O)  # (N, m, 3)
+        m = P.shape[1]
+        d, q, n = s.half_spaces.distances(P.reshape(-1, 3))
+        n_obs = d.shape[1]
+        d, q, n = d.reshape(N, m * n_obs), q.reshape(N, m * n_obs, 3), n.reshape(N, m * n_obs, 3)
+        # dP_i/dS = [I, dR/droll r_i, dR/dpitch r_i, dR/dyaw r_i, 0] for each point
+        dP_drpy = np.stack([np.einsum("kij,mj->kmi", dR[a], points_O) for a in range(3)], axis=-1)
+        R = min(R_points, m * n_obs)
+        order = np.argsort(d, axis=1)[:, :R]
+        stage = np.repeat(np.arange(N), R)
+        pair = order.ravel()
+        point = pair // n_obs
+        normal = n[stage, pair]
+        a = np.zeros((N * R, 12))
+        a[:, 0:3] = normal
+        a[:, 3:6] = np.einsum("ri,rij->rj", normal, dP_drpy[stage, point])
+        lb = (s.safety_margin + np.einsum("ri,ri->r", normal, q[stage, pair] - P[stage, point])
+              + np.einsum("ri,ri->r", a, x_bar[stage]))
+        unused = d[stage, pair] > s.activation_distance_m
+        a[unused], lb[unused] = 0.0, -np.inf
+        a_full[:, :R], lb_full[:, :R] = a.reshape(N, R, 12), lb.reshape(N, R)
+    for j, box in enumerate(s.boxes):
+        g, gradient, _ = box_separation_and_gradient(x_bar, s.half_size, box, dR, Rm)
+        used = g <= s.activation_distance_m
+        column = R_points + j
+        a_full[used, column] = gradient[used]
+        lb_full[used, column] = (s.safety_margin - g + np.einsum("ki,ki->k", gradient, x_bar))[used]
+    return a_full, lb_full
+
+
+def speed_rows(x_bar: np.ndarray):
+    """(v_W, w_B) of the predicted states linearised: J_k S_k + offset_k.
+    Returns (J (N, 6, 12), offset (N, 6)); v_W = R v_B, so turning the body
+    does not buy speed."""
+    N = x_bar.shape[0]
+    Rm, dR = rotation_matrices_and_partials(x_bar[:, 3:6])
+    v_B = x_bar[:, 6:9]
+    J = np.zeros((N, 6, 12))
+    for a in range(3):
+        J[:, 0:3, 3 + a] = np.einsum("kij,kj->ki", dR[a], v_B)
+    J[:, 0:3, 6:9] = Rm
+    J[:, 3:6, 9:12] = np.eye(3)
+    value = np.concatenate([np.einsum("kij,kj->ki", Rm, v_B), x_bar[:, 9:12]], axis=1)
+    return J, value - np.einsum("kai,ki->ka", J, x_bar)
+
+
+def state_cost_terms(settings: MpcSettings, S, x_bar, inferred_points, target=None):
+    """The stage costs 0.5 S_k' Q_k S_k + b_k' S_k (k = 1..N) of problem (2),
+    with the terminal cost on S_N and the convexified I_O term (see module doc)."""
+    s = settings
+    target = wrapped_target(s, S, target)
+    Qs = s.Qs_full
+    Q = np.broadcast_to(2 * Qs, (s.horizon, 12, 12)).copy()
+    b = np.broadcast_to(-2 * Qs @ target, (s.horizon, 12)).copy()
+    if s.terminal_P is not None:
+        Q[-1] += 2 * s.terminal_P
+        b[-1] -= 2 * s.terminal_P @ target
+    if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
+        Rm, dR = rotation_matrices_and_partials(x_bar[:, 3:6])
+        H = x_bar[:, 0:3] + Rm @ s.human_grasp_O  # (N, 3)
+        G = np.zeros((s.horizon, 3, 12))
+        G[:, :, 0:3] = np.eye(3)
+        for a in range(3):
+            G[:, :, 3 + a] = dR[a] @ s.human_grasp_O
+        for o in np.asarray(inferred_points, float):
+            diff = H - o
+            dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-3)
+            nrm = diff / dist[:, None]
+            grad_H = -s.io_weight * nrm / dist[:, None] ** 2
+            hess_H = (2 * s.io_weight / dist**3)[:, None, None] * np.einsum("ki,kj->kij", nrm, nrm)
+            # Second-order model in x around x_bar: g'(x - x_bar) + 1/2 (x - x_bar)' H (x - x_bar).
+            Hx = np.einsum("kai,kab,kbj->kij", G, hess_H, G)
+            gx = np.einsum("kai,ka->ki", G, grad_H)
+            Q += Hx
+            b += gx - np.einsum("kij,kj->ki", Hx, x_bar)
+    return Q, b
+
+
+def condense(S, A, B, c):
+    """The predicted states as affine functions of the inputs U = (u_0..u_{N-1}):
+    S_{k+1} = G[k] U + h[k], from S_{k+1} = A_k S_k + B_k u_k + c_k and S_0 = S."""
+    N = A.shape[0]
+    G = np.zeros((N, 12, 6 * N))
+    h = np.zeros((N, 12))
+    G_k, h_k = np.zeros((12, 6 * N)), S
+    for k in range(N):
+        G_k = A[k] @ G_k
+        G_k[:, 6 * k:6 * k + 6] += B[k]
+        h_k = A[k] @ h_k + c[k]
+        G[k], h[k] = G_k, h_k
+    return G, h
+
+
+def near_bounds(value, lower, upper, band):
+    """Rows whose value is within `band` of a bound (or past it)."""
+    return (value > upper - band) | (value < lower + band)
+
+
+def add_tilt_limit(prog: MathematicalProgram, settings: MpcSettings, states):
+    """|roll|, |pitch| <= max_tilt + slack on every predicted state, one slack
+    per angle shared by the horizon with an exact L1 penalty (soft, so that a
+    start already tilted past it gives a plan back instead of an infeasible one)."""
+    slack = prog.NewContinuousVariables(2, "tilt_slack")
+    prog.AddLinearCost(settings.slack_weight * np.ones(2), 0.0, slack)
+    prog.AddBoundingBoxConstraint(0.0, np.inf, slack)
+    eye = np.eye(2)
+    A = np.block([[eye, -eye], [-eye, -eye]])
+    for x in states:
+        prog.AddLinearConstraint(A, np.full(4, -np.inf), np.full(4, settings.max_tilt),
+                                 np.concatenate([x[3:5], slack]))
+    return slack
+
+
+def first_input_bounds(settings: MpcSettings, u_previous):
+    """Bounds on u_0: U^r (+) U^h, within the rate limit of the last applied wrench."""
+    if settings.rate_limit is None or u_previous is None:
+        return -settings.u_max, settings.u_max
+    u_previous = np.clip(np.asarray(u_previous, float), -settings.u_max, settings.u_max)
+    return (np.maximum(-settings.u_max, u_previous - settings.rate_limit),
+            np.minimum(settings.u_max, u_previous + settings.rate_limit))
+
+
+def braking_input(settings: MpcSettings, S: np.ndarray, time_constant_s: float = 0.5) -> np.ndarray:
+    """A wrench that brings the object to rest: -M v_W / tau and -J w / tau, in bounds."""
+    R, _ = rotation_matrices_and_partials(S[None, 3:6])
+    v_W = R[0] @ S[6:9]
+    u = np.concatenate([-settings.params.mass * v_W / time_constant_s,
+                        -np.asarray(settings.params.inertia_diagonal) * S[9:12] / time_constant_s])
+    return np.clip(u, -settings.u_max, settings.u_max)
+
+
+def solver_iterations_and_time(result):
+    details = result.get_solver_details()
+    iterations = getattr(details, "iter", getattr(details, "iterations", 0))
+    solve_time = getattr(details, "run_time", getattr(details, "solve_time", 0.0))
+    return int(iterations), float(solve_time)
+
