@@ -16,7 +16,9 @@ the random sources ``human_noise``, ``sensor_noise``, ``sensor_dropout``,
 ``io_offsets``, and with Meshcat ``scene_graph``, ``ur5e_to_pose``,
 ``meshcat_visualizer`` and ``drawing``.
 
-Exported output ports: ``object_state``, ``human_wrench``, ``robot_wrench``,
+Exported output ports: ``object_state``, ``human_wrench``, ``robot_wrench`` (the
+wrench on the object: the safety filter's output, or the arbiter's without
+one), ``policy_robot_wrench`` (the arbiter's), ``safety_status`` (with the filter),
 ``measured_human_wrench``, ``u_star``, ``u_hat_h``, ``arbiter_status``,
 ``mpc_diagnostics``, ``inferred_obstacle_points``, ``planned_trajectory``,
 ``human_intent`` (zeros for humans without one), and with the arm
@@ -37,12 +39,13 @@ from pydrake.common import RandomDistribution
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 
-from cotransport.diagrams.settings import (arbiter_settings, human_task, make_planner, make_sensor,
-                                           rigid_body_parameters, ur5e_mount)
+from cotransport.diagrams.settings import (arbiter_settings, barrier_settings, human_task, make_planner,
+                                           make_sensor, rigid_body_parameters, ur5e_mount)
 from cotransport.systems.arbitration import TrustArbiter
 from cotransport.systems.humans import INTENT_NAMES
 from cotransport.systems.mpc import MpcPlanner, Planner
 from cotransport.systems.object_dynamics import ObjectDynamics
+from cotransport.systems.safety import SafetyFilter
 from cotransport.systems.sampler import SampleAndHold
 
 
@@ -87,12 +90,14 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
     builder.Connect(dropout.get_output_port(), sensor.GetInputPort("dropout"))
     builder.Connect(sensor.GetOutputPort("measured_wrench"), arbiter.GetInputPort("measured_human_wrench"))
 
+    robot_wrench = _add_safety_filter(builder, scenario, sampler, arbiter, sensor)
     builder.Connect(human.GetOutputPort("human_wrench"), obj.GetInputPort("human_wrench"))
-    builder.Connect(arbiter.GetOutputPort("robot_wrench"), obj.GetInputPort("robot_wrench"))
+    builder.Connect(robot_wrench, obj.GetInputPort("robot_wrench"))
 
     builder.ExportOutput(obj.get_output_port(), "object_state")
     builder.ExportOutput(human.GetOutputPort("human_wrench"), "human_wrench")
-    builder.ExportOutput(arbiter.GetOutputPort("robot_wrench"), "robot_wrench")
+    builder.ExportOutput(robot_wrench, "robot_wrench")
+    builder.ExportOutput(arbiter.GetOutputPort("robot_wrench"), "policy_robot_wrench")
     builder.ExportOutput(sensor.GetOutputPort("measured_wrench"), "measured_human_wrench")
     builder.ExportOutput(mpc.GetOutputPort("u_star"), "u_star")
     builder.ExportOutput(mpc.GetOutputPort("u_hat_h"), "u_hat_h")
@@ -107,13 +112,13 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
             "no_intent", ConstantVectorSource(np.zeros(len(INTENT_NAMES)))).get_output_port()
     builder.ExportOutput(intent_port, "human_intent")
 
-    _add_arm(builder, scenario, sampler, arbiter, meshcat)
+    _add_arm(builder, scenario, sampler, robot_wrench, meshcat)
     if meshcat is not None:
         from cotransport.diagrams.drawing import CotransportDrawing
         drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, Ts))
         builder.Connect(obj.get_output_port(), drawing.GetInputPort("object_state"))
         builder.Connect(human.GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
-        builder.Connect(arbiter.GetOutputPort("robot_wrench"), drawing.GetInputPort("robot_wrench"))
+        builder.Connect(robot_wrench, drawing.GetInputPort("robot_wrench"))
         builder.Connect(intent_port, drawing.GetInputPort("human_intent"))
         builder.Connect(arbiter.GetOutputPort("status"), drawing.GetInputPort("arbiter_status"))
         builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"),
@@ -138,7 +143,21 @@ def _add_human(builder, scenario, obj, mpc, meshcat):
     return human
 
 
-def _add_arm(builder, scenario, sampler, arbiter, meshcat):
+def _add_safety_filter(builder, scenario, sampler, arbiter, sensor):
+    """The safety layer after the policy (``controller.safety_filter``);
+    returns the port that carries the robot's wrench to the object."""
+    settings = barrier_settings(scenario)
+    if settings is None:
+        return arbiter.GetOutputPort("robot_wrench")
+    safety = builder.AddNamedSystem("safety_filter", SafetyFilter(settings))
+    builder.Connect(sampler.get_output_port(), safety.GetInputPort("object_state"))
+    builder.Connect(arbiter.GetOutputPort("robot_wrench"), safety.GetInputPort("nominal_robot_wrench"))
+    builder.Connect(sensor.GetOutputPort("measured_wrench"), safety.GetInputPort("measured_human_wrench"))
+    builder.ExportOutput(safety.GetOutputPort("status"), "safety_status")
+    return safety.GetOutputPort("robot_wrench")
+
+
+def _add_arm(builder, scenario, sampler, robot_wrench, meshcat):
     if not scenario.robot.simulate_arm:
         return None
     from pydrake.multibody.plant import MultibodyPlant
@@ -155,7 +174,7 @@ def _add_arm(builder, scenario, sampler, arbiter, meshcat):
     q0 = initial_joint_positions(mount, scenario.start_state)
     arm = builder.AddNamedSystem("ur5e", Ur5eArm(plant, mount, scenario.controller.time_step, q0))
     builder.Connect(sampler.get_output_port(), arm.GetInputPort("object_state"))
-    builder.Connect(arbiter.GetOutputPort("robot_wrench"), arm.GetInputPort("robot_wrench"))
+    builder.Connect(robot_wrench, arm.GetInputPort("robot_wrench"))
     builder.ExportOutput(arm.GetOutputPort("joint_positions"), "joint_positions")
     builder.ExportOutput(arm.GetOutputPort("joint_torques"), "joint_torques")
     builder.ExportOutput(arm.GetOutputPort("tracking"), "arm_tracking")

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from cotransport.diagrams.settings import half_size, obstacle_set
+from cotransport.systems.arbitration import MODE_RELEASED, MODE_SAFE_STOP
 from cotransport.systems.object_dynamics import STATE_NAMES
 from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_surface_points
 from cotransport.systems.rotations import rotation_matrices
@@ -80,6 +81,8 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
     force_norm = np.linalg.norm(F_h, axis=1)
     valid = np.isfinite(force_norm)
     mode = log.get("mode", np.zeros(len(times)))
+    safe_stop = np.nan_to_num(mode) == MODE_SAFE_STOP
+    speed = np.linalg.norm(np.einsum("kij,kj->ki", R, S[:, 6:9]), axis=1)
     alpha = log.get("alpha", np.ones(len(times)))
     summary = {
         "scenario": scenario.name,
@@ -97,8 +100,10 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
         "min_clearance_robot_known_m": min_clearance("robot"),
         "min_clearance_human_known_m": min_clearance("human"),
         "workspace_violation_m": float(max(obstacles.workspace_violation(s, half) for s in S)),
-        "safe_stop_s": float(Ts * np.count_nonzero(np.nan_to_num(mode) > 0.5)),
-        "safe_stop_intervals_s": _intervals(times, np.nan_to_num(mode) > 0.5, Ts),
+        "safe_stop_s": float(Ts * np.count_nonzero(safe_stop)),
+        "safe_stop_intervals_s": _intervals(times, safe_stop, Ts),
+        "released_s": float(Ts * np.count_nonzero(np.nan_to_num(mode) == MODE_RELEASED)),
+        "max_speed_m_per_s": finite_or_none(np.nanmax(speed)) if len(speed) else None,
         "mean_alpha": finite_or_none(np.nanmean(alpha)),
         "min_alpha": finite_or_none(np.nanmin(alpha)),
         "inferred_points": int(np.nan_to_num(log.get("inferred_points", [0])[-1])),
@@ -107,6 +112,16 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
         "wall_time_s": wall_time_s,
         "error": error,
     }
+    if "safety_active" in log:
+        active = np.nan_to_num(log["safety_active"]) > 0.5
+        summary["safety"] = {
+            "filter": scenario.controller.safety_filter.name,
+            "active_s": float(Ts * np.count_nonzero(active)),
+            "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
+            "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
+            "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
+            "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
+        }
     if "mpc_update_ms" in log:
         update = log["mpc_update_ms"][np.isfinite(log["mpc_update_ms"])]
         fallback = np.nan_to_num(log["mpc_fallback"])

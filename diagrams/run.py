@@ -31,6 +31,7 @@ from cotransport.systems.arbitration import STATUS_NAMES
 from cotransport.systems.humans import INTENT_NAMES
 from cotransport.systems.mpc import DIAGNOSTIC_NAMES
 from cotransport.systems.object_dynamics import STATE_NAMES, WRENCH_NAMES
+from cotransport.systems.safety import SAFETY_STATUS_NAMES
 
 _PROGRESS_M = 0.02  # closer to the target by this counts as progress (simulation.stall_timeout_s)
 _DIVERGED_M = 1.0  # this far out of the workspace the run has diverged: it stops with an error
@@ -38,6 +39,8 @@ _DIVERGED_M = 1.0  # this far out of the workspace the run has diverged: it stop
 _LOGGED = [  # (exported port, column prefix, column names)
     ("human_wrench", "uh_", WRENCH_NAMES),
     ("robot_wrench", "ur_", WRENCH_NAMES),
+    ("policy_robot_wrench", "ur_policy_", WRENCH_NAMES),
+    ("safety_status", "safety_", SAFETY_STATUS_NAMES),
     ("measured_human_wrench", "uh_meas_", WRENCH_NAMES),
     ("u_star", "ustar_", WRENCH_NAMES),
     ("u_hat_h", "uhat_h_", WRENCH_NAMES),

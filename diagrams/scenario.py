@@ -33,15 +33,16 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_file, yaml_load_typed
 
 from cotransport.diagrams.schema import (HUMAN_MODEL_NAMES, KNOWERS, PLANNER_NAMES, POLICY_NAMES,
+                                         SAFETY_FILTER_NAMES,
                                          SCENARIO_DIR, ControllerConfig, HumanConfig, ObjectConfig,
                                          ObstacleConfig, PoseConfig, RobotConfig, Scenario,
                                          ScenarioDeprecationWarning, ScenarioError, SensorConfig,
                                          SimulationConfig, WorkspaceConfig)
-from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, from_shorthand, shorthands,
-                                           union_members)
+from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, from_shorthand,
+                                           shorthands, union_members)
 from cotransport.systems.humans import ReplayHumanConfig
 
-__all__ = ["HUMAN_MODEL_NAMES", "KNOWERS", "PLANNER_NAMES", "POLICY_NAMES", "SCENARIO_DIR", "ControllerConfig",
+__all__ = ["HUMAN_MODEL_NAMES", "KNOWERS", "PLANNER_NAMES", "POLICY_NAMES", "SAFETY_FILTER_NAMES", "SCENARIO_DIR", "ControllerConfig",
            "HumanConfig", "ObjectConfig", "ObstacleConfig", "PoseConfig", "RobotConfig", "Scenario",
            "ScenarioDeprecationWarning", "ScenarioError", "SensorConfig", "SimulationConfig", "WorkspaceConfig",
            "apply_overrides", "load_scenario", "save_scenario", "shipped_scenario", "validate"]
@@ -142,6 +143,9 @@ def _translate_legacy(raw: dict, filename) -> dict:
                 _deprecated(filename, f"controller.{key}",
                             f"a name is the earlier schema; read as {controller[key]['_tag']} "
                             f"(write `{key}: {controller[key]['_tag']} {{}}`)")
+        if isinstance(controller.get("safety_filter"), str):  # a shorthand, not the earlier schema
+            controller["safety_filter"] = _tagged(SAFETY_FILTERS, controller["safety_filter"], filename,
+                                                  "controller.safety_filter")
     human = raw.get("human")
     if isinstance(human, dict):
         common = set(_fields(HumanConfig)) - {"model"}
@@ -231,6 +235,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     c = scenario.controller
     _validate_variant(c.policy, f, "controller.policy")
     _validate_variant(c.planner, f, "controller.planner")
+    _validate_variant(c.safety_filter, f, "controller.safety_filter")
     _require(c.terminal_cost in ("lqr", "none"), f, "controller.terminal_cost",
              f"must be 'lqr' or 'none', got {c.terminal_cost!r}")
     _require(c.time_step > 0, f, "controller.time_step", f"must be > 0, got {c.time_step}")
@@ -329,7 +334,8 @@ def load_scenario(filename, check_reach: bool = True, **overrides) -> Scenario:
     return scenario
 
 
-_VARIANT_KINDS = {"controller.policy": POLICIES, "controller.planner": PLANNERS, "human.model": HUMAN_MODELS}
+_VARIANT_KINDS = {"controller.policy": POLICIES, "controller.planner": PLANNERS,
+                  "controller.safety_filter": SAFETY_FILTERS, "human.model": HUMAN_MODELS}
 
 
 def _parse_value(dotted: str, value, schema):

@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, HumanModel, PlannerVariant,
-                                           PolicyVariant, shorthands)
+from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, HumanModel,
+                                           PlannerVariant, PolicyVariant, SafetyFilterVariant, shorthands)
 from cotransport.systems.humans import BlendedHumanConfig
 from cotransport.systems.mpc import FastMpcConfig
 from cotransport.systems.policies import TrustSafeStopConfig
+from cotransport.systems.safety import BrakingBarrierConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 if not SCENARIO_DIR.is_dir():  # installed (non-editable) layout
@@ -31,6 +32,7 @@ KNOWERS = ("human", "robot", "both")
 POLICY_NAMES = tuple(shorthands(POLICIES))
 PLANNER_NAMES = tuple(shorthands(PLANNERS))
 HUMAN_MODEL_NAMES = tuple(shorthands(HUMAN_MODELS))
+SAFETY_FILTER_NAMES = tuple(shorthands(SAFETY_FILTERS))
 
 
 class ScenarioDeprecationWarning(FutureWarning):
@@ -154,6 +156,12 @@ class ControllerConfig:
     # sparse QP for Clarabel), !ReferencePlannerConfig (reference: the full
     # nonlinear program, SNOPT).
     planner: PlannerVariant = dc.field(default_factory=FastMpcConfig)
+    # The safety layer on the robot's wrench, after the policy (a variant, see
+    # systems/safety.py): !BrakingBarrierConfig (barrier, the default: a
+    # braking-distance barrier against any human force in U^h, a speed bound,
+    # an admittance follower and release detection) or !NoSafetyFilterConfig
+    # (none: the paper's literal controller).
+    safety_filter: SafetyFilterVariant = dc.field(default_factory=BrakingBarrierConfig)
     # Ts, the control period, s, and N, the horizon (Table I).
     time_step: float = 0.05
     horizon: int = 20

@@ -12,12 +12,13 @@ import dataclasses as dc
 
 import numpy as np
 
-from cotransport.systems.arbitration import ArbiterSettings
+from cotransport.systems.arbitration import ArbiterSettings, ReleaseDetection
 from cotransport.systems.force_sensor import ForceTorqueSensor
 from cotransport.systems.humans import BlendedHumanConfig, HumanTask
 from cotransport.systems.mpc import MpcSettings, lqr_terminal_cost
 from cotransport.systems.object_dynamics import RigidBodyParameters
 from cotransport.systems.obstacles import Obstacle, ObstacleSet, object_surface_points
+from cotransport.systems.safety import BarrierSettings, BrakingBarrierConfig
 from cotransport.systems.ur5e import Ur5eMount
 
 
@@ -106,7 +107,42 @@ def arbiter_settings(scenario) -> ArbiterSettings:
         points_O=object_surface_points(half_size(scenario)),
         human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
         n_inferred=c.inferred_points, inferred_offset_m=c.inferred_offset_m,
-        safe_stop_cancels_human=c.safe_stop_cancels_human, safe_stop_latch=c.safe_stop_latch)
+        **{"safe_stop_cancels_human": c.safe_stop_cancels_human, "safe_stop_latch": c.safe_stop_latch,
+           **_safe_policy(c.safety_filter)})
+
+
+def _safe_policy(safety) -> dict:
+    """The arbiter's admittance follower and release detection (the safety
+    layer's changes to policy (7)); none for the paper's literal controller."""
+    if not isinstance(safety, BrakingBarrierConfig):
+        return {}
+    # The latch kept a braked object from creeping into the wall in increments;
+    # the barrier does that now, and latched, the stop held a pair whose target
+    # lies within d_thr of a wall at a standstill (Fig. 3: 12 s, 5 cm short).
+    return {"safe_stop_latch": False,
+            "follower_damping": np.repeat([safety.follower_damping_Ns_per_m,
+                                           safety.follower_rot_damping_Nms_per_rad], 3),
+            "release": ReleaseDetection(safety.release_force_N, safety.release_expected_share_N,
+                                        safety.release_after_s)}
+
+
+def barrier_settings(scenario) -> BarrierSettings | None:
+    """The safety layer's settings, or None without one (``safety_filter: none``)."""
+    safety = scenario.controller.safety_filter
+    if not isinstance(safety, BrakingBarrierConfig):
+        return None
+    known = obstacle_set(scenario).known_to("robot")
+    guard = safety.guard_workspace
+    return BarrierSettings(
+        time_step=scenario.controller.time_step, mass=scenario.object.mass,
+        inertia_diagonal=np.asarray(scenario.object.inertia_diagonal(), float),
+        gravity_W=np.asarray(scenario.simulation.gravity, float), u_r_max=robot_wrench_limits(scenario),
+        u_h_max=human_wrench_limits(scenario), half_size=half_size(scenario),
+        walls=tuple(o for o in known.all if o.kind == "wall"), boxes=tuple(o for o in known.all if o.kind == "box"),
+        workspace_lower=np.asarray(scenario.workspace.lower, float) if guard else None,
+        workspace_upper=np.asarray(scenario.workspace.upper, float) if guard else None,
+        margin=safety.margin_m, max_speed=safety.max_speed_m_per_s,
+        max_angular_speed=safety.max_angular_speed_rad_per_s)
 
 
 def human_task(scenario, meshcat=None) -> HumanTask:

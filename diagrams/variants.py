@@ -20,15 +20,18 @@ from cotransport.systems.humans import (BlendedHumanConfig, LiveHumanConfig, Ora
                                         ReplayHumanConfig)
 from cotransport.systems.mpc import FastMpcConfig, ReferencePlannerConfig, SparseMpcConfig
 from cotransport.systems.policies import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
+from cotransport.systems.safety import BrakingBarrierConfig, NoSafetyFilterConfig
 
 # The first of each tuple is the default (and what an untagged mapping loads as).
 HUMAN_MODELS = (BlendedHumanConfig, ReplayHumanConfig, LiveHumanConfig, OracleFollowerConfig)
 POLICIES = (TrustSafeStopConfig, TrustConfig, MpcOnlyConfig, FollowerConfig)
 PLANNERS = (FastMpcConfig, SparseMpcConfig, ReferencePlannerConfig)
+SAFETY_FILTERS = (BrakingBarrierConfig, NoSafetyFilterConfig)
 
 HumanModel = typing.Union[HUMAN_MODELS]
 PolicyVariant = typing.Union[POLICIES]
 PlannerVariant = typing.Union[PLANNERS]
+SafetyFilterVariant = typing.Union[SAFETY_FILTERS]
 
 
 def shorthands(kinds: tuple) -> dict:

@@ -30,6 +30,20 @@ sensor's measurement of it and shares authority accordingly:
   ``Rdot_t · (o - R_t) / ||o - R_t|| > v_thr`` (we normalise the direction so
   that v_thr is a speed, m/s, as Table I's units say).
 
+With the safety layer on (``controller.safety_filter: !BrakingBarrierConfig``,
+the default; :mod:`cotransport.systems.safety`), two changes to the policy,
+both off for the paper's literal ``none``:
+
+* the follower branch renders an admittance, ``K1 u^h - (1 + K1) D [v_W;
+  w_B]`` (``follower_damping``): the paper's ``K1 u^h`` makes the pair
+  accelerate at twice the human's rate with nothing to stop it, so a push
+  that ends leaves the object coasting; with the damper it comes to rest;
+* a released object (:func:`is_quiet` for ``release.after_s``) is told apart
+  from a disagreeing human: a missing force reads as a large gap to p u*,
+  trust falls and the robot follows a hand that is no longer there. Released,
+  alpha = 1 and the robot applies all of u* (mode 2), until the wrist feels
+  the human again.
+
 Two choices the paper leaves open, each a switch (defaults in brackets):
 
 * ``safe_stop_cancels_human`` [true]: the paper's Fig. 4 says the braking
@@ -80,11 +94,20 @@ from cotransport.systems.obstacles import ObstacleSet
 from cotransport.systems.policies import Policy
 from cotransport.systems.rotations import rotation_matrix_WB
 
-MODE_NOMINAL, MODE_SAFE_STOP = 0, 1
+MODE_NOMINAL, MODE_SAFE_STOP, MODE_RELEASED = 0, 1, 2
 STATUS_NAMES = ("alpha", "mode", "R_x", "R_y", "R_z", "closest_obstacle", "clearance_robot_m",
                 "approach_speed_m_per_s", "io_condition", "inferred_points")
 ArbiterStatus = namedview("ArbiterStatus", STATUS_NAMES)
 """Named entries of the arbiter's ``status`` port (see :class:`TrustArbiter`)."""
+
+
+@dc.dataclass(frozen=True)
+class ReleaseDetection:
+    """When a quiet wrist means a hand that let go (see :func:`is_quiet`)."""
+
+    force_N: float  # measured human force below this is quiet, N
+    expected_share_N: float  # while the plan expects at least this of the human, |p u*_F|, N
+    after_s: float  # for this long, s
 
 
 @dc.dataclass(frozen=True)
@@ -113,6 +136,11 @@ class ArbiterSettings:
     safe_stop_latch: bool
     inferred_spacing_m: float = 0.03  # a new set of points this far from every kept one, m
     max_inferred_points: int = 60
+    # The follower branch: None is the paper's K1 u^h; a (6,) damping (N·s/m,
+    # N·m·s/rad) renders the admittance K1 u^h - (1 + K1) D [v_W; w_B].
+    follower_damping: np.ndarray | None = None
+    # None: no release detection (the paper's policy).
+    release: ReleaseDetection | None = None
 
 
 
@@ -154,8 +182,44 @@ def closest_point_to_obstacles(settings: ArbiterSettings, S: np.ndarray):
     return R, Rdot, int(j), float(d[i, j]), q[i, j], float(Rdot @ direction), direction
 
 
-def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool) -> Decision:
-    """Equations (5), (7), (8) and condition (IO) for one time step."""
+def is_quiet(settings: ArbiterSettings, S, u_hat_h, u_h_measured) -> bool:
+    """The wrist reads (almost) nothing, below ``release.force_N``, while the
+    plan expects a share of the human, |p u*_F|, of at least
+    ``release.expected_share_N``: what a hand that let go looks like, and the
+    only case in which a missing hand lowers trust (5) much (a smaller share
+    cannot take alpha below 1 - expected_share_N / delta_thr)."""
+    r = settings.release
+    if r is None:
+        return False
+    return bool(np.linalg.norm(u_h_measured[0:3]) < r.force_N
+                and np.linalg.norm(u_hat_h[0:3]) >= r.expected_share_N)
+
+
+def follower_wrench(settings: ArbiterSettings, S, u_h_measured) -> np.ndarray:
+    """The follower branch of policy (7): K1 u^h, or with ``follower_damping``
+    the admittance K1 u^h - (1 + K1) D [v_W; w_B] (virtual mass M / (1 + K1))."""
+    follow = settings.K1 * u_h_measured
+    if settings.follower_damping is not None:
+        twist = np.concatenate([rotation_matrix_WB(S[3:6]) @ S[6:9], S[9:12]])
+        follow = follow - (1.0 + settings.K1) * settings.follower_damping * twist
+    return follow
+
+
+def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool,
+           quiet_s: float = 0.0) -> Decision:
+    """Equations (5), (7), (8) and condition (IO) for one time step.
+
+    ``quiet_s`` is how long the wrist has been quiet before this tick
+    (:func:`is_quiet`); with ``settings.release``, once it has been for
+    ``release.after_s`` the object is taken as released: alpha = 1 and the
+    robot applies all of u* (mode ``MODE_RELEASED``). A non-finite entry of the
+    measured wrench (a sensor fault) is read as zero."""
+    u_h_measured = np.where(np.isfinite(u_h_measured), u_h_measured, 0.0)
+    if settings.release is not None and is_quiet(settings, S, u_hat_h, u_h_measured) \
+            and quiet_s + settings.time_step >= settings.release.after_s - 1e-9:
+        R, _, j, dist, _, approach, _ = closest_point_to_obstacles(settings, S)
+        return Decision(alpha=1.0, mode=MODE_RELEASED, u_r=project_box(u_star_r + u_hat_h, settings.u_r_max),
+                        R=R, closest_obstacle=j, clearance=dist, approach_speed=approach, io_condition=False)
     alpha = settings.policy.alpha(u_hat_h, u_h_measured, settings.delta_thr)
     R, Rdot, j, dist, _, approach, direction = closest_point_to_obstacles(settings, S)
     near = alpha < 0.5 and dist <= settings.d_thr
@@ -175,7 +239,7 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
             brake -= u_h_measured
         u_r = project_box(brake, u_max)
     else:
-        u_r = project_box(alpha * u_star_r + settings.K1 * (1.0 - alpha) * u_h_measured, u_max)
+        u_r = project_box(alpha * u_star_r + (1.0 - alpha) * follower_wrench(settings, S, u_h_measured), u_max)
     f_hat, f_meas = u_hat_h[0:3], u_h_measured[0:3]
     denominator = np.linalg.norm(f_hat) * np.linalg.norm(f_meas)
     if denominator > 1e-9:
@@ -203,6 +267,7 @@ _NO_DECISION = Decision(alpha=1.0, mode=MODE_NOMINAL, u_r=np.zeros(6), R=np.full
 class ArbiterMemory:
     inferred_points: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 3)))
     safe_stop_latched: bool = False
+    quiet_s: float = 0.0  # how long the wrist has read (almost) nothing, s (is_quiet)
 
 
 class TrustArbiter(LeafSystem):
@@ -216,7 +281,7 @@ class TrustArbiter(LeafSystem):
         random_offsets (3 n): uniform samples in [0, 1) for the offsets o_i.
     Output ports:
         robot_wrench (6): u^r_t, the wrench the robot applies (same convention).
-        status (10): alpha, mode (0 nominal, 1 safe stop), R_t (3, W, m), index
+        status (10): alpha, mode (0 nominal, 1 safe stop, 2 released), R_t (3, W, m), index
             of the closest C_r obstacle (-1 none), its distance from R_t (m),
             approach speed (m/s), (IO) condition (0/1), number of inferred points.
         inferred_obstacle_points (abstract (k, 3) array, W, m): the memory of
@@ -253,7 +318,7 @@ class TrustArbiter(LeafSystem):
     def _calc_decision(self, context, value) -> None:
         value.set_value(decide(self._settings, self._state_port.Eval(context), self._u_star_r_port.Eval(context),
                                self._u_hat_h_port.Eval(context), self._measured_port.Eval(context),
-                               self._memory(context).safe_stop_latched))
+                               self._memory(context).safe_stop_latched, self._memory(context).quiet_s))
 
     def _decide(self, context) -> Decision:
         return self._decision.Eval(context)
@@ -264,17 +329,20 @@ class TrustArbiter(LeafSystem):
         decision = self._decide(context)
         memory = self._memory(context)
         points = memory.inferred_points
+        S, measured = self._state_port.Eval(context), self._measured_port.Eval(context)
+        measured = np.where(np.isfinite(measured), measured, 0.0)
         if self._settings.policy.inferred_zone and decision.io_condition and self._settings.n_inferred > 0:
-            new = inferred_points_for(self._settings, self._state_port.Eval(context),
-                                      self._measured_port.Eval(context), self._offsets_port.Eval(context))
+            new = inferred_points_for(self._settings, S, measured, self._offsets_port.Eval(context))
             centre = new.mean(axis=0)
             far_from_known = len(points) == 0 or \
                 np.min(np.linalg.norm(points - centre, axis=1)) >= self._settings.inferred_spacing_m
             room = self._settings.max_inferred_points - len(points)
             if far_from_known and room > 0:
                 points = np.vstack([points, new[:room]])
+        quiet = is_quiet(self._settings, S, self._u_hat_h_port.Eval(context), measured)
         state.get_mutable_abstract_state(self._memory_index).set_value(
-            ArbiterMemory(inferred_points=points, safe_stop_latched=decision.mode == MODE_SAFE_STOP))
+            ArbiterMemory(inferred_points=points, safe_stop_latched=decision.mode == MODE_SAFE_STOP,
+                          quiet_s=memory.quiet_s + self._settings.time_step if quiet else 0.0))
 
     def _calc_robot_wrench(self, context, output):
         output.SetFromVector(self._decide(context).u_r)

@@ -1,5 +1,6 @@
 """The whole diagram: building, every shipped scenario, the command line, the Meshcat page."""
 
+import dataclasses as dc
 import json
 import os
 import shutil
@@ -16,6 +17,7 @@ from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import SCENARIO_DIR, load_scenario
 from cotransport.systems.humans import ReplayHumanConfig
 from cotransport.systems.policies import FollowerConfig
+from cotransport.systems.safety import NoSafetyFilterConfig
 
 SHIPPED = sorted(SCENARIO_DIR.glob("*.yaml"))
 
@@ -111,7 +113,10 @@ def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path):
 
 
 def test_a_run_where_nobody_leads_stops_as_stalled(scenario):
-    # A follower robot (alpha = 0) and a follower human: nobody moves the object.
+    # A follower robot (alpha = 0) and a follower human: nobody moves the object
+    # (the paper's literal controller: the safety layer would take a human
+    # this passive for a released object and move it on to the target).
+    scenario.controller.safety_filter = NoSafetyFilterConfig()
     scenario.controller.policy = FollowerConfig()
     scenario.robot.simulate_arm = False
     scenario.simulation.stall_timeout_s = 2.0
@@ -148,6 +153,10 @@ def test_a_run_that_leaves_the_workspace_stops_as_diverged(scenario, tmp_path):
     scenario.human.model = ReplayHumanConfig(csv=str(profile))
     scenario.controller.policy = FollowerConfig()
     scenario.robot.simulate_arm = False
-    summary = simulate(scenario, duration_s=30.0).summary
+    literal = dc.replace(scenario, controller=dc.replace(scenario.controller, safety_filter=NoSafetyFilterConfig()))
+    summary = simulate(literal, duration_s=30.0).summary
     assert summary["end_reason"] == "diverged" and "left the workspace" in summary["error"]
     assert summary["simulated_s"] < 30.0
+    # The default safety layer holds the same push inside the workspace.
+    summary = simulate(scenario, duration_s=10.0).summary
+    assert summary["end_reason"] != "diverged" and summary["workspace_violation_m"] < 0

@@ -2,6 +2,7 @@
 
     python tools/behaviour_snapshot.py write FILE      # run and save the summaries
     python tools/behaviour_snapshot.py compare FILE    # run again and compare with FILE
+    python tools/behaviour_snapshot.py compare FILE KEY=VALUE ...   # with overrides on every run
 
 Runs each shipped scenario under the policies the README reproduces, with the
 MPC's wall-clock budget off (so that the result does not depend on the
@@ -44,21 +45,23 @@ def snapshot(extra_overrides: dict | None = None) -> dict:
     from cotransport.diagrams.scenario import load_scenario, shipped_scenario
     out = {}
     for name, overrides in RUNS:
+        key = name + "".join(f" {k}={v}" for k, v in sorted(overrides.items()))
         overrides = {**overrides, **(extra_overrides or {})}
         scenario = load_scenario(shipped_scenario(name), check_reach=False, **overrides)
         scenario.controller.solve_time_budget_s = math.inf
-        key = name + "".join(f" {k}={v}" for k, v in sorted(overrides.items()))
         out[key] = _strip(simulate(scenario, duration_s=30.0).summary)
         print(key, out[key]["end_reason"], out[key].get("time_to_target_s"), flush=True)
     return out
 
 
 def _differences(a, b, path=""):
+    """Every value that differs, and every key the 'after' side lost; keys it
+    gained (new summary fields) are not differences."""
     if isinstance(a, dict) and isinstance(b, dict):
         for k in sorted(set(a) | set(b)):
-            if k not in a or k not in b:
-                yield f"{path}.{k}: only in {'after' if k not in a else 'before'}"
-            else:
+            if k not in b:
+                yield f"{path}.{k}: missing after"
+            elif k in a:
                 yield from _differences(a[k], b[k], f"{path}.{k}")
     elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
         for i, (x, y) in enumerate(zip(a, b)):
