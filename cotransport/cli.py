@@ -1,11 +1,14 @@
 """The ``cotransport`` command line.
 
     cotransport run [--scenario FILE] [--out DIR] [--policy NAME] [--planner NAME]
-                    [--duration S] [--seed N] [--no-arm] [--live] [--set KEY=VALUE ...]
-    cotransport bench mpc [--states N] [--out FILE]
+                    [--duration S] [--seed N] [--no-arm] [--live] [--realtime] [--set KEY=VALUE ...]
+    cotransport bench mpc [--states N] [--scaling] [--out FILE]
+    cotransport bench sim [--out FILE]
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
                       [--set KEY=VALUE ...]
+    cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
+                         [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
 
 Exit codes: 0 ok, 1 the run itself failed, 2 bad input.
 """
@@ -69,8 +72,8 @@ def _run(args) -> int:
         raise BadInput(f"--duration: must be > 0, got {args.duration}")
     try:
         if args.live:
-            from pydrake.geometry import Meshcat
-            meshcat = Meshcat()
+            from cotransport.diagrams.run import make_meshcat
+            meshcat = make_meshcat(args.host)
             print(f"Meshcat: {meshcat.web_url()} (move the sliders to push the object)", flush=True)
             meshcat.StartRecording(set_visualizations_while_recording=True)
             result = simulate(scenario, meshcat=meshcat, progress=True, realtime_rate=1.0,
@@ -79,10 +82,12 @@ def _run(args) -> int:
             meshcat.PublishRecording()
             write_run(result, out, meshcat)
         elif args.no_html:
-            result = simulate(scenario, progress=sys.stderr.isatty(), duration_s=args.duration)
+            result = simulate(scenario, progress=sys.stderr.isatty(), duration_s=args.duration,
+                              realtime_rate=1.0 if args.realtime else 0.0)
             write_run(result, out)
         else:
-            result = record_run(scenario, out, progress=sys.stderr.isatty(), duration_s=args.duration)
+            result = record_run(scenario, out, progress=sys.stderr.isatty(), duration_s=args.duration,
+                                realtime_rate=1.0 if args.realtime else 0.0, host=args.host)
     except ReplayError as e:
         raise BadInput(str(e)) from None
     if args.plots:
@@ -97,12 +102,21 @@ def _run(args) -> int:
 
 
 def _bench(args) -> int:
-    if args.what != "mpc":
-        raise BadInput(f"bench: unknown benchmark {args.what!r} (available: mpc)")
+    if args.what not in ("mpc", "sim"):
+        raise BadInput(f"bench: unknown benchmark {args.what!r} (available: mpc, sim)")
+    if args.what == "sim":
+        from cotransport.studies.bench import benchmark_sim
+        text = json.dumps(benchmark_sim(), indent=2)
+        print(text)
+        if args.out:
+            Path(args.out).write_text(text + "\n")
+        return 0
     if args.states < 1:
         raise BadInput(f"--states: must be >= 1, got {args.states}")
-    from cotransport.studies.bench import benchmark_mpc
+    from cotransport.studies.bench import benchmark_mpc, benchmark_scaling
     report = benchmark_mpc(n_states=args.states, progress=sys.stderr.isatty())
+    if args.scaling:
+        report["scaling"] = benchmark_scaling(progress=sys.stderr.isatty())
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:
@@ -111,12 +125,12 @@ def _bench(args) -> int:
 
 
 def _study(args) -> int:
-    from cotransport.diagrams.scenario import POLICY_NAMES
+    from cotransport.studies.configurations import parse_configurations
     from cotransport.studies.study import run_study
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
-    bad = [p for p in policies if p not in POLICY_NAMES]
-    if bad or not policies:
-        raise BadInput(f"--policies: each must be one of {', '.join(POLICY_NAMES)}, got {args.policies!r}")
+    try:
+        policies = parse_configurations(args.policies)
+    except ValueError as e:
+        raise BadInput(str(e)) from None
     if args.trials < 1:
         raise BadInput(f"--trials: must be >= 1, got {args.trials}")
     if args.executor not in ("local", "dask"):
@@ -138,6 +152,28 @@ def _study(args) -> int:
     print(Path(args.out, "table.md").read_text())
     print(f"wrote {args.out}/results.csv, table.md, table.json, study_metrics.png/pdf and "
           f"peak_force_distribution.png/pdf in {table['wall_time_s']:.0f} s")
+    return 0
+
+
+def _campaign(args) -> int:
+    from cotransport.studies import campaign
+    from cotransport.studies.configurations import parse_configurations
+    split = (lambda text: [v.strip() for v in text.split(",") if v.strip()])
+    try:
+        configurations = parse_configurations(args.policies)
+        magnitudes = [float(v) for v in split(args.magnitudes)]
+    except ValueError as e:
+        raise BadInput(str(e) if "--" in str(e) else f"--magnitudes: expected numbers, got {args.magnitudes!r}") from None
+    scenes, faults, adversaries = split(args.scenes), split(args.faults), split(args.adversaries)
+    try:
+        campaign.check_options(scenes, magnitudes, faults, adversaries)
+        report = campaign.run_campaign(args.out, configurations, scenes, magnitudes, faults, adversaries,
+                                       resume=args.resume, workers=args.workers, progress=sys.stderr.isatty())
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    print(Path(args.out, "campaign.md").read_text())
+    print(f"wrote {args.out}/campaign.csv, campaign.md, campaign.json and campaign_unsafe.png/pdf "
+          f"in {report['wall_time_s']:.0f} s")
     return 0
 
 
@@ -169,16 +205,24 @@ def main(argv=None) -> int:
     run.add_argument("--no-html", action="store_true", help="do not record meshcat.html")
     run.add_argument("--plots", action="store_true", help="also write the run's figures (PNG and PDF)")
     run.add_argument("--live", action="store_true", help="play the human in the Meshcat page, in real time")
+    run.add_argument("--host", default="localhost",
+                     help="the address Meshcat listens on (default: this machine only; others are warned about)")
+    run.add_argument("--realtime", action="store_true",
+                     help="pace the simulation at real time and apply the MPC's wall-clock budget")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
                      help="override a scenario field, e.g. human.obstacle_reaction=khatib (repeatable)")
-    bench = sub.add_parser("bench", help="benchmarks (mpc)")
-    bench.add_argument("what", help="mpc")
+    bench = sub.add_parser("bench", help="benchmarks (mpc, sim)")
+    bench.add_argument("what", help="mpc (the planner and its peers) or sim (the simulation per system)")
     bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
     bench.add_argument("--out", help="also write the JSON here")
+    bench.add_argument("--scaling", action="store_true",
+                       help="also the update's time over horizons 10/20/40 and 0/2/4/8 robot-known boxes")
     study = sub.add_parser("study", help="a randomized study of policies")
     study.add_argument("--trials", type=int, default=100)
     study.add_argument("--seed", type=int, default=0)
-    study.add_argument("--policies", default="mpc_only,trust_safe_stop")
+    study.add_argument("--policies", default="mpc_only,trust_safe_stop,trust_safe_stop+barrier",
+                       help="configurations: POLICY (the paper's literal controller) or POLICY+barrier "
+                            "(with the safety layer; trust_safe_stop+barrier is the default configuration)")
     study.add_argument("--out", default="runs/study")
     study.add_argument("--resume", action="store_true", help="finish the study in --out")
     study.add_argument("--executor", default="local", help="local (processes) or dask")
@@ -188,6 +232,18 @@ def main(argv=None) -> int:
     study.add_argument("--arm", action="store_true", help="also simulate the UR5e (slower)")
     study.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a field of every trial's scenario (repeatable)")
+    campaign = sub.add_parser("campaign", help="scripted adversarial humans against the controller")
+    campaign.add_argument("--policies", default="trust_safe_stop+barrier,trust_safe_stop,mpc_only",
+                          help="configurations, as for study")
+    campaign.add_argument("--scenes", default="default,fig3_box_known_to_human,fig4_wall_unknown_to_human",
+                          help="shipped scenario names or .yaml files")
+    campaign.add_argument("--adversaries", default=",".join(("steady", "push_release", "bump", "oscillate",
+                                                             "pull_back", "let_go", "absent")))
+    campaign.add_argument("--faults", default="none,dropout,bias,freeze,nan")
+    campaign.add_argument("--magnitudes", default="0.25,0.5,1.0", help="fractions of U^h")
+    campaign.add_argument("--out", default="runs/campaign")
+    campaign.add_argument("--resume", action="store_true", help="finish the campaign in --out")
+    campaign.add_argument("--workers", type=int, help="local processes (default: all cores)")
     args = parser.parse_args(argv)
     _show_scenario_warnings_on_one_line()
     try:
@@ -195,6 +251,8 @@ def main(argv=None) -> int:
             return _run(args)
         if args.command == "study":
             return _study(args)
+        if args.command == "campaign":
+            return _campaign(args)
         return _bench(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)

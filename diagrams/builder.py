@@ -34,6 +34,8 @@ steps per tick).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common import RandomDistribution
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -49,7 +51,8 @@ from cotransport.systems.safety import SafetyFilter
 from cotransport.systems.sampler import SampleAndHold
 
 
-def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner | None = None) -> Diagram:
+def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner | None = None,
+                                      realtime: bool = False) -> Diagram:
     """Build the diagram of a scenario (see module doc).
 
     Args:
@@ -57,6 +60,10 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
         meshcat: a ``pydrake.geometry.Meshcat`` to draw in, or None.
         planner: replace the scenario's planner by any
             :class:`~cotransport.systems.mpc.Planner`.
+        realtime: apply ``controller.solve_time_budget_s``, a wall-clock
+            budget on each MPC update, as a robot must. Off, the planner's
+            budget is DAQP's iteration limit alone, so that a run's result
+            does not depend on the machine's load.
     """
     c = scenario.controller
     Ts = c.time_step
@@ -68,7 +75,7 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
     builder.Connect(obj.get_output_port(), sampler.get_input_port())
 
     mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner or make_planner(scenario), c.p, Ts,
-                                                   c.solve_time_budget_s))
+                                                   c.solve_time_budget_s if realtime else math.inf))
     builder.Connect(obj.get_output_port(), mpc.GetInputPort("object_state"))
 
     arbiter = builder.AddNamedSystem("arbiter", TrustArbiter(arbiter_settings(scenario)))

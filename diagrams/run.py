@@ -75,7 +75,8 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     Ts = scenario.controller.time_step
     builder = DiagramBuilder()
     transport = builder.AddNamedSystem(
-        "transport", MakeCollaborativeTransportDiagram(scenario, meshcat, planner=planner))
+        "transport", MakeCollaborativeTransportDiagram(scenario, meshcat, planner=planner,
+                                                       realtime=realtime_rate > 0))
     loggers = {"object_state": LogVectorOutput(transport.GetOutputPort("object_state"), builder, Ts)}
     for port, _, _ in _LOGGED:
         if transport.HasOutputPort(port):
@@ -212,10 +213,26 @@ def frame_scene(meshcat, scenario) -> None:
     meshcat.SetProperty("/Axes", "visible", False)
 
 
-def record_run(scenario, out_dir, progress: bool = False, **kwargs) -> RunResult:
+LOCAL_HOST = "localhost"
+
+
+def make_meshcat(host: str = LOCAL_HOST):
+    """A Meshcat server listening on ``host`` only: this machine by default.
+    Drake's own default listens on every interface, where anyone who can
+    reach the port could open the page (and, live, push the object)."""
+    import logging
+    from pydrake.geometry import Meshcat, MeshcatParams
+    if host not in (LOCAL_HOST, "127.0.0.1", "::1"):
+        logging.getLogger("cotransport").warning(
+            "Meshcat listens on %s: anyone who can reach it can open the page and, live, push the object", host)
+    params = MeshcatParams()
+    params.host = host
+    return Meshcat(params)
+
+
+def record_run(scenario, out_dir, progress: bool = False, host: str = LOCAL_HOST, **kwargs) -> RunResult:
     """Simulate with a Meshcat recording and write all three files."""
-    from pydrake.geometry import Meshcat
-    meshcat = Meshcat()
+    meshcat = make_meshcat(host)
     frame_scene(meshcat, scenario)
     meshcat.StartRecording(set_visualizations_while_recording=True)
     result = simulate(scenario, meshcat=meshcat, progress=progress, **kwargs)

@@ -36,7 +36,7 @@ from cotransport.diagrams.schema import (HUMAN_MODEL_NAMES, KNOWERS, PLANNER_NAM
                                          SAFETY_FILTER_NAMES,
                                          SCENARIO_DIR, ControllerConfig, HumanConfig, ObjectConfig,
                                          ObstacleConfig, PoseConfig, RobotConfig, Scenario,
-                                         ScenarioDeprecationWarning, ScenarioError, SensorConfig,
+                                         ScenarioDeprecationWarning, ScenarioError, SensorConfig, SensorFaultConfig,
                                          SimulationConfig, WorkspaceConfig)
 from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, from_shorthand,
                                            shorthands, union_members)
@@ -44,7 +44,7 @@ from cotransport.systems.humans import ReplayHumanConfig
 
 __all__ = ["HUMAN_MODEL_NAMES", "KNOWERS", "PLANNER_NAMES", "POLICY_NAMES", "SAFETY_FILTER_NAMES", "SCENARIO_DIR", "ControllerConfig",
            "HumanConfig", "ObjectConfig", "ObstacleConfig", "PoseConfig", "RobotConfig", "Scenario",
-           "ScenarioDeprecationWarning", "ScenarioError", "SensorConfig", "SimulationConfig", "WorkspaceConfig",
+           "ScenarioDeprecationWarning", "ScenarioError", "SensorConfig", "SensorFaultConfig", "SimulationConfig", "WorkspaceConfig",
            "apply_overrides", "load_scenario", "save_scenario", "shipped_scenario", "validate"]
 
 def _type_name(t) -> str:
@@ -229,6 +229,13 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _vector(s.torque_bias_Nm, 3, f, "sensor.torque_bias_Nm")
     _require(0 <= s.dropout_probability < 1, f, "sensor.dropout_probability",
              f"must be in [0, 1), got {s.dropout_probability}")
+    from cotransport.systems.force_sensor import FAULT_KINDS
+    for i, fault in enumerate(s.faults):
+        field = f"sensor.faults[{i}]"
+        _require(fault.kind in FAULT_KINDS, f, f"{field}.kind", f"must be one of {FAULT_KINDS}, got {fault.kind!r}")
+        _require(fault.start_s >= 0, f, f"{field}.start_s", f"must be >= 0, got {fault.start_s}")
+        _require(fault.duration_s >= 0, f, f"{field}.duration_s", f"must be >= 0, got {fault.duration_s}")
+        _vector(fault.bias, 6, f, f"{field}.bias")
     w = scenario.workspace
     lo, hi = _vector(w.lower, 3, f, "workspace.lower"), _vector(w.upper, 3, f, "workspace.upper")
     _require(bool(np.all(hi > lo)), f, "workspace.upper", "must exceed workspace.lower on every axis")

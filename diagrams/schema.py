@@ -111,6 +111,18 @@ class HumanConfig:
 
 
 @dc.dataclass
+class SensorFaultConfig:
+    # "dropout" (every sample lost), "freeze" (a stuck reading), "bias" (a
+    # constant wrench added) or "nan" (NaN on every axis).
+    kind: str = "dropout"
+    # When it begins and how long it lasts, s (0: to the end of the run).
+    start_s: float = 0.0
+    duration_s: float = 0.0
+    # For "bias": the wrench added, N and N·m (force in W, torque in O).
+    bias: typing.List[float] = dc.field(default_factory=lambda: [0.0] * 6)
+
+
+@dc.dataclass
 class SensorConfig:
     # Wrist force/torque sensor between the human's true wrench and the robot.
     force_noise_N: float = 0.2
@@ -119,6 +131,8 @@ class SensorConfig:
     torque_bias_Nm: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
     # Probability that a sample is lost (the sensor then repeats its last one).
     dropout_probability: float = 0.0
+    # Faults over given intervals (adversarial campaigns).
+    faults: typing.List[SensorFaultConfig] = dc.field(default_factory=list)
 
 
 @dc.dataclass
@@ -222,7 +236,10 @@ class ControllerConfig:
     # level, and the Z-Y-X angles of the model are singular at pitch ±90 deg,
     # where the linearisation fails.
     max_tilt_rad: float = 0.5
-    # Wall-clock budget of one fast MPC update, s; over it the fallback is used.
+    # Wall-clock budget of one MPC update, s; over it the fallback is used.
+    # Applied in real time only (cotransport run --realtime or --live): in
+    # simulation the planner's budget is DAQP's iteration limit, so that the
+    # same seed gives the same run whatever the machine's load.
     solve_time_budget_s: float = 0.04
 
 

@@ -13,7 +13,7 @@ import dataclasses as dc
 import numpy as np
 
 from cotransport.systems.arbitration import ArbiterSettings, ReleaseDetection
-from cotransport.systems.force_sensor import ForceTorqueSensor
+from cotransport.systems.force_sensor import ForceTorqueSensor, SensorFault
 from cotransport.systems.humans import BlendedHumanConfig, HumanTask
 from cotransport.systems.mpc import MpcSettings, lqr_terminal_cost
 from cotransport.systems.object_dynamics import RigidBodyParameters
@@ -123,7 +123,8 @@ def _safe_policy(safety) -> dict:
             "follower_damping": np.repeat([safety.follower_damping_Ns_per_m,
                                            safety.follower_rot_damping_Nms_per_rad], 3),
             "release": ReleaseDetection(safety.release_force_N, safety.release_expected_share_N,
-                                        safety.release_after_s)}
+                                        safety.release_after_s, safety.release_rest_time_constant_s,
+                                        safety.release_hold_s)}
 
 
 def barrier_settings(scenario) -> BarrierSettings | None:
@@ -165,8 +166,10 @@ def bracing_distance(scenario) -> float:
 
 def make_sensor(scenario) -> ForceTorqueSensor:
     s = scenario.sensor
+    faults = tuple(SensorFault(f.kind, f.start_s, f.duration_s if f.duration_s > 0 else np.inf,
+                               np.asarray(f.bias, float)) for f in s.faults)
     return ForceTorqueSensor(scenario.controller.time_step, s.force_noise_N, s.torque_noise_Nm,
-                             np.concatenate([s.force_bias_N, s.torque_bias_Nm]), s.dropout_probability)
+                             np.concatenate([s.force_bias_N, s.torque_bias_Nm]), s.dropout_probability, faults)
 
 
 def ur5e_mount(scenario) -> Ur5eMount:

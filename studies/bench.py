@@ -10,11 +10,18 @@ states, side by side in one process:
   coefficient updates, the DAQP solves, extraction), wall clock;
 * ``sparse_update_ms``: the same for SparseMpc (Clarabel), on the same
   states, and ``sparse_over_fast_p50``, the ratio of their medians;
-* ``reference_ms``: the SNOPT reference planner on the same state, warm
-  started from the fast plan (rolled out through the nonlinear model), so
-  that it measures how far the fast plan is from a local optimum next to it;
-* ``cost_ratio``: the true cost of problem (2) (nonlinear dynamics rolled out
-  from the fast plan's inputs) over the reference's;
+* ``local_optimality_check``: the SNOPT reference planner warm started from
+  the fast plan (rolled out through the nonlinear model) and the cost ratio
+  to it: how far the fast plan is from a local optimum next to it;
+* ``peers`` (``peer_comparison``): CasADi Opti + IPOPT
+  (:mod:`cotransport.studies.peers`), SNOPT (the reference planner) and the
+  sparse Clarabel planner, each from its own guess (its own shifted previous
+  plan, else a neutral one; SNOPT the best of those two starts), on an evenly
+  spaced subset of the states (``peer_states``), with p50/p99/max, the cost
+  ratio fast/peer (true cost of problem (2), median and worst) and failures,
+  and ``speedup_p50`` per peer; the fast planner is timed again on the same
+  subset for those ratios;
+* ``fast_update_breakdown_ms``: the median of each part of the fast update;
 * ``max_violation_m``: the deepest penetration of the fast plan's rollout into
   an obstacle the robot knows (0 when none);
 * ``closed_loop``: the runs' own in-loop MPC update times (including the
@@ -39,6 +46,7 @@ from cotransport.diagrams.scenario import load_scenario, shipped_scenario
 from cotransport.diagrams.settings import mpc_settings
 from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, SparseMpc, plan_cost,
                                      plan_violation)
+from cotransport.systems.mpc.fast import FAST_UPDATE_PARTS
 from cotransport.systems.object_dynamics import discrete_step
 from cotransport.systems.obstacles import object_box_penetrations, object_points_W, object_surface_points
 
@@ -95,8 +103,72 @@ def _robot_known_clearance(scenario, states: np.ndarray) -> float:
     return float(min(clearance))
 
 
+def _rollout(settings, S, u):
+    x = [S]
+    for uk in u:
+        x.append(discrete_step(x[-1], uk, settings.time_step, settings.params))
+    return np.array(x)
+
+
+def benchmark_peers(samples, picks, progress: bool = False) -> dict:
+    """Each peer on the same states, each from its own guess (its own previous
+    plan shifted when the state before in the same run was its last one, else
+    the neutral guess: hold the state, no input), never from the fast plan.
+    Returns the peers' timings, cost ratios (the fast plan's true cost over
+    the peer's) and failures, and the fast planner's timing on these states."""
+    from cotransport.studies.peers import CasadiPlanner
+    built, last, fast_ms = {}, {}, []
+    results = {name: {"ms": [], "ratios": [], "failures": 0} for name in ("casadi_ipopt", "snopt_reference",
+                                                                         "sparse_clarabel")}
+    iterator = picks
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(picks, desc="bench peers", unit="state")
+    for i in iterator:
+        scenario, S, previous, points, target, u_previous = samples[i]
+        if scenario.name not in built:
+            settings = mpc_settings(scenario)
+            built[scenario.name] = (settings, FastMpc(settings), CasadiPlanner(settings), ReferencePlanner(settings),
+                                    SparseMpc(settings))
+        settings, fast, casadi, reference, sparse = built[scenario.name]
+        start = time.perf_counter()
+        plan = fast.solve(S, previous, points, target, u_previous)
+        fast_ms.append(1000 * (time.perf_counter() - start))
+        fast_cost = plan_cost(settings, S, plan.u, _rollout(settings, S, plan.u), points, target)
+        for name, solver in (("casadi_ipopt", casadi), ("snopt_reference", reference), ("sparse_clarabel", sparse)):
+            own = last.get((scenario.name, name))  # its own last plan in this run, shifted by the solver
+            guesses = [None, own] if name == "snopt_reference" and own is not None else [own]
+            best, elapsed = None, 0.0
+            for guess in guesses:  # SNOPT: the best of its starts, the time of all of them
+                start = time.perf_counter()
+                try:
+                    peer = solver.solve(S, guess, points, target, u_previous)
+                except RuntimeError:
+                    peer = None
+                elapsed += time.perf_counter() - start
+                if peer is not None and peer.success:
+                    cost = plan_cost(settings, S, peer.u, _rollout(settings, S, peer.u), points, target)
+                    if best is None or cost < best[0]:
+                        best = (cost, peer)
+            results[name]["ms"].append(1000 * elapsed)
+            if best is None:
+                results[name]["failures"] += 1
+                last.pop((scenario.name, name), None)
+            else:
+                results[name]["ratios"].append(fast_cost / best[0])
+                last[(scenario.name, name)] = best[1]
+    fast_p50 = float(np.median(fast_ms))
+    peers = {}
+    for name, r in results.items():
+        peers[name] = {**_percentiles(r["ms"]), "failures": r["failures"],
+                       "cost_ratio_median": float(np.median(r["ratios"])) if r["ratios"] else None,
+                       "cost_ratio_worst": float(np.max(r["ratios"])) if r["ratios"] else None}
+    return {"states": len(picks), "fast_update_ms": _percentiles(fast_ms), "peers": peers,
+            "speedup_p50": {name: p["p50"] / fast_p50 for name, p in peers.items()}}
+
+
 def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: bool = True,
-                  run_seconds: float | None = None) -> dict:
+                  run_seconds: float | None = None, peer_states: int = 40) -> dict:
     """The report described in the module doc; ``run_seconds`` shortens the
     sampled runs (default: BENCH_RUNS' 6 s each)."""
     logging.getLogger("drake").setLevel(logging.WARNING)
@@ -109,7 +181,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         clearances[f"{name}:{policy}"] = clearance
     picks = np.linspace(0, len(samples) - 1, min(n_states, len(samples))).round().astype(int)
     planners = {}
-    fast_ms, sparse_ms, reference_ms, ratios, violations = [], [], [], [], []
+    fast_ms, sparse_ms, reference_ms, ratios, violations, breakdown = [], [], [], [], [], []
     fast_fell_back = 0
     reference_failures = 0
     iterator = picks
@@ -129,6 +201,8 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         start = time.perf_counter()
         plan = fast.solve(S, previous, points, target, u_previous)
         fast_ms.append(1000 * (time.perf_counter() - start))
+        if plan.timings:
+            breakdown.append([1000 * plan.timings[part] for part in FAST_UPDATE_PARTS])
         if "then sparse" in plan.status:
             fast_fell_back += 1
         rollout = [S]
@@ -152,6 +226,9 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
     report = {
         "states": int(len(picks)),
         "fast_update_ms": _percentiles(fast_ms),
+        # The median of each part of the fast update (they need not add up to
+        # the update's median), and the parts' share of the summed medians.
+        "fast_update_breakdown_ms": dict(zip(FAST_UPDATE_PARTS, np.median(breakdown, axis=0).tolist())),
         "fast_steps_solved_by_sparse": fast_fell_back,
         "sparse_update_ms": _percentiles(sparse_ms),
         "sparse_over_fast_p50": float(np.median(sparse_ms) / np.median(fast_ms)),
@@ -161,9 +238,115 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         "runs": [f"{name}:{policy}:{duration}s" for name, policy, duration in BENCH_RUNS],
     }
     if with_reference:
-        report["reference_ms"] = _percentiles(reference_ms)
-        report["speedup_p50"] = report["reference_ms"]["p50"] / report["fast_update_ms"]["p50"]
-        report["cost_ratio"] = {"median": float(np.median(ratios)), "worst": float(np.max(ratios)),
-                                "states_compared": len(ratios)}
-        report["reference_failures"] = reference_failures
+        # SNOPT warm-started from the fast plan's rollout: how far the fast
+        # plan is from a local optimum next to it (not its quality: see peers).
+        report["local_optimality_check"] = {
+            "reference_ms": _percentiles(reference_ms),
+            "cost_ratio": {"median": float(np.median(ratios)), "worst": float(np.max(ratios)),
+                           "states_compared": len(ratios)},
+            "reference_failures": reference_failures}
+    if peer_states > 0:
+        peer_picks = picks[np.linspace(0, len(picks) - 1, min(peer_states, len(picks))).round().astype(int)]
+        report["peer_comparison"] = benchmark_peers(samples, peer_picks, progress)
+        report["peers"] = report["peer_comparison"]["peers"]
+        report["speedup_p50"] = report["peer_comparison"]["speedup_p50"]
+    return report
+
+
+SCALING_HORIZONS = (10, 20, 40)
+SCALING_BOXES = (0, 2, 4, 8)
+
+
+def scaling_scenario(boxes: int):
+    """The default scenario with ``boxes`` robot-known boxes beside its path
+    (within the planner's activation distance, out of the way)."""
+    from cotransport.diagrams.scenario import ObstacleConfig
+    scenario = load_scenario(shipped_scenario("default"), check_reach=False)
+    scenario.obstacles = [ObstacleConfig(name=f"box{i}", kind="box", known_by="robot",
+                                         center=[0.55 + (0.32 if i % 2 else -0.32), 0.3 - 0.6 * i / max(boxes, 1), 0.45],
+                                         size=[0.1, 0.1, 0.1]) for i in range(boxes)]
+    return scenario
+
+
+def benchmark_scaling(steps: int = 40, progress: bool = False) -> dict:
+    """The fast update's p50 (ms) over horizons and numbers of robot-known
+    boxes, each in a closed loop of ``steps`` updates on the planning model
+    from the default scenario's start, and the fitted growth: time ~ N^a (no
+    box), and the added time per box at N = 20."""
+    logging.getLogger("drake").setLevel(logging.WARNING)
+    grid = {}
+    cases = [(N, b) for N in SCALING_HORIZONS for b in SCALING_BOXES]
+    if progress:
+        from tqdm import tqdm
+        cases = tqdm(cases, desc="bench scaling", unit="case")
+    for N, boxes in cases:
+        scenario = scaling_scenario(boxes)
+        scenario.controller.horizon = N
+        settings = mpc_settings(scenario)
+        planner = FastMpc(settings)
+        S, previous, times = scenario.start_state.copy(), None, []
+        for _ in range(steps):
+            start = time.perf_counter()
+            plan = planner.solve(S, previous, None, settings.waypoint_target(0), None if previous is None
+                                 else previous.u[0])
+            times.append(1000 * (time.perf_counter() - start))
+            previous = plan
+            S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
+        grid[f"N={N},boxes={boxes}"] = float(np.median(times[2:]))
+    none = [grid[f"N={N},boxes=0"] for N in SCALING_HORIZONS]
+    exponent = float(np.polyfit(np.log(SCALING_HORIZONS), np.log(none), 1)[0])
+    at20 = [grid[f"N=20,boxes={b}"] for b in SCALING_BOXES]
+    per_box = float(np.polyfit(SCALING_BOXES, at20, 1)[0])
+    return {"p50_ms": grid, "horizon_exponent_no_box": exponent, "ms_per_box_at_N20": per_box,
+            "N40_over_N20": grid["N=40,boxes=0"] / grid["N=20,boxes=0"],
+            "boxes8_over_boxes0_at_N20": grid["N=20,boxes=8"] / grid["N=20,boxes=0"], "steps": steps}
+
+
+# The Drake callbacks of each system: its share of a run's wall time is their
+# cumulative time under the profiler (upstream outputs they evaluate are held
+# states, so little is counted twice).
+SIM_CALLBACKS = {
+    "mpc": ("systems/mpc/system.py", "_update"),
+    "arbiter": ("systems/arbitration.py", "_calc_decision"),
+    "safety_filter": ("systems/safety.py", "filter"),
+    "human": ("systems/humans/blended.py", "_update"),
+    "arm": ("systems/ur5e.py", ("_follow", "_calc_torques")),
+    "object_dynamics": ("systems/object_dynamics.py", "DoCalcTimeDerivatives"),
+    "drawing": ("diagrams/drawing.py", "_draw"),
+}
+
+
+def benchmark_sim(duration_s: float = 5.0, with_meshcat: bool = True) -> dict:
+    """Simulated seconds per wall second for each shipped scenario (the arm
+    on, the default configuration, a Meshcat recording if asked), and the
+    share of wall time per system (from a second, profiled run)."""
+    import cProfile
+    import pstats
+    from cotransport.diagrams.run import make_meshcat, simulate
+    logging.getLogger("drake").setLevel(logging.WARNING)
+    report = {}
+    for name in ("default", "fig3_box_known_to_human", "fig4_wall_unknown_to_human"):
+        scenario = load_scenario(shipped_scenario(name), check_reach=False)
+        scenario.simulation.stop_at_target = False
+        scenario.simulation.stall_timeout_s = 0.0
+        meshcat = make_meshcat() if with_meshcat else None
+        start = time.perf_counter()
+        simulate(scenario, meshcat=meshcat, duration_s=duration_s)
+        wall = time.perf_counter() - start
+        profile = cProfile.Profile()
+        profile.enable()
+        profiled_start = time.perf_counter()
+        simulate(scenario, meshcat=meshcat, duration_s=duration_s)
+        profiled_wall = time.perf_counter() - profiled_start
+        profile.disable()
+        stats = pstats.Stats(profile).stats
+        shares = {}
+        for system, (path, functions) in SIM_CALLBACKS.items():
+            functions = (functions,) if isinstance(functions, str) else functions
+            cumulative = sum(entry[3] for (file, _, function), entry in stats.items()
+                             if file.replace("\\", "/").endswith(path) and function in functions)
+            shares[system] = cumulative / profiled_wall
+        shares["simulator_and_other"] = max(0.0, 1.0 - sum(shares.values()))
+        report[name] = {"simulated_s": duration_s, "wall_s": wall, "sim_s_per_wall_s": duration_s / wall,
+                        "wall_share": shares}
     return report

@@ -8,9 +8,9 @@ its summary to ``DIR/trials/``, so an interrupted study loses nothing and
 diverged simulation) are recorded with their error, never dropped. At the end
 it writes ``DIR/table.md`` and ``DIR/table.json``.
 
-Trials run without the MPC's solve-time budget (a study is not real time, and
-its results must not depend on the machine's load) and, unless asked, without
-the UR5e kinematics.
+Trials run, like every simulation that is not paced at real time, without the
+MPC's wall-clock budget (so a trial rerun alone gives the same result) and,
+unless asked, without the UR5e kinematics.
 
 On a Dask cluster: start a scheduler and workers where the package is
 installed (``dask scheduler`` on one host, ``dask worker tcp://HOST:8786`` on
@@ -26,13 +26,14 @@ import csv
 import json
 import logging
 import math
-import multiprocessing
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
+
+from cotransport.studies.configurations import configuration_overrides
+from cotransport.studies.parallel import run_local, single_blas_thread
 
 PAPER_TABLE_II = {
     "mpc_only": {"collision_free_rate": 0.51, "peak_human_force_N_mean": 63.276, "intervening_force_s_mean": 5.934},
@@ -47,7 +48,8 @@ RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached
 
 def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
               simulate_arm: bool = False, overrides: dict | None = None) -> dict:
-    """Run one (scenario, policy) pair; never raises: errors go into the row."""
+    """Run one (scenario, configuration) pair; never raises: errors go into the
+    row. ``policy`` is a configuration name (:mod:`cotransport.studies.configurations`)."""
     logging.getLogger("drake").setLevel(logging.WARNING)
     start = time.perf_counter()
     row = {"trial": Path(scenario_file).stem, "policy": policy, "scenario_file": str(scenario_file)}
@@ -55,11 +57,8 @@ def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
         from cotransport.diagrams.run import simulate
         from cotransport.diagrams.scenario import load_scenario
         scenario = load_scenario(scenario_file, check_reach=False,
-                                 **{**(overrides or {}), "controller.policy": policy})
+                                 **{**(overrides or {}), **configuration_overrides(policy)})
         scenario.robot.simulate_arm = simulate_arm
-        # Batch trials are not real-time: a solve-time budget would make a
-        # trial's result depend on the machine's load. Solve times are still logged.
-        scenario.controller.solve_time_budget_s = math.inf
         result = simulate(scenario, duration_s=duration_s)
         s = result.summary
         row.update({k: s.get(k) for k in RESULT_COLUMNS if k in s})
@@ -130,11 +129,8 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
         if bar is not None:
             bar.update(1)
 
-    # One BLAS thread per trial process: numpy's OpenBLAS spins a thread per
-    # core in every process, and two processes on two cores ran 3x slower.
-    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(variable, "1")
     if executor == "dask":
+        single_blas_thread()
         from dask.distributed import Client, as_completed as dask_completed
         client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or os.cpu_count())
         try:
@@ -145,20 +141,15 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
         finally:
             if not scheduler:
                 client.close()
-    elif workers == 1:
-        for f, p in pairs:
-            record(run_trial(f, p, duration_s, simulate_arm, overrides))
     else:
-        # Spawned (not forked) workers start with the environment above.
-        with ProcessPoolExecutor(max_workers=workers or os.cpu_count(),
-                                 mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(run_trial, f, p, duration_s, simulate_arm, overrides) for f, p in pairs]
-            for future in as_completed(futures):
-                record(future.result())
+        run_local(run_trial, [(f, p, duration_s, simulate_arm, overrides) for f, p in pairs], workers, record)
     if bar is not None:
         bar.close()
     table = make_table(results_csv, policies)
     table["wall_time_s"] = time.perf_counter() - start
+    # The trials this invocation ran (a resumed study: only those), per wall second.
+    table["trials_run"] = len(pairs)
+    table["throughput_trials_per_s"] = len(pairs) / table["wall_time_s"] if pairs else None
     table["rejected_draws"] = rejected
     (out / "table.json").write_text(json.dumps(table, indent=2) + "\n")
     (out / "table.md").write_text(table_markdown(table))

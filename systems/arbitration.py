@@ -40,9 +40,13 @@ both off for the paper's literal ``none``:
   that ends leaves the object coasting; with the damper it comes to rest;
 * a released object (:func:`is_quiet` for ``release.after_s``) is told apart
   from a disagreeing human: a missing force reads as a large gap to p u*,
-  trust falls and the robot follows a hand that is no longer there. Released,
-  alpha = 1 and the robot applies all of u* (mode 2), until the wrist feels
-  the human again.
+  trust falls and the robot follows a hand that is no longer there. Released
+  (mode 2), alpha = 1: the robot brings the object to rest and holds it for
+  ``release.hold_s``, then, if the wrist is still quiet, carries on with all
+  of u*, until the wrist feels the human again. Only holding would deadlock
+  with a partner who follows without pushing (Fig. 4 after the leader
+  yields); carrying on at once would carry a released object on at the
+  planner's pace instead of stopping it.
 
 Two choices the paper leaves open, each a switch (defaults in brackets):
 
@@ -108,6 +112,8 @@ class ReleaseDetection:
     force_N: float  # measured human force below this is quiet, N
     expected_share_N: float  # while the plan expects at least this of the human, |p u*_F|, N
     after_s: float  # for this long, s
+    rest_time_constant_s: float  # a released object is braked to rest with this time constant, s
+    hold_s: float  # and held this long; still quiet after it, the robot carries on with all of u*, s
 
 
 @dc.dataclass(frozen=True)
@@ -206,19 +212,27 @@ def follower_wrench(settings: ArbiterSettings, S, u_h_measured) -> np.ndarray:
 
 
 def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool,
-           quiet_s: float = 0.0) -> Decision:
+           quiet_s: float = 0.0, released_s: float = 0.0) -> Decision:
     """Equations (5), (7), (8) and condition (IO) for one time step.
 
     ``quiet_s`` is how long the wrist has been quiet before this tick
     (:func:`is_quiet`); with ``settings.release``, once it has been for
-    ``release.after_s`` the object is taken as released: alpha = 1 and the
-    robot applies all of u* (mode ``MODE_RELEASED``). A non-finite entry of the
-    measured wrench (a sensor fault) is read as zero."""
+    ``release.after_s`` the object is taken as released (mode
+    ``MODE_RELEASED``, alpha = 1): the robot brings it to rest and holds it for
+    ``release.hold_s`` (``released_s`` is the time released so far), then, if
+    the wrist is still quiet, carries on with all of u*, until the wrist feels
+    the human again. A non-finite entry of the measured wrench (a sensor
+    fault) is read as zero."""
     u_h_measured = np.where(np.isfinite(u_h_measured), u_h_measured, 0.0)
     if settings.release is not None and is_quiet(settings, S, u_hat_h, u_h_measured) \
             and quiet_s + settings.time_step >= settings.release.after_s - 1e-9:
         R, _, j, dist, _, approach, _ = closest_point_to_obstacles(settings, S)
-        return Decision(alpha=1.0, mode=MODE_RELEASED, u_r=project_box(u_star_r + u_hat_h, settings.u_r_max),
+        if released_s < settings.release.hold_s - 1e-9:
+            command = -np.concatenate([settings.mass * (rotation_matrix_WB(S[3:6]) @ S[6:9]),
+                                       settings.inertia_diagonal * S[9:12]]) / settings.release.rest_time_constant_s
+        else:
+            command = u_star_r + u_hat_h
+        return Decision(alpha=1.0, mode=MODE_RELEASED, u_r=project_box(command, settings.u_r_max),
                         R=R, closest_obstacle=j, clearance=dist, approach_speed=approach, io_condition=False)
     alpha = settings.policy.alpha(u_hat_h, u_h_measured, settings.delta_thr)
     R, Rdot, j, dist, _, approach, direction = closest_point_to_obstacles(settings, S)
@@ -268,6 +282,7 @@ class ArbiterMemory:
     inferred_points: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 3)))
     safe_stop_latched: bool = False
     quiet_s: float = 0.0  # how long the wrist has read (almost) nothing, s (is_quiet)
+    released_s: float = 0.0  # how long the object has been taken for released, s
 
 
 class TrustArbiter(LeafSystem):
@@ -318,7 +333,8 @@ class TrustArbiter(LeafSystem):
     def _calc_decision(self, context, value) -> None:
         value.set_value(decide(self._settings, self._state_port.Eval(context), self._u_star_r_port.Eval(context),
                                self._u_hat_h_port.Eval(context), self._measured_port.Eval(context),
-                               self._memory(context).safe_stop_latched, self._memory(context).quiet_s))
+                               self._memory(context).safe_stop_latched, self._memory(context).quiet_s,
+                               self._memory(context).released_s))
 
     def _decide(self, context) -> Decision:
         return self._decision.Eval(context)
@@ -342,7 +358,9 @@ class TrustArbiter(LeafSystem):
         quiet = is_quiet(self._settings, S, self._u_hat_h_port.Eval(context), measured)
         state.get_mutable_abstract_state(self._memory_index).set_value(
             ArbiterMemory(inferred_points=points, safe_stop_latched=decision.mode == MODE_SAFE_STOP,
-                          quiet_s=memory.quiet_s + self._settings.time_step if quiet else 0.0))
+                          quiet_s=memory.quiet_s + self._settings.time_step if quiet else 0.0,
+                          released_s=memory.released_s + self._settings.time_step
+                          if decision.mode == MODE_RELEASED else 0.0))
 
     def _calc_robot_wrench(self, context, output):
         output.SetFromVector(self._decide(context).u_r)

@@ -5,12 +5,32 @@ t is the wrench the human applied over the previous period, u^h_{t-Ts} (the
 paper's one-sample delay), plus a constant bias and white Gaussian noise; a
 lost sample (probability ``dropout_probability``) repeats the previous
 measurement.
+
+Faults (for adversarial campaigns), each over [start, start + duration):
+``dropout`` loses every sample (the last measurement stands), ``freeze``
+likewise (a stuck reading), ``bias`` adds a constant wrench, ``nan`` reads
+NaN on every axis.
 """
 
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 from pydrake.systems.framework import LeafSystem
+
+FAULT_KINDS = ("dropout", "freeze", "bias", "nan")
+
+
+@dc.dataclass(frozen=True)
+class SensorFault:
+    kind: str  # one of FAULT_KINDS
+    start_s: float
+    duration_s: float  # inf: to the end of the run
+    bias: np.ndarray = dc.field(default_factory=lambda: np.zeros(6))  # (6,) for "bias", N and N·m
+
+    def active(self, t: float) -> bool:
+        return self.start_s - 1e-9 <= t < self.start_s + self.duration_s - 1e-9
 
 
 class ForceTorqueSensor(LeafSystem):
@@ -23,11 +43,12 @@ class ForceTorqueSensor(LeafSystem):
     """
 
     def __init__(self, time_step: float, force_noise: float = 0.0, torque_noise: float = 0.0,
-                 bias=np.zeros(6), dropout_probability: float = 0.0):
+                 bias=np.zeros(6), dropout_probability: float = 0.0, faults: tuple = ()):
         super().__init__()
         self._sigma = np.array([force_noise] * 3 + [torque_noise] * 3)
         self._bias = np.asarray(bias, float)
         self._dropout = dropout_probability
+        self._faults = tuple(faults)
         self._true_port = self.DeclareVectorInputPort("true_wrench", 6)
         self._noise_port = self.DeclareVectorInputPort("noise", 6)
         self._dropout_port = self.DeclareVectorInputPort("dropout", 1)
@@ -36,8 +57,16 @@ class ForceTorqueSensor(LeafSystem):
         self.DeclareStateOutputPort("measured_wrench", self._measured_index)
 
     def _sample(self, context, discrete_state):
+        active = [f for f in self._faults if f.active(context.get_time())]
+        if any(f.kind in ("dropout", "freeze") for f in active):
+            return
         if self._dropout > 0 and self._dropout_port.Eval(context)[0] < self._dropout:
             return  # a lost sample: the last measurement stands
         measured = (self._true_port.Eval(context) + self._bias
                     + self._sigma * self._noise_port.Eval(context))
+        for f in active:
+            if f.kind == "bias":
+                measured = measured + f.bias
+            elif f.kind == "nan":
+                measured = np.full(6, np.nan)
         discrete_state.set_value(self._measured_index, measured)

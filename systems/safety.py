@@ -149,17 +149,23 @@ class BrakingBarrierConfig:
     # release_after_s while the plan expects a human share p u* of at least
     # release_expected_share_N is a hand that let go, not a disagreeing
     # human (a missing share of 4 N lowers trust (5) by 0.13); the robot
-    # then takes all of u*. 1 N is about three times what an empty wrist reads
+    # then brings it to rest. 1 N is about three times what an empty wrist reads
     # (0.2 N of sensor noise per axis, 0.1 N of tremor), and below what the
     # project's follower supplies while it accelerates (1.3-1.9 N); UR's
     # force-mode dead band, 2 N, would take that follower for a released
     # object. 0.5 s is longer than the slowest triggered reaction (320 ms,
     # Crago, Houk & Hasan 1976) plus the rise of a voluntary force (~0.1 s).
-    # Release detection is for liveness, not safety: a false release gives
-    # the robot full authority, still inside the barrier.
+    # Released, the robot brings the object to rest with this time constant
+    # (0.25 s: from the speed bound to under 1 mm/s in 1.5 s) and holds it
+    # for release_hold_s; still quiet after that, it carries on with all of u*
+    # (a partner who follows without pushing reads as quiet too). Release
+    # detection is for liveness, not safety: a false release stops the object
+    # for a while, still inside the barrier.
     release_force_N: float = 1.0
     release_expected_share_N: float = 4.0
     release_after_s: float = 0.5
+    release_rest_time_constant_s: float = 0.25
+    release_hold_s: float = 1.5
 
     name: typing.ClassVar[str] = "barrier"
 
@@ -170,7 +176,7 @@ class BrakingBarrierConfig:
             if not getattr(self, key) >= 0:
                 yield key, f"must be >= 0, got {getattr(self, key)}"
         for key in ("max_angular_speed_rad_per_s", "release_force_N", "release_expected_share_N",
-                    "release_after_s"):
+                    "release_after_s", "release_rest_time_constant_s", "release_hold_s"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
 

@@ -160,3 +160,14 @@ def test_a_run_that_leaves_the_workspace_stops_as_diverged(scenario, tmp_path):
     # The default safety layer holds the same push inside the workspace.
     summary = simulate(scenario, duration_s=10.0).summary
     assert summary["end_reason"] != "diverged" and summary["workspace_violation_m"] < 0
+
+
+def test_meshcat_listens_on_this_machine_only_unless_asked():
+    import psutil
+    from cotransport.diagrams.run import make_meshcat
+    meshcat = make_meshcat()
+    port = meshcat.port()
+    listening = [c.laddr.ip for c in psutil.net_connections(kind="inet")
+                 if c.status == psutil.CONN_LISTEN and c.laddr.port == port]
+    assert listening and all(ip in ("127.0.0.1", "::1") for ip in listening), listening
+    assert "localhost" in meshcat.web_url()

@@ -209,3 +209,27 @@ def test_the_route_is_planned_again_when_the_object_is_led_off_it(scenario):
     memory = context.get_abstract_state(0).get_value()
     np.testing.assert_allclose(memory.route_origin, S[0:3])
     assert memory.route[0][2] < 0.2 and memory.waypoint == 0  # now under the panel
+
+
+def test_the_compiled_rk4_and_its_jacobians_are_the_numpy_reference():
+    from cotransport.systems.mpc.kernels import rk4_with_jacobians
+    from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
+    params = RigidBodyParameters(7.0, (0.05, 0.21, 0.3), (0.0, 0.1, -9.81))
+    rng = np.random.default_rng(4)
+    S, u = rng.normal(size=(30, 12)) * [1, 1, 1, 0.3, 0.3, 3, 1, 1, 1, 1, 1, 1], rng.normal(size=(30, 6)) * 20
+    compiled = rk4_with_jacobians(S, u, 0.05, params.mass, np.array(params.inertia_diagonal), np.array(params.gravity_W))
+    for a, b in zip(compiled, discrete_step_with_jacobians(S, u, 0.05, params)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_condensing_is_the_rollout_of_the_linear_dynamics():
+    from cotransport.systems.mpc.kernels import condense
+    rng = np.random.default_rng(5)
+    N = 7
+    A, B, c = rng.normal(size=(N, 12, 12)) * 0.3, rng.normal(size=(N, 12, 6)), rng.normal(size=(N, 12))
+    S0, U = rng.normal(size=12), rng.normal(size=6 * N)
+    G, h = condense(S0, A, B, c)
+    x = S0
+    for k in range(N):
+        x = A[k] @ x + B[k] @ U[6 * k:6 * k + 6] + c[k]
+        np.testing.assert_allclose(G[k] @ U + h[k], x, rtol=1e-12, atol=1e-12)

@@ -145,13 +145,11 @@ def test_a_push_then_let_go_comes_to_rest_and_is_taken_for_a_release(scenario, t
     result = simulate(scenario, duration_s=6.0)
     log = result.log
     speed = np.linalg.norm(np.column_stack([log["vx"], log["vy"], log["vz"]]), axis=1)
-    after = (log["time"] > 1.0 + 1.5)
     assert np.any(log["mode"] == MODE_RELEASED)
     assert np.all(log["alpha"][log["mode"] == MODE_RELEASED] == 1.0)
-    # 1.5 s after the release it moves at no more than the planner's pace (on
-    # to the target under the robot's full authority), slowing down.
-    assert np.max(speed[after]) <= 1.2 * scenario.controller.speed_limit_m_per_s
-    assert speed[-1] < speed[after][0]
+    # 1.5 s after the hand let go it is at rest (detected 0.5 s after, held 1.5 s).
+    k = int(np.searchsorted(log["time"], 1.0 + 1.5))
+    assert speed[k] < 0.01
     assert result.summary["collision_free"]
 
 

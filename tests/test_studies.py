@@ -61,6 +61,7 @@ def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
                     "peak_human_force_N_mean", "intervening_force_s_mean", "time_to_target_s_mean", "failed"):
             assert key in entry
     assert "trust_safe_stop - mpc_only" in table["paired"]
+    assert table["trials_run"] == 8 and table["throughput_trials_per_s"] > 0
     assert table["paper"]["trust_safe_stop"]["collision_free_rate"] == 0.88
 
 
@@ -114,13 +115,19 @@ def test_wilson_interval():
 
 def test_the_mpc_benchmark_reports_every_required_key():
     from cotransport.studies.bench import BENCH_RUNS, benchmark_mpc
-    report = benchmark_mpc(n_states=4, run_seconds=0.5)
+    report = benchmark_mpc(n_states=4, run_seconds=0.5, peer_states=2)
     assert report["states"] == 4
-    for key in ("fast_update_ms", "sparse_update_ms", "reference_ms"):
+    for key in ("fast_update_ms", "sparse_update_ms"):
         assert set(report[key]) == {"p50", "p99", "max"} and report[key]["p50"] > 0
-    assert report["speedup_p50"] > 0 and report["sparse_over_fast_p50"] > 0
-    assert report["cost_ratio"]["states_compared"] + report["reference_failures"] == 4
-    assert report["cost_ratio"]["median"] == pytest.approx(1.0, abs=0.05)
+    assert report["sparse_over_fast_p50"] > 0
+    check = report["local_optimality_check"]
+    assert check["cost_ratio"]["states_compared"] + check["reference_failures"] == 4
+    assert check["cost_ratio"]["median"] == pytest.approx(1.0, abs=0.05)
+    assert set(report["fast_update_breakdown_ms"]) >= {"linearisation", "condensing", "daqp"}
+    assert set(report["peers"]) == {"casadi_ipopt", "snopt_reference", "sparse_clarabel"}
+    for name, peer in report["peers"].items():
+        assert peer["p50"] > 0 and report["speedup_p50"][name] > 0
+        assert peer["failures"] + (peer["cost_ratio_median"] is not None) >= 1
     assert report["max_violation_m"] >= 0
     assert set(report["closed_loop"]["min_clearance_robot_known_m"]) == {
         f"{name}:{policy}" for name, policy, _ in BENCH_RUNS}
@@ -142,3 +149,29 @@ def test_the_table_does_not_depend_on_the_order_trials_finished_in(tmp_path):
             writer.writerows(order)
         tables.append(make_table(path, ["a", "b"]))
     assert tables[0] == tables[1] == tables[2]
+
+
+def test_a_small_campaign_runs_judges_and_writes_every_file(tmp_path):
+    from cotransport.studies.campaign import run_campaign
+    report = run_campaign(tmp_path, ["trust_safe_stop+barrier", "trust_safe_stop"], scenes=["fig4_wall_unknown_to_human"],
+                          magnitudes=[1.0], faults=["none", "nan"], adversaries=["steady"], workers=2, progress=False)
+    for name in ("campaign.csv", "campaign.md", "campaign.json", "campaign_unsafe.png", "campaign_unsafe.pdf"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = _rows(tmp_path / "campaign.csv")
+    # 7 targets (the wall the robot knows, six workspace faces), the NaN fault with each: 14 per configuration.
+    assert len(rows) == 28 and len(list((tmp_path / "scenarios").glob("*.yaml"))) == 28
+    safe, paper = report["configurations"]["trust_safe_stop+barrier"], report["configurations"]["trust_safe_stop"]
+    assert safe["runs"] == paper["runs"] == 14
+    assert safe["unsafe"] == 0  # a steady push of all of U^h at every face and the wall, sensor NaNs or not
+    assert paper["unsafe"] > 0 and paper["unsafe_preventable"] == paper["unsafe"]
+    assert all(r["reason"] for r in rows if r["unsafe"] == "True")
+
+
+def test_a_bad_adversary_specification_is_one_line_and_exit_code_2(tmp_path, capsys):
+    from cotransport.cli import main as cli_main
+    for args, words in ((["--adversaries", "steady,tickle"], "--adversaries"), (["--magnitudes", "1.5"], "(0, 1]"),
+                        (["--faults", "smoke"], "--faults"), (["--policies", "reckless"], "--policies"),
+                        (["--scenes", "nowhere"], "--scenes")):
+        assert cli_main(["campaign", "--out", str(tmp_path / "c"), *args]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, err

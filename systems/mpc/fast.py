@@ -2,6 +2,7 @@
 step, solved by DAQP (see :mod:`cotransport.systems.mpc`)."""
 
 import dataclasses as dc
+import time
 import typing
 
 import numpy as np
@@ -10,7 +11,8 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 from cotransport.systems.daqp_qp import DaqpQpSolver
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
-from cotransport.systems.mpc.terms import (condense, first_input_bounds, linearisation, near_bounds,
+from cotransport.systems.mpc.kernels import condense
+from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, near_bounds,
                                            obstacle_rows, solver_iterations_and_time, speed_rows,
                                            state_cost_terms)
 
@@ -29,6 +31,11 @@ _DAQP_ITERATION_LIMIT = 400
 
 _BAND_FRACTION = 0.7
 
+
+
+# The parts of FastMpc.solve whose wall time a Plan reports (Plan.timings).
+FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "coefficient_updates", "qp_assembly",
+                     "daqp", "extraction")
 
 
 @dc.dataclass
@@ -129,17 +136,30 @@ class FastMpc:
         S = np.asarray(S, float)
         if not np.all(np.isfinite(S)):
             raise FloatingPointError(f"object state is not finite: {S}")
+        timings = dict.fromkeys(FAST_UPDATE_PARTS, 0.0)
+        mark = time.perf_counter()
+
+        def lap(part):
+            nonlocal mark
+            now = time.perf_counter()
+            timings[part] += now - mark
+            mark = now
+
         input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
         input_lower[:6], input_upper[:6] = first_input_bounds(s, u_previous)
         self._input_bounds.evaluator().set_bounds(input_lower, input_upper)
         x_bar, u_bar, A, B, c = linearisation(s, S, previous)
+        lap("linearisation")
         G, h = condense(S, A, B, c)
+        lap("condensing")
         Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
         GtQ = np.swapaxes(G, 1, 2) @ Q  # (N, nu, 12)
         H = GtQ.transpose(1, 0, 2).reshape(nu, 12 * N) @ G.reshape(12 * N, nu)
         H[np.diag_indices(nu)] += np.tile(2 * s.Q_i, N)
         gradient = np.einsum("kib,kb->i", GtQ, h) + np.einsum("kai,ka->i", G, b)
+        lap("cost")
         self._cost.evaluator().UpdateCoefficients(0.5 * (H + H.T), gradient, 0.0, is_convex=True)
+        lap("coefficient_updates")
         groups = self._row_groups(x_bar, G, h)
 
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
@@ -148,13 +168,18 @@ class FastMpc:
         # every row of that group (so at most one solve more per group).
         keep = [near_bounds(rows @ guess[columns], lower, upper, band)
                 for _, columns, rows, lower, upper, band in groups]
+        lap("rows")
         for _ in range(len(groups) + 1):
             for (binding, _, rows, lower, upper, _), kept in zip(groups, keep):
                 binding.evaluator().UpdateCoefficients(rows, np.where(kept, lower, -np.inf),
                                                        np.where(kept, upper, np.inf))
+            lap("coefficient_updates")
             if self._daqp is not None:
                 result = self._daqp.solve(initial_guess=guess)
                 z, success, iterations, solve_time = result.z, result.success, result.iterations, result.solve_time_s
+                lap("qp_assembly")
+                timings["qp_assembly"] -= solve_time
+                timings["daqp"] += solve_time
                 cost, status = result.cost, result.status
                 if not success:
                     # DAQP's iteration limit (states deep in a violation): the
@@ -179,11 +204,13 @@ class FastMpc:
             for index in violated_groups:
                 keep[index] = np.ones_like(keep[index])
             guess = z
+            lap("rows")
         success = success and bool(np.all(np.isfinite(z)))
         u = z[:nu].reshape(N, 6)
         x = np.vstack([S, np.einsum("kai,i->ka", G, z[:nu]) + h])
+        lap("extraction")
         return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
-                    cost=cost, status=status)
+                    cost=cost, status=status, timings=timings)
 
     def _row_groups(self, x_bar, G, h) -> list:
         """The QP's rows in the inputs (and slacks), by kind: (binding, its

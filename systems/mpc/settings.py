@@ -97,6 +97,8 @@ class Plan:
     iterations: int = 0
     cost: float = np.nan
     status: str = ""
+    # Wall time of each part of the update, s (FastMpc: see FAST_UPDATE_PARTS).
+    timings: dict = dc.field(default_factory=dict)
 
 
 class Planner(typing.Protocol):

@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
+from cotransport.systems.mpc import kernels
+
 from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
 from cotransport.systems.object_dynamics import discrete_step_with_jacobians
 from cotransport.systems.obstacles import box_separation_and_gradient
@@ -23,16 +25,27 @@ def shifted_guess(previous: Plan | None, S: np.ndarray, horizon: int):
     return x, u
 
 
+def step_with_jacobians(settings: MpcSettings, x: np.ndarray, u: np.ndarray):
+    """f(x, u) and its exact Jacobians for the stages at once: the compiled
+    kernel, or near the Euler singularity (and for non-finite states) the
+    numpy reference, which raises EulerSingularityError there."""
+    if not np.all(np.isfinite(x)) or np.any(np.abs(np.cos(x[:, 4])) < 0.05):
+        return discrete_step_with_jacobians(x, u, settings.time_step, settings.params)
+    p = settings.params
+    return kernels.rk4_with_jacobians(np.ascontiguousarray(x), np.ascontiguousarray(u), settings.time_step,
+                                      p.mass, np.asarray(p.inertia_diagonal, float), np.asarray(p.gravity_W, float))
+
+
 def linearisation(settings: MpcSettings, S: np.ndarray, previous: Plan | None):
     """The linearisation point (x_bar, u_bar: the previous plan shifted from S)
     and the dynamics around it, x_{k+1} = A_k x_k + B_k u_k + c_k (k = 0..N-1)."""
     s, N = settings, settings.horizon
     x_bar, u_bar = shifted_guess(previous, S, N)
     with np.errstate(over="ignore", invalid="ignore"):
-        f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+        f, A, B = step_with_jacobians(s, x_bar[:N], u_bar)
     if not (np.all(np.isfinite(f)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         x_bar, u_bar = shifted_guess(None, S, N)  # a diverged warm start: linearise at S
-        f, A, B = discrete_step_with_jacobians(x_bar[:N], u_bar, s.time_step, s.params)
+        f, A, B = step_with_jacobians(s, x_bar[:N], u_bar)
     c = f - np.einsum("kij,kj->ki", A, x_bar[:N]) - np.einsum("kij,kj->ki", B, u_bar)
     if not (np.all(np.isfinite(c)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise FloatingPointError("the linearised dynamics are not finite")
@@ -135,21 +148,6 @@ def state_cost_terms(settings: MpcSettings, S, x_bar, inferred_points, target=No
             Q += Hx
             b += gx - np.einsum("kij,kj->ki", Hx, x_bar)
     return Q, b
-
-
-def condense(S, A, B, c):
-    """The predicted states as affine functions of the inputs U = (u_0..u_{N-1}):
-    S_{k+1} = G[k] U + h[k], from S_{k+1} = A_k S_k + B_k u_k + c_k and S_0 = S."""
-    N = A.shape[0]
-    G = np.zeros((N, 12, 6 * N))
-    h = np.zeros((N, 12))
-    G_k, h_k = np.zeros((12, 6 * N)), S
-    for k in range(N):
-        G_k = A[k] @ G_k
-        G_k[:, 6 * k:6 * k + 6] += B[k]
-        h_k = A[k] @ h_k + c[k]
-        G[k], h[k] = G_k, h_k
-    return G, h
 
 
 def near_bounds(value, lower, upper, band):

@@ -1,0 +1,35 @@
+"""Named controller configurations for studies and campaigns.
+
+``POLICY`` is the paper's literal controller with that policy
+(``controller.safety_filter: none``), ``POLICY+FILTER`` the policy with a
+safety layer (``trust_safe_stop+barrier`` is the default configuration).
+"""
+
+from __future__ import annotations
+
+from cotransport.diagrams.scenario import POLICY_NAMES, SAFETY_FILTER_NAMES
+
+DEFAULT_CONFIGURATION = "trust_safe_stop+barrier"
+
+
+def configuration_overrides(name: str) -> dict:
+    """The scenario overrides a configuration name stands for; ValueError if bad."""
+    policy, _, safety = name.partition("+")
+    safety = safety or "none"
+    if policy not in POLICY_NAMES or safety not in SAFETY_FILTER_NAMES:
+        raise ValueError(f"configuration {name!r}: expected POLICY or POLICY+FILTER with POLICY one of "
+                         f"{', '.join(POLICY_NAMES)} and FILTER one of {', '.join(SAFETY_FILTER_NAMES)}")
+    return {"controller.policy": policy, "controller.safety_filter": safety}
+
+
+def parse_configurations(text: str, option: str = "--policies") -> list:
+    """A comma-separated list of configuration names, each checked."""
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    if not names:
+        raise ValueError(f"{option}: give at least one configuration")
+    for name in names:
+        try:
+            configuration_overrides(name)
+        except ValueError as e:
+            raise ValueError(f"{option}: {e}") from None
+    return names

@@ -1,0 +1,29 @@
+"""Run independent jobs on local processes, recording each result as it comes."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+
+def single_blas_thread() -> None:
+    """One BLAS thread per job process: numpy's OpenBLAS spins a thread per
+    core in every process, and two processes on two cores ran 3x slower.
+    Spawned (not forked) workers start with this environment."""
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(variable, "1")
+
+
+def run_local(function, jobs: list, workers: int | None, record) -> None:
+    """``record(function(*job))`` for every job, in the order they finish."""
+    single_blas_thread()
+    if workers == 1:
+        for job in jobs:
+            record(function(*job))
+        return
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count(),
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(function, *job) for job in jobs]
+        for future in as_completed(futures):
+            record(future.result())

@@ -1,0 +1,52 @@
+"""The same seed gives the same run, whatever the machine's load; a study's
+trial rerun alone gives the study's result."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+from cotransport.diagrams.run import simulate
+from cotransport.diagrams.scenario import load_scenario, shipped_scenario
+from cotransport.studies.configurations import configuration_overrides
+from cotransport.studies.random_scenarios import draw_scenarios
+from cotransport.studies.study import run_trial
+
+TIMING_COLUMNS = {"mpc_solve_ms", "mpc_update_ms"}
+TIMING_KEYS = {"wall_time_s", "update_ms_p50", "update_ms_p99", "update_ms_max"}
+
+
+def _fig3_mpc_only():
+    scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
+                             **{"human.obstacle_reaction": "khatib", **configuration_overrides("mpc_only")})
+    scenario.robot.simulate_arm = False
+    return simulate(scenario, duration_s=6.0).log
+
+
+def test_a_run_does_not_depend_on_the_machines_load():
+    quiet = _fig3_mpc_only()
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        loaded = _fig3_mpc_only()
+    finally:
+        for hog in hogs:
+            hog.kill()
+    assert set(quiet) == set(loaded)
+    for column in set(quiet) - TIMING_COLUMNS:
+        np.testing.assert_array_equal(quiet[column], loaded[column], err_msg=column)
+
+
+def _strip(summary):
+    if isinstance(summary, dict):
+        return {k: _strip(v) for k, v in summary.items() if k not in TIMING_KEYS}
+    return summary
+
+
+def test_a_study_trial_rerun_alone_gives_the_studys_result(tmp_path):
+    _, _, paths = draw_scenarios(1, seed=0, out_dir=tmp_path)
+    for configuration in ("trust_safe_stop", "trust_safe_stop+barrier"):
+        row = run_trial(str(paths[0]), configuration, duration_s=5.0)
+        scenario = load_scenario(paths[0], check_reach=False, **configuration_overrides(configuration))
+        scenario.robot.simulate_arm = False
+        alone = simulate(scenario, duration_s=5.0).summary
+        assert _strip(row["summary"]) == _strip(alone)
