@@ -13,6 +13,7 @@ inferred obstacle points (the bench's runs make none).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -81,7 +82,7 @@ class CasadiPlanner:
             xk = X[:, k + 1]
             _, R = _dynamics(ca, xk, U[:, k], s.params)
             speeds = ca.vertcat(R @ xk[6:9], xk[9:12])
-            if np.all(np.isfinite(limits)):
+            if math.isfinite(s.speed_limit) and math.isfinite(s.angular_speed_limit):
                 opti.subject_to(opti.bounded(-limits - speed_slack, speeds, limits + speed_slack))
             opti.subject_to(opti.bounded(-s.max_tilt - tilt_slack, xk[3:5], s.max_tilt + tilt_slack))
             P = ca.repmat(xk[0:3], 1, len(points)) + R @ ca.DM(points.T)  # (3, m)

@@ -61,7 +61,8 @@ def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
         scenario.robot.simulate_arm = simulate_arm
         result = simulate(scenario, duration_s=duration_s)
         s = result.summary
-        row.update({k: s.get(k) for k in RESULT_COLUMNS if k in s})
+        # "policy" stays the configuration's name (the summary's is the policy's alone).
+        row.update({k: s.get(k) for k in RESULT_COLUMNS if k in s and k != "policy"})
         row["success"] = bool(s["collision_free"] and s["reached_target"] and not s["error"])
         row["error"] = s["error"] or ""
         row["summary"] = s

@@ -46,22 +46,22 @@ def _rows(path):
 
 
 def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
-    table = run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop"], out_dir=tmp_path,
-                      workers=2, duration_s=2.0, progress=False)
+    table = run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop", "trust_safe_stop+barrier"],
+                      out_dir=tmp_path, workers=2, duration_s=2.0, progress=False)
     for name in ("results.csv", "table.md", "table.json", "study.json", "study_metrics.png",
                  "study_metrics.pdf", "peak_force_distribution.png", "peak_force_distribution.pdf"):
         assert (tmp_path / name).stat().st_size > 0
     rows = _rows(tmp_path / "results.csv")
-    assert len(rows) == 8 and len({(r["trial"], r["policy"]) for r in rows}) == 8
+    assert len(rows) == 12 and len({(r["trial"], r["policy"]) for r in rows}) == 12
     assert len(list((tmp_path / "scenarios").glob("*.yaml"))) == 4
-    for policy in ("mpc_only", "trust_safe_stop"):
+    for policy in ("mpc_only", "trust_safe_stop", "trust_safe_stop+barrier"):
         entry = table["policies"][policy]
         assert entry["trials"] == 4
         for key in ("collision_free_rate", "collision_free_ci95", "reached_target_rate",
                     "peak_human_force_N_mean", "intervening_force_s_mean", "time_to_target_s_mean", "failed"):
             assert key in entry
     assert "trust_safe_stop - mpc_only" in table["paired"]
-    assert table["trials_run"] == 8 and table["throughput_trials_per_s"] > 0
+    assert table["trials_run"] == 12 and table["throughput_trials_per_s"] > 0
     assert table["paper"]["trust_safe_stop"]["collision_free_rate"] == 0.88
 
 
