@@ -32,16 +32,21 @@ feasible and, applied every period:
     every later tick and the gap stays >= margin + allowance between them.
 
 This holds for each constraint alone, and for several at once when their
-directions do not compete for the same axis of U^r: the workspace faces and
-the boxes are axis-aligned (the filter keeps the object's world-aligned
-bounding box, which contains it, outside each box: per box the one face
-direction of largest barrier), and two constraints along one axis have
-opposite directions, of which the object approaches at most one. An oblique
-wall can compete with an axis constraint; if the rows then admit no wrench in
-U^r the filter brakes on every axis as hard as it can and reports
-``feasible = 0``. Where the human is stronger than the robot along n (a_b
-<= 0) no robot within U^r can keep the object out; the filter brakes as hard
-as it can and reports ``preventable = 0``.
+directions do not compete for the same axis of U^r: the workspace faces are
+axis-aligned, and so is a box's constraint when the object's world-aligned
+bounding box (which contains it) is kept outside the box along a face
+direction; two constraints along one axis have opposite directions, of which
+the object approaches at most one. Per box the filter keeps whichever has
+the largest barrier of those six face directions and the best separating
+axis of the object itself (diagonal for a yawed object, whose bounding box
+is centimetres too big: 10 deg of yaw adds 5 cm along y); a diagonal
+direction, like an oblique wall, can compete with another row. If the rows
+then admit no wrench in U^r the filter brakes on every axis as hard as it
+can and reports ``feasible = 0``. Where the human is stronger than the robot
+along n (a_b <= 0) no robot within U^r can keep the object out; the filter
+brakes as hard as it can and reports ``preventable = 0``. A state that starts
+with h < 0 (a start closer to what the robot knows than the barrier's
+standoff) is outside the guarantee; the filter pushes it out.
 
 Speed. Each world axis of v_W is held within ``max_speed_m_per_s / sqrt(3)``
 (so the speed is at most ``max_speed_m_per_s``) by the same one-period rows,
@@ -88,8 +93,8 @@ from pydrake.solvers import MathematicalProgram
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from cotransport.systems.daqp_qp import DaqpQpSolver
-from cotransport.systems.obstacles import box_corners
-from cotransport.systems.rotations import rotation_matrix_WB
+from cotransport.systems.obstacles import box_corners, box_separation_and_gradient
+from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
 # Within this barrier value of a boundary, the filter brakes the rotation, m.
 _ROTATION_BRAKE_BAND_M = 0.02
@@ -267,10 +272,18 @@ def barrier_constraints(settings: BarrierSettings, S: np.ndarray, w_next: np.nda
             rows.append(row(f"workspace_{'xyz'[i]}-", -eye[i], float(lo[i] - s.workspace_lower[i])))
     for o in s.walls:
         rows.append(row(o.name, o.normal, -float(np.max((corners - o.point) @ o.normal))))
+    if s.boxes:
+        Rb, dRb = rotation_matrices_and_partials(S[None, 3:6])
     for o in s.boxes:
         box_lo, box_hi = o.center - o.half_size, o.center + o.half_size
         candidates = [row(o.name, eye[i], float(box_lo[i] - hi[i])) for i in range(3)]
         candidates += [row(o.name, -eye[i], float(lo[i] - box_hi[i])) for i in range(3)]
+        # The best separating axis: the exact gap for the object's own
+        # attitude, where the world-aligned box around a yawed object is
+        # centimetres too big (10 deg of yaw adds 5 cm along y).
+        gap, _, axis = box_separation_and_gradient(S[None], s.half_size, o, dRb, Rb)
+        if np.linalg.norm(axis[0]) > 0.5:
+            candidates.append(row(o.name, -axis[0] / np.linalg.norm(axis[0]), float(gap[0])))
         rows.append(max(candidates, key=lambda c: c.barrier))
     return rows
 
