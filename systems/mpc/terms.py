@@ -1,7 +1,8 @@
 """The terms of problem (2)'s QP at one linearisation point, shared by the
 fast (condensed) and the sparse planner: the linearised dynamics, the
 obstacle, speed and tilt rows, the stage costs with the convexified I_O term,
-the bounds on the first input, and the braking fallback."""
+the bounds on the first input, and the braking fallback. The step and its
+Jacobians come from the compiled kernels (:mod:`cotransport.systems.mpc.kernels`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import numpy as np
 from pydrake.solvers import MathematicalProgram
 
 from cotransport.systems.mpc import kernels
-
 from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
 from cotransport.systems.object_dynamics import discrete_step_with_jacobians
 from cotransport.systems.obstacles import box_separation_and_gradient
