@@ -19,6 +19,37 @@ from cotransport.systems.rotations import rotation_matrices
 from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
+STALL_CAUSES = ("mutual hold before a robot-known obstacle", "bracing against a human-known obstacle",
+                "route waypoint", "other")
+_STALL_WINDOW_S = 1.0  # a stall is judged from the run's last second
+
+
+def stall_cause(scenario, log: dict) -> str:
+    """Why a stalled run stood still, from its last second (the first that applies):
+
+    * the robot held the object near an obstacle it knows (within d_thr, with
+      the safe stop or the safety layer acting) while the pair pushed on;
+    * the human braced against an obstacle it sees (within its bracing
+      distance plus 3 cm);
+    * the plan was still tracking a route waypoint, not the target;
+    * other.
+    """
+    from cotransport.diagrams.settings import bracing_distance
+    times = log["time"]
+    last = times >= times[-1] - _STALL_WINDOW_S - 1e-9
+    holding = (np.nan_to_num(log.get("mode", np.zeros(len(times)))[last]) == MODE_SAFE_STOP) | \
+        (np.nan_to_num(log.get("safety_active", np.zeros(len(times)))[last]) > 0.5)
+    near_known = np.nan_to_num(log.get("clearance_robot_m", np.full(len(times), np.inf))[last],
+                               nan=np.inf, posinf=np.inf) <= scenario.controller.d_thr
+    if np.mean(holding & near_known) > 0.5:
+        return STALL_CAUSES[0]
+    seen = np.nan_to_num(log.get("human_nearest_seen_obstacle_m", np.full(len(times), np.inf))[last],
+                         nan=np.inf, posinf=np.inf)
+    if bracing_distance(scenario) > 0 and np.mean(seen <= bracing_distance(scenario) + 0.03) > 0.5:
+        return STALL_CAUSES[1]
+    if np.mean(np.nan_to_num(log.get("mpc_waypoints_ahead", np.zeros(len(times)))[last]) > 0) > 0.5:
+        return STALL_CAUSES[2]
+    return STALL_CAUSES[3]
 
 
 def at_target(scenario, S) -> bool:

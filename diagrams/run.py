@@ -26,7 +26,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
-from cotransport.diagrams.metrics import at_target, finite_or_none, summarize
+from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize
 from cotransport.systems.arbitration import STATUS_NAMES
 from cotransport.systems.humans import INTENT_NAMES
 from cotransport.systems.mpc import DIAGNOSTIC_NAMES
@@ -152,6 +152,7 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
     with np.errstate(over="ignore", invalid="ignore"):
         summary = summarize(scenario, log, error=error, wall_time_s=wall)
     summary["end_reason"] = end_reason["reason"]
+    summary["stall_cause"] = stall_cause(scenario, log) if end_reason["reason"] == "stalled" else None
     if end_reason["reason"] == "diverged" and not summary["error"]:
         summary["error"] = error = f"diverged: the object left the workspace by more than {_DIVERGED_M} m"
     return RunResult(scenario=scenario, log=log, summary=summary, error=error)

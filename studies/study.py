@@ -22,6 +22,7 @@ of processes is started.
 
 from __future__ import annotations
 
+import collections
 import csv
 import json
 import logging
@@ -32,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cotransport.diagrams.metrics import STALL_CAUSES
 from cotransport.studies.configurations import configuration_overrides
 from cotransport.studies.parallel import run_local, single_blas_thread
 
@@ -43,7 +45,7 @@ PAPER_TABLE_II = {
 RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached_target", "success",
                   "time_to_target_s", "peak_human_force_N", "intervening_force_s", "safe_stop_s",
                   "mean_alpha", "min_clearance_robot_known_m", "min_clearance_human_known_m",
-                  "end_reason", "simulated_s", "wall_time_s", "error")
+                  "end_reason", "stall_cause", "simulated_s", "wall_time_s", "error")
 
 
 def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
@@ -214,6 +216,8 @@ def make_table(results_csv, policies) -> dict:
             "intervening_force_s_mean": float(np.mean(intervening)) if intervening else None,
             "intervening_force_s_ci95": _bootstrap_mean_ci(intervening, rng),
             "time_to_target_s_mean": float(np.mean(ttt)) if ttt else None,
+            "stalls_by_cause": dict(collections.Counter(r.get("stall_cause") or "unrecorded"
+                                                        for r in ok if r["end_reason"] == "stalled")),
         }
     for i, a in enumerate(policies):
         for b in policies[i + 1:]:
@@ -250,6 +254,11 @@ def table_markdown(table: dict) -> str:
                      f"{_fmt(row['peak_human_force_N_mean'], 1)} {_fmt(row['peak_human_force_N_ci95'], 1)} | "
                      f"{_fmt(row['intervening_force_s_mean'], 2)} {_fmt(row['intervening_force_s_ci95'], 2)} | "
                      f"{_fmt(row['time_to_target_s_mean'], 1)} | {paper_text} |")
+    lines += ["", "Stalls by cause (diagrams/metrics.py:stall_cause):", "",
+              "| policy | " + " | ".join(STALL_CAUSES) + " |", "| --- |" + " --- |" * len(STALL_CAUSES)]
+    for policy, row in table["policies"].items():
+        causes = row.get("stalls_by_cause", {})
+        lines.append(f"| {policy} | " + " | ".join(str(causes.get(c, 0)) for c in STALL_CAUSES) + " |")
     lines += ["", "Paired differences (same scenarios):", "",
               "| difference | trials | success (95 % CI) | peak force N (95 % CI) | force > 30 N, s (95 % CI) |",
               "| --- | --- | --- | --- | --- |"]

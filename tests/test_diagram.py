@@ -123,6 +123,7 @@ def test_a_run_where_nobody_leads_stops_as_stalled(scenario):
     summary = simulate(scenario, duration_s=20.0).summary
     assert summary["end_reason"] == "stalled" and not summary["reached_target"]
     assert 2.0 <= summary["simulated_s"] <= 3.0
+    assert summary["stall_cause"] == "other"  # no obstacle, no route: nobody pushes
 
 
 def test_a_run_that_arrives_ends_at_the_target(scenario):

@@ -185,3 +185,16 @@ def test_a_bad_safety_setting_is_one_line_and_exit_code_2(tmp_path, capsys):
                      "--set", "controller.safety_filter.max_speed_m_per_s=2.5"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller.safety_filter.max_speed_m_per_s" in err and "(0, 1]" in err
+
+
+def test_a_push_held_before_a_robot_known_wall_stalls_as_a_mutual_hold(scenario, tmp_path):
+    scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
+    profile = tmp_path / "push.csv"
+    profile.write_text("t,Fx,Fy,Fz,tx,ty,tz\n0,0,-40,0,0,0,0\n100,0,-40,0,0,0,0\n")
+    scenario.human.model = ReplayHumanConfig(csv=str(profile))
+    scenario.target.xyz = [0.55, 0.2, 0.45]
+    scenario.start.xyz = [0.55, 0.05, 0.45]
+    scenario.simulation.stall_timeout_s = 2.0
+    summary = simulate(scenario, duration_s=10.0).summary
+    assert summary["end_reason"] == "stalled" and summary["collision_free"]
+    assert summary["stall_cause"] == "mutual hold before a robot-known obstacle"

@@ -14,7 +14,8 @@ from pydrake.systems.framework import LeafSystem
 from cotransport.systems.mpc.settings import MpcSettings, Plan, Planner
 from cotransport.systems.mpc.terms import braking_input
 
-DIAGNOSTIC_NAMES = ("solver_success", "solve_ms", "update_ms", "iterations", "fallback", "cost")
+DIAGNOSTIC_NAMES = ("solver_success", "solve_ms", "update_ms", "iterations", "fallback", "cost",
+                    "waypoints_ahead")
 
 FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_BRAKE = 0, 1, 2
 
@@ -59,8 +60,9 @@ class MpcPlanner(LeafSystem):
         u_hat_h (6): p u*_t, the estimated human wrench, equation (3).
         u_star_r (6): u*_t - u_hat_h, the robot's share, equation (4).
         planned_trajectory (abstract, (N + 1, 12) array): S_0..S_N of the plan.
-        diagnostics (6): solver success (0/1), solver ms, whole update ms,
-            iterations, fallback (0 none, 1 shifted previous plan, 2 brake), cost.
+        diagnostics (7): solver success (0/1), solver ms, whole update ms,
+            iterations, fallback (0 none, 1 shifted previous plan, 2 brake), cost,
+            the route's waypoints still ahead of the target (0: tracking the target).
 
     A failed or over-budget solve never reaches the outputs: the previous
     plan shifted by one step is used while it lasts, then a braking input.
@@ -140,7 +142,8 @@ class MpcPlanner(LeafSystem):
         total_ms = 1000 * (time.perf_counter() - start)
         diagnostics = np.array([float(ok), 1000 * (plan.solve_time_s if plan else 0.0), total_ms,
                                 plan.iterations if plan else 0, fallback,
-                                plan.cost if plan else np.nan])
+                                plan.cost if plan else np.nan,
+                                0 if route is None else len(route) - 1 - waypoint])
         state.get_mutable_abstract_state(self._memory_index).set_value(
             MpcMemory(plan=plan, u_star=np.asarray(u_star, float).copy(), diagnostics=diagnostics,
                       fallback_streak=streak, waypoint=waypoint, route=route, route_origin=origin))
