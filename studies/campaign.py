@@ -44,7 +44,6 @@ import dataclasses as dc
 import json
 import logging
 import math
-import os
 import time
 from pathlib import Path
 
@@ -320,22 +319,11 @@ def run_attack(attack: Attack, scenario_file: str) -> dict:
     return row
 
 
-def _append(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
-        if new:
-            writer.writeheader()
-        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in COLUMNS})
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS,
                  adversaries=ADVERSARIES, resume: bool = False, workers: int | None = None,
                  progress: bool = True) -> dict:
     """Run the campaign (see the module doc); returns the report (campaign.json)."""
-    from cotransport.studies.parallel import run_local
+    from cotransport.studies.parallel import append_row, run_local
     out = Path(out_dir)
     results = out / "campaign.csv"
     meta = {"configurations": list(configurations), "scenes": list(scenes), "magnitudes": list(magnitudes),
@@ -360,7 +348,7 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
     start = time.perf_counter()
 
     def record(row):
-        _append(results, row)
+        append_row(results, row, COLUMNS)
         if bar is not None:
             bar.update(1)
 

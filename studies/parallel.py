@@ -2,9 +2,24 @@
 
 from __future__ import annotations
 
+import csv
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+
+def append_row(path: Path, row: dict, columns) -> None:
+    """Append one result row to a CSV (the header first), synced to disk at
+    once, so that an interrupted run loses no finished job."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        if new:
+            writer.writeheader()
+        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def single_blas_thread() -> None:

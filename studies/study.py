@@ -35,7 +35,7 @@ import numpy as np
 
 from cotransport.diagrams.metrics import STALL_CAUSES
 from cotransport.studies.configurations import configuration_overrides
-from cotransport.studies.parallel import run_local, single_blas_thread
+from cotransport.studies.parallel import append_row, run_local, single_blas_thread
 
 PAPER_TABLE_II = {
     "mpc_only": {"collision_free_rate": 0.51, "peak_human_force_N_mean": 63.276, "intervening_force_s_mean": 5.934},
@@ -82,17 +82,6 @@ def _read_done(results_csv: Path) -> set:
         return {(r["trial"], r["policy"]) for r in csv.DictReader(f)}
 
 
-def _append(results_csv: Path, row: dict) -> None:
-    new = not results_csv.exists()
-    with results_csv.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=RESULT_COLUMNS, extrasaction="ignore")
-        if new:
-            writer.writeheader()
-        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in RESULT_COLUMNS})
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, executor: str = "local",
               scheduler: str | None = None, workers: int | None = None, duration_s: float | None = None,
               simulate_arm: bool = False, progress: bool = True, overrides: dict | None = None) -> dict:
@@ -128,7 +117,7 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
         summary = row.pop("summary", None)
         if summary is not None:
             (out / "trials" / f"{row['trial']}_{row['policy']}.json").write_text(json.dumps(summary, indent=2, default=str))
-        _append(results_csv, row)
+        append_row(results_csv, row, RESULT_COLUMNS)
         if bar is not None:
             bar.update(1)
 
