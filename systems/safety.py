@@ -233,22 +233,54 @@ def _max_acceleration(G0: float, s: float, a_b: float, Ts: float) -> float:
     return (x - s) / Ts
 
 
-def barrier_constraints(settings: BarrierSettings, S: np.ndarray, w_next: np.ndarray | None = None) -> list:
-    """The filter's rows at state S: each workspace face, each robot-known wall,
-    and per robot-known box the face direction of largest barrier. The
-    rotation allowance uses the larger of |w| and |w_next| (the angular
-    velocity expected at the next tick), so that it does not grow between ticks."""
+def constraint_geometry(settings: BarrierSettings, S: np.ndarray):
+    """The candidate directions at state S, by constraint: (label, [(n, gap),
+    ...]) for each workspace face, robot-known wall and robot-known box (a
+    box's six face directions of the object's bounding box and its best
+    separating axis), and the object's velocity in W. The part of the rows
+    that does not depend on the rotation allowance."""
     s = settings
     R = rotation_matrix_WB(S[3:6])
     corners = S[0:3] + box_corners(s.half_size) @ R.T
     lo, hi = corners.min(axis=0), corners.max(axis=0)
-    v_W = R @ S[6:9]
-    w = float(np.linalg.norm(S[9:12]))
-    if w_next is not None:
-        w = max(w, float(np.linalg.norm(w_next)))
+    eye = np.eye(3)
+    groups = []
+    if s.workspace_lower is not None:
+        for i in range(3):
+            groups.append((f"workspace_{'xyz'[i]}+", [(eye[i], float(s.workspace_upper[i] - hi[i]))]))
+            groups.append((f"workspace_{'xyz'[i]}-", [(-eye[i], float(lo[i] - s.workspace_lower[i]))]))
+    for o in s.walls:
+        groups.append((o.name, [(o.normal, -float(np.max((corners - o.point) @ o.normal)))]))
+    if s.boxes:
+        Rb, dRb = rotation_matrices_and_partials(S[None, 3:6])
+    for o in s.boxes:
+        box_lo, box_hi = o.center - o.half_size, o.center + o.half_size
+        candidates = [(eye[i], float(box_lo[i] - hi[i])) for i in range(3)]
+        candidates += [(-eye[i], float(lo[i] - box_hi[i])) for i in range(3)]
+        # The best separating axis: the exact gap for the object's own
+        # attitude, where the world-aligned box around a yawed object is
+        # centimetres too big (10 deg of yaw adds 5 cm along y).
+        gap, _, axis = box_separation_and_gradient(S[None], s.half_size, o, dRb, Rb)
+        if np.linalg.norm(axis[0]) > 0.5:
+            candidates.append((-axis[0] / np.linalg.norm(axis[0]), float(gap[0])))
+        groups.append((o.name, candidates))
+    return groups, R @ S[6:9]
+
+
+def rotation_allowance(settings: BarrierSettings, w: float) -> float:
+    """The growth of the object's extent until a rotation at |w| rad/s is
+    braked, m (module doc)."""
+    s = settings
     alpha_b = float(np.min((s.u_r_max[3:6] - s.u_h_max[3:6]) / s.inertia_diagonal))
     rho = float(np.linalg.norm(s.half_size))
-    allowance = rho * (w * s.time_step + (w * w / (2 * alpha_b) if alpha_b > 0 else w * s.time_step))
+    return rho * (w * s.time_step + (w * w / (2 * alpha_b) if alpha_b > 0 else w * s.time_step))
+
+
+def constraint_rows(settings: BarrierSettings, geometry, allowance: float) -> list:
+    """The rows for a rotation allowance: per constraint the candidate of
+    largest barrier."""
+    s = settings
+    groups, v_W = geometry
 
     def row(label, n, gap):
         n_abs = np.abs(n)
@@ -264,28 +296,19 @@ def barrier_constraints(settings: BarrierSettings, S: np.ndarray, w_next: np.nda
         bound = s.mass * _max_acceleration(G0, approach, a_b, s.time_step) - F_h - F_g
         return Constraint(label, n, gap, barrier, bound, True)
 
-    rows = []
-    eye = np.eye(3)
-    if s.workspace_lower is not None:
-        for i in range(3):
-            rows.append(row(f"workspace_{'xyz'[i]}+", eye[i], float(s.workspace_upper[i] - hi[i])))
-            rows.append(row(f"workspace_{'xyz'[i]}-", -eye[i], float(lo[i] - s.workspace_lower[i])))
-    for o in s.walls:
-        rows.append(row(o.name, o.normal, -float(np.max((corners - o.point) @ o.normal))))
-    if s.boxes:
-        Rb, dRb = rotation_matrices_and_partials(S[None, 3:6])
-    for o in s.boxes:
-        box_lo, box_hi = o.center - o.half_size, o.center + o.half_size
-        candidates = [row(o.name, eye[i], float(box_lo[i] - hi[i])) for i in range(3)]
-        candidates += [row(o.name, -eye[i], float(lo[i] - box_hi[i])) for i in range(3)]
-        # The best separating axis: the exact gap for the object's own
-        # attitude, where the world-aligned box around a yawed object is
-        # centimetres too big (10 deg of yaw adds 5 cm along y).
-        gap, _, axis = box_separation_and_gradient(S[None], s.half_size, o, dRb, Rb)
-        if np.linalg.norm(axis[0]) > 0.5:
-            candidates.append(row(o.name, -axis[0] / np.linalg.norm(axis[0]), float(gap[0])))
-        rows.append(max(candidates, key=lambda c: c.barrier))
-    return rows
+    return [max((row(label, n, gap) for n, gap in candidates), key=lambda c: c.barrier)
+            for label, candidates in groups]
+
+
+def barrier_constraints(settings: BarrierSettings, S: np.ndarray, w_next: np.ndarray | None = None) -> list:
+    """The filter's rows at state S: each workspace face, each robot-known wall,
+    and per robot-known box the candidate direction of largest barrier. The
+    rotation allowance uses the larger of |w| and |w_next| (the angular
+    velocity expected at the next tick), so that it does not grow between ticks."""
+    w = float(np.linalg.norm(S[9:12]))
+    if w_next is not None:
+        w = max(w, float(np.linalg.norm(w_next)))
+    return constraint_rows(settings, constraint_geometry(settings, S), rotation_allowance(settings, w))
 
 
 class SafetyFilter(LeafSystem):
@@ -377,12 +400,15 @@ def filter_wrench(settings: BarrierSettings, S, nominal, measured, project):
     ok = tau_lower <= tau_upper
     torque = np.clip(nominal[3:6], np.where(ok, tau_lower, tau_brake), np.where(ok, tau_upper, tau_brake))
 
-    rows = barrier_constraints(s, S)
+    geometry = constraint_geometry(s, S)  # once per tick; the rows twice, for two allowances
+    speed_w = float(np.linalg.norm(w))
+    rows = constraint_rows(s, geometry, rotation_allowance(s, speed_w))
     if rows and min(r.barrier for r in rows) < _ROTATION_BRAKE_BAND_M:
         # Near a boundary the allowance for the rotation holds only while the
         # rotation is braked (module doc): stop it within the period.
         torque = tau_brake
-    rows = barrier_constraints(s, S, w + (torque + tau_h) * Ts / J)
+    w_next = float(np.linalg.norm(w + (torque + tau_h) * Ts / J))
+    rows = constraint_rows(s, geometry, rotation_allowance(s, max(speed_w, w_next)))
     force = np.clip(nominal[0:3], lower, upper)
     speed_capped = bool(np.any(force != np.clip(nominal[0:3], box_lower, box_upper)))
     feasible = True
