@@ -9,7 +9,8 @@
                                mpc ──u*r, u_hat_h──► arbiter ──inferred points──► mpc
 
 Systems (``diagram.GetSubsystemByName``): ``object`` (ObjectDynamics),
-``object_sampler`` (SampleAndHold of S at every Ts), ``human`` (the
+``object_sampler`` (SampleAndHold of S at every Ts), ``safety_sampler`` (of
+S at the safety filter's own period, when it differs), ``human`` (the
 scenario's human), ``sensor`` (ForceTorqueSensor), ``mpc`` (MpcPlanner),
 ``arbiter`` (TrustArbiter), ``ur5e`` (Ur5eArm, if ``robot.simulate_arm``),
 the random sources ``human_noise``, ``sensor_noise``, ``sensor_dropout``,
@@ -24,7 +25,9 @@ one), ``policy_robot_wrench`` (the arbiter's), ``safety_status`` (with the filte
 ``human_intent`` (zeros for humans without one), and with the arm
 ``joint_positions``, ``joint_torques``, ``arm_tracking``.
 
-Timing: every controller runs at the ticks t = k Ts. The object is
+Timing: every controller runs at the ticks t = k Ts, but the safety filter,
+which acts at its own period (a whole fraction of Ts: 12.5 ms by default) on
+the state sampled at it, on the policy's wrench held since the last tick. The object is
 continuous; the human, sensor, MPC and arm latch their outputs at each tick
 (zero-order holds), the arbiter's policy output is computed from held values
 and so is held too. The simulator integrates the object between ticks with
@@ -97,7 +100,7 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
     builder.Connect(dropout.get_output_port(), sensor.GetInputPort("dropout"))
     builder.Connect(sensor.GetOutputPort("measured_wrench"), arbiter.GetInputPort("measured_human_wrench"))
 
-    robot_wrench = _add_safety_filter(builder, scenario, sampler, arbiter, sensor)
+    robot_wrench = _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor)
     builder.Connect(human.GetOutputPort("human_wrench"), obj.GetInputPort("human_wrench"))
     builder.Connect(robot_wrench, obj.GetInputPort("robot_wrench"))
 
@@ -150,13 +153,18 @@ def _add_human(builder, scenario, obj, mpc, meshcat):
     return human
 
 
-def _add_safety_filter(builder, scenario, sampler, arbiter, sensor):
+def _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor):
     """The safety layer after the policy (``controller.safety_filter``);
     returns the port that carries the robot's wrench to the object."""
     settings = barrier_settings(scenario)
     if settings is None:
         return arbiter.GetOutputPort("robot_wrench")
     safety = builder.AddNamedSystem("safety_filter", SafetyFilter(settings))
+    if abs(settings.time_step - scenario.controller.time_step) > 1e-12:
+        # The filter acts at its own, faster period, on the state sampled at it.
+        fast = builder.AddNamedSystem("safety_sampler", SampleAndHold(settings.time_step, scenario.start_state))
+        builder.Connect(obj.get_output_port(), fast.get_input_port())
+        sampler = fast
     builder.Connect(sampler.get_output_port(), safety.GetInputPort("object_state"))
     builder.Connect(arbiter.GetOutputPort("robot_wrench"), safety.GetInputPort("nominal_robot_wrench"))
     builder.Connect(sensor.GetOutputPort("measured_wrench"), safety.GetInputPort("measured_human_wrench"))

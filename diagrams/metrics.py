@@ -14,7 +14,8 @@ import numpy as np
 from cotransport.diagrams.settings import half_size, obstacle_set
 from cotransport.systems.arbitration import MODE_RELEASED, MODE_SAFE_STOP
 from cotransport.systems.object_dynamics import STATE_NAMES
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_surface_points
+from cotransport.systems.obstacles import (ObstacleSet, object_box_penetrations, object_surface_points,
+                                           route_over_boxes)
 from cotransport.systems.rotations import rotation_matrices
 from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
 
@@ -50,6 +51,17 @@ def stall_cause(scenario, log: dict) -> str:
     if np.mean(np.nan_to_num(log.get("mpc_waypoints_ahead", np.zeros(len(times)))[last]) > 0) > 0.5:
         return STALL_CAUSES[2]
     return STALL_CAUSES[3]
+
+
+def way_is_free(scenario, position) -> bool:
+    """Whether the object, moved straight from ``position`` (its centre, m, W)
+    to the target, would sweep its axis-aligned bounding box through no box
+    that either side knows (walls and the workspace are convex: never in the
+    way of a target inside them)."""
+    boxes = [o for o in obstacle_set(scenario).all if o.kind == "box"]
+    route = route_over_boxes(np.asarray(position, float), np.asarray(scenario.target.xyz, float), boxes,
+                             half_size(scenario), margin=0.0, z_range=(-np.inf, np.inf))
+    return len(route) == 2
 
 
 def at_target(scenario, S) -> bool:

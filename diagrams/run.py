@@ -26,7 +26,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
-from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize
+from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize, way_is_free
 from cotransport.systems.arbitration import STATUS_NAMES
 from cotransport.systems.humans import INTENT_NAMES
 from cotransport.systems.mpc import DIAGNOSTIC_NAMES
@@ -69,91 +69,139 @@ def simulator_config(scenario, realtime_rate: float = 0.0) -> SimulatorConfig:
                            use_error_control=False, target_realtime_rate=realtime_rate)
 
 
+class PreparedRun:
+    """One scenario's diagram, simulator and loggers, ready to run in steps
+    (:func:`prepare_run`; :func:`simulate` runs one to its end, the live mode
+    step by step). ``advance`` stops the run (returns False) when the object
+    reaches the target at rest (``simulation.stop_at_target``), stalls
+    (``simulation.stall_timeout_s``), leaves the workspace by more than 1 m
+    or the simulator raises; ``end_reason`` and ``error`` say which."""
+
+    def __init__(self, scenario, meshcat=None, realtime_rate: float = 0.0, planner=None):
+        self.scenario = scenario
+        Ts = scenario.controller.time_step
+        builder = DiagramBuilder()
+        self.transport = builder.AddNamedSystem(
+            "transport", MakeCollaborativeTransportDiagram(scenario, meshcat, planner=planner,
+                                                           realtime=realtime_rate > 0))
+        self.loggers = {"object_state": LogVectorOutput(self.transport.GetOutputPort("object_state"), builder, Ts)}
+        for port, _, _ in _LOGGED:
+            if self.transport.HasOutputPort(port):
+                self.loggers[port] = LogVectorOutput(self.transport.GetOutputPort(port), builder, Ts)
+        self.diagram = builder.Build()
+        self.simulator = Simulator(self.diagram)
+        ApplySimulatorConfig(simulator_config(scenario, realtime_rate), self.simulator)
+        self.context = self.simulator.get_mutable_context()
+        self.diagram.SetRandomContext(self.context, RandomGenerator(int(scenario.simulation.seed)))
+        self.end_reason, self.error = "time_limit", None
+        self.wall_s = 0.0
+        self._transport_context = self.transport.GetMyContextFromRoot(self.context)
+        self._state_port = self.transport.GetOutputPort("object_state")
+        self._progress = {"best_m": np.inf, "best_at_s": 0.0}  # run bookkeeping, not a system's state
+        self.simulator.set_monitor(self._monitor)
+
+    def _monitor(self, root_context):
+        scenario, S, t = self.scenario, self._state_port.Eval(self._transport_context), root_context.get_time()
+        lower, upper = np.asarray(scenario.workspace.lower, float), np.asarray(scenario.workspace.upper, float)
+        if not np.all(np.isfinite(S)) or max(np.max(lower - S[0:3]), np.max(S[0:3] - upper)) > _DIVERGED_M:
+            self.end_reason = "diverged"
+            return EventStatus.ReachedTermination(
+                self.diagram, f"the object left the workspace by more than {_DIVERGED_M} m")
+        if scenario.simulation.stop_at_target and t > 0 and at_target(scenario, S):
+            self.end_reason = "at_target"
+            return EventStatus.ReachedTermination(self.diagram, "object at the target, at rest")
+        distance = float(np.linalg.norm(S[0:3] - np.asarray(scenario.target.xyz, float)))
+        if distance < self._progress["best_m"] - _PROGRESS_M:
+            self._progress.update(best_m=distance, best_at_s=t)
+        stall_s = scenario.simulation.stall_timeout_s
+        if stall_s > 0 and t - self._progress["best_at_s"] > stall_s:
+            self.end_reason = "stalled"
+            return EventStatus.ReachedTermination(self.diagram, f"no progress toward the target for {stall_s} s")
+        return EventStatus.DidNothing()
+
+    def start(self) -> bool:
+        """Initialize the simulator; False if that ended the run."""
+        return self._guarded(lambda: self.simulator.Initialize())
+
+    def advance(self, t: float) -> bool:
+        """Simulate to time t; False once the run has ended (see the class doc)."""
+        if self.end_reason != "time_limit" or self.error:
+            return False
+        return self._guarded(lambda: self.simulator.AdvanceTo(t))
+
+    def _guarded(self, step) -> bool:
+        start = time.perf_counter()
+        # A diverging run overflows before it is stopped; it is reported in
+        # the summary's "error", so numpy's warnings on the way add nothing.
+        saved_errors = np.seterr(over="ignore", invalid="ignore")
+        try:
+            status = step()
+            return status.reason() != status.ReturnReason.kReachedTerminationCondition
+        except Exception as e:  # e.g. EulerSingularityError: keep what was logged
+            self.error = f"{type(e).__name__}: {e}"
+            self.end_reason = "error"
+            return False
+        finally:
+            np.seterr(**saved_errors)
+            self.wall_s += time.perf_counter() - start
+
+    def reset(self, seed: int) -> None:
+        """Every state back to its start and new random ones from ``seed``; the
+        clock and the logs go on."""
+        t = self.context.get_time()
+        start = self.diagram.CreateDefaultContext()
+        self.diagram.SetRandomContext(start, RandomGenerator(int(seed)))
+        start.SetTime(t)
+        self.context.SetTimeStateAndParametersFrom(start)
+        self._progress.update(best_m=np.inf, best_at_s=t)
+        self.simulator.Initialize()
+
+
+def prepare_run(scenario, meshcat=None, realtime_rate: float = 0.0, planner=None) -> PreparedRun:
+    """The scenario's diagram and simulator, not yet started (see :class:`PreparedRun`)."""
+    return PreparedRun(scenario, meshcat, realtime_rate, planner)
+
+
 def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: float = 0.0,
              duration_s: float | None = None, planner=None) -> RunResult:
     """Run one scenario with the real Drake simulator (see module doc)."""
-    Ts = scenario.controller.time_step
-    builder = DiagramBuilder()
-    transport = builder.AddNamedSystem(
-        "transport", MakeCollaborativeTransportDiagram(scenario, meshcat, planner=planner,
-                                                       realtime=realtime_rate > 0))
-    loggers = {"object_state": LogVectorOutput(transport.GetOutputPort("object_state"), builder, Ts)}
-    for port, _, _ in _LOGGED:
-        if transport.HasOutputPort(port):
-            loggers[port] = LogVectorOutput(transport.GetOutputPort(port), builder, Ts)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    ApplySimulatorConfig(simulator_config(scenario, realtime_rate), simulator)
-    context = simulator.get_mutable_context()
-    diagram.SetRandomContext(context, RandomGenerator(int(scenario.simulation.seed)))
-    transport_context = transport.GetMyContextFromRoot(context)
-    state_port = transport.GetOutputPort("object_state")
-    stall_s = scenario.simulation.stall_timeout_s
-    progress_memory = {"best_m": np.inf, "best_at_s": 0.0}  # run bookkeeping, not a system's state
-    end_reason = {"reason": "time_limit"}
-    goal = np.asarray(scenario.target.xyz, float)
-    lower, upper = np.asarray(scenario.workspace.lower, float), np.asarray(scenario.workspace.upper, float)
-    # The monitor also stops a diverging run.
-
-    def monitor(root_context):
-        S = state_port.Eval(transport_context)
-        t = root_context.get_time()
-        if not np.all(np.isfinite(S)) or max(np.max(lower - S[0:3]), np.max(S[0:3] - upper)) > _DIVERGED_M:
-            end_reason["reason"] = "diverged"
-            return EventStatus.ReachedTermination(
-                diagram, f"the object left the workspace by more than {_DIVERGED_M} m")
-        if scenario.simulation.stop_at_target and t > 0 and at_target(scenario, S):
-            end_reason["reason"] = "at_target"
-            return EventStatus.ReachedTermination(diagram, "object at the target, at rest")
-        distance = float(np.linalg.norm(S[0:3] - goal))
-        if distance < progress_memory["best_m"] - _PROGRESS_M:
-            progress_memory.update(best_m=distance, best_at_s=t)
-        if stall_s > 0 and t - progress_memory["best_at_s"] > stall_s:
-            end_reason["reason"] = "stalled"
-            return EventStatus.ReachedTermination(
-                diagram, f"no progress toward the target for {stall_s} s")
-        return EventStatus.DidNothing()
-
-    simulator.set_monitor(monitor)
-
+    run = prepare_run(scenario, meshcat, realtime_rate, planner)
     end = scenario.simulation.duration_s if duration_s is None else duration_s
-    error = None
-    wall_start = time.perf_counter()
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=round(end, 2), unit="sim s", desc=scenario.name, leave=False)
     try:
-        # A diverging run overflows before it is stopped; it is reported in
-        # the summary's "error", so numpy's warnings on the way add nothing.
-        saved_errors = np.seterr(over="ignore", invalid="ignore")
-        simulator.Initialize()
+        going = run.start()
         t = 0.0
-        while t < end - 1e-9:
-            t_next = min(end, t + 1.0)
-            status = simulator.AdvanceTo(t_next)
+        while going and t < end - 1e-9:
+            going = run.advance(min(end, t + 1.0))
             if bar is not None:
-                bar.update(round(context.get_time() - t, 2))
-            t = context.get_time()
-            if status.reason() == status.ReturnReason.kReachedTerminationCondition:
+                bar.update(round(run.context.get_time() - t, 2))
+            t = run.context.get_time()
+            if not going:
                 break
-    except Exception as e:  # e.g. EulerSingularityError: keep what was logged
-        error = f"{type(e).__name__}: {e}"
-        end_reason["reason"] = "error"
     finally:
-        np.seterr(**saved_errors)
         if bar is not None:
             bar.close()
-    wall = time.perf_counter() - wall_start
+    return finish_run(run)
+
+
+def finish_run(run: PreparedRun) -> RunResult:
+    """The log and summary of what ``run`` simulated."""
+    scenario, context, loggers = run.scenario, run.context, run.loggers
     # One more sample at the final time so that the last held signals are logged.
     for logger in loggers.values():
         logger.ForcedPublish(logger.GetMyContextFromRoot(context))
     log = _assemble_log(loggers, context)
+    error = run.error
     with np.errstate(over="ignore", invalid="ignore"):
-        summary = summarize(scenario, log, error=error, wall_time_s=wall)
-    summary["end_reason"] = end_reason["reason"]
-    summary["stall_cause"] = stall_cause(scenario, log) if end_reason["reason"] == "stalled" else None
-    if end_reason["reason"] == "diverged" and not summary["error"]:
+        summary = summarize(scenario, log, error=error, wall_time_s=run.wall_s)
+    summary["end_reason"] = run.end_reason
+    stalled = run.end_reason == "stalled"
+    summary["stall_cause"] = stall_cause(scenario, log) if stalled else None
+    summary["stall_free_way"] = way_is_free(scenario, [log[k][-1] for k in ("x", "y", "z")]) if stalled else None
+    if run.end_reason == "diverged" and not summary["error"]:
         summary["error"] = error = f"diverged: the object left the workspace by more than {_DIVERGED_M} m"
     return RunResult(scenario=scenario, log=log, summary=summary, error=error)
 

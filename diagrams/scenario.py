@@ -246,6 +246,11 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _require(c.terminal_cost in ("lqr", "none"), f, "controller.terminal_cost",
              f"must be 'lqr' or 'none', got {c.terminal_cost!r}")
     _require(c.time_step > 0, f, "controller.time_step", f"must be > 0, got {c.time_step}")
+    filter_step = getattr(c.safety_filter, "time_step_s", None)
+    if filter_step is not None:
+        ratio = c.time_step / filter_step
+        _require(abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1, f, "controller.safety_filter.time_step_s",
+                 f"must divide controller.time_step ({c.time_step} s) into whole periods, got {filter_step}")
     _require(c.horizon >= 1, f, "controller.horizon", f"must be >= 1, got {c.horizon}")
     _require(0 < c.p < 1, f, "controller.p", f"must be in (0, 1) (Assumption 1), got {c.p}")
     for key in ("d_thr", "v_thr", "K1", "K2", "K3", "nu_thr", "delta_thr",

@@ -12,7 +12,7 @@ import dataclasses as dc
 
 import numpy as np
 
-from cotransport.systems.arbitration import ArbiterSettings, ReleaseDetection
+from cotransport.systems.arbitration import ArbiterSettings, OppositionMemory, ReleaseDetection
 from cotransport.systems.force_sensor import ForceTorqueSensor, SensorFault
 from cotransport.systems.humans import BlendedHumanConfig, HumanTask
 from cotransport.systems.mpc import MpcSettings, lqr_terminal_cost
@@ -112,8 +112,9 @@ def arbiter_settings(scenario) -> ArbiterSettings:
 
 
 def _safe_policy(safety) -> dict:
-    """The arbiter's admittance follower and release detection (the safety
-    layer's changes to policy (7)); none for the paper's literal controller."""
+    """The arbiter's admittance follower, release detection and memory of
+    opposition (the safety layer's changes to policy (7)); none for the
+    paper's literal controller."""
     if not isinstance(safety, BrakingBarrierConfig):
         return {}
     # The latch kept a braked object from creeping into the wall in increments;
@@ -124,7 +125,9 @@ def _safe_policy(safety) -> dict:
                                            safety.follower_rot_damping_Nms_per_rad], 3),
             "release": ReleaseDetection(safety.release_force_N, safety.release_expected_share_N,
                                         safety.release_after_s, safety.release_rest_time_constant_s,
-                                        safety.release_hold_s)}
+                                        safety.release_hold_s),
+            "opposition": OppositionMemory(safety.trust_opposition_window_s, safety.trust_opposition_impulse_Ns)
+            if safety.trust_opposition_window_s > 0 else None}
 
 
 def barrier_settings(scenario) -> BarrierSettings | None:
@@ -135,7 +138,7 @@ def barrier_settings(scenario) -> BarrierSettings | None:
     known = obstacle_set(scenario).known_to("robot")
     guard = safety.guard_workspace
     return BarrierSettings(
-        time_step=scenario.controller.time_step, mass=scenario.object.mass,
+        time_step=safety.time_step_s, mass=scenario.object.mass,
         inertia_diagonal=np.asarray(scenario.object.inertia_diagonal(), float),
         gravity_W=np.asarray(scenario.simulation.gravity, float), u_r_max=robot_wrench_limits(scenario),
         u_h_max=human_wrench_limits(scenario), half_size=half_size(scenario),

@@ -45,7 +45,7 @@ PAPER_TABLE_II = {
 RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached_target", "success",
                   "time_to_target_s", "peak_human_force_N", "intervening_force_s", "safe_stop_s",
                   "mean_alpha", "min_clearance_robot_known_m", "min_clearance_human_known_m",
-                  "end_reason", "stall_cause", "simulated_s", "wall_time_s", "error")
+                  "end_reason", "stall_cause", "stall_free_way", "simulated_s", "wall_time_s", "error")
 
 
 def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
@@ -207,6 +207,8 @@ def make_table(results_csv, policies) -> dict:
             "time_to_target_s_mean": float(np.mean(ttt)) if ttt else None,
             "stalls_by_cause": dict(collections.Counter(r.get("stall_cause") or "unrecorded"
                                                         for r in ok if r["end_reason"] == "stalled")),
+            "stalls_with_free_way": sum(_as_bool(r.get("stall_free_way")) is True
+                                        for r in ok if r["end_reason"] == "stalled"),
         }
     for i, a in enumerate(policies):
         for b in policies[i + 1:]:
@@ -244,10 +246,12 @@ def table_markdown(table: dict) -> str:
                      f"{_fmt(row['intervening_force_s_mean'], 2)} {_fmt(row['intervening_force_s_ci95'], 2)} | "
                      f"{_fmt(row['time_to_target_s_mean'], 1)} | {paper_text} |")
     lines += ["", "Stalls by cause (diagrams/metrics.py:stall_cause):", "",
-              "| policy | " + " | ".join(STALL_CAUSES) + " |", "| --- |" + " --- |" * len(STALL_CAUSES)]
+              "| policy | " + " | ".join(STALL_CAUSES) + " | of all these, with a free way to the target |",
+              "| --- |" + " --- |" * (len(STALL_CAUSES) + 1)]
     for policy, row in table["policies"].items():
         causes = row.get("stalls_by_cause", {})
-        lines.append(f"| {policy} | " + " | ".join(str(causes.get(c, 0)) for c in STALL_CAUSES) + " |")
+        lines.append(f"| {policy} | " + " | ".join(str(causes.get(c, 0)) for c in STALL_CAUSES)
+                     + f" | {row.get('stalls_with_free_way', '–')} |")
     lines += ["", "Paired differences (same scenarios):", "",
               "| difference | trials | success (95 % CI) | peak force N (95 % CI) | force > 30 N, s (95 % CI) |",
               "| --- | --- | --- | --- | --- |"]

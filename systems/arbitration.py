@@ -31,8 +31,8 @@ sensor's measurement of it and shares authority accordingly:
   that v_thr is a speed, m/s, as Table I's units say).
 
 With the safety layer on (``controller.safety_filter: !BrakingBarrierConfig``,
-the default; :mod:`cotransport.systems.safety`), two changes to the policy,
-both off for the paper's literal ``none``:
+the default; :mod:`cotransport.systems.safety`), three changes to the policy,
+all off for the paper's literal ``none``:
 
 * the follower branch renders an admittance, ``K1 u^h - (1 + K1) D [v_W;
   w_B]`` (``follower_damping``): the paper's ``K1 u^h`` makes the pair
@@ -47,6 +47,24 @@ both off for the paper's literal ``none``:
   with a partner who follows without pushing (Fig. 4 after the leader
   yields); carrying on at once would carry a released object on at the
   planner's pace instead of stopping it.
+
+* trust that sees persistence (``opposition``, :class:`OppositionMemory`):
+  (5) is memoryless, so a human who keeps pushing a little against the plan
+  (3 N against its 13 N, say) reads as agreement for ever (alpha 0.68) and
+  the pair holds each other still. The opposition o_t = max(0, -u^h_F ·
+  d_t) (1 - min(1, max(0, v_W · d_t) / v_m)), d_t the unit direction of the
+  plan's expected human force p u*_F (none below 0.5 N: in a deadlock the
+  plan's force is its direction of motion), counts a push against the plan
+  while it holds the object back: fully at a standstill, not at all once the
+  object moves the plan's way at v_m (``moving_speed_m_per_s``, 5 cm/s, the
+  safe stop's v_thr), so a follower's arm damping while the pair cruises is
+  not opposition. It is integrated over an exponential window W, I_t = sum
+  of o Ts e^(-age/W), held at most at ``impulse`` (so that a long hard push
+  does not keep trust down for long after it ends: from the cap, alpha is
+  back above 1/2 within W ln 2, 1.4 s), and trust is min((5), 1 - I_t /
+  impulse): a human who keeps opposing gets authority, within the safety
+  layer's limits. Policies whose trust is fixed (``mpc_only``) are left
+  alone.
 
 Two choices the paper leaves open, each a switch (defaults in brackets):
 
@@ -117,6 +135,29 @@ class ReleaseDetection:
 
 
 @dc.dataclass(frozen=True)
+class OppositionMemory:
+    """Trust that sees persistent opposition (see the module doc)."""
+
+    window_s: float  # W, the time constant of the exponential window, s
+    impulse_Ns: float  # I at which alpha reaches 0, N·s (a sustained o reaches W o)
+    moving_speed_m_per_s: float = 0.05  # v_m: moving the plan's way this fast, nothing is held back
+
+
+def opposition(u_hat_h, u_h_measured, v_W=np.zeros(3), moving_speed=0.05) -> float:
+    """o_t, N: how hard the human pushes against the plan's expected human
+    force p u*_F (0 when that is below 0.5 N), weighted by how little the
+    object moves the plan's way (1 at rest, 0 from ``moving_speed``, m/s;
+    ``v_W`` the object's velocity in W)."""
+    f_hat = np.asarray(u_hat_h[0:3], float)
+    norm = np.linalg.norm(f_hat)
+    if norm < 0.5:
+        return 0.0
+    direction = f_hat / norm
+    held = 1.0 - min(1.0, max(0.0, float(np.asarray(v_W, float) @ direction)) / moving_speed)
+    return max(0.0, -float(np.asarray(u_h_measured[0:3], float) @ direction)) * held
+
+
+@dc.dataclass(frozen=True)
 class ArbiterSettings:
     """Everything the arbiter needs, in SI units (built from a scenario by
     ``cotransport.diagrams.settings.arbiter_settings``)."""
@@ -147,6 +188,8 @@ class ArbiterSettings:
     follower_damping: np.ndarray | None = None
     # None: no release detection (the paper's policy).
     release: ReleaseDetection | None = None
+    # None: trust (5) alone (the paper's); else it also sees persistent opposition.
+    opposition: OppositionMemory | None = None
 
 
 
@@ -212,7 +255,7 @@ def follower_wrench(settings: ArbiterSettings, S, u_h_measured) -> np.ndarray:
 
 
 def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool,
-           quiet_s: float = 0.0, released_s: float = 0.0) -> Decision:
+           quiet_s: float = 0.0, released_s: float = 0.0, opposition_Ns: float = 0.0) -> Decision:
     """Equations (5), (7), (8) and condition (IO) for one time step.
 
     ``quiet_s`` is how long the wrist has been quiet before this tick
@@ -221,7 +264,8 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
     ``MODE_RELEASED``, alpha = 1): the robot brings it to rest and holds it for
     ``release.hold_s`` (``released_s`` is the time released so far), then, if
     the wrist is still quiet, carries on with all of u*, until the wrist feels
-    the human again. A non-finite entry of the measured wrench (a sensor
+    the human again. ``opposition_Ns`` is I_t of ``settings.opposition``
+    before this tick. A non-finite entry of the measured wrench (a sensor
     fault) is read as zero."""
     u_h_measured = np.where(np.isfinite(u_h_measured), u_h_measured, 0.0)
     if settings.release is not None and is_quiet(settings, S, u_hat_h, u_h_measured) \
@@ -235,6 +279,8 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
         return Decision(alpha=1.0, mode=MODE_RELEASED, u_r=project_box(command, settings.u_r_max),
                         R=R, closest_obstacle=j, clearance=dist, approach_speed=approach, io_condition=False)
     alpha = settings.policy.alpha(u_hat_h, u_h_measured, settings.delta_thr)
+    if settings.opposition is not None and getattr(settings.policy, "uses_trust", False):
+        alpha = min(alpha, 1.0 - min(1.0, opposition_Ns / settings.opposition.impulse_Ns))
     R, Rdot, j, dist, _, approach, direction = closest_point_to_obstacles(settings, S)
     near = alpha < 0.5 and dist <= settings.d_thr
     triggered = near and approach > settings.v_thr
@@ -283,6 +329,7 @@ class ArbiterMemory:
     safe_stop_latched: bool = False
     quiet_s: float = 0.0  # how long the wrist has read (almost) nothing, s (is_quiet)
     released_s: float = 0.0  # how long the object has been taken for released, s
+    opposition_Ns: float = 0.0  # I_t, the windowed opposition (OppositionMemory), N·s
 
 
 class TrustArbiter(LeafSystem):
@@ -334,7 +381,7 @@ class TrustArbiter(LeafSystem):
         value.set_value(decide(self._settings, self._state_port.Eval(context), self._u_star_r_port.Eval(context),
                                self._u_hat_h_port.Eval(context), self._measured_port.Eval(context),
                                self._memory(context).safe_stop_latched, self._memory(context).quiet_s,
-                               self._memory(context).released_s))
+                               self._memory(context).released_s, self._memory(context).opposition_Ns))
 
     def _decide(self, context) -> Decision:
         return self._decision.Eval(context)
@@ -355,12 +402,20 @@ class TrustArbiter(LeafSystem):
             room = self._settings.max_inferred_points - len(points)
             if far_from_known and room > 0:
                 points = np.vstack([points, new[:room]])
-        quiet = is_quiet(self._settings, S, self._u_hat_h_port.Eval(context), measured)
+        u_hat_h = self._u_hat_h_port.Eval(context)
+        quiet = is_quiet(self._settings, S, u_hat_h, measured)
+        opposition_Ns = 0.0
+        if self._settings.opposition is not None:
+            Ts = self._settings.time_step
+            opposition_Ns = min(self._settings.opposition.impulse_Ns,
+                                memory.opposition_Ns * np.exp(-Ts / self._settings.opposition.window_s)
+                                + Ts * opposition(u_hat_h, measured, rotation_matrix_WB(S[3:6]) @ S[6:9],
+                                                  self._settings.opposition.moving_speed_m_per_s))
         state.get_mutable_abstract_state(self._memory_index).set_value(
             ArbiterMemory(inferred_points=points, safe_stop_latched=decision.mode == MODE_SAFE_STOP,
                           quiet_s=memory.quiet_s + self._settings.time_step if quiet else 0.0,
                           released_s=memory.released_s + self._settings.time_step
-                          if decision.mode == MODE_RELEASED else 0.0))
+                          if decision.mode == MODE_RELEASED else 0.0, opposition_Ns=opposition_Ns))
 
     def _calc_robot_wrench(self, context, output):
         output.SetFromVector(self._decide(context).u_r)

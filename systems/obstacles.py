@@ -228,7 +228,7 @@ def object_box_penetration(S, half, o: Obstacle) -> float:
 
 
 def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: float = 0.05,
-                     z_range=(0.1, np.inf)) -> np.ndarray:
+                     z_range=(0.1, np.inf), shrink_near_goal: bool = False) -> np.ndarray:
     """A route for the object's centre from start to goal over (or under) boxes.
 
     The boxes that the straight path would sweep the object (half-sizes
@@ -238,7 +238,12 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
     and leaves the group's shadow, at one height that clears every box of the
     group: above the highest top or below the lowest bottom, whichever is the
     shorter detour within ``z_range``. A group with neither is left to the
-    local planner. Returns (k, 3) waypoints, start first, goal last, in the
+    local planner. With ``shrink_near_goal`` (for a route planned again at
+    every tick, whose goal must not lie in a shadow: every path to it would
+    end there, and the route from the last leg would lift the object off it
+    again) a box closer to the goal than ``margin`` is inflated by half the
+    goal's gap to it instead, and one the goal's own bounding box overlaps is
+    left to the local planner. Returns (k, 3) waypoints, start first, goal last, in the
     order the path meets them.
     """
     start, goal = np.asarray(start, float), np.asarray(goal, float)
@@ -251,7 +256,14 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
     for o in boxes:
         if o.kind != "box":
             continue
-        lo, hi = o.center - o.half_size - half - margin, o.center + o.half_size + half + margin
+        inflation = margin
+        if shrink_near_goal:
+            goal_gap = float(np.max(np.maximum(o.center - o.half_size - half - goal,
+                                               goal - o.center - o.half_size - half)))
+            if goal_gap <= 0:
+                continue
+            inflation = min(margin, 0.5 * goal_gap)
+        lo, hi = o.center - o.half_size - half - inflation, o.center + o.half_size + half + inflation
         hit = _segment_box_interval(start, goal, lo, hi)
         if hit is not None:
             shadows.append((hit[0], hit[1], hi[2], lo[2]))  # t_in, t_out, over, under

@@ -26,6 +26,9 @@ class Policy(typing.Protocol):
 
     safe_stop: bool  # whether condition (8) may switch to the safe stop
     inferred_zone: bool  # whether condition (IO) adds the points of equation (6)
+    # Optional (default false): alpha comes from trust, so the arbiter's memory
+    # of persistent opposition (ArbiterSettings.opposition) may lower it.
+    uses_trust: bool
 
     def alpha(self, u_hat_h: np.ndarray, u_h_measured: np.ndarray, delta_thr: float) -> float:
         """The trust alpha_t in [0, 1] of this tick."""
@@ -41,6 +44,7 @@ class TrustSafeStopConfig:
     inferred_zone: bool = False
 
     safe_stop: typing.ClassVar[bool] = True
+    uses_trust: typing.ClassVar[bool] = True
     shorthands: typing.ClassVar[dict] = {"trust_safe_stop": {}, "trust_safe_stop_io": {"inferred_zone": True}}
 
     @property
@@ -57,6 +61,7 @@ class TrustConfig:
 
     safe_stop: typing.ClassVar[bool] = False
     inferred_zone: typing.ClassVar[bool] = False
+    uses_trust: typing.ClassVar[bool] = True
     shorthands: typing.ClassVar[dict] = {"trust": {}}
     name: typing.ClassVar[str] = "trust"
 
@@ -71,6 +76,7 @@ class MpcOnlyConfig:
 
     safe_stop: typing.ClassVar[bool] = False
     inferred_zone: typing.ClassVar[bool] = False
+    uses_trust: typing.ClassVar[bool] = False  # alpha is fixed: no memory of opposition lowers it
     shorthands: typing.ClassVar[dict] = {"mpc_only": {}}
     name: typing.ClassVar[str] = "mpc_only"
 

@@ -6,7 +6,18 @@ It acts after the policy, for every policy (``controller.safety_filter``):
 :class:`NoSafetyFilterConfig` (``none``) passes the policy's wrench through,
 the paper's literal controller; :class:`BrakingBarrierConfig` (``barrier``,
 the default) filters it through a braking-distance control barrier function
-(Ames et al. 2019), in the discrete time the robot acts in.
+(Ames et al. 2019), in the discrete time the robot acts in: its own period
+Ts (``time_step_s``, 12.5 ms, 80 Hz by default), a whole fraction of the
+planner's 50 ms, on the object's state sampled at that rate.
+
+Why its own, faster period: against a worst-case human the object can rest
+no closer to an obstacle than the distance a full push covers within one
+held period plus its braking distance, Fh Ts² / (2 M) + (Fh Ts / M)² / (2
+a_b): 2.9 cm at 50 ms (the planner's period, above the planner's own 2 cm
+clearance, so the two would hold the pair still in front of a way the plan
+takes), 1.3 mm at 12.5 ms. A UR5e's controller runs at 500 Hz (ANCHORS);
+the filter's rows are closed-form and its QP has three variables, so 80 Hz
+costs little.
 
 What it guarantees, and under which assumptions
 -----------------------------------------------
@@ -40,7 +51,20 @@ the object approaches at most one. Per box the filter keeps whichever has
 the largest barrier of those six face directions and the best separating
 axis of the object itself (diagonal for a yawed object, whose bounding box
 is centimetres too big: 10 deg of yaw adds 5 cm along y); a diagonal
-direction, like an oblique wall, can compete with another row. If the rows
+direction, like an oblique wall, can compete with another row.
+
+Which direction per box. Any one separating direction with h >= 0 keeps the
+object out of the box, and the six face directions are candidates at every
+tick, so the guarantee needs only that the row enforced for a box belongs to
+a candidate with h >= 0: that candidate's h is still >= 0 at the next tick,
+which again has one. Among those, the filter enforces the one the policy's
+force breaks least (ties: the largest barrier), the smallest change over the
+disjunction of the directions rather than of the most separated one alone:
+passing under a panel, the object's gap along the panel's face closes while
+its gap below the panel stays; enforcing the face's row (the larger barrier
+until the object is under it) would hold the pair at the barrier's standoff
+in front of a way that is free. With no candidate at h >= 0 (a start inside
+the standoff) the largest barrier is enforced. If the rows
 then admit no wrench in U^r the filter brakes on every axis as hard as it
 can and reports ``feasible = 0``. Where the human is stronger than the robot
 along n (a_b <= 0) no robot within U^r can keep the object out; the filter
@@ -125,9 +149,13 @@ class NoSafetyFilterConfig:
 class BrakingBarrierConfig:
     """``controller.safety_filter: !BrakingBarrierConfig {...}`` (shorthand
     ``barrier``, the default): the braking-distance barrier of the module doc,
-    a speed bound, an admittance in the policy's follower branch and the
-    detection of a released object (:mod:`cotransport.systems.arbitration`)."""
+    a speed bound, an admittance in the policy's follower branch, the
+    detection of a released object and trust that sees persistent
+    opposition (:mod:`cotransport.systems.arbitration`)."""
 
+    # The filter's period, s: a whole fraction of controller.time_step (the
+    # module doc: the standoff it keeps from an obstacle grows with it).
+    time_step_s: float = 0.0125
     # The object's speed bound, m/s: each world axis within this / sqrt(3).
     # At most 1 m/s; ISO 10218-1's 250 mm/s is what the planner itself keeps.
     max_speed_m_per_s: float = 1.0
@@ -171,17 +199,28 @@ class BrakingBarrierConfig:
     release_after_s: float = 0.5
     release_rest_time_constant_s: float = 0.25
     release_hold_s: float = 1.5
+    # Trust that sees persistent opposition (arbitration.OppositionMemory):
+    # the human's push against the plan's force, integrated over an
+    # exponential window of trust_opposition_window_s, takes alpha to 0 at
+    # trust_opposition_impulse_Ns (a steady 3 N against the plan: the
+    # deadlocks of the study ended with 3 to 6 N; the sensor's 0.2 N of noise
+    # costs 0.07 of alpha). 2 s is four times the release's 0.5 s and well
+    # inside the 8 s after which a run is called stalled. 0 switches it off.
+    trust_opposition_window_s: float = 2.0
+    trust_opposition_impulse_Ns: float = 6.0
 
     name: typing.ClassVar[str] = "barrier"
 
     def problems(self):
         if not 0 < self.max_speed_m_per_s <= 1.0:
             yield "max_speed_m_per_s", f"must be in (0, 1] m/s, got {self.max_speed_m_per_s}"
-        for key in ("margin_m", "follower_damping_Ns_per_m", "follower_rot_damping_Nms_per_rad"):
+        for key in ("margin_m", "follower_damping_Ns_per_m", "follower_rot_damping_Nms_per_rad",
+                    "trust_opposition_window_s"):
             if not getattr(self, key) >= 0:
                 yield key, f"must be >= 0, got {getattr(self, key)}"
-        for key in ("max_angular_speed_rad_per_s", "release_force_N", "release_expected_share_N",
-                    "release_after_s", "release_rest_time_constant_s", "release_hold_s"):
+        for key in ("time_step_s", "max_angular_speed_rad_per_s", "release_force_N", "release_expected_share_N",
+                    "release_after_s", "release_rest_time_constant_s", "release_hold_s",
+                    "trust_opposition_impulse_Ns"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
 
@@ -276,9 +315,11 @@ def rotation_allowance(settings: BarrierSettings, w: float) -> float:
     return rho * (w * s.time_step + (w * w / (2 * alpha_b) if alpha_b > 0 else w * s.time_step))
 
 
-def constraint_rows(settings: BarrierSettings, geometry, allowance: float) -> list:
-    """The rows for a rotation allowance: per constraint the candidate of
-    largest barrier."""
+def constraint_rows(settings: BarrierSettings, geometry, allowance: float, nominal_force=None) -> list:
+    """The rows for a rotation allowance: per constraint, of its candidates
+    with barrier >= 0 the one ``nominal_force`` (N, W) breaks least, ties to
+    the largest barrier (without a nominal force, or none >= 0: the largest
+    barrier). See the module doc."""
     s = settings
     groups, v_W = geometry
 
@@ -296,19 +337,29 @@ def constraint_rows(settings: BarrierSettings, geometry, allowance: float) -> li
         bound = s.mass * _max_acceleration(G0, approach, a_b, s.time_step) - F_h - F_g
         return Constraint(label, n, gap, barrier, bound, True)
 
-    return [max((row(label, n, gap) for n, gap in candidates), key=lambda c: c.barrier)
-            for label, candidates in groups]
+    chosen = []
+    for label, candidates in groups:
+        rows = [row(label, n, gap) for n, gap in candidates]
+        valid = [c for c in rows if c.barrier >= 0]
+        if nominal_force is None or not valid:
+            chosen.append(max(rows, key=lambda c: c.barrier))
+        else:
+            chosen.append(min(valid, key=lambda c: (max(0.0, float(c.n @ nominal_force) - c.bound), -c.barrier)))
+    return chosen
 
 
-def barrier_constraints(settings: BarrierSettings, S: np.ndarray, w_next: np.ndarray | None = None) -> list:
+def barrier_constraints(settings: BarrierSettings, S: np.ndarray, w_next: np.ndarray | None = None,
+                        nominal_force=None) -> list:
     """The filter's rows at state S: each workspace face, each robot-known wall,
-    and per robot-known box the candidate direction of largest barrier. The
+    and per robot-known box the candidate direction chosen by
+    :func:`constraint_rows` for ``nominal_force`` (N, W; None: the largest
+    barrier). The
     rotation allowance uses the larger of |w| and |w_next| (the angular
     velocity expected at the next tick), so that it does not grow between ticks."""
     w = float(np.linalg.norm(S[9:12]))
     if w_next is not None:
         w = max(w, float(np.linalg.norm(w_next)))
-    return constraint_rows(settings, constraint_geometry(settings, S), rotation_allowance(settings, w))
+    return constraint_rows(settings, constraint_geometry(settings, S), rotation_allowance(settings, w), nominal_force)
 
 
 class SafetyFilter(LeafSystem):
@@ -400,16 +451,16 @@ def filter_wrench(settings: BarrierSettings, S, nominal, measured, project):
     ok = tau_lower <= tau_upper
     torque = np.clip(nominal[3:6], np.where(ok, tau_lower, tau_brake), np.where(ok, tau_upper, tau_brake))
 
+    force = np.clip(nominal[0:3], lower, upper)
     geometry = constraint_geometry(s, S)  # once per tick; the rows twice, for two allowances
     speed_w = float(np.linalg.norm(w))
-    rows = constraint_rows(s, geometry, rotation_allowance(s, speed_w))
+    rows = constraint_rows(s, geometry, rotation_allowance(s, speed_w), force)
     if rows and min(r.barrier for r in rows) < _ROTATION_BRAKE_BAND_M:
         # Near a boundary the allowance for the rotation holds only while the
         # rotation is braked (module doc): stop it within the period.
         torque = tau_brake
     w_next = float(np.linalg.norm(w + (torque + tau_h) * Ts / J))
-    rows = constraint_rows(s, geometry, rotation_allowance(s, max(speed_w, w_next)))
-    force = np.clip(nominal[0:3], lower, upper)
+    rows = constraint_rows(s, geometry, rotation_allowance(s, max(speed_w, w_next)), force)
     speed_capped = bool(np.any(force != np.clip(nominal[0:3], box_lower, box_upper)))
     feasible = True
     if any(r.n @ force > r.bound + 1e-9 for r in rows):

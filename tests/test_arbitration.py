@@ -236,3 +236,44 @@ def test_fig4_with_the_default_safety_layer_the_wall_is_never_touched(policy):
     assert summary["collision_free"] and summary["reached_target"]
     assert summary["min_clearance_robot_known_m"] >= 0.004  # the barrier's 5 mm margin, less 1 mm
     assert summary["safety"]["infeasible_steps"] == 0
+
+
+def _run_arbiter(settings, S, u_hat_h, measured, seconds):
+    """The arbiter on a fixed context for ``seconds``; alpha after each tick."""
+    arbiter = TrustArbiter(settings)
+    simulator = Simulator(arbiter)
+    context = simulator.get_mutable_context()
+    for name, value in (("object_state", S), ("u_star_r", u_hat_h), ("u_hat_h", u_hat_h),
+                        ("measured_human_wrench", measured),
+                        ("random_offsets", np.zeros(3 * max(settings.n_inferred, 1)))):
+        arbiter.GetInputPort(name).FixValue(context, value)
+    alphas = []
+    for k in range(1, int(round(seconds / settings.time_step)) + 1):
+        simulator.AdvanceTo(k * settings.time_step)
+        alphas.append(arbiter.GetOutputPort("status").Eval(context)[0])
+    return np.array(alphas)
+
+
+def test_trust_that_sees_persistence_gives_a_human_who_keeps_opposing_authority(scenario):
+    """The deadlock of seed 0's trial 2: the plan expects 6.5 N of the human
+    one way, the human pushes 3 N the other. (5) alone reads 0.68 for ever;
+    with the memory of opposition alpha falls below 1/2 within 2 s and to 0."""
+    from cotransport.systems.arbitration import OppositionMemory
+    scenario.obstacles = []
+    literal = dc.replace(arbiter_settings(scenario), opposition=None)
+    remembering = dc.replace(literal, opposition=OppositionMemory(window_s=2.0, impulse_Ns=6.0))
+    S = scenario.start_state
+    u_hat = np.array([0, 6.5, 0, 0, 0, 0])
+    opposing = np.array([0, -3.0, 0, 0, 0, 0])
+    assert np.allclose(_run_arbiter(literal, S, u_hat, opposing, 4.0), 1 - 9.5 / literal.delta_thr)
+    alphas = _run_arbiter(remembering, S, u_hat, opposing, 8.0)
+    assert alphas[int(2.0 / 0.05)] < 0.5 and alphas[-1] < 0.05
+    assert np.all(np.diff(alphas[1:]) <= 1e-12)  # it only falls while the opposition lasts
+    # A complying follower (a share of the plan's force, plus sensor noise) keeps its trust.
+    rng = np.random.default_rng(0)
+    complying = 0.3 / 0.5 * u_hat + np.concatenate([rng.normal(0, 0.2, 3), np.zeros(3)])
+    follower = _run_arbiter(remembering, S, u_hat, complying, 8.0)
+    np.testing.assert_allclose(follower, _run_arbiter(literal, S, u_hat, complying, 8.0))
+    # mpc_only's alpha is fixed at 1 whatever the memory holds.
+    fixed = dc.replace(remembering, policy=MpcOnlyConfig())
+    assert np.all(_run_arbiter(fixed, S, u_hat, opposing, 4.0) == 1.0)

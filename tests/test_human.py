@@ -9,7 +9,8 @@ from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.systems.force_sensor import ForceTorqueSensor
 from cotransport.diagrams.settings import human_task
-from cotransport.systems.humans import BlendedHuman, ReplayError, ReplayHuman, load_force_profile
+from cotransport.systems.humans import (BlendedHuman, HumanIntent, ReplayError, ReplayHuman, load_force_profile,
+                                        plan_waypoints)
 from cotransport.systems.safety import NoSafetyFilterConfig
 
 from conftest import box
@@ -46,11 +47,80 @@ def test_a_box_only_the_human_knows_turns_its_force_away_within_its_limits(scena
     for _ in range(12):  # long enough to pass the reaction delay and the blend
         context.SetDiscreteState(human.EvalUniquePeriodicDiscreteUpdate(context))
     force = human.GetOutputPort("human_wrench").Eval(context)
-    leadership, _, _, nearest = human.GetOutputPort("intent").Eval(context)
+    intent = HumanIntent(human.GetOutputPort("intent").Eval(context))
+    leadership, nearest = intent.leadership, intent.nearest_seen_obstacle_m
     assert nearest < 0.1 and leadership > 0.5
     # It does not push on into the crate (-y): it brakes and steers over or under it.
     assert force[1] > 0 or abs(force[2]) > abs(force[1])
     assert np.all(np.abs(force[0:3]) <= scenario.human.force_limit_N + 1e-9)
+
+
+def _held_leader(scenario, **config):
+    """A leader pulling toward its goal (the default target) while the object
+    is held still at the start: what a robot that will not move feels like."""
+    scenario.human.model.leadership = 1.0
+    for key, value in config.items():
+        setattr(scenario.human.model, key, value)
+    human = BlendedHuman(scenario.human.model, human_task(scenario))
+    context = human.CreateDefaultContext()
+    human.GetInputPort("noise").FixValue(context, np.zeros(6))
+    return human, context
+
+
+def _ticks(human, context, S, seconds):
+    human.GetInputPort("object_state").FixValue(context, S)
+    for _ in range(int(round(seconds / 0.05))):
+        context.SetTime(context.get_time() + 0.05)
+        context.SetDiscreteState(human.EvalUniquePeriodicDiscreteUpdate(context))
+    return HumanIntent(human.GetOutputPort("intent").Eval(context))
+
+
+def test_a_held_leader_yields_then_plans_its_route_again_from_where_it_is_carried(scenario):
+    human, context = _held_leader(scenario)
+    S = scenario.start_state.copy()
+    intent = _ticks(human, context, S, 1.0)
+    assert intent.resolve == 1 and intent.resistance_s > 0.5  # held, still trying
+    intent = _ticks(human, context, S, 1.5)
+    assert intent.resolve == 0 and intent.route_changes == 0  # yielded: follows its partner
+    force = human.GetOutputPort("human_wrench").Eval(context)
+    assert np.linalg.norm(force[0:3]) < 5.0  # it has stopped pulling along its plan
+    S[0:3] += [0.0, 0.0, 0.10]  # carried 10 cm: not far enough to try again
+    intent = _ticks(human, context, S, 0.5)
+    assert intent.resolve == 0
+    S[0:3] += [0.0, 0.0, 0.10]  # 20 cm from where it yielded
+    intent = _ticks(human, context, S, 0.5)
+    assert intent.resolve == 1 and intent.route_changes == 1
+    route = human.route(context)
+    np.testing.assert_allclose(route[0], S[0:3], atol=1e-9)  # planned from where it now is
+    np.testing.assert_allclose(route[-1], scenario.target.xyz)
+    # around what stopped it: a felt box just ahead of where it yielded, along its pull (-y, to the goal)
+    (felt,) = human.felt(context)
+    start = scenario.start_state
+    assert felt.center[1] < start[1] - 0.15 and abs(felt.center[2] - start[2]) < 1e-9
+    np.testing.assert_allclose(route, plan_waypoints(human_task(scenario), S[0:3], [felt]))
+    for a, b in zip(route[:-1], route[1:]):
+        for t in np.linspace(0, 1, 40):
+            p = a + t * (b - a)
+            assert not np.all(np.abs(p - felt.center) < felt.half_size + human_task(scenario).half_size)
+    # and it leads along the new route toward its goal, at its pace
+    S[6:9] = 0.0
+    _ticks(human, context, S, 0.3)
+    force = human.GetOutputPort("human_wrench").Eval(context)
+    toward = route[1] - S[0:3]
+    assert force[0:3] @ toward > 0.5 * np.linalg.norm(force[0:3]) * np.linalg.norm(toward)
+
+
+def test_with_change_intent_off_a_gentle_held_push_never_yields(scenario):
+    """The human of earlier versions: it yields only from a pull above half
+    of U^h, and never plans again."""
+    human, context = _held_leader(scenario, change_intent=False, stiffness_N_per_m=20.0, damping_Ns_per_m=0.0)
+    S = scenario.start_state.copy()
+    intent = _ticks(human, context, S, 4.0)
+    assert intent.resolve == 1 and intent.route_changes == 0
+    # The same gentle push with change_intent: it yields.
+    human, context = _held_leader(scenario, change_intent=True, stiffness_N_per_m=20.0, damping_Ns_per_m=40.0)
+    intent = _ticks(human, context, S, 4.0)
+    assert intent.resolve == 0
 
 
 def _forces(scenario, seed):

@@ -187,28 +187,58 @@ def test_reference_planner_agrees_with_the_fast_plan(scenario, planner_class):
     assert plan_violation(settings, reference.x) <= 1e-6
 
 
-def test_the_route_is_planned_again_when_the_object_is_led_off_it(scenario):
-    """The route over the boxes the robot knows follows the human's choice:
-    led far off it (here 20 cm down), the planner routes from where the object is."""
+def _planner_tick(system, simulator, S, k):
+    context = simulator.get_mutable_context()
+    system.GetInputPort("object_state").FixValue(context, S)
+    simulator.AdvanceTo(k * system.settings.time_step + 1e-6)
+    return context.get_abstract_state(0).get_value()
+
+
+def _route_scene(scenario):
     from pydrake.systems.analysis import Simulator
     scenario.obstacles = [box("panel", [0.55, 0.0, 0.40], [1.2, 0.02, 0.3], known_by="robot")]
     settings = mpc_settings(scenario)
-    assert settings.route[0][2] > 0.6  # from the start (z = 0.45) the shorter detour is over the panel
-    system = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step, solve_time_budget_s=0.04)
+    system = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step, solve_time_budget_s=np.inf)
     simulator = Simulator(system)
-    context = simulator.get_mutable_context()
+    system.GetInputPort("inferred_obstacle_points").FixValue(simulator.get_mutable_context(), np.zeros((0, 3)))
+    return settings, system, simulator
+
+
+def test_the_route_follows_the_object_when_it_is_led_off_it(scenario):
+    """The route over the boxes the robot knows is planned from where the
+    object is: led 20 cm down (the human took the way under), it goes under."""
+    settings, system, simulator = _route_scene(scenario)
+    assert settings.route[0][2] > 0.6  # from the start (z = 0.45) the shorter detour is over the panel
     S = scenario.start_state.copy()
-    system.GetInputPort("object_state").FixValue(context, S)
-    system.GetInputPort("inferred_obstacle_points").FixValue(context, np.zeros((0, 3)))
-    simulator.AdvanceTo(1e-6)
-    memory = context.get_abstract_state(0).get_value()
+    memory = _planner_tick(system, simulator, S, 0)
     np.testing.assert_allclose(memory.route, settings.route)
     S[2] -= 0.20
-    system.GetInputPort("object_state").FixValue(context, S)
-    simulator.AdvanceTo(settings.time_step + 1e-6)
-    memory = context.get_abstract_state(0).get_value()
-    np.testing.assert_allclose(memory.route_origin, S[0:3])
+    memory = _planner_tick(system, simulator, S, 1)
     assert memory.route[0][2] < 0.2 and memory.waypoint == 0  # now under the panel
+
+
+def test_a_passed_box_drops_out_of_the_route_and_the_plan_pulls_toward_the_target(scenario):
+    """As in seed 0's trial 2: the pair has gone past the panel (here on the
+    route's last leg, without the planner having seen it reach the via
+    points) and the human pushes on; the plan tracks the target (no via
+    point left behind) and its wrench points at it."""
+    settings, system, simulator = _route_scene(scenario)
+    start = scenario.start_state.copy()
+    memory = _planner_tick(system, simulator, start, 0)
+    assert len(memory.route) - 1 - memory.waypoint == 2  # two via points ahead at the start
+    S = start.copy()
+    target = settings.target[0:3]
+    exit_point = memory.route[1]
+    S[0:3] = exit_point + 0.3 * (target - exit_point)  # on the route, past both via points
+    S[6:9] = 0.1 * (target - S[0:3]) / np.linalg.norm(target - S[0:3])  # still moving on toward the target
+    memory = None
+    for k in range(1, 4):
+        memory = _planner_tick(system, simulator, S, k)
+    diagnostics = MpcDiagnostics(memory.diagnostics)
+    assert diagnostics.waypoints_ahead == 0
+    toward = (target - S[0:3]) / np.linalg.norm(target - S[0:3])
+    u_star = system.GetOutputPort("u_star").Eval(simulator.get_context())[0:3]
+    assert u_star @ toward > 0.5 * np.linalg.norm(u_star)
 
 
 def test_the_compiled_rk4_and_its_jacobians_are_the_numpy_reference():

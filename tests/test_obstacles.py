@@ -88,3 +88,29 @@ def test_a_route_past_two_overlapping_boxes_is_one_detour_clear_of_both():
             for o in boxes:
                 overlap = np.all(np.abs(p - o.center) < o.half_size + half)
                 assert not overlap, (p, o.name)
+
+
+def test_a_goal_closer_to_a_box_than_the_margin_is_reached_straight_down_from_above_it():
+    """As in seed 0's trial 63: the target lies 1.5 cm beside a box, within
+    the route's 5 cm margin. From above the target the way down must be
+    free (else every route planned on the way lifts the object back up), and
+    from the far side the route still makes its detour, clear of the box."""
+    from cotransport.systems.obstacles import route_over_boxes
+    scenario = Scenario()
+    scenario.obstacles = [ObstacleConfig(name="post", kind="box", known_by="robot",
+                                         center=[0.6, -0.1, 0.45], size=[0.1, 0.18, 0.25])]
+    boxes = obstacle_set(scenario).all
+    half = np.array([0.3, 0.15, 0.05])
+    goal = np.array([0.6, -0.1 - 0.09 - 0.15 - 0.015, 0.45])  # its +y face 1.5 cm from the post's -y face
+    above = goal + [0.0, 0.0, 0.25]
+    np.testing.assert_allclose(route_over_boxes(above, goal, boxes, half, margin=0.05, shrink_near_goal=True),
+                               [above, goal])
+    assert len(route_over_boxes(above, goal, boxes, half, margin=0.05)) == 4  # without: lifted back up
+    start = np.array([0.6, 0.35, 0.45])
+    route = route_over_boxes(start, goal, boxes, half, margin=0.05, shrink_near_goal=True)
+    assert len(route) == 4  # one detour, over or under it
+    o = boxes[0]
+    for a, b in zip(route[:-1], route[1:]):
+        for t in np.linspace(0, 1, 50):
+            p = a + t * (b - a)
+            assert not np.all(np.abs(p - o.center) < o.half_size + half)

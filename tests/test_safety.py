@@ -104,6 +104,25 @@ def test_at_1_m_per_s_toward_a_wall_with_the_human_pushing_all_of_U_h_the_barrie
     assert abs(states[-1, 7]) < 0.02  # held at rest against the 70 N push
 
 
+def test_under_a_panel_the_barrier_lets_the_object_pass_and_holds_the_gap_below_it(scenario, tmp_path):
+    """3 cm below a robot-known panel, 3.5 cm in front of its face, the human
+    pushes on under it (20 N) and up into it with all of U^h (70 N), and the
+    robot follows (alpha = 0, it adds the push). The face's row alone (the
+    larger barrier in front) would hold the pair at the barrier's standoff;
+    the gap below the panel is kept instead, and the object passes."""
+    panel = box("panel", [0.55, 0.0, 0.45 + 0.05 + 0.03 + 0.15], [1.2, 0.02, 0.3], known_by="robot")
+    scenario.obstacles = [panel]
+    S0 = scenario.start_state.copy()
+    S0[1] = 0.01 + 0.035 + 0.15
+    settings = barrier_settings(scenario)
+    assert min(c.barrier for c in barrier_constraints(settings, S0)) >= 0
+    states, barriers = _edge_run(scenario, S0, (0.0, -20.0, 70.0), tmp_path=tmp_path)
+    assert np.min(barriers) >= -ROTATION_TOLERANCE_M
+    depth = object_box_penetrations(states, half_size(scenario), settings.boxes[0])
+    assert np.max(depth) <= -settings.margin + ROTATION_TOLERANCE_M
+    assert states[-1, 1] < -0.01 - 0.15  # all the way under the panel and out of its far side
+
+
 def test_pushed_down_at_all_of_U_h_the_object_stays_above_the_workspace_floor(scenario, tmp_path):
     S0 = scenario.start_state.copy()
     S0[2] = scenario.workspace.lower[2] + 0.05 + 0.25

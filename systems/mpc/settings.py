@@ -51,7 +51,7 @@ class MpcSettings:
         if not self.boxes:
             return None
         return route_over_boxes(position, self.target[0:3], self.boxes, self.half_size,
-                                margin=self.route_margin, z_range=self.route_z_range)[1:]
+                                margin=self.route_margin, z_range=self.route_z_range, shrink_near_goal=True)[1:]
 
     def waypoint_target(self, index: int, route: np.ndarray | None = None) -> np.ndarray:
         """S_tar for the index-th waypoint of ``route`` (default: the route

@@ -21,18 +21,7 @@ FALLBACK_NONE, FALLBACK_SHIFTED, FALLBACK_BRAKE = 0, 1, 2
 
 _WAYPOINT_REACHED_M = 0.05
 
-_REPLAN_DEVIATION_M = 0.10  # farther than this from the route, it is planned again from where the object is
-
 MpcDiagnostics = namedview("MpcDiagnostics", DIAGNOSTIC_NAMES)
-
-
-def _distance_to_polyline(p: np.ndarray, points: np.ndarray) -> float:
-    a, b = points[:-1], points[1:]
-    if len(a) == 0:
-        return float(np.linalg.norm(p - points[0]))
-    ab = b - a
-    t = np.clip(np.einsum("ki,ki->k", p - a, ab) / np.maximum(np.einsum("ki,ki->k", ab, ab), 1e-12), 0.0, 1.0)
-    return float(np.min(np.linalg.norm(a + t[:, None] * ab - p, axis=1)))
 
 
 @dc.dataclass
@@ -43,9 +32,8 @@ class MpcMemory:
     u_star: np.ndarray = dc.field(default_factory=lambda: np.zeros(6))
     diagnostics: np.ndarray = dc.field(default_factory=lambda: np.zeros(len(DIAGNOSTIC_NAMES)))
     fallback_streak: int = 0
-    waypoint: int = 0  # index into the route
-    route: np.ndarray | None = None  # the route in use (None: settings.route, from the start)
-    route_origin: np.ndarray | None = None  # where it was planned from (None: the start)
+    waypoint: int = 0  # index into the route of the waypoint tracked
+    route: np.ndarray | None = None  # the route planned at the last tick, from where the object was
 
 
 class MpcPlanner(LeafSystem):
@@ -68,12 +56,14 @@ class MpcPlanner(LeafSystem):
     plan shifted by one step is used while it lasts, then a braking input.
 
     The plan tracks the waypoints of a route over (or under) the boxes the
-    robot knows, then the target (``MpcSettings.route_from``). When the
-    object is led more than 10 cm off that route (the human took another
-    way), the route is planned again from where the object is, so that the
-    robot adopts the human's detour instead of pulling back to its own. The
-    route, where it was planned from and the waypoint reached live in the
-    Context (the abstract state), with the last plan.
+    robot knows, then the target (``MpcSettings.route_from``). The route is
+    planned at every tick from where the object is, so it only holds
+    waypoints for boxes still in the way: a box passed, or one the human led
+    the object around, drops out, and the plan never pulls the object back
+    to a via point it has gone past (with the way to the target free it
+    tracks the target itself). A via point within 5 cm is taken as reached
+    and the next one is tracked. The route and the waypoint tracked live in
+    the Context (the abstract state), with the last plan.
     """
 
     def __init__(self, planner: Planner, p: float, time_step: float, solve_time_budget_s: float):
@@ -108,15 +98,8 @@ class MpcPlanner(LeafSystem):
         S = self._state_port.Eval(context)
         points = self._points_port.Eval(context)
         old = self._memory(context)
-        waypoint = old.waypoint
-        route = self._settings.route if old.route is None else old.route
-        origin = S[0:3].copy() if old.route_origin is None else old.route_origin  # the first tick: the start
-        if route is not None and _distance_to_polyline(
-                S[0:3], np.vstack([origin if waypoint == 0 else route[waypoint - 1], route[waypoint:]])) \
-                > _REPLAN_DEVIATION_M:
-            # Led off the route (the human took another way): plan it again from here.
-            route, origin, waypoint = self._settings.route_from(S[0:3]), S[0:3].copy(), 0
-        if route is not None and waypoint < len(route) - 1 and \
+        route, waypoint = self._settings.route_from(S[0:3]), 0
+        while route is not None and waypoint < len(route) - 1 and \
                 np.linalg.norm(S[0:3] - route[waypoint]) < _WAYPOINT_REACHED_M:
             waypoint += 1
         try:
@@ -146,7 +129,7 @@ class MpcPlanner(LeafSystem):
                                 0 if route is None else len(route) - 1 - waypoint])
         state.get_mutable_abstract_state(self._memory_index).set_value(
             MpcMemory(plan=plan, u_star=np.asarray(u_star, float).copy(), diagnostics=diagnostics,
-                      fallback_streak=streak, waypoint=waypoint, route=route, route_origin=origin))
+                      fallback_streak=streak, waypoint=waypoint, route=route))
 
     def _calc_u_star(self, context, output):
         output.SetFromVector(self._memory(context).u_star)
