@@ -72,15 +72,8 @@ def _run(args) -> int:
         raise BadInput(f"--duration: must be > 0, got {args.duration}")
     try:
         if args.live:
-            from cotransport.diagrams.run import make_meshcat
-            meshcat = make_meshcat(args.host)
-            print(f"Meshcat: {meshcat.web_url()} (move the sliders to push the object)", flush=True)
-            meshcat.StartRecording(set_visualizations_while_recording=True)
-            result = simulate(scenario, meshcat=meshcat, progress=True, realtime_rate=1.0,
-                              duration_s=args.duration)
-            meshcat.StopRecording()
-            meshcat.PublishRecording()
-            write_run(result, out, meshcat)
+            from cotransport.diagrams.live import play
+            result = play(scenario, out, host=args.host, announce=lambda text: print(text, flush=True))
         elif args.no_html:
             result = simulate(scenario, progress=sys.stderr.isatty(), duration_s=args.duration,
                               realtime_rate=1.0 if args.realtime else 0.0)

@@ -125,7 +125,8 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
     _add_arm(builder, scenario, sampler, robot_wrench, meshcat)
     if meshcat is not None:
         from cotransport.diagrams.drawing import CotransportDrawing
-        drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, Ts))
+        live = getattr(scenario.human.model, "name", "") == "live"  # a person plays: gauges in the page
+        drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, Ts, gauges=live))
         builder.Connect(obj.get_output_port(), drawing.GetInputPort("object_state"))
         builder.Connect(human.GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
         builder.Connect(robot_wrench, drawing.GetInputPort("robot_wrench"))

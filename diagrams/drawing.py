@@ -10,7 +10,12 @@ Colours (also in the README's legend):
     object          wood brown box          target          translucent green box
     human's hand    sphere, blue when following, red when leading
     obstacle known to the human only  purple    robot only  orange    both  grey
-    human force     blue arrow          robot force     orange arrow (red in safe stop)
+    human force     blue arrow
+    robot force     arrow by the arbiter's mode: orange while the robot leads
+                    (alpha >= 1/2), light blue while it follows, red in safe
+                    stop, grey while it takes the object for released
+    trust alpha     the bar beside the workspace: its height is alpha (the
+                    frame around it is alpha = 1), its colour the mode's
     inferred obstacle points (equation (6))   small yellow spheres
     MPC plan        small white spheres along the planned path
 """
@@ -23,13 +28,32 @@ from pydrake.geometry import Box, Cylinder, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.arbitration import MODE_SAFE_STOP, STATUS_NAMES, ArbiterStatus
+from cotransport.systems.arbitration import MODE_RELEASED, MODE_SAFE_STOP, STATUS_NAMES, ArbiterStatus
 from cotransport.systems.humans import INTENT_NAMES, HumanIntent
 from cotransport.systems.ur5e import object_pose
 
 KNOWER_COLORS = {"human": Rgba(0.58, 0.30, 0.85, 0.55), "robot": Rgba(1.0, 0.55, 0.10, 0.55),
                  "both": Rgba(0.45, 0.45, 0.45, 0.55)}
 HUMAN_COLOR, ROBOT_COLOR, SAFE_STOP_COLOR = Rgba(0.15, 0.35, 0.95, 1), Rgba(1.0, 0.55, 0.1, 1), Rgba(0.9, 0.1, 0.1, 1)
+FOLLOW_COLOR, RELEASED_COLOR = Rgba(0.45, 0.75, 1.0, 1), Rgba(0.55, 0.55, 0.55, 1)
+TRUST_BAR_HEIGHT_M = 0.5
+# Read-only gauges in the page's controls (live mode): the drawing overwrites them every period.
+GAUGES = ("gauge: trust alpha", "gauge: mode (0 leads, 1 follows, 2 safe stop, 3 released)",
+          "gauge: human force [N]")
+MODE_NAMES = ("robot leads", "robot follows", "safe stop", "released")
+
+
+def displayed_mode(status) -> int:
+    """The mode the page shows (index into MODE_NAMES) for an arbiter status."""
+    s = ArbiterStatus(status)
+    if s.mode == MODE_SAFE_STOP:
+        return 2
+    if s.mode == MODE_RELEASED:
+        return 3
+    return 0 if s.alpha >= 0.5 else 1
+
+
+MODE_COLORS = (ROBOT_COLOR, FOLLOW_COLOR, SAFE_STOP_COLOR, RELEASED_COLOR)
 ROOT = "/cotransport"
 NEWTONS_PER_METER = 100.0  # arrow length scale: 100 N is drawn 1 m long
 MAX_INFERRED_DRAWN = 60
@@ -60,13 +84,20 @@ class CotransportDrawing(LeafSystem):
         human_intent (4): the human's intent (``HumanIntent``; zeros for a
             human without one): the hand's colour shows its leadership.
         arbiter_status (10): the arbiter's status (``ArbiterStatus``): the
-            robot's arrow turns red in safe stop.
+            trust bar and the colour of the robot's arrow.
+
+    With ``gauges`` (live mode) it also adds :data:`GAUGES` to the page's
+    controls and sets them every period.
         inferred_obstacle_points (abstract (k, 3)), planned_trajectory (abstract (N+1, 12)).
     """
 
-    def __init__(self, meshcat, scenario, period: float):
+    def __init__(self, meshcat, scenario, period: float, gauges: bool = False):
         super().__init__()
         self._meshcat = meshcat
+        self._gauges = gauges
+        if gauges:
+            for name, top in zip(GAUGES, (1.0, 3.0, float(np.linalg.norm([scenario.human.force_limit_N] * 3)))):
+                meshcat.AddSlider(name, 0.0, top, 0.01, 0.0)
         self._human_grasp_O = np.asarray(scenario.human.grasp_offset_O, float)
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._human_port = self.DeclareVectorInputPort("human_wrench", 6)
@@ -101,6 +132,12 @@ class CotransportDrawing(LeafSystem):
         lo, hi = np.asarray(scenario.workspace.lower), np.asarray(scenario.workspace.upper)
         m.SetObject(f"{ROOT}/floor", Box(hi[0] - lo[0], hi[1] - lo[1], 0.002), Rgba(0.85, 0.85, 0.8, 0.5))
         m.SetTransform(f"{ROOT}/floor", RigidTransform([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.0]))
+        base = np.asarray(scenario.robot.base.xyz, float)
+        bar = np.array([base[0], hi[1] - 0.05, 0.0])
+        m.SetObject(f"{ROOT}/trust_frame", Box(0.05, 0.05, TRUST_BAR_HEIGHT_M), Rgba(0.2, 0.2, 0.2, 0.15))
+        m.SetTransform(f"{ROOT}/trust_frame", RigidTransform(bar + [0, 0, 0.5 * TRUST_BAR_HEIGHT_M]))
+        m.SetTransform(f"{ROOT}/trust", RigidTransform(bar))
+        m.SetObject(f"{ROOT}/trust/bar", Box(0.04, 0.04, 1.0), ROBOT_COLOR)
         _arrow(m, f"{ROOT}/human_force", HUMAN_COLOR)
         _arrow(m, f"{ROOT}/robot_force", ROBOT_COLOR)
         for k in range(MAX_INFERRED_DRAWN):
@@ -133,10 +170,20 @@ class CotransportDrawing(LeafSystem):
         m.SetProperty(f"{ROOT}/human_hand/<object>", "color",
                       [0.15 + 0.75 * lead, 0.35 * (1 - lead), 0.95 * (1 - lead), 1.0], t)
         self._set_arrow(f"{ROOT}/human_force", hand, self._human_port.Eval(context)[0:3], t)
-        safe_stop = ArbiterStatus(self._status_port.Eval(context)).mode == MODE_SAFE_STOP
-        color = SAFE_STOP_COLOR if safe_stop else ROBOT_COLOR
-        m.SetProperty(f"{ROOT}/robot_force/body/<object>", "color",
-                      [color.r(), color.g(), color.b(), 1.0], t)
+        status = self._status_port.Eval(context)
+        mode = displayed_mode(status)
+        color = MODE_COLORS[mode]
+        rgba = [color.r(), color.g(), color.b(), 1.0]
+        m.SetProperty(f"{ROOT}/robot_force/body/<object>", "color", rgba, t)
+        alpha = float(np.clip(ArbiterStatus(status).alpha, 0.0, 1.0))
+        height = max(alpha, 1e-3) * TRUST_BAR_HEIGHT_M
+        m.SetProperty(f"{ROOT}/trust/bar", "scale", [1.0, 1.0, height], t)
+        m.SetTransform(f"{ROOT}/trust/bar", RigidTransform([0, 0, 0.5 * height]), t)
+        m.SetProperty(f"{ROOT}/trust/bar/<object>", "color", rgba, t)
+        if self._gauges:
+            m.SetSliderValue(GAUGES[0], alpha)
+            m.SetSliderValue(GAUGES[1], float(mode))
+            m.SetSliderValue(GAUGES[2], float(np.linalg.norm(self._human_port.Eval(context)[0:3])))
         self._set_arrow(f"{ROOT}/robot_force", X_WO.translation(), self._robot_port.Eval(context)[0:3], t)
         points = self._points_port.Eval(context)
         for k in range(MAX_INFERRED_DRAWN):

@@ -258,7 +258,7 @@ def frame_scene(meshcat, scenario) -> None:
     """Point the Meshcat camera at the workspace from the human's side."""
     lo, hi = np.asarray(scenario.workspace.lower), np.asarray(scenario.workspace.upper)
     middle = np.array([scenario.start.xyz[0], 0.5 * (lo[1] + hi[1]), 0.35])
-    meshcat.SetCameraPose(middle + np.array([-1.6, -1.3, 1.0]), middle)
+    meshcat.SetCameraPose(middle + np.array([-1.15, -0.95, 0.75]), middle)
     meshcat.SetProperty("/Axes", "visible", False)
 
 

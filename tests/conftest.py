@@ -23,3 +23,28 @@ def box(name, center, size, known_by="both"):
 
 def wall(name, point, normal, known_by="both"):
     return ObstacleConfig(name=name, kind="wall", known_by=known_by, point=list(point), normal=list(normal))
+
+
+def chromium_driver():
+    """A WebDriver for Debian's headless chromium (through chromium-driver);
+    skips without them, fails with COTRANSPORT_REQUIRE_BROWSER set."""
+    import os
+    import shutil
+    missing = [name for name in ("chromium", "chromedriver") if not shutil.which(name)]
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        missing.append("selenium (pip install -e '.[test]')")
+    if missing:
+        if os.environ.get("COTRANSPORT_REQUIRE_BROWSER"):
+            pytest.fail(f"COTRANSPORT_REQUIRE_BROWSER is set but {', '.join(missing)} is missing")
+        pytest.skip(f"no {', '.join(missing)} (apt-get install chromium chromium-driver)")
+    options = webdriver.ChromeOptions()
+    for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--window-size=1024,768"):
+        options.add_argument(argument)
+    options.binary_location = shutil.which("chromium")
+    driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=options)
+    driver.set_page_load_timeout(120)
+    return driver

@@ -2,10 +2,6 @@
 
 import dataclasses as dc
 import json
-import os
-import shutil
-import subprocess
-import tempfile
 
 import numpy as np
 import pytest
@@ -14,10 +10,12 @@ from pydrake.systems.analysis import Simulator
 from cotransport.cli import main as cli_main
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
-from cotransport.diagrams.scenario import SCENARIO_DIR, load_scenario
+from cotransport.diagrams.scenario import SCENARIO_DIR, load_scenario, shipped_scenario
 from cotransport.systems.humans import ReplayHumanConfig
 from cotransport.systems.policies import FollowerConfig
 from cotransport.systems.safety import NoSafetyFilterConfig
+
+from conftest import chromium_driver
 
 SHIPPED = sorted(SCENARIO_DIR.glob("*.yaml"))
 
@@ -75,40 +73,52 @@ def test_cli_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys):
     assert cli_main(["run", "--scenario", str(tmp_path / "missing.yaml")]) == 2
 
 
-def _chromium():
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        if shutil.which(name):
-            return shutil.which(name)
-    if os.environ.get("COTRANSPORT_REQUIRE_BROWSER"):
-        pytest.fail("COTRANSPORT_REQUIRE_BROWSER is set but no chromium is installed")
-    pytest.skip("no chromium to render the Meshcat page (apt-get install chromium)")
+def _render(page, drawn=lambda image: image.std() > 10, within_s=60.0):
+    """A screenshot (RGB array) of the saved page in headless chromium, taken
+    once ``drawn`` holds (or after ``within_s``). Through WebDriver in real
+    time: chromium's own --screenshot with --virtual-time-budget hangs now and
+    then whatever the page (2 of 4 tries on a 1 s recording here), which is
+    what kept long recordings from rendering."""
+    import io
+    import time
+    from PIL import Image
+    driver = chromium_driver()
+    try:
+        driver.get(page.resolve().as_uri())
+        deadline = time.monotonic() + within_s
+        while True:
+            image = np.asarray(Image.open(io.BytesIO(driver.get_screenshot_as_png())).convert("RGB")).astype(int)
+            if drawn(image) or time.monotonic() > deadline:
+                return image
+            time.sleep(0.5)
+    finally:
+        driver.quit()
+
+
+def _arm_drawn(image):
+    return image.std() > 10 and (image.sum(axis=-1) < 150).sum() > 500
 
 
 def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path):
-    browser = _chromium()
     assert cli_main(["run", "--duration", "1", "--out", str(tmp_path)]) == 0
-    shot = tmp_path / "shot.png"
-    from PIL import Image
-    for attempt in range(2):  # headless chromium on a loaded machine now and then hangs or shoots early
-        try:
-            subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
-                            "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                            "--no-first-run", f"--user-data-dir={tempfile.mkdtemp()}", f"--screenshot={shot}",
-                            "--window-size=1024,768", "--virtual-time-budget=15000",
-                            (tmp_path / "meshcat.html").resolve().as_uri()],
-                           check=True, capture_output=True, timeout=120)
-        except subprocess.TimeoutExpired:
-            if attempt == 1:
-                raise
-            continue
-        image = np.asarray(Image.open(shot).convert("RGB")).astype(int)
-        if image.std() > 10:
-            break
+    image = _render(tmp_path / "meshcat.html", _arm_drawn)
     r, g, b = image[..., 0], image[..., 1], image[..., 2]
     wood = (np.abs(r - 184) < 40) & (np.abs(g - 133) < 40) & (np.abs(b - 77) < 40) & (r > g + 20) & (g > b + 20)
     dark = image.sum(axis=-1) < 150  # the UR5e's black joint covers and cables
     assert wood.sum() > 300, "the object is not drawn"
     assert dark.sum() > 500, "the arm is not drawn"
+    assert image.std() > 10, "a blank page"
+
+
+def test_a_full_length_recording_renders(tmp_path):
+    """Fig. 4 to the target (11 s, a 17 MB page) renders, the arm large in the view."""
+    assert cli_main(["run", "--scenario", str(shipped_scenario("fig4_wall_unknown_to_human")),
+                     "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["reached_target"] and summary["simulated_s"] > 8.0
+    image = _render(tmp_path / "meshcat.html", _arm_drawn)
+    dark = image.sum(axis=-1) < 150
+    assert dark.sum() > 1000, "the arm is not drawn, or drawn small"
     assert image.std() > 10, "a blank page"
 
 

@@ -190,7 +190,16 @@ def test_sensor_delays_one_sample_and_adds_bias_and_noise():
     np.testing.assert_allclose(sensor.GetOutputPort("measured_wrench").Eval(context), expected)
 
 
-def test_live_human_reads_the_meshcat_sliders():
+def _updates(system, context, n):
+    outputs = []
+    for _ in range(n):
+        context.SetTime(context.get_time() + 0.05)
+        context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context))
+        outputs.append(system.GetOutputPort("human_wrench").Eval(context).copy())
+    return np.array(outputs)
+
+
+def test_live_human_reads_the_meshcat_sliders_and_ramps_like_a_hand():
     from pydrake.geometry import Meshcat
     from cotransport.systems.humans import LiveHuman
     meshcat = Meshcat()
@@ -199,5 +208,39 @@ def test_live_human_reads_the_meshcat_sliders():
     meshcat.SetSliderValue("human tz [Nm]", 3.0)
     meshcat.SetSliderValue("human Fz [N]", 500.0)  # the slider clamps to its range, U^h
     context = human.CreateDefaultContext()
-    context.SetDiscreteState(human.EvalUniquePeriodicDiscreteUpdate(context))
-    np.testing.assert_allclose(human.GetOutputPort("human_wrench").Eval(context), [0, -21, 70, 0, 0, 3])
+    wrenches = _updates(human, context, 10)
+    # At most 200 N/s and 20 N·m/s: 10 N and 1 N·m a period, never a step of 70 N.
+    assert np.all(np.abs(np.diff(np.vstack([np.zeros(6), wrenches]), axis=0)) <= [10, 10, 10, 1, 1, 1] + np.full(6, 1e-9))
+    np.testing.assert_allclose(wrenches[-1], [0, -21, 70, 0, 0, 3])
+
+
+def _click(meshcat, name):
+    """What a browser sends when a button is clicked (or its key pressed): a
+    msgpack map {type: button, name: ...}."""
+    def text(value):
+        data = value.encode()
+        return (bytes([0xA0 | len(data)]) if len(data) < 32 else bytes([0xD9, len(data)])) + data
+    meshcat._InjectWebsocketMessage(message=b"\x82" + text("type") + text("button") + text("name") + text(name))
+
+
+def test_a_held_key_pushes_along_its_axis_and_lets_go_after_it_is_released():
+    from pydrake.geometry import Meshcat
+    from cotransport.systems.humans import LiveHuman, LiveHumanConfig
+    meshcat = Meshcat()
+    config = LiveHumanConfig()
+    human = LiveHuman(meshcat, 0.05, np.array([70.0] * 3 + [10.0] * 3), config)
+    context = human.CreateDefaultContext()
+    pushes = []
+    for _ in range(8):  # W held: the browser repeats its key-down, here every 0.2 s
+        _click(meshcat, "push +x (W)")
+        pushes.append(_updates(human, context, 4))
+    pushes = np.vstack(pushes)
+    assert np.all(pushes[:, 1:] == 0)
+    np.testing.assert_allclose(pushes[:3, 0], [10, 20, 30])  # ramps at 200 N/s
+    np.testing.assert_allclose(pushes[3:, 0], config.key_force_N)  # and holds while the key repeats
+    after = _updates(human, context, 20)[:, 0]  # released: it holds key_hold_s after the last key-down, then lets go
+    held = int(round(config.key_hold_s / 0.05))
+    assert np.all(after[:held - 4] == config.key_force_N) and after[-1] == 0
+    _click(meshcat, "turn -yaw (E)")
+    turn = _updates(human, context, 6)
+    assert np.all(turn[:, 0:5] == 0) and turn[-1, 5] == -config.key_torque_Nm
