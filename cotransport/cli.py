@@ -131,6 +131,10 @@ def _study(args) -> int:
     if args.duration is not None and args.duration <= 0:
         raise BadInput(f"--duration: must be > 0, got {args.duration}")
     overrides = _parse_set(args.set)
+    for key in ("controller.policy", "controller.safety_filter"):
+        if key in overrides:
+            raise BadInput(f"--set {key}: each configuration of --policies sets it; set one of its fields "
+                           f"instead (e.g. {key}.FIELD=VALUE)")
     try:
         from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides
         apply_overrides(Scenario(), overrides)  # a bad key or value fails here, before any trial

@@ -9,7 +9,8 @@ arrow's colour and read-only gauges, see ``drawing``). Pause (P) stops the
 clock, Reset (Backspace) puts everything back to the start with a new seed,
 Quit (Esc) or Ctrl-C ends the run; at the target the robot holds the object
 and the run waits. On quit it writes what was played: ``log.csv``,
-``summary.json`` (with the times of the resets) and ``meshcat.html``.
+``summary.json`` (under ``live``: the simulated times of the resets and the
+wall time from Start to Quit, pauses included) and ``meshcat.html``.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def play(scenario, out_dir, host: str = LOCAL_HOST, announce=print, meshcat=None
     clicks = meshcat.GetButtonClicks
     announce(f"Meshcat: {meshcat.web_url()} (open it in a browser; waiting for it to connect, Ctrl-C quits)")
     resets, seed = [], int(scenario.simulation.seed)
-    started = False
+    started, started_at = False, time.monotonic()
     try:
         while meshcat.GetNumActiveConnections() == 0:
             time.sleep(_POLL_S)
@@ -49,7 +50,7 @@ def play(scenario, out_dir, host: str = LOCAL_HOST, announce=print, meshcat=None
             time.sleep(_POLL_S)
         meshcat.StartRecording(set_visualizations_while_recording=True)
         run.start()
-        started = True
+        started, started_at = True, time.monotonic()
         Ts = scenario.controller.time_step
         pauses, reset_clicks = clicks(PAUSE), clicks(RESET)
         paused = False
@@ -74,6 +75,7 @@ def play(scenario, out_dir, host: str = LOCAL_HOST, announce=print, meshcat=None
             meshcat.StopRecording()
             meshcat.PublishRecording()
     result = finish_run(run)
-    result.summary["live"] = {"resets_at_s": resets, "started": started}
+    result.summary["live"] = {"resets_at_s": resets, "started": started,
+                              "played_wall_s": time.monotonic() - started_at if started else 0.0}
     write_run(result, out_dir, meshcat if started else None)
     return result

@@ -58,8 +58,10 @@ def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
     try:
         from cotransport.diagrams.run import simulate
         from cotransport.diagrams.scenario import load_scenario
+        # The configuration first, so that a user's field of its variant
+        # (controller.safety_filter.margin_m, say) applies on top of it.
         scenario = load_scenario(scenario_file, check_reach=False,
-                                 **{**(overrides or {}), **configuration_overrides(policy)})
+                                 **{**configuration_overrides(policy), **(overrides or {})})
         scenario.robot.simulate_arm = simulate_arm
         result = simulate(scenario, duration_s=duration_s)
         s = result.summary

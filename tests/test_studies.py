@@ -175,3 +175,21 @@ def test_a_bad_adversary_specification_is_one_line_and_exit_code_2(tmp_path, cap
         assert cli_main(["campaign", "--out", str(tmp_path / "c"), *args]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err, err
+
+
+def test_a_field_of_a_configuration_variant_set_by_the_user_applies_on_top_of_it(tmp_path, capsys):
+    """--set controller.safety_filter.FIELD=VALUE reaches the trials of a
+    +barrier configuration (before, the configuration's fresh variant replaced
+    it: the study measured the default twice); setting the variant itself is
+    refused, since the configuration's name would then lie."""
+    from cotransport.cli import main as cli_main
+    from cotransport.diagrams.scenario import shipped_scenario
+    from cotransport.studies.study import run_trial
+    scene = shipped_scenario("default")
+    capped = run_trial(scene, "trust_safe_stop+barrier", 4.0, False,
+                       {"controller.safety_filter.max_speed_m_per_s": 0.1})
+    free = run_trial(scene, "trust_safe_stop+barrier", 4.0, False, {})
+    assert capped["summary"]["max_speed_m_per_s"] <= 0.1 + 1e-6 < free["summary"]["max_speed_m_per_s"]
+    assert cli_main(["study", "--trials", "1", "--out", str(tmp_path / "s"),
+                     "--set", "controller.safety_filter=none"]) == 2
+    assert "--set controller.safety_filter" in capsys.readouterr().err
