@@ -101,32 +101,55 @@ def make_standalone_plant(mount: Ur5eMount) -> MultibodyPlant:
     return plant
 
 
+_IK_POSITION_TOLERANCE_M = 1e-4
+_IK_ANGLE_TOLERANCE_RAD = 1e-3
+
+
 def solve_grasp_ik(plant: MultibodyPlant, X_WG: RigidTransform, q_seed=None):
     """Full inverse kinematics for the grasp pose, within joint limits.
 
-    Returns (q, position_error_m, angle_error_rad); tries a few seeds.
+    Returns (q, position_error_m, angle_error_rad). From each of a few seeds
+    it first asks for the pose exactly, as constraints (0.1 mm per axis, 0.06
+    deg) with
+    the distance to the nominal posture as the cost; only when no seed meets
+    them does it minimise the pose error instead (a cost beside the posture
+    regulariser, which alone leaves ~1 mm where the pose is reachable) and
+    return the best, to say how far off the arm stays.
     """
     frame = plant.GetFrameByName(GRASP_FRAME)
     seeds = [_Q_SEED if q_seed is None else np.asarray(q_seed)]
     seeds += [_Q_SEED + d for d in (np.array([0.5, 0, 0, 0, 0, 0]), np.array([-0.5, 0.3, -0.3, 0, 0, 0]),
                                     np.array([np.pi, 0, 0, 0, 0, 0]))]
-    best = None
     context = plant.CreateDefaultContext()
-    for seed in seeds:
-        ik = InverseKinematics(plant, with_joint_limits=True)
-        ik.AddPositionCost(frame, np.zeros(3), plant.world_frame(), X_WG.translation(), np.eye(3))
-        ik.AddOrientationCost(plant.world_frame(), X_WG.rotation(), frame, RotationMatrix(), 1.0)
-        ik.prog().AddQuadraticErrorCost(1e-4 * np.eye(6), _Q_SEED, ik.q())
-        result = Solve(ik.prog(), seed)
-        q = result.GetSolution(ik.q())
+    p_WG = X_WG.translation()
+
+    def errors(q):
         plant.SetPositions(context, q)
         X = frame.CalcPoseInWorld(context)
-        pos_err = float(np.linalg.norm(X.translation() - X_WG.translation()))
-        ang_err = float(abs((X.rotation().inverse() @ X_WG.rotation()).ToAngleAxis().angle()))
+        return (float(np.linalg.norm(X.translation() - p_WG)),
+                float(abs((X.rotation().inverse() @ X_WG.rotation()).ToAngleAxis().angle())))
+
+    for seed in seeds:
+        ik = InverseKinematics(plant, with_joint_limits=True)
+        ik.AddPositionConstraint(frame, np.zeros(3), plant.world_frame(), p_WG - _IK_POSITION_TOLERANCE_M,
+                                 p_WG + _IK_POSITION_TOLERANCE_M)
+        ik.AddOrientationConstraint(plant.world_frame(), X_WG.rotation(), frame, RotationMatrix(),
+                                    _IK_ANGLE_TOLERANCE_RAD)
+        ik.prog().AddQuadraticErrorCost(np.eye(6), _Q_SEED, ik.q())
+        result = Solve(ik.prog(), seed)
+        if result.is_success():
+            q = result.GetSolution(ik.q())
+            return (q, *errors(q))
+    best = None
+    for seed in seeds:
+        ik = InverseKinematics(plant, with_joint_limits=True)
+        ik.AddPositionCost(frame, np.zeros(3), plant.world_frame(), p_WG, np.eye(3))
+        ik.AddOrientationCost(plant.world_frame(), X_WG.rotation(), frame, RotationMatrix(), 1.0)
+        ik.prog().AddQuadraticErrorCost(1e-4 * np.eye(6), _Q_SEED, ik.q())
+        q = Solve(ik.prog(), seed).GetSolution(ik.q())
+        pos_err, ang_err = errors(q)
         if best is None or pos_err + 0.1 * ang_err < best[1] + 0.1 * best[2]:
             best = (q, pos_err, ang_err)
-        if pos_err < 1e-4 and ang_err < 1e-3:
-            break
     return best
 
 
