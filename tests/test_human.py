@@ -110,6 +110,25 @@ def test_a_held_leader_yields_then_plans_its_route_again_from_where_it_is_carrie
     assert force[0:3] @ toward > 0.5 * np.linalg.norm(force[0:3]) * np.linalg.norm(toward)
 
 
+def test_a_felt_box_at_the_goal_does_not_turn_the_route_away_from_it(scenario):
+    """Stopped just short of its goal (seed 2's trial 37: held 4 cm above the
+    target), the human must not take the goal itself for blocked; a box felt
+    early on the way is routed around."""
+    from cotransport.systems.humans.blended import felt_box
+    task = human_task(scenario)
+    above_goal = scenario.target_state.copy()
+    above_goal[2] += 0.04
+    at_goal = felt_box(above_goal, task.half_size, np.array([0.0, 0.0, -5.0]))
+    np.testing.assert_allclose(plan_waypoints(task, above_goal[0:3], [at_goal]),
+                               plan_waypoints(task, above_goal[0:3]))
+    early = scenario.start_state.copy()  # a quarter of the way, pushing on toward the goal (-y)
+    early[0:3] = 0.75 * scenario.start_state[0:3] + 0.25 * scenario.target_state[0:3]
+    before = early.copy()
+    before[1] += 0.2
+    in_the_way = felt_box(early, task.half_size, np.array([0.0, -5.0, 0.0]))
+    assert len(plan_waypoints(task, before[0:3], [in_the_way])) > len(plan_waypoints(task, before[0:3]))
+
+
 def test_with_change_intent_off_a_gentle_held_push_never_yields(scenario):
     """The human of earlier versions: it yields only from a pull above half
     of U^h, and never plans again."""

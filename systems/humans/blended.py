@@ -72,7 +72,9 @@ interaction in physical collaborative tasks", 2009)::
   the last four are kept). Once the object has been carried
   ``replan_distance_m`` from where it yielded, it plans its route again
   from there to its goal, over or under what it sees and what it has felt
-  (so the other way around the place it was stopped, not through it again),
+  (so the other way around the place it was stopped, not through it again;
+  a felt box within its route clearance of the goal is left out: stopped
+  just short of its goal, it does not take the goal itself for blocked),
   and leads along it at its preferred pace (pure pursuit; the clock of the
   first plan no longer applies). A push is *held* when it exceeds half the push its
   damper makes against a stopped object (0.5 x damping x plan speed, 4 N by
@@ -218,9 +220,15 @@ class BlendedHumanConfig:
 
 def plan_waypoints(task: HumanTask, start=None, felt=()) -> np.ndarray:
     """The human's route: ``start`` (default: the task's), over or under each
-    seen box in the way and each ``felt`` box (Obstacle), its goal."""
+    seen box in the way and each ``felt`` box (Obstacle), its goal. A felt box
+    within the route's clearance of the goal is left out: being stopped just
+    short of its goal does not tell a person that the goal itself is blocked
+    (else its route would lead away from it)."""
+    goal = np.asarray(task.goal_xyz, float)
+    reach = np.asarray(task.half_size, float) + _ROUTE_CLEARANCE_M
+    felt = [o for o in felt if not np.all(np.abs(goal - o.center) < o.half_size + reach)]
     return route_over_boxes(task.start[0:3] if start is None else start, task.goal_xyz,
-                            [o for o in task.seen.all if o.kind == "box"] + list(felt), task.half_size,
+                            [o for o in task.seen.all if o.kind == "box"] + felt, task.half_size,
                             margin=_ROUTE_CLEARANCE_M)
 
 
