@@ -107,9 +107,12 @@ def test_at_1_m_per_s_toward_a_wall_with_the_human_pushing_all_of_U_h_the_barrie
 def test_under_a_panel_the_barrier_lets_the_object_pass_and_holds_the_gap_below_it(scenario, tmp_path):
     """3 cm below a robot-known panel, 3.5 cm in front of its face, the human
     pushes on under it (20 N) and up into it with all of U^h (70 N), and the
-    robot follows (alpha = 0, it adds the push). The face's row alone (the
-    larger barrier in front) would hold the pair at the barrier's standoff;
-    the gap below the panel is kept instead, and the object passes."""
+    robot follows (alpha = 0, it adds the push): the barrier holds at every
+    tick while the separating direction it enforces changes from the face's
+    to the one below the panel, and the object passes. (The filter of the
+    previous session passes this scene too, within its 1 mm rotation
+    tolerance; the direction choice was judged on the study's trials, where
+    the face's row held the pair in front of the panel.)"""
     panel = box("panel", [0.55, 0.0, 0.45 + 0.05 + 0.03 + 0.15], [1.2, 0.02, 0.3], known_by="robot")
     scenario.obstacles = [panel]
     S0 = scenario.start_state.copy()
