@@ -142,9 +142,7 @@ def _study(args) -> int:
                           executor=args.executor, scheduler=args.scheduler, workers=args.workers,
                           duration_s=args.duration, simulate_arm=args.arm, progress=sys.stderr.isatty(),
                           overrides=overrides)
-    except ScenarioError as e:
-        raise BadInput(str(e)) from None
-    except ValueError as e:
+    except (ScenarioError, ValueError) as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "table.md").read_text())
     print(f"wrote {args.out}/results.csv, table.md, table.json, study_metrics.png/pdf and "

@@ -36,7 +36,7 @@ def play(scenario, out_dir, host: str = LOCAL_HOST, announce=print, meshcat=None
     for name, key in CONTROLS:
         meshcat.AddButton(name, key)
     run = prepare_run(scenario, meshcat=meshcat, realtime_rate=1.0)
-    human = run.diagram.GetSubsystemByName("transport").GetSubsystemByName("human")
+    human = run.transport.GetSubsystemByName("human")
     clicks = meshcat.GetButtonClicks
     announce(f"Meshcat: {meshcat.web_url()} (open it in a browser; waiting for it to connect, Ctrl-C quits)")
     resets, seed = [], int(scenario.simulation.seed)

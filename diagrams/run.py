@@ -98,19 +98,21 @@ class PreparedRun:
         self._transport_context = self.transport.GetMyContextFromRoot(self.context)
         self._state_port = self.transport.GetOutputPort("object_state")
         self._progress = {"best_m": np.inf, "best_at_s": 0.0}  # run bookkeeping, not a system's state
+        self._lower = np.asarray(scenario.workspace.lower, float)
+        self._upper = np.asarray(scenario.workspace.upper, float)
+        self._goal = np.asarray(scenario.target.xyz, float)
         self.simulator.set_monitor(self._monitor)
 
     def _monitor(self, root_context):
         scenario, S, t = self.scenario, self._state_port.Eval(self._transport_context), root_context.get_time()
-        lower, upper = np.asarray(scenario.workspace.lower, float), np.asarray(scenario.workspace.upper, float)
-        if not np.all(np.isfinite(S)) or max(np.max(lower - S[0:3]), np.max(S[0:3] - upper)) > _DIVERGED_M:
+        if not np.all(np.isfinite(S)) or max(np.max(self._lower - S[0:3]), np.max(S[0:3] - self._upper)) > _DIVERGED_M:
             self.end_reason = "diverged"
             return EventStatus.ReachedTermination(
                 self.diagram, f"the object left the workspace by more than {_DIVERGED_M} m")
         if scenario.simulation.stop_at_target and t > 0 and at_target(scenario, S):
             self.end_reason = "at_target"
             return EventStatus.ReachedTermination(self.diagram, "object at the target, at rest")
-        distance = float(np.linalg.norm(S[0:3] - np.asarray(scenario.target.xyz, float)))
+        distance = float(np.linalg.norm(S[0:3] - self._goal))
         if distance < self._progress["best_m"] - _PROGRESS_M:
             self._progress.update(best_m=distance, best_at_s=t)
         stall_s = scenario.simulation.stall_timeout_s
