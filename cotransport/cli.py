@@ -17,9 +17,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
+
+# One BLAS thread, set before numpy loads: the planner's matrices (129 x 129
+# at N = 20) are too small for OpenBLAS's threads, which on a 2-core machine
+# cost more than they give (the MPC update's p50 3.2 ms with two, 2.4 ms with
+# one, side by side). An environment variable the user sets wins.
+for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
 
 
 class BadInput(Exception):

@@ -364,8 +364,13 @@ class TrustArbiter(LeafSystem):
             "decision", ValueProducer(allocate=Value(_NO_DECISION).Clone, calc=self._calc_decision),
             {self.all_input_ports_ticket(), self.abstract_state_ticket(self._memory_index)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(settings.time_step, 0.0, self._remember)
-        self.DeclareVectorOutputPort("robot_wrench", 6, self._calc_robot_wrench)
-        self.DeclareVectorOutputPort("status", len(STATUS_NAMES), self._calc_status)
+        # Computed from the decision alone (not from time or a continuous
+        # state): without these prerequisites Drake recomputes them, and
+        # everything downstream, at every integrator stage between ticks.
+        decided = {self._decision.ticket()}
+        self.DeclareVectorOutputPort("robot_wrench", 6, self._calc_robot_wrench, prerequisites_of_calc=decided)
+        self.DeclareVectorOutputPort("status", len(STATUS_NAMES), self._calc_status,
+                                     prerequisites_of_calc=decided | {self.abstract_state_ticket(self._memory_index)})
         self.DeclareAbstractOutputPort(
             "inferred_obstacle_points", lambda: Value(np.zeros((0, 3))), self._calc_points,
             prerequisites_of_calc={self.abstract_state_ticket(self._memory_index)})

@@ -400,10 +400,12 @@ class SafetyFilter(LeafSystem):
             "filtered", ValueProducer(allocate=Value((np.zeros(6), np.zeros(len(SAFETY_STATUS_NAMES)))).Clone,
                                       calc=lambda c, value: value.set_value(self.filter(c))),
             {self.all_input_ports_ticket()})
-        self.DeclareVectorOutputPort("robot_wrench", 6,
-                                     lambda c, o: o.SetFromVector(self._filtered.Eval(c)[0]))
+        filtered = {self._filtered.ticket()}
+        self.DeclareVectorOutputPort("robot_wrench", 6, lambda c, o: o.SetFromVector(self._filtered.Eval(c)[0]),
+                                     prerequisites_of_calc=filtered)
         self.DeclareVectorOutputPort("status", len(SAFETY_STATUS_NAMES),
-                                     lambda c, o: o.SetFromVector(self._filtered.Eval(c)[1]))
+                                     lambda c, o: o.SetFromVector(self._filtered.Eval(c)[1]),
+                                     prerequisites_of_calc=filtered)
 
     @property
     def settings(self) -> BarrierSettings:

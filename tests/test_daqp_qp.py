@@ -62,3 +62,29 @@ def test_a_program_with_a_nonlinear_part_is_refused():
     prog.AddCost(lambda z: z[0] ** 4, x[:1])
     with pytest.raises(ValueError, match="quadratic and linear costs"):
         DaqpQpSolver(prog)
+
+
+def test_a_semidefinite_hessian_is_handed_to_daqp_as_it_is():
+    """No Cholesky factor (the least-distance form needs one): DAQP
+    regularises the problem itself, and the answer is Clarabel's."""
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(3, "x")
+    prog.AddQuadraticCost(np.diag([2.0, 1.0, 0.0]), np.array([-1.0, 0.5, 1.0]), x, is_convex=True)
+    prog.AddBoundingBoxConstraint(-1.0, 1.0, x)
+    result = DaqpQpSolver(prog).solve()
+    assert result.success, result.status
+    np.testing.assert_allclose(result.z, ClarabelSolver().Solve(prog).get_x_val(), atol=1e-6)
+
+
+def test_variables_without_bounds_and_a_warm_start_give_the_same_solution():
+    prog = _random_qp(11)
+    free = prog.NewContinuousVariables(2, "free")
+    prog.AddQuadraticCost(np.eye(2), np.array([1.0, -2.0]), free, is_convex=True)
+    reference = ClarabelSolver().Solve(prog)
+    solver = DaqpQpSolver(prog)
+    cold = solver.solve()
+    warm = solver.solve(initial_guess=reference.get_x_val())
+    for result in (cold, warm):
+        assert result.success, result.status
+        np.testing.assert_allclose(result.z, reference.get_x_val(), atol=1e-5)
+    np.testing.assert_allclose(cold.z[-2:], [-1.0, 2.0], atol=1e-9)

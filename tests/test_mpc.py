@@ -263,3 +263,82 @@ def test_condensing_is_the_rollout_of_the_linear_dynamics():
     for k in range(N):
         x = A[k] @ x + B[k] @ U[6 * k:6 * k + 6] + c[k]
         np.testing.assert_allclose(G[k] @ U + h[k], x, rtol=1e-12, atol=1e-12)
+
+
+def test_the_condensed_cost_is_the_sum_over_the_rolled_out_states():
+    """H and the gradient by the backward recursion against the O(N^3) sum
+    sum_k G[k]' Q_k G[k] (and the cost of a random U, which both must give)."""
+    from cotransport.systems.mpc.kernels import condense, condensed_cost
+    rng = np.random.default_rng(6)
+    N = 9
+    A, B, c = rng.normal(size=(N, 12, 12)) * 0.3, rng.normal(size=(N, 12, 6)), rng.normal(size=(N, 12))
+    root = rng.normal(size=(N, 12, 12))
+    Q, b = np.einsum("kij,klj->kil", root, root), rng.normal(size=(N, 12))
+    Q[:-1, 6:, :], Q[:-1, :, 6:] = 0.0, 0.0  # the stage costs weigh the pose only, the terminal all
+    weight = rng.uniform(0.1, 1.0, 6 * N)
+    G, h = condense(rng.normal(size=12), A, B, c)
+    H, gradient = condensed_cost(A, B, h, Q, b, weight)
+    np.testing.assert_allclose(H, np.einsum("kai,kab,kbj->ij", G, Q, G) + np.diag(weight), rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(gradient, np.einsum("kai,kab,kb->i", G, Q, h) + np.einsum("kai,ka->i", G, b),
+                               rtol=1e-10, atol=1e-9)
+    assert np.array_equal(H, H.T)
+    U = rng.normal(size=6 * N)
+    x = G @ U + h
+    direct = 0.5 * np.einsum("ka,kab,kb->", x, Q, x) + np.einsum("ka,ka->", b, x) + 0.5 * U @ (weight * U)
+    constant = 0.5 * np.einsum("ka,kab,kb->", h, Q, h) + np.einsum("ka,ka->", b, h)
+    assert 0.5 * U @ H @ U + gradient @ U + constant == pytest.approx(direct, rel=1e-10)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_compiled_rows_are_the_numpy_reference(scenario, seed):
+    """The obstacle rows (walls, workspace faces, boxes; ties between
+    equidistant sample points broken alike) and the speed rows of the
+    compiled kernels against terms.obstacle_rows / terms.speed_rows, at
+    random poses near the obstacles and at level poses (exact ties)."""
+    from cotransport.systems.mpc import kernels, terms
+    scenario.obstacles = [wall("w", [0.75, 0.0, 0.0], [1.0, 0.0, 0.0]), box("b", [0.45, 0.3, 0.45], [0.1, 0.2, 0.3]),
+                          box("c", [0.3, -0.35, 0.3], [0.05, 0.4, 0.05])]
+    settings = mpc_settings(scenario)
+    rng = np.random.default_rng(seed)
+    x = np.zeros((40, 12))
+    x[:, 0:3] = rng.uniform([0.3, -0.4, 0.2], [0.7, 0.4, 0.7], size=(40, 3))
+    x[20:, 3:6] = rng.normal(size=(20, 3)) * [0.3, 0.3, 2.0]  # the first 20 level: ties
+    x[:, 6:] = rng.normal(size=(40, 6))
+    a_ref, lb_ref = terms.obstacle_rows(settings, x)
+    walls = settings.half_spaces.all
+    a, lb = kernels.wall_rows(x, settings.sample_points_O, np.array([o.point for o in walls]),
+                              np.array([o.normal for o in walls]), settings.rows_per_stage,
+                              settings.activation_distance_m, settings.safety_margin)
+    a_box, lb_box = kernels.box_rows(x, settings.half_size, np.array([o.center for o in settings.boxes]),
+                                     np.array([o.half_size for o in settings.boxes]),
+                                     settings.activation_distance_m, settings.safety_margin)
+    a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
+    assert np.array_equal(np.isfinite(lb), np.isfinite(lb_ref)) and np.isfinite(lb_ref).sum() > 100
+    np.testing.assert_allclose(a, a_ref, atol=1e-12)
+    np.testing.assert_allclose(lb[np.isfinite(lb)], lb_ref[np.isfinite(lb_ref)], atol=1e-12)
+    for compiled, reference in zip(kernels.speed_rows(x), terms.speed_rows(x)):
+        np.testing.assert_allclose(compiled, reference, atol=1e-12)
+
+
+def test_the_smallest_values_come_in_a_stable_order():
+    from cotransport.systems.mpc.kernels import _smallest
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        n = int(rng.integers(1, 60))
+        count = int(rng.integers(1, n + 1))
+        values = rng.integers(0, 5, n).astype(float) if trial % 2 else rng.normal(size=n)
+        assert np.array_equal(_smallest(values, count), np.argsort(values, kind="stable")[:count])
+
+
+def test_screened_rows_keep_their_coefficients_and_the_others_are_empty():
+    from scipy.sparse import csc_matrix
+    from cotransport.systems.mpc.kernels import screened_csc
+    rng = np.random.default_rng(8)
+    rows = rng.normal(size=(30, 11)) * (rng.uniform(size=(30, 11)) < 0.6)
+    lower, upper, kept = rng.normal(size=30) - 5, rng.normal(size=30) + 5, rng.uniform(size=30) < 0.4
+    data, indices, indptr, out_lower, out_upper = screened_csc(rows, lower, upper, kept)
+    dense = csc_matrix((data, indices, indptr), shape=rows.shape).toarray()
+    np.testing.assert_array_equal(dense[kept], rows[kept])
+    assert not dense[~kept].any()
+    np.testing.assert_array_equal(out_lower[kept], lower[kept])
+    assert np.all(np.isneginf(out_lower[~kept])) and np.all(np.isposinf(out_upper[~kept]))

@@ -7,31 +7,34 @@ import typing
 
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
+from scipy.sparse import csc_matrix
 
 from cotransport.systems.daqp_qp import DaqpQpSolver
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
-from cotransport.systems.mpc.kernels import condense
-from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, near_bounds,
-                                           obstacle_rows, solver_iterations_and_time, speed_rows,
-                                           state_cost_terms)
+from cotransport.systems.mpc import kernels
+from cotransport.systems.mpc.terms import (first_input_bounds, linearisation,
+                                           solver_iterations_and_time, state_cost_terms)
 
 _SLACK_CURVATURE = 1.0  # quadratic weight on the slacks, per m² (their L1 weight is slack_weight)
 
 # Screening (FastMpc): a row enters the QP only if, at the linearisation
-# point, it is within this of its bound: obstacle rows in metres, speed,
-# tilt and rate rows as a fraction of their limit. A solution that violates a
-# row left out is solved again with it, so the screening never changes the
-# solution, only how many rows the solver carries.
-_OBSTACLE_BAND_M = 0.20
+# point, it is within a band of its bound: obstacle rows within this many
+# metres, the speed, tilt, rate and input-bound rows within _BAND_FRACTION of
+# their limit. A solution that violates a row left out is solved again with
+# every row of its group, so the screening never changes the solution, only
+# how many rows the solver carries (and so its speed).
+_OBSTACLE_BAND_M = 0.05
+_BAND_FRACTION = 0.7
+
+# The rate rows of this many first stages, and the first input's bounds,
+# enter unscreened: the plan's start changes most from tick to tick, and a
+# row left out there was the cause of most second solves.
+_RATE_ROWS_ALWAYS_KEPT = 8
 
 # Beyond this many active-set changes (states already deep in a violation
 # take thousands) FastMpc solves the step with SparseMpc instead.
 _DAQP_ITERATION_LIMIT = 400
-
-_BAND_FRACTION = 0.7
-
-
 
 # The parts of FastMpc.solve whose wall time a Plan reports (Plan.timings).
 FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "coefficient_updates", "qp_assembly",
@@ -95,10 +98,13 @@ class FastMpc:
                 D[6 * (k - 1):6 * k, 6 * (k - 1):6 * k] = -np.eye(6)
             self._rate_A, self._rate_lower = D, np.tile(-s.rate_limit, N - 1)
             self._rate_rows = prog.AddLinearConstraint(D, self._rate_lower, -self._rate_lower, self._u)
+            self._rate_band = -_BAND_FRACTION * self._rate_lower
+            self._rate_band[:6 * _RATE_ROWS_ALWAYS_KEPT] = np.inf
         else:
             self._rate_rows = None
         # Where each group's variables sit in the program's decision vector.
         self._obstacle_columns = np.arange(nu + 1)
+        self._rate_columns = np.arange(nu)
         self._speed_columns = np.concatenate([np.arange(nu), nu + 1 + np.arange(6)])
         self._tilt_columns = np.concatenate([np.arange(nu), nu + 7 + np.arange(2)])
         assert list(prog.FindDecisionVariableIndices(self._tilt_slack)) == list(nu + 7 + np.arange(2))
@@ -117,6 +123,23 @@ class FastMpc:
         self._tilt_rows = prog.AddLinearConstraint(
             np.zeros((4 * N, nu + 2)), np.full(4 * N, -np.inf), np.zeros(4 * N),
             np.concatenate([self._u, self._tilt_slack]))
+        self._input_weight = np.tile(2 * s.Q_i, N)
+        # The bounds that do not change, and the screening bands, per row.
+        self._obstacle_upper = np.full(N * R, np.inf)
+        self._obstacle_band = np.full(N * R, _OBSTACLE_BAND_M)
+        self._speed_lower = np.full(12 * N, -np.inf)
+        self._speed_band = _BAND_FRACTION * np.tile(self._speed_limits, 2 * N)
+        self._tilt_lower = np.full(4 * N, -np.inf)
+        self._tilt_band = np.full(4 * N, _BAND_FRACTION * s.max_tilt)
+        # The input bounds as rows (the identity), for the screening.
+        self._input_rows = np.eye(nu)
+        self._input_band = _BAND_FRACTION * np.tile(s.u_max, N)
+        self._input_band[:6] = np.inf
+        walls = s.half_spaces.all
+        self._wall_points = np.array([o.point for o in walls], float).reshape(-1, 3)
+        self._wall_normals = np.array([o.normal for o in walls], float).reshape(-1, 3)
+        self._box_centers = np.array([o.center for o in s.boxes], float) if s.boxes else None
+        self._box_half_sizes = np.array([o.half_size for o in s.boxes], float) if s.boxes else None
         if qp_solver not in ("daqp", "clarabel"):
             raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
         self._daqp = DaqpQpSolver(prog, iter_limit=_DAQP_ITERATION_LIMIT) if qp_solver == "daqp" else None
@@ -147,32 +170,36 @@ class FastMpc:
 
         input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
         input_lower[:6], input_upper[:6] = first_input_bounds(s, u_previous)
-        self._input_bounds.evaluator().set_bounds(input_lower, input_upper)
         x_bar, u_bar, A, B, c = linearisation(s, S, previous)
         lap("linearisation")
-        G, h = condense(S, A, B, c)
+        G, h = kernels.condense(S, A, B, c)
         lap("condensing")
         Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
-        GtQ = np.swapaxes(G, 1, 2) @ Q  # (N, nu, 12)
-        H = GtQ.transpose(1, 0, 2).reshape(nu, 12 * N) @ G.reshape(12 * N, nu)
-        H[np.diag_indices(nu)] += np.tile(2 * s.Q_i, N)
-        gradient = np.einsum("kib,kb->i", GtQ, h) + np.einsum("kai,ka->i", G, b)
+        H, gradient = kernels.condensed_cost(A, B, h, Q, b, self._input_weight)
         lap("cost")
-        self._cost.evaluator().UpdateCoefficients(0.5 * (H + H.T), gradient, 0.0, is_convex=True)
+        self._cost.evaluator().UpdateCoefficients(H, gradient, 0.0, is_convex=True)
         lap("coefficient_updates")
         groups = self._row_groups(x_bar, G, h)
+        groups.append((self._input_bounds, self._rate_columns, self._input_rows, input_lower, input_upper,
+                       self._input_band))
 
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
         # Rows far from their bounds at the linearisation point are left out of
         # the QP; a solution that violates one of them is solved again with
         # every row of that group (so at most one solve more per group).
-        keep = [near_bounds(rows @ guess[columns], lower, upper, band)
+        keep = [kernels.rows_near_bounds(rows, guess[columns], lower, upper, band)
                 for _, columns, rows, lower, upper, band in groups]
         lap("rows")
         for _ in range(len(groups) + 1):
             for (binding, _, rows, lower, upper, _), kept in zip(groups, keep):
-                binding.evaluator().UpdateCoefficients(rows, np.where(kept, lower, -np.inf),
-                                                       np.where(kept, upper, np.inf))
+                # A row left out is written as an empty row without bounds;
+                # the rate rows' coefficients never change, only their bounds.
+                if binding is self._rate_rows or binding is self._input_bounds:
+                    binding.evaluator().set_bounds(np.where(kept, lower, -np.inf), np.where(kept, upper, np.inf))
+                else:
+                    data, indices, indptr, lower, upper = kernels.screened_csc(rows, lower, upper, kept)
+                    binding.evaluator().UpdateCoefficients(csc_matrix((data, indices, indptr), shape=rows.shape),
+                                                           lower, upper)
             lap("coefficient_updates")
             if self._daqp is not None:
                 result = self._daqp.solve(initial_guess=guess)
@@ -197,8 +224,7 @@ class FastMpc:
             if not success:
                 break
             violated_groups = [index for index, (_, columns, rows, lower, upper, _) in enumerate(groups)
-                               if np.any(~keep[index] & ((rows @ z[columns] > upper + 1e-6)
-                                                        | (rows @ z[columns] < lower - 1e-6)))]
+                               if np.any(~keep[index] & kernels.violated_rows(rows, z[columns], lower, upper, 1e-6))]
             if not violated_groups:
                 break
             for index in violated_groups:
@@ -207,7 +233,7 @@ class FastMpc:
             lap("rows")
         success = success and bool(np.all(np.isfinite(z)))
         u = z[:nu].reshape(N, 6)
-        x = np.vstack([S, np.einsum("kai,i->ka", G, z[:nu]) + h])
+        x = np.vstack([S, (G.reshape(12 * N, nu) @ z[:nu]).reshape(N, 12) + h])
         lap("extraction")
         return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
                     cost=cost, status=status, timings=timings)
@@ -217,33 +243,23 @@ class FastMpc:
         columns in the decision vector, rows, lower, upper, screening band)."""
         s = self.settings
         N, nu = s.horizon, 6 * s.horizon
-        groups = []
-        a, lb = obstacle_rows(s, x_bar[1:])  # (N, R, 12), (N, R)
-        R = s.obstacle_rows_per_stage
-        rows = np.zeros((N, R, nu + 1))
-        rows[:, :, :nu] = np.einsum("kra,kai->kri", a, G)
-        rows[:, :, nu] = np.isfinite(lb)
-        groups.append((self._obstacle_rows, self._obstacle_columns, rows.reshape(N * R, nu + 1),
-                       (lb - np.einsum("kra,ka->kr", a, h)).ravel(), np.full(N * R, np.inf), _OBSTACLE_BAND_M))
+        x = np.ascontiguousarray(x_bar[1:])
+        a, lb = kernels.wall_rows(x, s.sample_points_O, self._wall_points, self._wall_normals, s.rows_per_stage,
+                                  s.activation_distance_m, s.safety_margin)
+        if self._box_centers is not None:
+            a_box, lb_box = kernels.box_rows(x, s.half_size, self._box_centers, self._box_half_sizes,
+                                             s.activation_distance_m, s.safety_margin)
+            a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
+        rows, lower = kernels.obstacle_group(a, lb, G, h)
+        groups = [(self._obstacle_rows, self._obstacle_columns, rows, lower, self._obstacle_upper,
+                   self._obstacle_band)]
         if self._speed_rows is not None:
-            J, offset = speed_rows(x_bar[1:])
-            JG = np.einsum("kai,kij->kaj", J, G)
-            Jh = np.einsum("kai,ki->ka", J, h) + offset
-            rows = np.zeros((N, 12, nu + 6))
-            rows[:, 0:6, :nu], rows[:, 6:12, :nu] = JG, -JG
-            rows[:, :, nu:] = -np.vstack([np.eye(6), np.eye(6)])
-            bound = np.concatenate([self._speed_limits - Jh, self._speed_limits + Jh], axis=1)
-            groups.append((self._speed_rows, self._speed_columns, rows.reshape(12 * N, nu + 6),
-                           np.full(12 * N, -np.inf), bound.ravel(), _BAND_FRACTION * np.tile(self._speed_limits, 2 * N)))
-        tilt = G[:, 3:5, :]
-        rows = np.zeros((N, 4, nu + 2))
-        rows[:, 0:2, :nu], rows[:, 2:4, :nu] = tilt, -tilt
-        rows[:, :, nu:] = -np.vstack([np.eye(2), np.eye(2)])
-        bound = np.concatenate([s.max_tilt - h[:, 3:5], s.max_tilt + h[:, 3:5]], axis=1)
-        groups.append((self._tilt_rows, self._tilt_columns, rows.reshape(4 * N, nu + 2),
-                       np.full(4 * N, -np.inf), bound.ravel(), _BAND_FRACTION * s.max_tilt))
+            J, offset = kernels.speed_rows(x)
+            rows, upper = kernels.speed_group(J, offset, G, h, self._speed_limits)
+            groups.append((self._speed_rows, self._speed_columns, rows, self._speed_lower, upper, self._speed_band))
+        rows, upper = kernels.tilt_group(G, h, s.max_tilt)
+        groups.append((self._tilt_rows, self._tilt_columns, rows, self._tilt_lower, upper, self._tilt_band))
         if self._rate_rows is not None:
-            groups.append((self._rate_rows, slice(0, nu), self._rate_A, self._rate_lower, -self._rate_lower,
-                           -_BAND_FRACTION * self._rate_lower))
+            groups.append((self._rate_rows, self._rate_columns, self._rate_A, self._rate_lower, -self._rate_lower,
+                           self._rate_band))
         return groups
-

@@ -80,7 +80,7 @@ def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
         # dP_i/dS = [I, dR/droll r_i, dR/dpitch r_i, dR/dyaw r_i, 0] for each point
         dP_drpy = np.stack([np.einsum("kij,mj->kmi", dR[a], points_O) for a in range(3)], axis=-1)
         R = min(R_points, m * n_obs)
-        order = np.argsort(d, axis=1)[:, :R]
+        order = np.argsort(d, axis=1, kind="stable")[:, :R]
         stage = np.repeat(np.arange(N), R)
         pair = order.ravel()
         point = pair // n_obs
