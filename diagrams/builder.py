@@ -52,6 +52,7 @@ from cotransport.systems.mpc import MpcPlanner, Planner
 from cotransport.systems.object_dynamics import ObjectDynamics
 from cotransport.systems.safety import SafetyFilter
 from cotransport.systems.sampler import SampleAndHold
+from cotransport.systems.ur5e_dynamic import DynamicArmConfig
 
 
 def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner | None = None,
@@ -73,13 +74,15 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
     builder = DiagramBuilder()
     S0 = scenario.start_state
 
-    obj = builder.AddNamedSystem("object", ObjectDynamics(rigid_body_parameters(scenario), S0))
+    dynamic = isinstance(scenario.robot.arm, DynamicArmConfig)
+    obj = (builder.AddNamedSystem("object", MakeDynamicArmObject(scenario)) if dynamic
+           else builder.AddNamedSystem("object", ObjectDynamics(rigid_body_parameters(scenario), S0)))
     sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(Ts, S0))
-    builder.Connect(obj.get_output_port(), sampler.get_input_port())
+    builder.Connect(obj.GetOutputPort("object_state"), sampler.get_input_port())
 
     mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner or make_planner(scenario), c.p, Ts,
                                                    c.solve_time_budget_s if realtime else math.inf))
-    builder.Connect(obj.get_output_port(), mpc.GetInputPort("object_state"))
+    builder.Connect(obj.GetOutputPort("object_state"), mpc.GetInputPort("object_state"))
 
     arbiter = builder.AddNamedSystem("arbiter", TrustArbiter(arbiter_settings(scenario)))
     builder.Connect(sampler.get_output_port(), arbiter.GetInputPort("object_state"))
@@ -93,7 +96,10 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
 
     human = _add_human(builder, scenario, obj, mpc, meshcat)
     sensor = builder.AddNamedSystem("sensor", make_sensor(scenario))
-    builder.Connect(human.GetOutputPort("human_wrench"), sensor.GetInputPort("true_wrench"))
+    # The sensor reads the true human wrench (kinematic arm) or the controller's
+    # estimate from the plant's wrist reading (dynamic arm).
+    builder.Connect(obj.GetOutputPort("human_wrench_estimate") if dynamic else human.GetOutputPort("human_wrench"),
+                    sensor.GetInputPort("true_wrench"))
     noise = builder.AddNamedSystem("sensor_noise", RandomSource(RandomDistribution.kGaussian, 6, Ts))
     dropout = builder.AddNamedSystem("sensor_dropout", RandomSource(RandomDistribution.kUniform, 1, Ts))
     builder.Connect(noise.get_output_port(), sensor.GetInputPort("noise"))
@@ -104,7 +110,7 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
     builder.Connect(human.GetOutputPort("human_wrench"), obj.GetInputPort("human_wrench"))
     builder.Connect(robot_wrench, obj.GetInputPort("robot_wrench"))
 
-    builder.ExportOutput(obj.get_output_port(), "object_state")
+    builder.ExportOutput(obj.GetOutputPort("object_state"), "object_state")
     builder.ExportOutput(human.GetOutputPort("human_wrench"), "human_wrench")
     builder.ExportOutput(robot_wrench, "robot_wrench")
     builder.ExportOutput(arbiter.GetOutputPort("robot_wrench"), "policy_robot_wrench")
@@ -122,12 +128,19 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
             "no_intent", ConstantVectorSource(np.zeros(len(INTENT_NAMES)))).get_output_port()
     builder.ExportOutput(intent_port, "human_intent")
 
-    _add_arm(builder, scenario, sampler, robot_wrench, meshcat)
+    if dynamic:
+        for name in ("joint_positions", "joint_torques", "arm_tracking", "human_wrench_estimate",
+                     "reference_object_state", "arm_actuation"):
+            builder.ExportOutput(obj.GetOutputPort(name), name)
+        if meshcat is not None:
+            _draw_arm(builder, scenario, obj.GetOutputPort("joint_positions"), meshcat)
+    else:
+        _add_arm(builder, scenario, sampler, robot_wrench, meshcat)
     if meshcat is not None:
         from cotransport.diagrams.drawing import CotransportDrawing
         live = getattr(scenario.human.model, "name", "") == "live"  # a person plays: gauges in the page
         drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, Ts, gauges=live))
-        builder.Connect(obj.get_output_port(), drawing.GetInputPort("object_state"))
+        builder.Connect(obj.GetOutputPort("object_state"), drawing.GetInputPort("object_state"))
         builder.Connect(human.GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
         builder.Connect(robot_wrench, drawing.GetInputPort("robot_wrench"))
         builder.Connect(intent_port, drawing.GetInputPort("human_intent"))
@@ -144,7 +157,7 @@ def _add_human(builder, scenario, obj, mpc, meshcat):
     """The scenario's human model, its declared input ports connected."""
     human = builder.AddNamedSystem("human", scenario.human.model.make(human_task(scenario, meshcat)))
     if human.HasInputPort("object_state"):
-        builder.Connect(obj.get_output_port(), human.GetInputPort("object_state"))
+        builder.Connect(obj.GetOutputPort("object_state"), human.GetInputPort("object_state"))
     if human.HasInputPort("noise"):
         noise = builder.AddNamedSystem("human_noise", RandomSource(
             RandomDistribution.kGaussian, human.GetInputPort("noise").size(), scenario.controller.time_step))
@@ -164,7 +177,7 @@ def _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor):
     if abs(settings.time_step - scenario.controller.time_step) > 1e-12:
         # The filter acts at its own, faster period, on the state sampled at it.
         fast = builder.AddNamedSystem("safety_sampler", SampleAndHold(settings.time_step, scenario.start_state))
-        builder.Connect(obj.get_output_port(), fast.get_input_port())
+        builder.Connect(obj.GetOutputPort("object_state"), fast.get_input_port())
         sampler = fast
     builder.Connect(sampler.get_output_port(), safety.GetInputPort("object_state"))
     builder.Connect(arbiter.GetOutputPort("robot_wrench"), safety.GetInputPort("nominal_robot_wrench"))
@@ -180,11 +193,6 @@ def _add_arm(builder, scenario, sampler, robot_wrench, meshcat):
     from cotransport.systems.ur5e import Ur5eArm, add_ur5e, initial_joint_positions
     mount = ur5e_mount(scenario)
     plant = MultibodyPlant(time_step=0.0)
-    scene_graph = None
-    if meshcat is not None:
-        from pydrake.geometry import SceneGraph
-        scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-        plant.RegisterAsSourceForSceneGraph(scene_graph)
     add_ur5e(plant, mount.X_W_base)
     plant.Finalize()
     q0 = initial_joint_positions(mount, scenario.start_state)
@@ -195,15 +203,93 @@ def _add_arm(builder, scenario, sampler, robot_wrench, meshcat):
     builder.ExportOutput(arm.GetOutputPort("joint_torques"), "joint_torques")
     builder.ExportOutput(arm.GetOutputPort("tracking"), "arm_tracking")
     if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
-        from pydrake.systems.rendering import MultibodyPositionToGeometryPose
-        to_pose = builder.AddNamedSystem("ur5e_to_pose", MultibodyPositionToGeometryPose(plant))
-        builder.Connect(arm.GetOutputPort("joint_positions"), to_pose.get_input_port())
-        builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
-        params = MeshcatVisualizerParams()
-        params.role = Role.kIllustration
-        params.publish_period = scenario.controller.time_step
-        params.prefix = "ur5e"
-        viz = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
-        viz.set_name("meshcat_visualizer")
+        _draw_arm(builder, scenario, arm.GetOutputPort("joint_positions"), meshcat)
     return arm
+
+
+def _draw_arm(builder, scenario, joint_positions, meshcat):
+    """The UR5e's geometry in Meshcat at the given joint positions (a plant of
+    its own for the geometry, registered with a SceneGraph)."""
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+    from cotransport.systems.ur5e import add_ur5e
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    plant = MultibodyPlant(time_step=0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    add_ur5e(plant, ur5e_mount(scenario).X_W_base)
+    plant.Finalize()
+    to_pose = builder.AddNamedSystem("ur5e_to_pose", MultibodyPositionToGeometryPose(plant))
+    builder.Connect(joint_positions, to_pose.get_input_port())
+    builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+    params = MeshcatVisualizerParams()
+    params.role = Role.kIllustration
+    params.publish_period = scenario.controller.time_step
+    params.prefix = "ur5e"
+    viz = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    viz.set_name("meshcat_visualizer")
+
+
+def MakeDynamicArmObject(scenario) -> Diagram:
+    """``robot.arm: dynamic``: the UR5e and the object in a MultibodyPlant under
+    the admittance controller (:mod:`cotransport.systems.ur5e_dynamic`), a
+    diagram with ObjectDynamics' ports (``human_wrench``, ``robot_wrench``
+    in; ``object_state`` out) and the arm's: ``joint_positions``,
+    ``joint_torques`` (the plant's net actuation), ``arm_tracking``,
+    ``human_wrench_estimate``, ``reference_object_state``, ``arm_actuation``
+    and ``arm_state``. Its systems: ``plant``, ``admittance``,
+    ``object_state``, ``wrist_sensor``, ``human_wrench_on_object``,
+    ``actuation_monitor``, ``joint_positions``."""
+    from cotransport.systems.ur5e import initial_joint_positions
+    from cotransport.systems.ur5e_dynamic import (ActuationMonitor, AdmittanceSettings, HumanWrenchOnObject,
+                                                  ObjectStateFromPlant,
+                                                  Ur5eAdmittanceController, WristForceTorque, make_arm_plant,
+                                                  weight_shares)
+    config = scenario.robot.arm
+    mount = ur5e_mount(scenario)
+    params = rigid_body_parameters(scenario)
+    S0 = scenario.start_state
+    sub = DiagramBuilder()
+    plant, arm, body = make_arm_plant(mount, params, config)
+    sub.AddNamedSystem("plant", plant)
+    q0 = initial_joint_positions(mount, S0)
+    plant.SetDefaultPositions(arm, q0)
+    robot_share, human_share = weight_shares(scenario.robot.grasp_offset_O, scenario.human.grasp_offset_O)
+    settings = AdmittanceSettings(mount=mount, params=params, object_mass=scenario.object.mass,
+                                  object_inertia=np.asarray(scenario.object.inertia_diagonal(), float),
+                                  robot_weight_share=robot_share,
+                                  human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
+                                  period_s=config.admittance_period_s)
+    controller = sub.AddNamedSystem("admittance", Ur5eAdmittanceController(settings, S0, q0))
+    state = sub.AddNamedSystem("object_state", ObjectStateFromPlant(plant, scenario.controller.time_step, S0))
+    wrist = sub.AddNamedSystem("wrist_sensor", WristForceTorque(plant))
+    human = sub.AddNamedSystem("human_wrench_on_object", HumanWrenchOnObject(
+        body.index(), scenario.human.grasp_offset_O, human_share * scenario.object.mass * 9.81))
+    sub.Connect(plant.get_state_output_port(), state.GetInputPort("plant_state"))
+    sub.Connect(plant.get_state_output_port(), wrist.GetInputPort("plant_state"))
+    sub.Connect(plant.get_reaction_forces_output_port(), wrist.GetInputPort("reaction_forces"))
+    sub.Connect(plant.get_state_output_port(arm), controller.GetInputPort("arm_state"))
+    sub.Connect(plant.get_generalized_acceleration_output_port(arm), controller.GetInputPort("arm_acceleration"))
+    sub.Connect(wrist.GetOutputPort("wrist_wrench"), controller.GetInputPort("wrist_wrench"))
+    sub.Connect(controller.GetOutputPort("desired_state"), plant.get_desired_state_input_port(arm))
+    sub.Connect(controller.GetOutputPort("feedforward_torque"), plant.get_actuation_input_port(arm))
+    sub.Connect(plant.get_body_poses_output_port(), human.GetInputPort("body_poses"))
+    sub.Connect(human.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    sub.ExportInput(human.GetInputPort("human_wrench"), "human_wrench")
+    sub.ExportInput(controller.GetInputPort("robot_wrench"), "robot_wrench")
+    sub.ExportOutput(state.GetOutputPort("object_state"), "object_state")
+    sub.ExportOutput(plant.get_state_output_port(arm), "arm_state")
+    sub.ExportOutput(plant.get_net_actuation_output_port(arm), "joint_torques")
+    monitor = sub.AddNamedSystem("actuation_monitor", ActuationMonitor(config.servo_period_s))
+    sub.Connect(plant.get_net_actuation_output_port(arm), monitor.get_input_port())
+    sub.ExportOutput(monitor.get_output_port(), "arm_actuation")
+    sub.ExportOutput(controller.GetOutputPort("tracking"), "arm_tracking")
+    sub.ExportOutput(controller.GetOutputPort("human_wrench_estimate"), "human_wrench_estimate")
+    sub.ExportOutput(controller.GetOutputPort("reference_object_state"), "reference_object_state")
+    from pydrake.systems.primitives import MatrixGain
+    positions = sub.AddNamedSystem("joint_positions", MatrixGain(np.hstack([np.eye(6), np.zeros((6, 6))])))
+    sub.Connect(plant.get_state_output_port(arm), positions.get_input_port())
+    sub.ExportOutput(positions.get_output_port(), "joint_positions")
+    diagram = sub.Build()
+    diagram.set_name("object")
+    return diagram

@@ -182,15 +182,29 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
         speed = np.abs(np.diff(q, axis=0)) / Ts if len(q) > 1 else np.zeros((1, 6))
         status = np.nan_to_num(log["arm_status"]).astype(int)
         cannot = []
-        for code in (1, 2, 3):
+        for code in (1, 2, 3, 4):
             for interval in _intervals(times, status == code, Ts):
                 cannot.append({"start_s": interval[0], "end_s": interval[1], "reason": ARM_STATUS[code]})
+        dynamic = "arm_torque_saturated_s" in log
+        peak = (np.array([log[f"arm_peak_torque_fraction{i}"][-1] for i in range(1, 7)]) if dynamic
+                else np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM)
         summary["arm"] = {
-            "peak_torque_fraction": [finite_or_none(v) for v in np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM],
+            "model": "dynamic" if dynamic else "kinematic",
+            # Dynamic: the plant's net actuation over every servo step; kinematic: the torques
+            # it would need, at the ticks.
+            "peak_torque_fraction": [finite_or_none(v) for v in peak],
             "peak_speed_fraction": [finite_or_none(v) for v in np.nanmax(speed, axis=0) / SPEED_LIMIT_RAD_PER_S],
             "max_position_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
             "cannot_follow": sorted(cannot, key=lambda c: c["start_s"]),
         }
+        if dynamic:
+            error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
+            # The estimate at a tick is the controller's last (one admittance period old).
+            summary["arm"].update({
+                "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
+                "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
+                "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),
+            })
     return summary
 
 

@@ -50,6 +50,9 @@ _LOGGED = [  # (exported port, column prefix, column names)
     ("joint_positions", "q", tuple(str(i) for i in range(1, 7))),
     ("joint_torques", "tau", tuple(str(i) for i in range(1, 7))),
     ("arm_tracking", "arm_", ("position_error_m", "angle_error_rad", "min_singular_value", "status")),
+    # The dynamic arm only:
+    ("human_wrench_estimate", "uh_est_", WRENCH_NAMES),
+    ("arm_actuation", "arm_", tuple(f"peak_torque_fraction{i}" for i in range(1, 7)) + ("torque_saturated_s",)),
 ]
 
 
@@ -101,10 +104,16 @@ class PreparedRun:
         self._lower = np.asarray(scenario.workspace.lower, float)
         self._upper = np.asarray(scenario.workspace.upper, float)
         self._goal = np.asarray(scenario.target.xyz, float)
+        # The run is judged at every controller tick: the safety filter's period, else Ts.
+        barrier = getattr(scenario.controller.safety_filter, "time_step_s", None)
+        self._monitor_period = min(scenario.controller.time_step, barrier or np.inf)
         self.simulator.set_monitor(self._monitor)
 
     def _monitor(self, root_context):
-        scenario, S, t = self.scenario, self._state_port.Eval(self._transport_context), root_context.get_time()
+        t = root_context.get_time()
+        if abs(t / self._monitor_period - round(t / self._monitor_period)) > 1e-6:
+            return EventStatus.DidNothing()  # between the controllers' ticks (the dynamic arm's servo steps)
+        scenario, S = self.scenario, self._state_port.Eval(self._transport_context)
         if not np.all(np.isfinite(S)) or max(np.max(self._lower - S[0:3]), np.max(S[0:3] - self._upper)) > _DIVERGED_M:
             self.end_reason = "diverged"
             return EventStatus.ReachedTermination(

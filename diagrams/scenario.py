@@ -38,7 +38,7 @@ from cotransport.diagrams.schema import (HUMAN_MODEL_NAMES, KNOWERS, PLANNER_NAM
                                          ObstacleConfig, PoseConfig, RobotConfig, Scenario,
                                          ScenarioDeprecationWarning, ScenarioError, SensorConfig, SensorFaultConfig,
                                          SimulationConfig, WorkspaceConfig)
-from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, from_shorthand,
+from cotransport.diagrams.variants import (ARMS, HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, from_shorthand,
                                            shorthands, union_members)
 from cotransport.systems.humans import ReplayHumanConfig
 
@@ -146,6 +146,9 @@ def _translate_legacy(raw: dict, filename) -> dict:
         if isinstance(controller.get("safety_filter"), str):  # a shorthand, not the earlier schema
             controller["safety_filter"] = _tagged(SAFETY_FILTERS, controller["safety_filter"], filename,
                                                   "controller.safety_filter")
+    robot = raw.get("robot")
+    if isinstance(robot, dict) and isinstance(robot.get("arm"), str):  # a shorthand
+        robot["arm"] = _tagged(ARMS, robot["arm"], filename, "robot.arm")
     human = raw.get("human")
     if isinstance(human, dict):
         common = set(_fields(HumanConfig)) - {"model"}
@@ -243,6 +246,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
     _validate_variant(c.policy, f, "controller.policy")
     _validate_variant(c.planner, f, "controller.planner")
     _validate_variant(c.safety_filter, f, "controller.safety_filter")
+    _validate_variant(scenario.robot.arm, f, "robot.arm")
     _require(c.terminal_cost in ("lqr", "none"), f, "controller.terminal_cost",
              f"must be 'lqr' or 'none', got {c.terminal_cost!r}")
     _require(c.time_step > 0, f, "controller.time_step", f"must be > 0, got {c.time_step}")
@@ -347,7 +351,7 @@ def load_scenario(filename, check_reach: bool = True, **overrides) -> Scenario:
 
 
 _VARIANT_KINDS = {"controller.policy": POLICIES, "controller.planner": PLANNERS,
-                  "controller.safety_filter": SAFETY_FILTERS, "human.model": HUMAN_MODELS}
+                  "controller.safety_filter": SAFETY_FILTERS, "human.model": HUMAN_MODELS, "robot.arm": ARMS}
 
 
 def _parse_value(dotted: str, value, schema):

@@ -16,12 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, HumanModel,
-                                           PlannerVariant, PolicyVariant, SafetyFilterVariant, shorthands)
+from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, ArmVariant,
+                                           HumanModel, PlannerVariant, PolicyVariant, SafetyFilterVariant,
+                                           shorthands)
 from cotransport.systems.humans import BlendedHumanConfig
 from cotransport.systems.mpc import FastMpcConfig
 from cotransport.systems.policies import TrustSafeStopConfig
 from cotransport.systems.safety import BrakingBarrierConfig
+from cotransport.systems.ur5e import KinematicArmConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 if not SCENARIO_DIR.is_dir():  # installed (non-editable) layout
@@ -90,8 +92,14 @@ class RobotConfig:
     # U^r: the box of robot wrenches, |F_i| <= force_limit_N, |tau_i| <= torque_limit_Nm.
     force_limit_N: float = 100.0
     torque_limit_Nm: float = 15.0
-    # Whether to run the UR5e kinematics and torque check during the run.
+    # Whether to run the UR5e kinematics and torque check during the run
+    # (kinematic arm; the dynamic arm is the plant and always runs).
     simulate_arm: bool = True
+    # The arm (a variant): !KinematicArmConfig (kinematic, the default: the
+    # robot's wrench acts on the object, the paper's idealisation) or
+    # !DynamicArmConfig (dynamic: the UR5e and the object in a MultibodyPlant,
+    # admittance control through the joints; systems/ur5e_dynamic.py).
+    arm: ArmVariant = dc.field(default_factory=KinematicArmConfig)
 
 
 @dc.dataclass

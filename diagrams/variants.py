@@ -21,17 +21,21 @@ from cotransport.systems.humans import (BlendedHumanConfig, LiveHumanConfig, Ora
 from cotransport.systems.mpc import FastMpcConfig, ReferencePlannerConfig, SparseMpcConfig
 from cotransport.systems.policies import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
 from cotransport.systems.safety import BrakingBarrierConfig, NoSafetyFilterConfig
+from cotransport.systems.ur5e import KinematicArmConfig
+from cotransport.systems.ur5e_dynamic import DynamicArmConfig
 
 # The first of each tuple is the default (and what an untagged mapping loads as).
 HUMAN_MODELS = (BlendedHumanConfig, ReplayHumanConfig, LiveHumanConfig, OracleFollowerConfig)
 POLICIES = (TrustSafeStopConfig, TrustConfig, MpcOnlyConfig, FollowerConfig)
 PLANNERS = (FastMpcConfig, SparseMpcConfig, ReferencePlannerConfig)
 SAFETY_FILTERS = (BrakingBarrierConfig, NoSafetyFilterConfig)
+ARMS = (KinematicArmConfig, DynamicArmConfig)
 
 HumanModel = typing.Union[HUMAN_MODELS]
 PolicyVariant = typing.Union[POLICIES]
 PlannerVariant = typing.Union[PLANNERS]
 SafetyFilterVariant = typing.Union[SAFETY_FILTERS]
+ArmVariant = typing.Union[ARMS]
 
 
 def shorthands(kinds: tuple) -> dict:

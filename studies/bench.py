@@ -7,7 +7,10 @@ inferred points, the waypoint target, the wrench applied last). On those
 states, side by side in one process:
 
 * ``fast_update_ms``: the whole FastMpc update (linearisation, condensing,
-  coefficient updates, the DAQP solves, extraction), wall clock;
+  coefficient updates, the DAQP solves, extraction), wall clock, over every
+  state twice: in a pass of its own before the sparse planner's and again
+  after it (no solve runs right after another planner's, whose work would
+  have emptied the caches);
 * ``sparse_update_ms``: the same for SparseMpc (Clarabel), on the same
   states, and ``sparse_over_fast_p50``, the ratio of their medians;
 * ``local_optimality_check``: the SNOPT reference planner warm started from
@@ -120,21 +123,27 @@ def benchmark_peers(samples, picks, progress: bool = False) -> dict:
     built, last, fast_ms = {}, {}, []
     results = {name: {"ms": [], "ratios": [], "failures": 0} for name in ("casadi_ipopt", "snopt_reference",
                                                                          "sparse_clarabel")}
-    iterator = picks
-    if progress:
-        from tqdm import tqdm
-        iterator = tqdm(picks, desc="bench peers", unit="state")
-    for i in iterator:
-        scenario, S, previous, points, target, u_previous = samples[i]
+    for i in picks:
+        scenario = samples[i][0]
         if scenario.name not in built:
             settings = mpc_settings(scenario)
             built[scenario.name] = (settings, FastMpc(settings), CasadiPlanner(settings), ReferencePlanner(settings),
                                     SparseMpc(settings))
-        settings, fast, casadi, reference, sparse = built[scenario.name]
+    fast_costs = []
+    for i in picks:  # the fast planner in a pass of its own (see benchmark_mpc)
+        scenario, S, previous, points, target, u_previous = samples[i]
+        settings, fast = built[scenario.name][0:2]
         start = time.perf_counter()
         plan = fast.solve(S, previous, points, target, u_previous)
         fast_ms.append(1000 * (time.perf_counter() - start))
-        fast_cost = plan_cost(settings, S, plan.u, _rollout(settings, S, plan.u), points, target)
+        fast_costs.append(plan_cost(settings, S, plan.u, _rollout(settings, S, plan.u), points, target))
+    iterator = list(zip(picks, fast_costs))
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(iterator, desc="bench peers", unit="state")
+    for i, fast_cost in iterator:
+        scenario, S, previous, points, target, u_previous = samples[i]
+        settings, _, casadi, reference, sparse = built[scenario.name]
         for name, solver in (("casadi_ipopt", casadi), ("snopt_reference", reference), ("sparse_clarabel", sparse)):
             own = last.get((scenario.name, name))  # its own last plan in this run, shifted by the solver
             guesses = [None, own] if name == "snopt_reference" and own is not None else [own]
@@ -181,30 +190,46 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         clearances[f"{name}:{policy}"] = clearance
     picks = np.linspace(0, len(samples) - 1, min(n_states, len(samples))).round().astype(int)
     planners = {}
-    fast_ms, sparse_ms, reference_ms, ratios, violations, breakdown = [], [], [], [], [], []
-    fast_fell_back = 0
+    for i in picks:
+        scenario = samples[i][0]
+        if scenario.name not in planners:
+            settings = mpc_settings(scenario)
+            planners[scenario.name] = (settings, FastMpc(settings), SparseMpc(settings), ReferencePlanner(settings))
+
+    def timed_pass(which: int, description: str):
+        """Every picked state through one planner, timed; each planner has a
+        pass of its own, so no solve runs on caches another planner filled."""
+        plans, times = [], []
+        iterator = picks
+        if progress:
+            from tqdm import tqdm
+            iterator = tqdm(picks, desc=description, unit="state")
+        for i in iterator:
+            scenario, S, previous, points, target, u_previous = samples[i]
+            planner = planners[scenario.name][which]
+            start = time.perf_counter()
+            plans.append(planner.solve(S, previous, points, target, u_previous))
+            times.append(1000 * (time.perf_counter() - start))
+        return plans, times
+
+    # The fast planner before and after the sparse one (its times pooled), so
+    # that a drift in the machine's load shows in both.
+    fast_plans, fast_ms = timed_pass(1, "bench mpc: fast")
+    _, sparse_ms = timed_pass(2, "bench mpc: sparse")
+    _, fast_again_ms = timed_pass(1, "bench mpc: fast again")
+    fast_ms += fast_again_ms
+    reference_ms, ratios, violations, breakdown = [], [], [], []
+    fast_fell_back = sum("then sparse" in plan.status for plan in fast_plans)
     reference_failures = 0
-    iterator = picks
+    iterator = zip(picks, fast_plans)
     if progress:
         from tqdm import tqdm
-        iterator = tqdm(picks, desc="bench mpc", unit="state")
-    for i in iterator:
+        iterator = tqdm(list(iterator), desc="bench mpc: reference", unit="state")
+    for i, plan in iterator:
         scenario, S, previous, points, target, u_previous = samples[i]
-        key = scenario.name
-        if key not in planners:
-            settings = mpc_settings(scenario)
-            planners[key] = (settings, FastMpc(settings), SparseMpc(settings), ReferencePlanner(settings))
-        settings, fast, sparse, reference = planners[key]
-        start = time.perf_counter()
-        sparse.solve(S, previous, points, target, u_previous)
-        sparse_ms.append(1000 * (time.perf_counter() - start))
-        start = time.perf_counter()
-        plan = fast.solve(S, previous, points, target, u_previous)
-        fast_ms.append(1000 * (time.perf_counter() - start))
+        settings, _, _, reference = planners[scenario.name]
         if plan.timings:
             breakdown.append([1000 * plan.timings[part] for part in FAST_UPDATE_PARTS])
-        if "then sparse" in plan.status:
-            fast_fell_back += 1
         rollout = [S]
         for u in plan.u:
             rollout.append(discrete_step(rollout[-1], u, settings.time_step, settings.params))

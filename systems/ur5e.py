@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import functools
+import typing
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
@@ -46,7 +47,7 @@ TORQUE_LIMITS_NM = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
 SPEED_LIMIT_RAD_PER_S = np.pi  # 180 deg/s on every joint
 GRASP_FRAME = "tool0"
 REACH_M = 0.85  # UR5e's rated reach from the shoulder
-STATUS_NAMES = {0: "following", 1: "out_of_reach", 2: "joint_limit", 3: "singular"}
+STATUS_NAMES = {0: "following", 1: "out_of_reach", 2: "joint_limit", 3: "singular", 4: "torque_saturated"}
 
 # Tracking tolerances beyond which the arm "cannot follow" the object.
 _POSITION_TOLERANCE_M = 0.005
@@ -54,6 +55,20 @@ _ANGLE_TOLERANCE_RAD = np.radians(2.0)
 _SINGULAR_VALUE_MIN = 0.02
 # A nominal elbow-up configuration used to seed inverse kinematics.
 _Q_SEED = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
+
+
+@dc.dataclass
+class KinematicArmConfig:
+    """``robot.arm: !KinematicArmConfig {}`` (the default; shorthand
+    ``kinematic``): :class:`Ur5eArm`, the paper's idealised arm: the robot's
+    wrench acts on the object directly, the arm follows by inverse kinematics
+    and reports the torques it would need. For the arm as a plant see
+    :class:`cotransport.systems.ur5e_dynamic.DynamicArmConfig`."""
+
+    name: typing.ClassVar[str] = "kinematic"
+
+    def problems(self):
+        return iter(())
 
 
 def ur5e_urdf() -> str:

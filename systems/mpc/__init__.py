@@ -40,15 +40,21 @@ Three planners solve it:
   (``discrete_step_with_jacobians``, the RK4 model the simulator runs) around
   the previous plan shifted by one step, and the states are eliminated
   (condensing, S_{k+1} = G_k U + h_k), which leaves a dense QP in the 6N
-  inputs and nine slacks. It lives in a ``MathematicalProgram`` built once and
-  updated in place, and is solved by DAQP, a dual active-set solver
-  (:mod:`cotransport.systems.daqp_qp`), started from the shifted plan. Rows
-  far from their bounds at the linearisation point (by more than 0.2 m for
-  obstacle rows, 70 % of the limit for speed, tilt and rate rows) are left
-  out; a solution violating a left-out row is solved again with it, so this
-  screening changes how many rows DAQP carries, not the solution. When DAQP
-  hits its iteration limit (states already deep in a violation) the step is
-  solved by :class:`SparseMpc`.
+  inputs and nine slacks; its Hessian is formed by a backward recursion in
+  O(N^2). The hot path (linearisation, condensing, the Hessian, every row,
+  the screening) is compiled (:mod:`cotransport.systems.mpc.kernels`, numba,
+  each kernel tested against its numpy reference). The QP lives in a
+  ``MathematicalProgram`` built once and updated in place (the rows as
+  sparse matrices, the constant rate rows by their bounds only), and is
+  solved by DAQP, a dual active-set solver (:mod:`cotransport.systems.daqp_qp`),
+  started from the shifted plan. Rows far from their bounds at the
+  linearisation point (by more than 5 cm for obstacle rows, 70 % of the
+  limit for speed, tilt, rate and input-bound rows; the first input's bounds
+  and the first 8 stages' rate rows always enter) are left out; a solution
+  violating a left-out row is solved again with its group, so this screening
+  changes how many rows DAQP carries, not the solution. When DAQP hits its
+  iteration limit (states already deep in a violation) the step is solved by
+  :class:`SparseMpc`.
 * :class:`SparseMpc`: the same iteration with the states kept as variables
   and the dynamics as equality constraints, a sparse QP for Drake's Clarabel
   (interior point). Slower; a second planner to compare with.

@@ -242,7 +242,6 @@ class FastMpc:
         """The QP's rows in the inputs (and slacks), by kind: (binding, its
         columns in the decision vector, rows, lower, upper, screening band)."""
         s = self.settings
-        N, nu = s.horizon, 6 * s.horizon
         x = np.ascontiguousarray(x_bar[1:])
         a, lb = kernels.wall_rows(x, s.sample_points_O, self._wall_points, self._wall_normals, s.rows_per_stage,
                                   s.activation_distance_m, s.safety_margin)

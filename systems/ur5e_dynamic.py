@@ -1,0 +1,555 @@
+"""The UR5e as a plant (``robot.arm: !DynamicArmConfig {}``, shorthand ``dynamic``).
+
+Where the kinematic arm (:mod:`cotransport.systems.ur5e`) lets the robot's
+wrench act on the object directly, here the object is a rigid body welded to
+the UR5e's flange in a discrete ``MultibodyPlant`` (SAP, Earth's gravity on
+the arm and the object), and the robot acts only through its joints, as a
+real UR5e under an admittance controller does:
+
+* :func:`make_arm_plant`: the UR5e of ``airo-models`` with the object (its
+  mass and box inertia) welded at the grasp ``X_OG``. Its six joint
+  actuators are PD-controlled by the plant (SAP's implicit PD at the servo
+  period, as a UR's joint servo at 500 Hz), with the rated effort limits
+  150/150/150/28/28/28 N·m (``JointActuator.effort_limit``), which the plant
+  enforces on the total actuation (PD plus feed-forward).
+* :class:`HumanWrenchOnObject`: the human's wrench u^h (force in W, torque in
+  O, about the centre of mass) as an ``ExternallyAppliedSpatialForce`` at the
+  human's grasp point (the torque moved there), plus the human's share of the
+  object's weight (see *Weight*).
+* :class:`ObjectStateFromPlant`: S (12) of the object body, measured from the
+  plant, for every controller and the human (yaw kept continuous).
+* :class:`WristForceTorque`: the wrist sensor's reading, the wrench the
+  object exerts on the flange, from the plant's reaction forces at the weld:
+  (torque, force) at the flange origin, in W.
+* :class:`Ur5eAdmittanceController`, every admittance period (4 ms; the
+  joint servo in the plant runs at 2 ms): the human wrench estimated from the
+  wrist reading with payload compensation (the object's known mass and
+  inertia, its acceleration from the joints' at the reading's step, the
+  robot's share of its weight); an admittance whose virtual model is the
+  project's ``ObjectDynamics`` (the model the MPC plans with) driven by that
+  estimate plus u^r, kept within 2 cm / 3 deg of the real object
+  (anti-windup); dead-beat damped least-squares inverse kinematics of the
+  virtual grasp to the joints' desired state (joint speeds clipped to 180
+  deg/s, positions to the URDF's limits), which moves on linearly between
+  updates; and the feed-forward torque: the inverse dynamics of arm and
+  object at the desired acceleration with gravity, less the torques of the
+  human's weight share and of the estimated human wrench (computed torque:
+  the servo need not deflect to resist the human).
+* :class:`ActuationMonitor`: the peak |torque| per joint over every servo
+  step, as a fraction of the rated limit, and the time at a limit.
+
+*Weight.* The paper's model carries no weight (both partners hold it:
+``simulation.gravity`` [0, 0, 0]). Here the weight is physical; the human
+holds the share the lever rule gives its grasp (|r_r| / (|r_r| + |r_h|) of
+m g, applied at r_h: with the default grasps at ±0.3 m, half), which leaves
+the robot a pure force at its grasp in a static hold. The controller knows
+that split as a real robot's payload setting would after a tare with both
+holding the object (``zero_ftsensor``), and subtracts it.
+
+The seam to hardware is the controller's ports: it reads ``arm_state``
+(q, v), ``arm_acceleration`` and ``wrist_wrench`` and writes
+``desired_state`` and ``feedforward_torque``, which a ur_rtde driver at 500 Hz
+serves as ``getActualQ``/``getActualQd`` (the acceleration by differencing
+them, or an IMU), ``getActualTCPForce`` and ``servoJ`` (or ``directTorque``
+with the servo's PD in the driver); see ``docs/architecture.md``.
+"""
+
+
+import dataclasses as dc
+import typing
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import (DiscreteContactApproximation, ExternallyAppliedSpatialForce,
+                                     MultibodyPlant)
+from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces, PdControllerGains, SpatialInertia, UnitInertia
+from pydrake.systems.framework import LeafSystem
+
+from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step
+from cotransport.systems.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, Ur5eMount, add_ur5e
+
+GRAVITY_W = np.array([0.0, 0.0, -9.81])
+OBJECT_BODY = "object"
+
+# tracking (5): what the controller reports each servo period.
+TRACKING_NAMES = ("position_error_m", "angle_error_rad", "min_singular_value", "status")
+STATUS_FOLLOWING, STATUS_SATURATED = 0, 4
+
+# The admittance's reference is kept within this of the real object (its
+# anti-windup): beyond the 5 mm tracking the servo keeps when not saturated.
+REFERENCE_REACH_M = 0.02
+REFERENCE_REACH_RAD = np.radians(3.0)
+
+
+@dc.dataclass
+class DynamicArmConfig:
+    """``robot.arm: !DynamicArmConfig {}`` (shorthand ``dynamic``): the UR5e as
+    a plant under admittance control (:mod:`cotransport.systems.ur5e_dynamic`)."""
+
+    # The joint servo's period, s: 2 ms, a UR e-Series controller's 500 Hz.
+    servo_period_s: float = 0.002
+    # Joint PD gains of the plant's actuators, N·m/rad and N·m·s/rad: about
+    # 4 Hz on the shoulder joints with the 10 kg object at arm's length.
+    position_gains: typing.List[float] = dc.field(default_factory=lambda: [4000.0, 4000.0, 4000.0,
+                                                                           400.0, 400.0, 400.0])
+    damping_gains: typing.List[float] = dc.field(default_factory=lambda: [300.0, 300.0, 300.0, 20.0, 20.0, 20.0])
+    # The admittance's period (the estimate, the virtual model, the inverse
+    # kinematics and the feed-forward), s: 4 ms, half the servo rate, for the
+    # simulation's speed (the joint servo in the plant stays at 2 ms); between
+    # its updates the desired joints move on at their desired speed. 0.002
+    # runs it at the servo rate, as URScript does (measured: 1.2-1.5x the wall
+    # time). At 10 ms the loop through the wrist reading is unstable.
+    admittance_period_s: float = 0.004
+
+    name: typing.ClassVar[str] = "dynamic"
+
+    def problems(self):
+        if not self.servo_period_s > 0:
+            yield "servo_period_s", f"must be > 0, got {self.servo_period_s}"
+        for field in ("position_gains", "damping_gains"):
+            values = getattr(self, field)
+            if len(values) != 6 or any(not v >= 0 for v in values):
+                yield field, f"must be 6 values >= 0, got {values}"
+        if not self.admittance_period_s >= self.servo_period_s:
+            yield "admittance_period_s", f"must be >= servo_period_s ({self.servo_period_s}), got {self.admittance_period_s}"
+
+
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def weight_shares(grasp_robot_O, grasp_human_O) -> tuple[float, float]:
+    """(robot's, human's) fraction of the object's weight by the lever rule
+    along the line between the two grasps (see module doc)."""
+    r_r, r_h = np.linalg.norm(grasp_robot_O), np.linalg.norm(grasp_human_O)
+    human = r_r / (r_r + r_h) if r_r + r_h > 0 else 0.5
+    return 1.0 - human, human
+
+
+def object_spatial_inertia(params: RigidBodyParameters) -> SpatialInertia:
+    J = np.asarray(params.inertia_diagonal, float)
+    return SpatialInertia(params.mass, np.zeros(3), UnitInertia(*(J / params.mass)))
+
+
+def make_arm_plant(mount: Ur5eMount, params: RigidBodyParameters, config: DynamicArmConfig,
+                   time_step: float | None = None):
+    """The discrete plant (see module doc), not finalized when ``time_step`` is
+    0 (a continuous model for the controller's computations); returns
+    (plant, UR5e instance, object body)."""
+    discrete = (config.servo_period_s if time_step is None else time_step) > 0
+    plant = MultibodyPlant(config.servo_period_s if time_step is None else time_step)
+    if discrete:
+        plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
+    plant.mutable_gravity_field().set_gravity_vector(GRAVITY_W)
+    arm = add_ur5e(plant, mount.X_W_base)
+    instance = plant.AddModelInstance("carried_object")
+    body = plant.AddRigidBody(OBJECT_BODY, instance, object_spatial_inertia(params))
+    plant.WeldFrames(plant.GetFrameByName(GRASP_FRAME, arm), body.body_frame(), mount.X_OG.inverse())
+    if discrete:
+        actuators = [plant.get_mutable_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
+        actuators = [a for a in actuators if a.model_instance() == arm]
+        assert len(actuators) == 6, "the UR5e has six actuated joints"
+        for actuator, kp, kd in zip(actuators, config.position_gains, config.damping_gains):
+            actuator.set_controller_gains(PdControllerGains(p=kp, d=kd))
+    plant.Finalize()
+    return plant, arm, body
+
+
+def state_from_pose_and_velocity(X_WO: RigidTransform, w_W, v_W, yaw_near: float | None = None) -> np.ndarray:
+    """S (12) of a body: position, Z-Y-X angles (yaw the branch nearest
+    ``yaw_near``), velocity and angular velocity in the body frame."""
+    R = X_WO.rotation()
+    rpy = RollPitchYaw(R).vector()
+    if yaw_near is not None:
+        rpy[2] += 2 * np.pi * np.round((yaw_near - rpy[2]) / (2 * np.pi))
+    R_T = R.inverse().matrix()
+    return np.concatenate([X_WO.translation(), rpy, R_T @ np.asarray(v_W), R_T @ np.asarray(w_W)])
+
+
+class ObjectStateFromPlant(LeafSystem):
+    """The object's S measured from the plant.
+
+    Input ports:
+        plant_state: the plant's full state (q, v).
+    Output ports:
+        object_state (12): as ObjectDynamics' (position W m, Z-Y-X rad,
+            v and w in O). Yaw continuous: the branch nearest the last
+            servo period's (discrete state), so a turn past ±180 deg does
+            not jump by 2 pi.
+    """
+
+    def __init__(self, plant: MultibodyPlant, period_s: float, S0):
+        super().__init__()
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self._body = plant.GetBodyByName(OBJECT_BODY)
+        self._state_port = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self._yaw_index = self.DeclareDiscreteState([float(S0[5])])
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._track_yaw)
+        self.DeclareVectorOutputPort("object_state", 12, self._calc_state,
+                                     prerequisites_of_calc={self._state_port.ticket(),
+                                                            self.discrete_state_ticket(self._yaw_index)})
+
+    def _measure(self, context) -> np.ndarray:
+        self._plant.SetPositionsAndVelocities(self._plant_context, self._state_port.Eval(context))
+        X = self._body.EvalPoseInWorld(self._plant_context)
+        V = self._body.EvalSpatialVelocityInWorld(self._plant_context)
+        return state_from_pose_and_velocity(X, V.rotational(), V.translational(),
+                                            context.get_discrete_state(self._yaw_index).GetAtIndex(0))
+
+    def _calc_state(self, context, output):
+        output.SetFromVector(self._measure(context))
+
+    def _track_yaw(self, context, discrete_state):
+        discrete_state.set_value(self._yaw_index, [self._measure(context)[5]])
+
+
+class HumanWrenchOnObject(LeafSystem):
+    """The human's wrench and weight share on the object, for the plant.
+
+    Input ports:
+        human_wrench (6): u^h, force in W (N), torque in O about the CoM (N·m).
+        body_poses: the plant's body poses (for O's orientation).
+    Output ports:
+        spatial_forces: a list of one ExternallyAppliedSpatialForce on the
+            object body at the human's grasp point: u^h's force plus the
+            human's share of the weight, and u^h's torque in W moved there.
+    """
+
+    def __init__(self, body_index, human_grasp_O, weight_N: float):
+        super().__init__()
+        self._body_index = body_index
+        self._grasp_O = np.asarray(human_grasp_O, float)
+        self._support_W = np.array([0.0, 0.0, weight_N])
+        self._wrench_port = self.DeclareVectorInputPort("human_wrench", 6)
+        self._poses_port = self.DeclareAbstractInputPort("body_poses", Value([RigidTransform()]))
+        self.DeclareAbstractOutputPort("spatial_forces", lambda: Value([ExternallyAppliedSpatialForce()]),
+                                       self._calc, prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def _calc(self, context, output):
+        u = np.where(np.isfinite(self._wrench_port.Eval(context)), self._wrench_port.Eval(context), 0.0)
+        R_WO = self._poses_port.Eval(context)[int(self._body_index)].rotation().matrix()
+        force_W = u[0:3] + self._support_W
+        r_W = R_WO @ self._grasp_O
+        # The same wrench at the grasp point: tau_grasp = tau_com - r x F (for u^h's force only;
+        # the support force is applied at the grasp by definition).
+        torque_W = R_WO @ u[3:6] - _cross(r_W, u[0:3])
+        applied = ExternallyAppliedSpatialForce()
+        applied.body_index = self._body_index
+        applied.p_BoBq_B = self._grasp_O
+        applied.F_Bq_W = SpatialForce(torque_W, force_W)
+        output.set_value([applied])
+
+
+class WristForceTorque(LeafSystem):
+    """The UR5e's wrist reading from the plant: the wrench the object exerts on
+    the flange, (torque, force) about the flange origin, in W (as ur_rtde's
+    ``getActualTCPForce`` gives the TCP wrench in the base frame).
+
+    Input ports:
+        reaction_forces: the plant's reaction forces (one SpatialForce per
+            joint: on the child body at the joint's child frame, in that frame).
+        plant_state: the plant's state (for the frames' poses).
+    Output ports:
+        wrist_wrench (6): [torque N·m, force N] at the flange, W.
+    """
+
+    def __init__(self, plant: MultibodyPlant):
+        super().__init__()
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        body = plant.GetBodyByName(OBJECT_BODY)
+        (self._weld,) = [plant.get_joint(j) for j in plant.GetJointIndices() if plant.get_joint(j).child_body()
+                         is body]
+        self._flange = plant.GetFrameByName(GRASP_FRAME)
+        self._reaction_port = self.DeclareAbstractInputPort("reaction_forces", Value([SpatialForce()]))
+        self._state_port = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self.DeclareVectorOutputPort("wrist_wrench", 6, self._calc,
+                                     prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def _calc(self, context, output):
+        self._plant.SetPositionsAndVelocities(self._plant_context, self._state_port.Eval(context))
+        F_C_Jc = self._reaction_port.Eval(context)[int(self._weld.index())]  # on the object, at Jc, in Jc
+        X_WJc = self._weld.frame_on_child().CalcPoseInWorld(self._plant_context)
+        F_W = F_C_Jc.Rotate(X_WJc.rotation())
+        p_JcG_W = self._flange.CalcPoseInWorld(self._plant_context).translation() - X_WJc.translation()
+        on_object_at_flange = F_W.Shift(p_JcG_W)
+        output.SetFromVector(-on_object_at_flange.get_coeffs())
+
+
+@dc.dataclass
+class AdmittanceSettings:
+    """What :class:`Ur5eAdmittanceController` needs (see module doc)."""
+
+    mount: Ur5eMount
+    params: RigidBodyParameters  # the virtual model: the project's ObjectDynamics (the MPC's model)
+    object_mass: float  # the real object, kg (the payload setting)
+    object_inertia: np.ndarray  # (3,) its principal moments in O, kg·m²
+    robot_weight_share: float  # of the object's weight, carried by the robot
+    human_grasp_O: np.ndarray  # (3,) where the human holds the object (its share of the weight acts there), m
+    period_s: float  # the admittance's
+
+
+class Ur5eAdmittanceController(LeafSystem):
+    """The robot's controller as on a real UR5e (see module doc), every servo period.
+
+    Input ports:
+        arm_state (12): the UR5e's q (rad) and v (rad/s).
+        arm_acceleration (6): its joint accelerations, rad/s² (from the
+            encoders; here the plant's, at the wrist reading's step).
+        wrist_wrench (6): the wrist reading, [torque, force] at the flange, W.
+        robot_wrench (6): u^r, force in W (N), torque in O about the CoM (N·m).
+    Output ports:
+        desired_state (12): the joints' q, v the plant's PD servo tracks.
+        feedforward_torque (6): N·m, the inverse dynamics of arm and object at
+            the desired acceleration (gravity, payload), less the torques of
+            the human's weight share and of its estimated wrench, clipped to
+            the rated limits (the plant clips the total again).
+        human_wrench_estimate (6): u^h estimated from the wrist reading:
+            force W, torque O about the CoM (what the F/T sensor model reads).
+        reference_object_state (12): the admittance's virtual object S.
+        tracking (4): [position error m, angle error rad between the object
+            and its reference, min singular value of J, status (0 following,
+            4 the feed-forward torque saturated)].
+    State (discrete): the virtual object's S, the desired joints (q, v) and
+    when they were set, the feed-forward torque, the estimate, the tracking.
+    """
+
+    def __init__(self, settings: AdmittanceSettings, S0, q0):
+        super().__init__()
+        self._settings = s = settings
+        self._model, self._arm, self._body = make_arm_plant(s.mount, s.params, DynamicArmConfig(), time_step=0.0)
+        # Two workspaces (no state between calls): the measured joints, the desired ones.
+        self._measured = self._model.CreateDefaultContext()
+        self._desired = self._model.CreateDefaultContext()
+        self._gravity_forces = MultibodyForces(self._model)
+        self._flange = self._model.GetFrameByName(GRASP_FRAME)
+        self._X_OG = s.mount.X_OG
+        self._q_lower = self._model.GetPositionLowerLimits()
+        self._q_upper = self._model.GetPositionUpperLimits()
+        self._inertia = np.asarray(s.params.inertia_diagonal, float)
+        self._gravity = np.asarray(s.params.gravity_W, float)
+        self._arm_port = self.DeclareVectorInputPort("arm_state", 12)
+        self._wrist_port = self.DeclareVectorInputPort("wrist_wrench", 6)
+        self._robot_port = self.DeclareVectorInputPort("robot_wrench", 6)
+        self._acceleration_port = self.DeclareVectorInputPort("arm_acceleration", 6)
+        # The virtual object starts where the arm holds the real one (the grasp
+        # inverse kinematics leaves up to 0.1 mm and 0.06 deg to S0).
+        self._model.SetPositions(self._measured, q0)
+        X_WO0 = self._body.EvalPoseInWorld(self._measured)
+        start = np.asarray(S0, float).copy()
+        start[0:6] = state_from_pose_and_velocity(X_WO0, np.zeros(3), np.zeros(3), yaw_near=start[5])[0:6]
+        self._reference_index = self.DeclareDiscreteState(start)
+        self._desired_index = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(6)]))
+        self._feedforward_index = self.DeclareDiscreteState(self._gravity_torque(q0))
+        self._estimate_index = self.DeclareDiscreteState(6)
+        self._tracking_index = self.DeclareDiscreteState(len(TRACKING_NAMES))
+        self._update_time_index = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(s.period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort("desired_state", 12, self._calc_desired,
+                                     prerequisites_of_calc={self.time_ticket(),
+                                                            self.discrete_state_ticket(self._desired_index),
+                                                            self.discrete_state_ticket(self._update_time_index)})
+        self.DeclareStateOutputPort("feedforward_torque", self._feedforward_index)
+        self.DeclareStateOutputPort("human_wrench_estimate", self._estimate_index)
+        self.DeclareStateOutputPort("reference_object_state", self._reference_index)
+        self.DeclareStateOutputPort("tracking", self._tracking_index)
+
+    def _virtual_step(self, S, wrench) -> np.ndarray:
+        """The virtual model over one period: the project's RK4 step of
+        ObjectDynamics (the compiled kernel, as the MPC's; the numpy
+        reference near the Euler singularity, where it raises)."""
+        from cotransport.systems.mpc import kernels
+        p, S = self._settings.params, np.asarray(S, float)
+        if not np.all(np.isfinite(S)) or abs(np.cos(S[4])) < 0.05:
+            return discrete_step(S, wrench, self._settings.period_s, p)
+        return kernels.rk4_with_jacobians(S[None], np.asarray(wrench, float)[None], self._settings.period_s,
+                                          p.mass, self._inertia, self._gravity)[0][0]
+
+    def _measured_state(self, yaw_near, velocity) -> np.ndarray:
+        """S of the real object at the measured joints (after _set_measured)."""
+        X_WO = self._body.EvalPoseInWorld(self._measured)
+        R_T = X_WO.rotation().inverse().matrix()
+        rpy = RollPitchYaw(X_WO.rotation()).vector()
+        rpy[2] += 2 * np.pi * np.round((yaw_near - rpy[2]) / (2 * np.pi))
+        return np.concatenate([X_WO.translation(), rpy, R_T @ velocity[0:3], velocity[3:6]])
+
+    @staticmethod
+    def _within_reach(S_ref, S) -> np.ndarray:
+        """The reference, moved back to within REFERENCE_REACH_M and
+        REFERENCE_REACH_RAD of the real object (its velocities then the real
+        object's): the admittance's anti-windup."""
+        offset = S_ref[0:3] - S[0:3]
+        distance = float(np.linalg.norm(offset))
+        angle = float(np.max(np.abs(S_ref[3:6] - S[3:6])))
+        if distance <= REFERENCE_REACH_M and angle <= REFERENCE_REACH_RAD:
+            return S_ref
+        held = S.copy()
+        if distance > 0:
+            held[0:3] = S[0:3] + offset * min(1.0, REFERENCE_REACH_M / distance)
+        held[3:6] = S[3:6] + np.clip(S_ref[3:6] - S[3:6], -REFERENCE_REACH_RAD, REFERENCE_REACH_RAD)
+        return held
+
+    def _calc_desired(self, context, output):
+        """The desired joints moving on at their desired speed since the last update."""
+        desired = context.get_discrete_state(self._desired_index).CopyToVector()
+        elapsed = context.get_time() - context.get_discrete_state(self._update_time_index).GetAtIndex(0)
+        q = np.clip(desired[0:6] + max(0.0, elapsed) * desired[6:12], self._q_lower, self._q_upper)
+        output.SetFromVector(np.concatenate([q, desired[6:12]]))
+
+    def _set_measured(self, q, v):
+        self._model.SetPositions(self._measured, q)
+        self._model.SetVelocities(self._measured, v)
+
+    def _gravity_torque(self, q) -> np.ndarray:
+        """The torque that holds arm and object still at q, less the human's weight share."""
+        self._set_measured(q, np.zeros(6))
+        return -self._model.CalcGravityGeneralizedForces(self._measured) - self._human_share_torque()
+
+    def _human_share_torque(self) -> np.ndarray:
+        """The joint torques that the human's support (its share of m g, up, at
+        its grasp on the object) produces through the rigid grasp, at the
+        measured configuration."""
+        s = self._settings
+        J = self._model.CalcJacobianTranslationalVelocity(
+            self._measured, JacobianWrtVariable.kV, self._body.body_frame(), s.human_grasp_O,
+            self._model.world_frame(), self._model.world_frame())
+        return J.T @ (-(1.0 - s.robot_weight_share) * s.object_mass * GRAVITY_W)
+
+    def _wrench_torque(self, wrench) -> np.ndarray:
+        """The joint torques a wrench on the object (force W, torque O, about the
+        CoM: the human's estimate) produces through the grasp, at the measured
+        joints: the feed-forward cancels it, so the servo need not deflect to
+        resist the human (computed torque with the wrist reading)."""
+        J = self._model.CalcJacobianSpatialVelocity(self._measured, JacobianWrtVariable.kV, self._body.body_frame(),
+                                                    np.zeros(3), self._model.world_frame(),
+                                                    self._model.world_frame())
+        R_WO = self._body.EvalPoseInWorld(self._measured).rotation().matrix()
+        return J.T @ np.concatenate([R_WO @ wrench[3:6], wrench[0:3]])
+
+    def _object_acceleration(self, vdot) -> np.ndarray:
+        """(a_W, alpha_O) of the object's CoM at the measured joints moving with
+        joint accelerations vdot (after _set_measured)."""
+        A = self._model.CalcSpatialAccelerationsFromVdot(self._measured, vdot)[int(self._body.index())]
+        R_WO = self._body.EvalPoseInWorld(self._measured).rotation().matrix()
+        return np.concatenate([A.translational(), R_WO.T @ A.rotational()])
+
+    def _object_velocity(self) -> np.ndarray:
+        """(v_W, w_O) of the object at the measured joints, by the model's kinematics."""
+        V = self._body.EvalSpatialVelocityInWorld(self._measured)
+        R_WO = self._body.EvalPoseInWorld(self._measured).rotation().matrix()
+        return np.concatenate([V.translational(), R_WO.T @ V.rotational()])
+
+    def human_wrench_estimate(self, q, v, wrist_wrench, acceleration) -> np.ndarray:
+        """u^h from the wrist reading (see module doc): the object's Newton-Euler
+        equations at its CoM with the flange's wrench, the weight shares and
+        the object's acceleration (a_W, alpha_O) from the joints' at the same
+        step as the reading. (An acceleration a period old, or the
+        admittance's own, feeds the tracking lag back into the estimate in the
+        direction of the motion: with a 100 N step of u^r, unstable.)"""
+        s = self._settings
+        self._set_measured(q, v)
+        X_WO = self._body.EvalPoseInWorld(self._measured)
+        V = self._body.EvalSpatialVelocityInWorld(self._measured)
+        R_WO = X_WO.rotation().matrix()
+        p_G = self._flange.CalcPoseInWorld(self._measured).translation()
+        on_flange_at_G = SpatialForce(wrist_wrench[0:3], wrist_wrench[3:6])
+        on_object_at_com = on_flange_at_G.Shift(X_WO.translation() - p_G)  # still the object's on the flange
+        F_flange_on_object = -on_object_at_com.translational()
+        tau_flange_on_object_O = R_WO.T @ -on_object_at_com.rotational()
+        weight = s.object_mass * GRAVITY_W
+        # m a = u^h_F + F_flange + m g + (the human's share of -m g).
+        share_h = 1.0 - s.robot_weight_share
+        force = s.object_mass * acceleration[0:3] - F_flange_on_object - weight * (1.0 - share_h)
+        # I alpha + w x I w = u^h_tau + tau_flange + r_h x (the human's share), about the CoM, in O.
+        J = s.object_inertia
+        w_O = R_WO.T @ V.rotational()
+        support_moment_O = _cross(s.human_grasp_O, R_WO.T @ (-share_h * weight))
+        torque = J * acceleration[3:6] + _cross(w_O, J * w_O) - tau_flange_on_object_O - support_moment_O
+        return np.concatenate([force, torque])
+
+    def _update(self, context, state):
+        s = self._settings
+        x = self._arm_port.Eval(context)
+        q, v = x[0:6], x[6:12]
+        S_ref = context.get_discrete_state(self._reference_index).CopyToVector()
+        desired = context.get_discrete_state(self._desired_index).CopyToVector()
+        self._set_measured(q, v)
+        velocity = self._object_velocity()
+        acceleration = self._object_acceleration(self._acceleration_port.Eval(context))
+        wrist = self._wrist_port.Eval(context)
+        u_r = self._robot_port.Eval(context)
+        u_r = np.where(np.isfinite(u_r), u_r, 0.0)
+        estimate = self.human_wrench_estimate(q, v, np.where(np.isfinite(wrist), wrist, 0.0), acceleration)
+        # The admittance: the virtual object driven by the estimate and u^r, held
+        # within reach of the real one (when the arm saturates it cannot follow,
+        # and a reference running on would wind up).
+        S_ref = self._within_reach(S_ref, self._measured_state(S_ref[5], velocity))
+        total = estimate + u_r
+        S_next = self._virtual_step(S_ref, total)
+        # Inverse kinematics of the virtual grasp (pose and twist) to the desired joints, from
+        # where they have moved to since the last update.
+        elapsed = context.get_time() - context.get_discrete_state(self._update_time_index).GetAtIndex(0)
+        q_d = np.clip(desired[0:6] + max(0.0, elapsed) * desired[6:12], self._q_lower, self._q_upper)
+        self._model.SetPositions(self._desired, q_d)
+        X_WG = self._flange.CalcPoseInWorld(self._desired)
+        J = self._model.CalcJacobianSpatialVelocity(self._desired, JacobianWrtVariable.kV, self._flange,
+                                                    np.zeros(3), self._model.world_frame(),
+                                                    self._model.world_frame())
+        R_WO_next = RollPitchYaw(S_next[3:6]).ToRotationMatrix()
+        X_WO_next = RigidTransform(R_WO_next, S_next[0:3])
+        X_WG_ref = X_WO_next @ self._X_OG
+        # Dead-beat: the desired joints reach the virtual grasp at the end of the period.
+        error = (X_WG_ref.rotation() @ X_WG.rotation().inverse()).ToAngleAxis()
+        twist = np.concatenate([error.axis() * error.angle(), X_WG_ref.translation() - X_WG.translation()]) / s.period_s
+        JJt = J @ J.T
+        qdot = J.T @ np.linalg.solve(JJt + 1e-4 * np.eye(6), twist)
+        qdot = np.clip(qdot, -SPEED_LIMIT_RAD_PER_S, SPEED_LIMIT_RAD_PER_S)
+        qddot = (qdot - desired[6:12]) / s.period_s
+        # Feed-forward: inverse dynamics of arm and object at the measured state and desired
+        # acceleration, less the human's weight share (payload compensation).
+        self._model.CalcForceElementsContribution(self._measured, self._gravity_forces)
+        tau = self._model.CalcInverseDynamics(self._measured, qddot, self._gravity_forces)
+        tau = tau - self._human_share_torque() - self._wrench_torque(estimate)
+        saturated = int(np.count_nonzero(np.abs(tau) > TORQUE_LIMITS_NM))
+        tau = np.clip(tau, -TORQUE_LIMITS_NM, TORQUE_LIMITS_NM)
+        # Tracking: the real object against the reference.
+        X_WO = self._body.EvalPoseInWorld(self._measured)
+        R_err = (RollPitchYaw(S_ref[3:6]).ToRotationMatrix().inverse() @ X_WO.rotation()).ToAngleAxis()
+        sigma = float(np.sqrt(max(0.0, np.linalg.eigvalsh(JJt)[0])))
+        state.set_value(self._reference_index, S_next)
+        state.set_value(self._desired_index, np.concatenate([q_d, qdot]))
+        state.set_value(self._update_time_index, [context.get_time()])
+        state.set_value(self._feedforward_index, tau)
+        state.set_value(self._estimate_index, estimate)
+        state.set_value(self._tracking_index, [float(np.linalg.norm(X_WO.translation() - S_ref[0:3])),
+                                               float(abs(R_err.angle())), float(sigma),
+                                               STATUS_SATURATED if saturated else STATUS_FOLLOWING])
+
+
+class ActuationMonitor(LeafSystem):
+    """Every servo period: the largest |torque| per joint as a fraction of its
+    rated limit, and the time any joint spent at its limit (within 0.1 %).
+
+    Input ports:
+        joint_torques (6): the plant's net actuation, N·m.
+    Output ports:
+        actuation (7): [peak fraction per joint (6), time saturated s].
+    """
+
+    def __init__(self, period_s: float):
+        super().__init__()
+        self._period = period_s
+        self._torque_port = self.DeclareVectorInputPort("joint_torques", 6)
+        self._index = self.DeclareDiscreteState(7)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareStateOutputPort("actuation", self._index)
+
+    def _update(self, context, state):
+        fraction = np.abs(self._torque_port.Eval(context)) / TORQUE_LIMITS_NM
+        value = context.get_discrete_state(self._index).CopyToVector()
+        value[0:6] = np.maximum(value[0:6], np.where(np.isfinite(fraction), fraction, 0.0))
+        value[6] += self._period if np.any(fraction >= 0.999) else 0.0
+        state.set_value(self._index, value)

@@ -1,0 +1,142 @@
+"""The UR5e as a plant: the wrist reading, the torque limits, the admittance,
+and the closed loop with the dynamic arm."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from cotransport.diagrams.builder import MakeDynamicArmObject
+from cotransport.diagrams.run import simulate
+from cotransport.diagrams.scenario import ScenarioError, load_scenario, shipped_scenario
+from cotransport.systems.ur5e import TORQUE_LIMITS_NM
+from cotransport.systems.ur5e_dynamic import GRAVITY_W, weight_shares
+
+
+def _dynamic(name="default", **overrides):
+    return load_scenario(shipped_scenario(name), **{"robot.arm": "dynamic", **overrides})
+
+
+def _arm_alone(scenario, human_wrench, robot_wrench):
+    """The dynamic arm's diagram driven by constant wrenches."""
+    builder = DiagramBuilder()
+    arm = builder.AddSystem(MakeDynamicArmObject(scenario))
+    for port, value in (("human_wrench", human_wrench), ("robot_wrench", robot_wrench)):
+        source = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
+        builder.Connect(source.get_output_port(), arm.GetInputPort(port))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    return diagram, arm, simulator
+
+
+def test_the_wrist_reads_the_robot_share_of_the_weight_in_a_static_hold():
+    """No push, no u^r: the plant's reaction at the weld, as the wrist reads it
+    (the object's wrench on the flange, at the flange, in W), against the
+    statics of the object held by the human's weight share at its grasp and
+    the flange."""
+    scenario = _dynamic()
+    diagram, arm, simulator = _arm_alone(scenario, np.zeros(6), np.zeros(6))
+    simulator.AdvanceTo(0.5)
+    context = arm.GetMyContextFromRoot(simulator.get_context())
+    wrist = arm.GetSubsystemByName("wrist_sensor")
+    reading = wrist.GetOutputPort("wrist_wrench").Eval(wrist.GetMyContextFromRoot(simulator.get_context()))
+    plant = arm.GetSubsystemByName("plant")
+    plant_context = plant.GetMyContextFromRoot(simulator.get_context())
+    X_WO = plant.GetBodyByName("object").EvalPoseInWorld(plant_context)
+    p_G = plant.GetFrameByName("tool0").CalcPoseInWorld(plant_context).translation()
+    m = scenario.object.mass
+    _, human_share = weight_shares(scenario.robot.grasp_offset_O, scenario.human.grasp_offset_O)
+    support = -human_share * m * GRAVITY_W  # up, at the human's grasp
+    p_h = X_WO.multiply(np.asarray(scenario.human.grasp_offset_O, float))
+    # The object in equilibrium: flange + support + weight = 0, in force and in moment about G.
+    flange_force = -(support + m * GRAVITY_W)
+    flange_torque = -(np.cross(p_h - p_G, support) + np.cross(X_WO.translation() - p_G, m * GRAVITY_W))
+    np.testing.assert_allclose(reading[3:6], -flange_force, atol=0.05)
+    np.testing.assert_allclose(reading[0:3], -flange_torque, atol=0.05)
+    assert np.linalg.norm(reading[3:6]) == pytest.approx((1 - human_share) * m * 9.81, abs=0.05)
+    # And it held still: the object where it started.
+    S = arm.GetOutputPort("object_state").Eval(context)
+    np.testing.assert_allclose(S[0:3], scenario.start_state[0:3], atol=1e-3)
+
+
+def test_a_constant_push_gives_the_virtual_model_s_acceleration():
+    """Zero u^r, 10 N along y on the object: the admittance renders the
+    project's ObjectDynamics (no gravity in it, mass m): a = F / m, on the
+    reference and on the real object, and the estimate reads the push."""
+    scenario = _dynamic()
+    push = np.array([0.0, -10.0, 0.0, 0.0, 0.0, 0.0])
+    diagram, arm, simulator = _arm_alone(scenario, push, np.zeros(6))
+    context = arm.GetMyContextFromRoot(simulator.get_context())
+    simulator.AdvanceTo(0.1)
+    v0 = arm.GetOutputPort("object_state").Eval(context)[6:9].copy()
+    simulator.AdvanceTo(0.4)
+    S = arm.GetOutputPort("object_state").Eval(context)
+    reference = arm.GetOutputPort("reference_object_state").Eval(context)
+    expected = push[1] / scenario.object.mass * 0.3  # change of v_y over 0.3 s (the object stays level)
+    assert S[7] - v0[1] == pytest.approx(expected, rel=0.05)
+    assert reference[7] == pytest.approx(S[7], abs=0.01)
+    np.testing.assert_allclose(arm.GetOutputPort("human_wrench_estimate").Eval(context)[0:3], push[0:3], atol=0.3)
+    assert np.linalg.norm(S[0:3] - reference[0:3]) < 0.005
+
+
+def test_the_torques_never_exceed_the_rated_limits_under_a_push_the_wrist_cannot_hold():
+    """70 N sideways at the human's grasp, 0.6 m from the flange, against a
+    robot that holds still (u^r cancelling the push): more torque than the
+    UR5e's second wrist joint has (28 N·m). The plant's net actuation stays
+    within the limits at every servo step (the monitor's peak), and it does
+    saturate."""
+    scenario = _dynamic()
+    push = np.array([0.0, 70.0, 0.0, 0.0, 0.0, 0.0])
+    diagram, arm, simulator = _arm_alone(scenario, push, -push)
+    context = arm.GetMyContextFromRoot(simulator.get_context())
+    torques = []
+    for k in range(1, 151):
+        simulator.AdvanceTo(0.002 * k)
+        torques.append(arm.GetOutputPort("joint_torques").Eval(context).copy())
+    peak = arm.GetOutputPort("arm_actuation").Eval(context)
+    assert np.all(np.abs(np.array(torques)) <= TORQUE_LIMITS_NM * (1 + 1e-9))
+    assert np.all(peak[0:6] <= 1 + 1e-9)
+    assert peak[0:6].max() == pytest.approx(1.0, abs=1e-3) and peak[6] > 0
+
+
+def test_the_default_run_with_the_dynamic_arm_tracks_and_estimates_the_human():
+    """The issue's targets on the default scenario (sensor noise off): the
+    estimate's RMS error against the true human force <= 2 N, tracking <= 5
+    mm (no saturation here), and the run's outcome that of the kinematic arm."""
+    scenario = _dynamic(**{"sensor.force_noise_N": 0.0, "sensor.torque_noise_Nm": 0.0})
+    summary = simulate(scenario).summary
+    kinematic = simulate(load_scenario(shipped_scenario("default"), **{"sensor.force_noise_N": 0.0,
+                                                                       "sensor.torque_noise_Nm": 0.0})).summary
+    arm = summary["arm"]
+    assert arm["model"] == "dynamic" and kinematic["arm"]["model"] == "kinematic"
+    assert arm["human_wrench_estimate_rms_N"] <= 2.0
+    assert arm["torque_saturated_s"] == 0.0 and arm["max_tracking_error_m"] <= 0.005
+    assert max(arm["peak_torque_fraction"]) <= 1.0
+    assert summary["end_reason"] == kinematic["end_reason"] == "at_target"
+    assert summary["time_to_target_s"] == pytest.approx(kinematic["time_to_target_s"], abs=0.25)
+
+
+def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
+    """Fig. 4 with trust_safe_stop (the paper's controller): the safe stop
+    fires and brakes as with the kinematic arm, but holding the object against
+    the human's 70 N push at 0.6 m takes more than the UR5e's 28 N·m wrist:
+    the arm saturates (never beyond its limits) and, yielding, lets the object
+    touch the panel by about a centimetre (the kinematic arm keeps 32 mm; the
+    same dynamic arm with unlimited torques keeps 29 mm, README)."""
+    scenario = _dynamic("fig4_wall_unknown_to_human", **{"controller.policy": "trust_safe_stop",
+                                                         "controller.safety_filter": "none",
+                                                         "human.change_intent": "false"})
+    summary = simulate(scenario).summary
+    arm = summary["arm"]
+    assert summary["safe_stop_s"] >= 1.0
+    assert max(arm["peak_torque_fraction"]) <= 1.0 + 1e-9
+    assert arm["torque_saturated_s"] > 0.1
+    assert -0.02 < summary["min_clearance_robot_known_m"] < 0.0
+
+
+def test_a_bad_dynamic_arm_setting_is_refused_with_its_field():
+    with pytest.raises(ScenarioError, match="robot.arm.admittance_period_s"):
+        load_scenario(shipped_scenario("default"), **{"robot.arm": "!DynamicArmConfig {admittance_period_s: 0.001}"})
+    with pytest.raises(ScenarioError, match="robot.arm"):
+        load_scenario(shipped_scenario("default"), **{"robot.arm": "floppy"})
