@@ -343,8 +343,10 @@ SIM_CALLBACKS = {
 
 def benchmark_sim(duration_s: float = 5.0, with_meshcat: bool = True) -> dict:
     """Simulated seconds per wall second for each shipped scenario (the arm
-    on, the default configuration, a Meshcat recording if asked), and the
-    share of wall time per system (from a second, profiled run)."""
+    on, the default configuration, a Meshcat recording if asked), the share
+    of wall time per system (from a second, profiled run), and the same run
+    with the dynamic arm (``dynamic_arm``: its wall time over the kinematic
+    arm's, measured one after the other)."""
     import cProfile
     import pstats
     from cotransport.diagrams.run import make_meshcat, simulate
@@ -374,4 +376,13 @@ def benchmark_sim(duration_s: float = 5.0, with_meshcat: bool = True) -> dict:
         shares["simulator_and_other"] = max(0.0, 1.0 - sum(shares.values()))
         report[name] = {"simulated_s": duration_s, "wall_s": wall, "sim_s_per_wall_s": duration_s / wall,
                         "wall_share": shares}
+        # The same run with the arm as a plant (robot.arm: dynamic), right after.
+        dynamic = load_scenario(shipped_scenario(name), check_reach=False, **{"robot.arm": "dynamic"})
+        dynamic.simulation.stop_at_target = False
+        dynamic.simulation.stall_timeout_s = 0.0
+        start = time.perf_counter()
+        simulate(dynamic, meshcat=meshcat, duration_s=duration_s)
+        dynamic_wall = time.perf_counter() - start
+        report[name]["dynamic_arm"] = {"wall_s": dynamic_wall, "sim_s_per_wall_s": duration_s / dynamic_wall,
+                                       "wall_over_kinematic": dynamic_wall / wall}
     return report

@@ -99,6 +99,24 @@ def plot_run(result, out_dir) -> list:
         ax.legend(fontsize=7, ncol=5, loc="upper right")
     axes[1].set_xlabel("time [s]")
     paths += _save(fig, out, "forces")
+
+    if "tau1" in log:
+        from cotransport.systems.ur5e import TORQUE_LIMITS_NM
+        fig, axes = plt.subplots(2, 3, figsize=(11, 5), sharex=True)
+        model = summary.get("arm", {}).get("model", "kinematic")
+        for i, ax in enumerate(axes.ravel()):
+            ax.plot(t, log[f"tau{i + 1}"], lw=1, color="#1f4e9c")
+            for sign in (-1, 1):
+                ax.axhline(sign * TORQUE_LIMITS_NM[i], color="red", ls="--", lw=1)
+            _shade_safe_stop(ax, summary)
+            ax.set_title(f"joint {i + 1} (limit {TORQUE_LIMITS_NM[i]:.0f} N·m)", fontsize=9)
+            if i % 3 == 0:
+                ax.set_ylabel("torque [N·m]")
+            if i >= 3:
+                ax.set_xlabel("time [s]")
+        what = "applied (the plant's actuation)" if model == "dynamic" else "needed (kinematic arm)"
+        fig.suptitle(f"UR5e joint torques, {what}; rated limits dashed")
+        paths += _save(fig, out, "torques")
     return paths
 
 

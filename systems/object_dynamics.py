@@ -113,13 +113,13 @@ def continuous_dynamics(S, u, params: RigidBodyParameters):
         (sr * wy + cr * wz) / cp,
     ])
     p_dot = R_WB @ np.asarray(v_B)
-    v_dot = R_WB.T @ a_W - _cross3(w_B, v_B)
+    v_dot = R_WB.T @ a_W - cross3(w_B, v_B)
     Jw = J * np.asarray(w_B)
-    w_dot = (np.asarray(u[3:6]) - _cross3(w_B, Jw)) / J
+    w_dot = (np.asarray(u[3:6]) - cross3(w_B, Jw)) / J
     return np.concatenate([p_dot, rpy_dot, v_dot, w_dot])
 
 
-def _cross3(a, b):
+def cross3(a, b):
     """a x b of two 3-vectors: np.cross's arithmetic, without its axis handling
     (most of its time at this size), for float, AutoDiffXd and Expression."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])

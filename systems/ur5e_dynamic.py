@@ -67,13 +67,13 @@ from pydrake.multibody.plant import (DiscreteContactApproximation, ExternallyApp
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces, PdControllerGains, SpatialInertia, UnitInertia
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step
+from cotransport.systems.object_dynamics import RigidBodyParameters, cross3, discrete_step
 from cotransport.systems.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, Ur5eMount, add_ur5e
 
 GRAVITY_W = np.array([0.0, 0.0, -9.81])
 OBJECT_BODY = "object"
 
-# tracking (5): what the controller reports each servo period.
+# tracking (4): what the controller reports each admittance period.
 TRACKING_NAMES = ("position_error_m", "angle_error_rad", "min_singular_value", "status")
 STATUS_FOLLOWING, STATUS_SATURATED = 0, 4
 
@@ -114,10 +114,6 @@ class DynamicArmConfig:
                 yield field, f"must be 6 values >= 0, got {values}"
         if not self.admittance_period_s >= self.servo_period_s:
             yield "admittance_period_s", f"must be >= servo_period_s ({self.servo_period_s}), got {self.admittance_period_s}"
-
-
-def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def weight_shares(grasp_robot_O, grasp_human_O) -> tuple[float, float]:
@@ -235,7 +231,7 @@ class HumanWrenchOnObject(LeafSystem):
         r_W = R_WO @ self._grasp_O
         # The same wrench at the grasp point: tau_grasp = tau_com - r x F (for u^h's force only;
         # the support force is applied at the grasp by definition).
-        torque_W = R_WO @ u[3:6] - _cross(r_W, u[0:3])
+        torque_W = R_WO @ u[3:6] - cross3(r_W, u[0:3])
         applied = ExternallyAppliedSpatialForce()
         applied.body_index = self._body_index
         applied.p_BoBq_B = self._grasp_O
@@ -466,8 +462,8 @@ class Ur5eAdmittanceController(LeafSystem):
         # I alpha + w x I w = u^h_tau + tau_flange + r_h x (the human's share), about the CoM, in O.
         J = s.object_inertia
         w_O = R_WO.T @ V.rotational()
-        support_moment_O = _cross(s.human_grasp_O, R_WO.T @ (-share_h * weight))
-        torque = J * acceleration[3:6] + _cross(w_O, J * w_O) - tau_flange_on_object_O - support_moment_O
+        support_moment_O = cross3(s.human_grasp_O, R_WO.T @ (-share_h * weight))
+        torque = J * acceleration[3:6] + cross3(w_O, J * w_O) - tau_flange_on_object_O - support_moment_O
         return np.concatenate([force, torque])
 
     def _update(self, context, state):

@@ -140,3 +140,18 @@ def test_a_bad_dynamic_arm_setting_is_refused_with_its_field():
         load_scenario(shipped_scenario("default"), **{"robot.arm": "!DynamicArmConfig {admittance_period_s: 0.001}"})
     with pytest.raises(ScenarioError, match="robot.arm"):
         load_scenario(shipped_scenario("default"), **{"robot.arm": "floppy"})
+
+
+def test_run_with_the_dynamic_arm_writes_its_summary_and_torque_plots(tmp_path):
+    """The command line a user types: the summary's arm entries and the
+    torques figure (against the rated limits) are written; a bad arm name is
+    one line and exit code 2."""
+    import json
+    from cotransport.cli import main as cli_main
+    assert cli_main(["run", "--duration", "1.5", "--plots", "--set", "robot.arm=dynamic", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["arm"]["model"] == "dynamic"
+    assert {"torque_saturated_s", "max_tracking_error_m", "human_wrench_estimate_rms_N"} <= set(summary["arm"])
+    assert (tmp_path / "torques.png").stat().st_size > 10_000
+    assert "uh_est_Fx" in (tmp_path / "log.csv").read_text().splitlines()[0]
+    assert cli_main(["run", "--set", "robot.arm=floppy", "--out", str(tmp_path / "bad")]) == 2
