@@ -153,7 +153,7 @@ def solve_grasp_ik(plant: MultibodyPlant, X_WG: RigidTransform, q_seed=None):
         ik.prog().AddQuadraticErrorCost(np.eye(6), _Q_SEED, ik.q())
         result = Solve(ik.prog(), seed)
         if result.is_success():
-            q = result.GetSolution(ik.q())
+            q = _nearest_turn(result.GetSolution(ik.q()), _Q_SEED, plant)
             return (q, *errors(q))
     best = None
     for seed in seeds:
@@ -166,6 +166,20 @@ def solve_grasp_ik(plant: MultibodyPlant, X_WG: RigidTransform, q_seed=None):
         if best is None or pos_err + 0.1 * ang_err < best[1] + 0.1 * best[2]:
             best = (q, pos_err, ang_err)
     return best
+
+
+def _nearest_turn(q, reference, plant) -> np.ndarray:
+    """q with each joint moved by whole turns (the same pose) to the branch
+    nearest ``reference`` within the joint limits: the UR5e's joints turn
+    ±360 deg, and a start one turn away from the nominal posture leaves the
+    arm no travel toward a limit it could otherwise have turned away from."""
+    q = np.asarray(q, float).copy()
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for i in range(len(q)):
+        candidate = q[i] + 2 * np.pi * np.round((reference[i] - q[i]) / (2 * np.pi))
+        if lower[i] <= candidate <= upper[i]:
+            q[i] = candidate
+    return q
 
 
 @functools.lru_cache(maxsize=64)

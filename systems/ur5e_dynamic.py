@@ -82,6 +82,11 @@ STATUS_FOLLOWING, STATUS_SATURATED = 0, 4
 REFERENCE_REACH_M = 0.02
 REFERENCE_REACH_RAD = np.radians(3.0)
 
+# Below this smallest singular value of the flange Jacobian the inverse
+# kinematics' damping rises to _SINGULAR_DAMPING² at the singularity.
+_SINGULAR_BAND = 0.05
+_SINGULAR_DAMPING = 0.05
+
 
 @dc.dataclass
 class DynamicArmConfig:
@@ -501,8 +506,14 @@ class Ur5eAdmittanceController(LeafSystem):
         error = (X_WG_ref.rotation() @ X_WG.rotation().inverse()).ToAngleAxis()
         twist = np.concatenate([error.axis() * error.angle(), X_WG_ref.translation() - X_WG.translation()]) / s.period_s
         JJt = J @ J.T
-        qdot = J.T @ np.linalg.solve(JJt + 1e-4 * np.eye(6), twist)
+        sigma = float(np.sqrt(max(0.0, np.linalg.eigvalsh(JJt)[0])))
+        # Damped least squares, the damping raised near a singularity
+        # (Chiaverini's rule): joint speeds stay bounded through it.
+        damping = 1e-4 + (_SINGULAR_DAMPING ** 2 * (1 - (sigma / _SINGULAR_BAND) ** 2) if sigma < _SINGULAR_BAND else 0.0)
+        qdot = J.T @ np.linalg.solve(JJt + damping * np.eye(6), twist)
         qdot = np.clip(qdot, -SPEED_LIMIT_RAD_PER_S, SPEED_LIMIT_RAD_PER_S)
+        # A joint at a limit is not asked to move on past it.
+        qdot[((q_d <= self._q_lower) & (qdot < 0)) | ((q_d >= self._q_upper) & (qdot > 0))] = 0.0
         qddot = (qdot - desired[6:12]) / s.period_s
         # Feed-forward: inverse dynamics of arm and object at the measured state and desired
         # acceleration, less the human's weight share (payload compensation).
@@ -514,7 +525,6 @@ class Ur5eAdmittanceController(LeafSystem):
         # Tracking: the real object against the reference.
         X_WO = self._body.EvalPoseInWorld(self._measured)
         R_err = (RollPitchYaw(S_ref[3:6]).ToRotationMatrix().inverse() @ X_WO.rotation()).ToAngleAxis()
-        sigma = float(np.sqrt(max(0.0, np.linalg.eigvalsh(JJt)[0])))
         state.set_value(self._reference_index, S_next)
         state.set_value(self._desired_index, np.concatenate([q_d, qdot]))
         state.set_value(self._update_time_index, [context.get_time()])
