@@ -176,9 +176,9 @@ class ObjectStateFromPlant(LeafSystem):
         plant_state: the plant's full state (q, v).
     Output ports:
         object_state (12): as ObjectDynamics' (position W m, Z-Y-X rad,
-            v and w in O). Yaw continuous: the branch nearest the last
-            servo period's (discrete state), so a turn past ±180 deg does
-            not jump by 2 pi.
+            v and w in O). Yaw continuous: the branch nearest the yaw at
+            the last update (every ``period_s``, discrete state), so a turn
+            past ±180 deg does not jump by 2 pi.
     """
 
     def __init__(self, plant: MultibodyPlant, period_s: float, S0):
