@@ -105,7 +105,8 @@ class DynamicArmConfig:
     # simulation's speed (the joint servo in the plant stays at 2 ms); between
     # its updates the desired joints move on at their desired speed. 0.002
     # runs it at the servo rate, as URScript does (measured: 1.2-1.5x the wall
-    # time). At 10 ms the loop through the wrist reading is unstable.
+    # time). At 10 ms the loop was unstable with an estimate a period old; with
+    # this one it holds on the nominal runs but not under every safe stop.
     admittance_period_s: float = 0.004
 
     name: typing.ClassVar[str] = "dynamic"
