@@ -99,8 +99,9 @@ def _arm_drawn(image):
     return image.std() > 10 and (image.sum(axis=-1) < 150).sum() > 500
 
 
-def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path):
-    assert cli_main(["run", "--duration", "1", "--out", str(tmp_path)]) == 0
+@pytest.mark.parametrize("arm", ["kinematic", "dynamic"])
+def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path, arm):
+    assert cli_main(["run", "--duration", "1", "--set", f"robot.arm={arm}", "--out", str(tmp_path)]) == 0
     image = _render(tmp_path / "meshcat.html", _arm_drawn)
     r, g, b = image[..., 0], image[..., 1], image[..., 2]
     wood = (np.abs(r - 184) < 40) & (np.abs(g - 133) < 40) & (np.abs(b - 77) < 40) & (r > g + 20) & (g > b + 20)
