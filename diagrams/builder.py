@@ -241,8 +241,8 @@ def MakeDynamicArmObject(scenario) -> Diagram:
     ``object_state``, ``wrist_sensor``, ``human_wrench_on_object``,
     ``actuation_monitor``, ``joint_positions``."""
     from cotransport.systems.ur5e import initial_joint_positions
-    from cotransport.systems.ur5e_dynamic import (ActuationMonitor, AdmittanceSettings, HumanWrenchOnObject,
-                                                  ObjectStateFromPlant,
+    from cotransport.systems.ur5e_dynamic import (GRAVITY_W, ActuationMonitor, AdmittanceSettings,
+                                                  HumanWrenchOnObject, ObjectStateFromPlant,
                                                   Ur5eAdmittanceController, WristForceTorque, make_arm_plant,
                                                   weight_shares)
     config = scenario.robot.arm
@@ -264,7 +264,7 @@ def MakeDynamicArmObject(scenario) -> Diagram:
     state = sub.AddNamedSystem("object_state", ObjectStateFromPlant(plant, scenario.controller.time_step, S0))
     wrist = sub.AddNamedSystem("wrist_sensor", WristForceTorque(plant))
     human = sub.AddNamedSystem("human_wrench_on_object", HumanWrenchOnObject(
-        body.index(), scenario.human.grasp_offset_O, human_share * scenario.object.mass * 9.81))
+        body.index(), scenario.human.grasp_offset_O, -human_share * scenario.object.mass * GRAVITY_W[2]))
     sub.Connect(plant.get_state_output_port(), state.GetInputPort("plant_state"))
     sub.Connect(plant.get_state_output_port(), wrist.GetInputPort("plant_state"))
     sub.Connect(plant.get_reaction_forces_output_port(), wrist.GetInputPort("reaction_forces"))

@@ -190,8 +190,6 @@ def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: floa
             if bar is not None:
                 bar.update(round(run.context.get_time() - t, 2))
             t = run.context.get_time()
-            if not going:
-                break
     finally:
         if bar is not None:
             bar.close()

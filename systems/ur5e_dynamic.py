@@ -67,6 +67,7 @@ from pydrake.multibody.plant import (DiscreteContactApproximation, ExternallyApp
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces, PdControllerGains, SpatialInertia, UnitInertia
 from pydrake.systems.framework import LeafSystem
 
+from cotransport.systems.mpc import kernels
 from cotransport.systems.object_dynamics import RigidBodyParameters, cross3, discrete_step
 from cotransport.systems.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, Ur5eMount, add_ur5e
 
@@ -363,20 +364,24 @@ class Ur5eAdmittanceController(LeafSystem):
         """The virtual model over one period: the project's RK4 step of
         ObjectDynamics (the compiled kernel, as the MPC's; the numpy
         reference near the Euler singularity, where it raises)."""
-        from cotransport.systems.mpc import kernels
         p, S = self._settings.params, np.asarray(S, float)
         if not np.all(np.isfinite(S)) or abs(np.cos(S[4])) < 0.05:
             return discrete_step(S, wrench, self._settings.period_s, p)
         return kernels.rk4_with_jacobians(S[None], np.asarray(wrench, float)[None], self._settings.period_s,
                                           p.mass, self._inertia, self._gravity)[0][0]
 
-    def _measured_state(self, yaw_near, velocity) -> np.ndarray:
-        """S of the real object at the measured joints (after _set_measured)."""
+    def _measured_state(self, yaw_near) -> np.ndarray:
+        """S of the real object at the measured joints (after _set_measured).
+        Not state_from_pose_and_velocity: its w_O = R^-1 w_W rounds in the last
+        bit differently from R' w_W, and in a saturated run (the anti-windup
+        acting) that bit changes the trajectory the measured runs give."""
         X_WO = self._body.EvalPoseInWorld(self._measured)
+        V = self._body.EvalSpatialVelocityInWorld(self._measured)
         R_T = X_WO.rotation().inverse().matrix()
         rpy = RollPitchYaw(X_WO.rotation()).vector()
         rpy[2] += 2 * np.pi * np.round((yaw_near - rpy[2]) / (2 * np.pi))
-        return np.concatenate([X_WO.translation(), rpy, R_T @ velocity[0:3], velocity[3:6]])
+        return np.concatenate([X_WO.translation(), rpy, R_T @ V.translational(),
+                               X_WO.rotation().matrix().T @ V.rotational()])
 
     @staticmethod
     def _within_reach(S_ref, S) -> np.ndarray:
@@ -394,12 +399,15 @@ class Ur5eAdmittanceController(LeafSystem):
         held[3:6] = S[3:6] + np.clip(S_ref[3:6] - S[3:6], -REFERENCE_REACH_RAD, REFERENCE_REACH_RAD)
         return held
 
-    def _calc_desired(self, context, output):
-        """The desired joints moving on at their desired speed since the last update."""
+    def _desired_now(self, context):
+        """(q_d, v_d): the desired joints moved on at their desired speed since
+        the last update."""
         desired = context.get_discrete_state(self._desired_index).CopyToVector()
         elapsed = context.get_time() - context.get_discrete_state(self._update_time_index).GetAtIndex(0)
-        q = np.clip(desired[0:6] + max(0.0, elapsed) * desired[6:12], self._q_lower, self._q_upper)
-        output.SetFromVector(np.concatenate([q, desired[6:12]]))
+        return np.clip(desired[0:6] + max(0.0, elapsed) * desired[6:12], self._q_lower, self._q_upper), desired[6:12]
+
+    def _calc_desired(self, context, output):
+        output.SetFromVector(np.concatenate(self._desired_now(context)))
 
     def _set_measured(self, q, v):
         self._model.SetPositions(self._measured, q)
@@ -438,21 +446,15 @@ class Ur5eAdmittanceController(LeafSystem):
         R_WO = self._body.EvalPoseInWorld(self._measured).rotation().matrix()
         return np.concatenate([A.translational(), R_WO.T @ A.rotational()])
 
-    def _object_velocity(self) -> np.ndarray:
-        """(v_W, w_O) of the object at the measured joints, by the model's kinematics."""
-        V = self._body.EvalSpatialVelocityInWorld(self._measured)
-        R_WO = self._body.EvalPoseInWorld(self._measured).rotation().matrix()
-        return np.concatenate([V.translational(), R_WO.T @ V.rotational()])
-
-    def human_wrench_estimate(self, q, v, wrist_wrench, acceleration) -> np.ndarray:
+    def _human_wrench_estimate(self, wrist_wrench, acceleration) -> np.ndarray:
         """u^h from the wrist reading (see module doc): the object's Newton-Euler
         equations at its CoM with the flange's wrench, the weight shares and
         the object's acceleration (a_W, alpha_O) from the joints' at the same
         step as the reading. (An acceleration a period old, or the
         admittance's own, feeds the tracking lag back into the estimate in the
-        direction of the motion: with a 100 N step of u^r, unstable.)"""
+        direction of the motion: with a 100 N step of u^r, unstable.) At the
+        measured joints (after _set_measured)."""
         s = self._settings
-        self._set_measured(q, v)
         X_WO = self._body.EvalPoseInWorld(self._measured)
         V = self._body.EvalSpatialVelocityInWorld(self._measured)
         R_WO = X_WO.rotation().matrix()
@@ -477,24 +479,21 @@ class Ur5eAdmittanceController(LeafSystem):
         x = self._arm_port.Eval(context)
         q, v = x[0:6], x[6:12]
         S_ref = context.get_discrete_state(self._reference_index).CopyToVector()
-        desired = context.get_discrete_state(self._desired_index).CopyToVector()
         self._set_measured(q, v)
-        velocity = self._object_velocity()
         acceleration = self._object_acceleration(self._acceleration_port.Eval(context))
         wrist = self._wrist_port.Eval(context)
         u_r = self._robot_port.Eval(context)
         u_r = np.where(np.isfinite(u_r), u_r, 0.0)
-        estimate = self.human_wrench_estimate(q, v, np.where(np.isfinite(wrist), wrist, 0.0), acceleration)
+        estimate = self._human_wrench_estimate(np.where(np.isfinite(wrist), wrist, 0.0), acceleration)
         # The admittance: the virtual object driven by the estimate and u^r, held
         # within reach of the real one (when the arm saturates it cannot follow,
         # and a reference running on would wind up).
-        S_ref = self._within_reach(S_ref, self._measured_state(S_ref[5], velocity))
+        S_ref = self._within_reach(S_ref, self._measured_state(yaw_near=S_ref[5]))
         total = estimate + u_r
         S_next = self._virtual_step(S_ref, total)
         # Inverse kinematics of the virtual grasp (pose and twist) to the desired joints, from
         # where they have moved to since the last update.
-        elapsed = context.get_time() - context.get_discrete_state(self._update_time_index).GetAtIndex(0)
-        q_d = np.clip(desired[0:6] + max(0.0, elapsed) * desired[6:12], self._q_lower, self._q_upper)
+        q_d, v_d = self._desired_now(context)
         self._model.SetPositions(self._desired, q_d)
         X_WG = self._flange.CalcPoseInWorld(self._desired)
         J = self._model.CalcJacobianSpatialVelocity(self._desired, JacobianWrtVariable.kV, self._flange,
@@ -515,7 +514,7 @@ class Ur5eAdmittanceController(LeafSystem):
         qdot = np.clip(qdot, -SPEED_LIMIT_RAD_PER_S, SPEED_LIMIT_RAD_PER_S)
         # A joint at a limit is not asked to move on past it.
         qdot[((q_d <= self._q_lower) & (qdot < 0)) | ((q_d >= self._q_upper) & (qdot > 0))] = 0.0
-        qddot = (qdot - desired[6:12]) / s.period_s
+        qddot = (qdot - v_d) / s.period_s
         # Feed-forward: inverse dynamics of arm and object at the measured state and desired
         # acceleration, less the human's weight share (payload compensation).
         self._model.CalcForceElementsContribution(self._measured, self._gravity_forces)

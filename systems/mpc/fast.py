@@ -36,6 +36,20 @@ _RATE_ROWS_ALWAYS_KEPT = 8
 # take thousands) FastMpc solves the step with SparseMpc instead.
 _DAQP_ITERATION_LIMIT = 400
 
+class _RowGroup(typing.NamedTuple):
+    """One kind of row of the QP: its binding, its columns in the decision
+    vector, the rows, their bounds and screening band, and whether the rows'
+    coefficients are fixed (then only their bounds are written)."""
+
+    binding: typing.Any
+    columns: np.ndarray
+    rows: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    band: np.ndarray
+    fixed_rows: bool = False
+
+
 # The parts of FastMpc.solve whose wall time a Plan reports (Plan.timings).
 FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "coefficient_updates", "qp_assembly",
                      "daqp", "extraction")
@@ -104,7 +118,7 @@ class FastMpc:
             self._rate_rows = None
         # Where each group's variables sit in the program's decision vector.
         self._obstacle_columns = np.arange(nu + 1)
-        self._rate_columns = np.arange(nu)
+        self._input_columns = np.arange(nu)
         self._speed_columns = np.concatenate([np.arange(nu), nu + 1 + np.arange(6)])
         self._tilt_columns = np.concatenate([np.arange(nu), nu + 7 + np.arange(2)])
         assert list(prog.FindDecisionVariableIndices(self._tilt_slack)) == list(nu + 7 + np.arange(2))
@@ -180,26 +194,24 @@ class FastMpc:
         self._cost.evaluator().UpdateCoefficients(H, gradient, 0.0, is_convex=True)
         lap("coefficient_updates")
         groups = self._row_groups(x_bar, G, h)
-        groups.append((self._input_bounds, self._rate_columns, self._input_rows, input_lower, input_upper,
-                       self._input_band))
+        groups.append(_RowGroup(self._input_bounds, self._input_columns, self._input_rows, input_lower, input_upper,
+                                self._input_band, fixed_rows=True))
 
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
         # Rows far from their bounds at the linearisation point are left out of
         # the QP; a solution that violates one of them is solved again with
         # every row of that group (so at most one solve more per group).
-        keep = [kernels.rows_near_bounds(rows, guess[columns], lower, upper, band)
-                for _, columns, rows, lower, upper, band in groups]
+        keep = [kernels.rows_near_bounds(g.rows, guess[g.columns], g.lower, g.upper, g.band) for g in groups]
         lap("rows")
         for _ in range(len(groups) + 1):
-            for (binding, _, rows, lower, upper, _), kept in zip(groups, keep):
-                # A row left out is written as an empty row without bounds;
-                # the rate rows' coefficients never change, only their bounds.
-                if binding is self._rate_rows or binding is self._input_bounds:
-                    binding.evaluator().set_bounds(np.where(kept, lower, -np.inf), np.where(kept, upper, np.inf))
+            for g, kept in zip(groups, keep):
+                # A row left out is written as an empty row without bounds.
+                if g.fixed_rows:
+                    g.binding.evaluator().set_bounds(np.where(kept, g.lower, -np.inf), np.where(kept, g.upper, np.inf))
                 else:
-                    data, indices, indptr, lower, upper = kernels.screened_csc(rows, lower, upper, kept)
-                    binding.evaluator().UpdateCoefficients(csc_matrix((data, indices, indptr), shape=rows.shape),
-                                                           lower, upper)
+                    data, indices, indptr, lower, upper = kernels.screened_csc(g.rows, g.lower, g.upper, kept)
+                    g.binding.evaluator().UpdateCoefficients(
+                        csc_matrix((data, indices, indptr), shape=g.rows.shape), lower, upper)
             lap("coefficient_updates")
             if self._daqp is not None:
                 result = self._daqp.solve(initial_guess=guess)
@@ -223,8 +235,9 @@ class FastMpc:
                 cost, status = float(result.get_optimal_cost()), str(result.get_solution_result())
             if not success:
                 break
-            violated_groups = [index for index, (_, columns, rows, lower, upper, _) in enumerate(groups)
-                               if np.any(~keep[index] & kernels.violated_rows(rows, z[columns], lower, upper, 1e-6))]
+            violated_groups = [index for index, g in enumerate(groups)
+                               if np.any(~keep[index] & kernels.violated_rows(g.rows, z[g.columns], g.lower, g.upper,
+                                                                              1e-6))]
             if not violated_groups:
                 break
             for index in violated_groups:
@@ -239,8 +252,7 @@ class FastMpc:
                     cost=cost, status=status, timings=timings)
 
     def _row_groups(self, x_bar, G, h) -> list:
-        """The QP's rows in the inputs (and slacks), by kind: (binding, its
-        columns in the decision vector, rows, lower, upper, screening band)."""
+        """The QP's rows in the inputs (and slacks), by kind (_RowGroup)."""
         s = self.settings
         x = np.ascontiguousarray(x_bar[1:])
         a, lb = kernels.wall_rows(x, s.sample_points_O, self._wall_points, self._wall_normals, s.rows_per_stage,
@@ -250,15 +262,16 @@ class FastMpc:
                                              s.activation_distance_m, s.safety_margin)
             a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
         rows, lower = kernels.obstacle_group(a, lb, G, h)
-        groups = [(self._obstacle_rows, self._obstacle_columns, rows, lower, self._obstacle_upper,
-                   self._obstacle_band)]
+        groups = [_RowGroup(self._obstacle_rows, self._obstacle_columns, rows, lower, self._obstacle_upper,
+                            self._obstacle_band)]
         if self._speed_rows is not None:
             J, offset = kernels.speed_rows(x)
             rows, upper = kernels.speed_group(J, offset, G, h, self._speed_limits)
-            groups.append((self._speed_rows, self._speed_columns, rows, self._speed_lower, upper, self._speed_band))
+            groups.append(_RowGroup(self._speed_rows, self._speed_columns, rows, self._speed_lower, upper,
+                                    self._speed_band))
         rows, upper = kernels.tilt_group(G, h, s.max_tilt)
-        groups.append((self._tilt_rows, self._tilt_columns, rows, self._tilt_lower, upper, self._tilt_band))
+        groups.append(_RowGroup(self._tilt_rows, self._tilt_columns, rows, self._tilt_lower, upper, self._tilt_band))
         if self._rate_rows is not None:
-            groups.append((self._rate_rows, self._rate_columns, self._rate_A, self._rate_lower, -self._rate_lower,
-                           self._rate_band))
+            groups.append(_RowGroup(self._rate_rows, self._input_columns, self._rate_A, self._rate_lower,
+                                    -self._rate_lower, self._rate_band, fixed_rows=True))
         return groups

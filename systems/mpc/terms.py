@@ -150,11 +150,6 @@ def state_cost_terms(settings: MpcSettings, S, x_bar, inferred_points, target=No
     return Q, b
 
 
-def near_bounds(value, lower, upper, band):
-    """Rows whose value is within `band` of a bound (or past it)."""
-    return (value > upper - band) | (value < lower + band)
-
-
 def add_tilt_limit(prog: MathematicalProgram, settings: MpcSettings, states):
     """|roll|, |pitch| <= max_tilt + slack on every predicted state, one slack
     per angle shared by the horizon with an exact L1 penalty (soft, so that a
