@@ -1,5 +1,7 @@
 """The MPC planner: linearisation, closed loop, obstacles, fallback, reference planner."""
 
+import dataclasses as dc
+
 import numpy as np
 import pytest
 
@@ -342,3 +344,31 @@ def test_screened_rows_keep_their_coefficients_and_the_others_are_empty():
     assert not dense[~kept].any()
     np.testing.assert_array_equal(out_lower[kept], lower[kept])
     assert np.all(np.isneginf(out_lower[~kept])) and np.all(np.isposinf(out_upper[~kept]))
+
+
+def test_a_warm_start_whose_linearisation_overflows_is_refused_not_handed_to_drake(scenario):
+    """A previous plan far off (as after a dynamic-arm run lost the object:
+    states of ~1e5) makes the condensed QP overflow. Drake aborts the process
+    on a binding updated with non-finite coefficients; FastMpc raises
+    FloatingPointError first, and MpcPlanner falls back (here to the shifted
+    plan) with a finite wrench."""
+    from pydrake.systems.analysis import Simulator
+    from cotransport.systems.mpc.settings import Plan
+    settings = mpc_settings(scenario)
+    rng = np.random.default_rng(9)
+    S = scenario.start_state.copy()
+    far = Plan(u=np.zeros((settings.horizon, 6)), x=S + rng.normal(size=(settings.horizon + 1, 12)) * 1e5,
+               success=True)
+    with pytest.raises(FloatingPointError, match="not finite"):
+        FastMpc(settings).solve(S, far)
+    planner = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step, solve_time_budget_s=np.inf)
+    context = planner.CreateDefaultContext()
+    planner.GetInputPort("object_state").FixValue(context, S)
+    planner.GetInputPort("inferred_obstacle_points").FixValue(context, np.zeros((0, 3)))
+    memory = context.get_abstract_state(0).get_value()
+    context.get_mutable_abstract_state(0).set_value(dc.replace(memory, plan=far))
+    simulator = Simulator(planner, context)
+    simulator.AdvanceTo(scenario.controller.time_step)
+    u_star = planner.GetOutputPort("u_star").Eval(simulator.get_context())
+    assert np.all(np.isfinite(u_star))
+    assert MpcDiagnostics(planner.GetOutputPort("diagnostics").Eval(simulator.get_context())).fallback > 0

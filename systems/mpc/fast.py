@@ -13,7 +13,7 @@ from cotransport.systems.daqp_qp import DaqpQpSolver
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
 from cotransport.systems.mpc import kernels
-from cotransport.systems.mpc.terms import (first_input_bounds, linearisation,
+from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, require_finite, require_no_nan,
                                            solver_iterations_and_time, state_cost_terms)
 
 _SLACK_CURVATURE = 1.0  # quadratic weight on the slacks, per m² (their L1 weight is slack_weight)
@@ -190,12 +190,16 @@ class FastMpc:
         lap("condensing")
         Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
         H, gradient = kernels.condensed_cost(A, B, h, Q, b, self._input_weight)
+        require_finite("the condensed QP's cost", H, gradient)
         lap("cost")
         self._cost.evaluator().UpdateCoefficients(H, gradient, 0.0, is_convex=True)
         lap("coefficient_updates")
         groups = self._row_groups(x_bar, G, h)
         groups.append(_RowGroup(self._input_bounds, self._input_columns, self._input_rows, input_lower, input_upper,
                                 self._input_band, fixed_rows=True))
+        for g in groups:
+            require_finite("a row of the condensed QP", g.rows)
+            require_no_nan("a bound of the condensed QP", g.lower, g.upper)
 
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
         # Rows far from their bounds at the linearisation point are left out of

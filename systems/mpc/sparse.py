@@ -9,7 +9,8 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.terms import (add_tilt_limit, first_input_bounds, linearisation, obstacle_rows,
-                                           solver_iterations_and_time, speed_rows, state_cost_terms)
+                                           require_finite, require_no_nan, solver_iterations_and_time, speed_rows,
+                                           state_cost_terms)
 
 
 @dc.dataclass
@@ -96,12 +97,15 @@ class SparseMpc:
         for k in range(1, N):
             self._dynamics[k].evaluator().UpdateCoefficients(np.hstack([np.eye(12), -A[k], -B[k]]), c[k])
         a, lb = obstacle_rows(s, x_bar[1:])
+        require_finite("an obstacle row", a)
+        require_no_nan("an obstacle bound", lb)
         slack_column = np.isfinite(lb)[:, :, None].astype(float)
         for k in range(N):
             self._obstacle_rows[k].evaluator().UpdateCoefficients(
                 np.hstack([a[k], slack_column[k]]), lb[k], np.full(s.obstacle_rows_per_stage, np.inf))
         if self._speed_rows:
             J, offset = speed_rows(x_bar[1:])
+            require_finite("a speed row", J, offset)
             for k, binding in enumerate(self._speed_rows):
                 rows = np.zeros((12, 18))
                 rows[0:6, 0:12], rows[6:12, 0:12] = J[k], -J[k]
@@ -109,6 +113,7 @@ class SparseMpc:
                 bound = np.concatenate([self._speed_limits - offset[k], self._speed_limits + offset[k]])
                 binding.evaluator().UpdateCoefficients(rows, np.full(12, -np.inf), bound)
         Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
+        require_finite("a stage cost", Q, b)
         for k in range(N):
             self._state_costs[k].evaluator().UpdateCoefficients(Q[k], b[k], 0.0, is_convex=True)
 

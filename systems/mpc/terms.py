@@ -165,6 +165,23 @@ def add_tilt_limit(prog: MathematicalProgram, settings: MpcSettings, states):
     return slack
 
 
+def require_finite(what: str, *arrays) -> None:
+    """Raise FloatingPointError unless every entry of the arrays is finite.
+    Drake aborts the process, rather than raising, when a binding is updated
+    with non-finite coefficients; raised here, the planner's caller
+    (MpcPlanner) falls back to the shifted plan or brakes."""
+    for array in arrays:
+        if not np.all(np.isfinite(array)):
+            raise FloatingPointError(f"{what} is not finite (the linearisation overflowed along the warm start)")
+
+
+def require_no_nan(what: str, *arrays) -> None:
+    """As :func:`require_finite` for bounds, which may be infinite."""
+    for array in arrays:
+        if np.any(np.isnan(array)):
+            raise FloatingPointError(f"{what} has NaN entries (the linearisation overflowed along the warm start)")
+
+
 def first_input_bounds(settings: MpcSettings, u_previous):
     """Bounds on u_0: U^r (+) U^h, within the rate limit of the last applied wrench."""
     if settings.rate_limit is None or u_previous is None:
