@@ -1,0 +1,435 @@
+"""Compiled kernel of the safety filter's period (numba, ``cache=True``).
+
+:func:`decide` is one period of the certified filter: the fresh certificate
+around the object's reach, the previous one, each checked (free, holding the
+object), the action box of the one that changes the policy's wrench least,
+and the status. The same arithmetic as the numpy reference in
+``tests/safety_reference.py`` (tested to 1e-9 on random states,
+``tests/test_certificate.py``); the formulas are those of
+:mod:`cotransport.systems.corridor` and ``docs/safety.md``.
+
+Array layout: axes (6,) in the order x, y, z of the centre (W) then the
+three body axes of the attitude; a certificate is ``box`` (2, 3) (lower and
+upper corner of the centre's corridor Π), ``R_ref`` (3, 3), ``phi`` (2, 3)
+(the rotation vector's corridor Φ about R_ref) and ``separations`` (k, 3).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# The fresh certificate is padded to this factor of the minimum corridor width.
+WIDTH_PAD = 1.05
+# Room a fresh certificate takes beyond the policy's motion where nothing bounds it, m.
+FREE_ROOM_M = 0.5
+# A certificate may miss its checks by this much and still hold (rounding), m, rad, m/s.
+TOLERANCE = 1e-9
+
+# Status entries (SafetyStatus in systems/safety.py).
+ACTIVE, MARGIN, BINDING, CERTIFIED, SPEED_CAPPED, CORRECTION, PREVENTABLE, FRESH = range(8)
+STATUS_SIZE = 8
+
+
+@numba.njit(cache=True)
+def max_approach(G, s, b, T):
+    """corridor.max_approach_acceleration for one face (scalars)."""
+    rest = G - 0.5 * s * T
+    if rest >= 0.0:
+        u = b * (-0.5 * T + math.sqrt(0.25 * T * T + 2.0 * rest / b))
+        return (u - s) / T
+    if G > 0.0:
+        return -s * s / (2.0 * G)
+    return -np.inf
+
+
+@numba.njit(cache=True)
+def _interval(G_U, G_L, v, lo, hi, delta, T, c):
+    """corridor.corridor_interval for one axis: (lower, upper, upper speed row, lower speed row)."""
+    b_U, b_L = -lo - delta, hi - delta
+    upper = max_approach(G_U, v, b_U, T) - delta
+    lower = delta - max_approach(G_L, -v, b_L, T)
+    speed_hi = (c - v) / T - delta
+    speed_lo = (-c - v) / T + delta
+    return max(max(lo, lower), speed_lo), min(min(hi, upper), speed_hi), speed_hi, speed_lo
+
+
+@numba.njit(cache=True)
+def rotation_matrix(roll, pitch, yaw):
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    R[1, 0], R[1, 1], R[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sr, cp * cr
+    return R
+
+
+@numba.njit(cache=True)
+def log_so3(R):
+    cos_angle = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    angle = math.acos(cos_angle)
+    phi = np.empty(3)
+    phi[0] = 0.5 * (R[2, 1] - R[1, 2])
+    phi[1] = 0.5 * (R[0, 2] - R[2, 0])
+    phi[2] = 0.5 * (R[1, 0] - R[0, 1])
+    if angle >= 1e-6:
+        phi *= angle / math.sin(angle)
+    return phi
+
+
+@numba.njit(cache=True)
+def inverse_right_jacobian(phi):
+    theta = math.sqrt(phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2)
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2] = -phi[2], phi[1]
+    K[1, 0], K[1, 2] = phi[2], -phi[0]
+    K[2, 0], K[2, 1] = -phi[1], phi[0]
+    if theta < 1e-4:
+        c = 1.0 / 12.0
+    else:
+        c = 1.0 / theta ** 2 - (1.0 + math.cos(theta)) / (2.0 * theta * math.sin(theta))
+    return np.eye(3) + 0.5 * K + c * (K @ K)
+
+
+@numba.njit(cache=True)
+def axis_state(S, R, R_ref):
+    """(position (6,), rates (6,)): centre and rotation vector about R_ref, and their rates."""
+    phi = log_so3(R_ref.T @ R)
+    position = np.empty(6)
+    rates = np.empty(6)
+    position[0:3] = S[0:3]
+    position[3:6] = phi
+    rates[0:3] = R @ S[6:9]
+    rates[3:6] = inverse_right_jacobian(phi) @ S[9:12]
+    return position, rates
+
+
+@numba.njit(cache=True)
+def constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres, box_halves,
+                    separations, margin):
+    """Every constraint as a row L·x <= bound: workspace faces, walls, boxes along their separations."""
+    n = (6 if guard_workspace else 0) + wall_normals.shape[0] + separations.shape[0]
+    L = np.zeros((n, 3))
+    bound = np.zeros(n)
+    r = 0
+    if guard_workspace:
+        for i in range(3):
+            L[r, i] = 1.0
+            bound[r] = ws_upper[i] - margin
+            L[r + 1, i] = -1.0
+            bound[r + 1] = -ws_lower[i] - margin
+            r += 2
+    for w in range(wall_normals.shape[0]):
+        L[r] = wall_normals[w]
+        bound[r] = wall_normals[w] @ wall_points[w] - margin
+        r += 1
+    for b in range(separations.shape[0]):
+        L[r] = separations[b]
+        bound[r] = separations[b] @ box_centres[b] - np.abs(separations[b]) @ box_halves[b] - margin
+        r += 1
+    return L, bound
+
+
+@numba.njit(cache=True)
+def slacks(L, bound, box, R_ref, phi, half, radii):
+    """Per row, the bound less the support of the certificate's region."""
+    allowance = 0.0
+    for j in range(3):
+        allowance += radii[j] * max(abs(phi[0, j]), abs(phi[1, j]))
+    out = np.empty(L.shape[0])
+    for c in range(L.shape[0]):
+        support = 0.0
+        for i in range(3):
+            support += L[c, i] * (box[1, i] if L[c, i] > 0 else box[0, i])
+        extent = 0.0
+        for j in range(3):
+            extent += half[j] * abs(L[c, 0] * R_ref[0, j] + L[c, 1] * R_ref[1, j] + L[c, 2] * R_ref[2, j])
+        out[c] = bound[c] - support - extent - allowance
+    return out
+
+
+@numba.njit(cache=True)
+def holds(box, phi, position, rates, lo, hi, delta, speed, min_width, phi_max):
+    for i in range(6):
+        low = box[0, i] if i < 3 else phi[0, i - 3]
+        high = box[1, i] if i < 3 else phi[1, i - 3]
+        if high - low < min_width[i] * (1.0 - 1e-9) - TOLERANCE:
+            return False
+        if abs(rates[i]) > speed[i] + TOLERANCE:
+            return False
+        v = rates[i]
+        b_U, b_L = -lo[i] - delta[i], hi[i] - delta[i]
+        h_U = high - position[i] - (v * v / (2.0 * b_U) if v > 0 else 0.0)
+        h_L = position[i] - low - (v * v / (2.0 * b_L) if v < 0 else 0.0)
+        if h_U < -TOLERANCE or h_L < -TOLERANCE:
+            return False
+    for j in range(3):
+        if max(abs(phi[0, j]), abs(phi[1, j])) > phi_max + TOLERANCE:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _reach(x, v, lo, hi, delta, min_width):
+    b_U, b_L = -lo - delta, hi - delta
+    up = x + (v * v / (2.0 * b_U) if v > 0 else 0.0)
+    down = x - (v * v / (2.0 * b_L) if v < 0 else 0.0)
+    pad = max(0.0, 0.5 * (WIDTH_PAD * min_width - (up - down)))
+    return down - pad, up + pad
+
+
+@numba.njit(cache=True)
+def _candidates(R):
+    """The 15 separating axes (world, body, crosses) of the object at R, unit."""
+    out = np.zeros((15, 3))
+    n = 0
+    for i in range(3):
+        out[n, i] = 1.0
+        n += 1
+    for j in range(3):
+        for i in range(3):
+            out[n, i] = R[i, j]
+        n += 1
+    for j in range(3):
+        a = R[:, j]
+        for i in range(3):
+            e = np.zeros(3)
+            e[i] = 1.0
+            c = np.array([a[1] * e[2] - a[2] * e[1], a[2] * e[0] - a[0] * e[2], a[0] * e[1] - a[1] * e[0]])
+            norm = math.sqrt(c[0] ** 2 + c[1] ** 2 + c[2] ** 2)
+            if norm > 1e-6:
+                out[n] = c / norm
+                n += 1
+    return out[:n]
+
+
+@numba.njit(cache=True)
+def _extend(L, slack, want_up, want_down):
+    up, down = want_up.copy(), want_down.copy()
+    order = np.argsort(slack)
+    for c in order:
+        used = 0.0
+        for i in range(3):
+            used += max(L[c, i], 0.0) * up[i] + max(-L[c, i], 0.0) * down[i]
+        if used > slack[c]:
+            scale = max(0.0, slack[c]) / used
+            for i in range(3):
+                if L[c, i] > 0:
+                    up[i] *= scale
+                elif L[c, i] < 0:
+                    down[i] *= scale
+    return up, down
+
+
+@numba.njit(cache=True)
+def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, guard_workspace, wall_points,
+          wall_normals, box_centres, box_halves, margin, half, radii, previous_separations, has_previous):
+    """A fresh certificate (box, phi, separations) and whether one is free."""
+    box = np.empty((2, 3))
+    phi = np.empty((2, 3))
+    v_W = R @ S[6:9]
+    for i in range(3):
+        box[0, i], box[1, i] = _reach(S[i], v_W[i], lo[i], hi[i], delta[i], min_width[i])
+        phi[0, i], phi[1, i] = _reach(0.0, S[9 + i], lo[3 + i], hi[3 + i], delta[3 + i], min_width[3 + i])
+        if max(-phi[0, i], phi[1, i]) > phi_max:
+            return box, phi, np.zeros((box_centres.shape[0], 3)), False
+    allowance = 0.0
+    for j in range(3):
+        allowance += radii[j] * max(abs(phi[0, j]), abs(phi[1, j]))
+    k = box_centres.shape[0]
+    separations = np.zeros((k, 3))
+    if k > 0:
+        candidates = _candidates(R)
+        m = candidates.shape[0]
+        ahead = np.empty((2, 3))
+        middle = 0.5 * (box[0] + box[1])
+        for i in range(3):
+            ahead[0, i] = min(box[0, i], box[0, i] + motion[i])
+            ahead[1, i] = max(box[1, i], box[1, i] + motion[i])
+        for b in range(k):
+            best, best_score = -1, -np.inf
+            for c in range(m):
+                L = candidates[c].copy()
+                if L @ (box_centres[b] - middle) < 0:
+                    L = -L
+                bound = L @ box_centres[b] - np.abs(L) @ box_halves[b] - margin
+                extent = 0.0
+                for j in range(3):
+                    extent += half[j] * abs(L[0] * R[0, j] + L[1] * R[1, j] + L[2] * R[2, j])
+                now, later = 0.0, 0.0
+                for i in range(3):
+                    now += L[i] * (box[1, i] if L[i] > 0 else box[0, i])
+                    later += L[i] * (ahead[1, i] if L[i] > 0 else ahead[0, i])
+                room_now = bound - now - extent - allowance
+                if room_now < 0:
+                    continue
+                room_ahead = bound - later - extent - allowance
+                score = min(room_ahead, 0.0) * 1e3 + min(room_ahead, 0.2)
+                if has_previous:
+                    same = True
+                    for i in range(3):
+                        if abs(L[i] - previous_separations[b, i]) >= 1e-9:
+                            same = False
+                    if same:
+                        score += 1e-6
+                if score > best_score:
+                    best, best_score = c, score
+                    separations[b] = L
+            if best < 0:
+                return box, phi, separations, False
+    L, bound = constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres,
+                               box_halves, separations, margin)
+    slack = slacks(L, bound, box, R, phi, half, radii)
+    for c in range(slack.shape[0]):
+        if slack[c] < 0:
+            return box, phi, separations, False
+    need_up, need_down = _extend(L, slack, np.maximum(motion, 0.0), np.maximum(-motion, 0.0))
+    left = slack.copy()
+    for c in range(L.shape[0]):
+        for i in range(3):
+            left[c] -= max(L[c, i], 0.0) * need_up[i] + max(-L[c, i], 0.0) * need_down[i]
+    more_up, more_down = _extend(L, left, np.maximum(motion, 0.0) + FREE_ROOM_M - need_up,
+                                 np.maximum(-motion, 0.0) + FREE_ROOM_M - need_down)
+    for i in range(3):
+        box[0, i] -= need_down[i] + more_down[i]
+        box[1, i] += need_up[i] + more_up[i]
+    return box, phi, separations, True
+
+
+@numba.njit(cache=True)
+def evaluate(box, R_ref, phi, separations, S, R, a_nominal, lo, hi, delta, speed, min_width, T, phi_max,
+             ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres, box_halves, margin,
+             half, radii):
+    """Under one certificate: (held, action (6,), cost, physical margin, speed capped)."""
+    position, rates = axis_state(S, R, R_ref)
+    action = np.zeros(6)
+    if not holds(box, phi, position, rates, lo, hi, delta, speed, min_width, phi_max):
+        return False, action, np.inf, -np.inf, False
+    L, bound = constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres,
+                               box_halves, separations, margin)
+    slack = slacks(L, bound, box, R_ref, phi, half, radii)
+    for c in range(slack.shape[0]):
+        if slack[c] < -TOLERANCE:
+            return False, action, np.inf, -np.inf, False
+    cost = 0.0
+    capped = False
+    reach = np.empty((2, 3))
+    for i in range(6):
+        low = box[0, i] if i < 3 else phi[0, i - 3]
+        high = box[1, i] if i < 3 else phi[1, i - 3]
+        a_lo, a_hi, speed_hi, speed_lo = _interval(high - position[i], position[i] - low, rates[i], lo[i], hi[i],
+                                                   delta[i], T, speed[i])
+        a_hi = max(a_hi, a_lo)  # rounding at a barrier's boundary: a single point
+        action[i] = min(max(a_nominal[i], a_lo), a_hi)
+        if i < 3 and ((a_nominal[i] > a_hi and a_hi == speed_hi) or (a_nominal[i] < a_lo and a_lo == speed_lo)):
+            capped = True
+        cost += ((action[i] - a_nominal[i]) / (hi[i] - lo[i])) ** 2
+        if i < 3:
+            v = rates[i]
+            b_U, b_L = -lo[i] - delta[i], hi[i] - delta[i]
+            reach[1, i] = position[i] + (v * v / (2.0 * b_U) if v > 0 else 0.0)
+            reach[0, i] = position[i] - (v * v / (2.0 * b_L) if v < 0 else 0.0)
+    physical = slacks(L, bound, reach, R_ref, phi, half, radii)
+    margin_left = np.inf
+    for c in range(physical.shape[0]):
+        margin_left = min(margin_left, physical[c])
+    return True, action, cost, margin_left, capped
+
+
+@numba.njit(cache=True)
+def preventable(S, R, lo, hi, delta, mass, gravity, u_r_max, u_h_max, ws_lower, ws_upper, guard_workspace,
+                wall_points, wall_normals, half):
+    """False where no robot within U^r could keep the object out of a known
+    half-space (a workspace face or a wall) against the worst constant
+    push, or the human out-pushes the robot along an axis."""
+    for i in range(3):
+        if -lo[i] - delta[i] <= 0 or hi[i] - delta[i] <= 0:
+            return False
+    L, bound = constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals,
+                               np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), 0.0)
+    v = R @ S[6:9]
+    for c in range(L.shape[0]):
+        occupied = L[c] @ S[0:3]
+        for j in range(3):
+            occupied += half[j] * abs(L[c, 0] * R[0, j] + L[c, 1] * R[1, j] + L[c, 2] * R[2, j])
+        gap = bound[c] - occupied
+        brake = 0.0
+        for i in range(3):
+            brake += abs(L[c, i]) * (u_r_max[i] - u_h_max[i])
+        brake = (brake - mass * (L[c] @ gravity)) / mass
+        approach = L[c] @ v
+        if gap < 0 or brake <= 0:
+            return False
+        if approach > 0 and gap < approach * approach / (2.0 * brake):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, hi, delta, speed, min_width, T,
+           phi_max, mass, inertia, gravity, u_r_max, u_h_max, ws_lower, ws_upper, guard_workspace, wall_points,
+           wall_normals, box_centres, box_halves, margin, half, radii, lookahead):
+    """One period of the filter: (wrench (6,), status (8,), box, R_ref, phi, separations, has_certificate)."""
+    u_nom = np.empty(6)
+    for i in range(6):
+        u = nominal[i] if math.isfinite(nominal[i]) else 0.0
+        u_nom[i] = min(max(u, -u_r_max[i]), u_r_max[i])
+    R = rotation_matrix(S[3], S[4], S[5])
+    a_nominal = np.empty(6)
+    for i in range(3):
+        a_nominal[i] = u_nom[i] / mass + gravity[i]
+        a_nominal[3 + i] = u_nom[3 + i] / inertia[i]
+    v_W = R @ S[6:9]
+    motion = v_W * lookahead + 0.5 * a_nominal[0:3] * lookahead * lookahead
+    f_box, f_phi, f_sep, f_ok = fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper,
+                                      guard_workspace, wall_points, wall_normals, box_centres, box_halves, margin,
+                                      half, radii, prev_sep, has_previous)
+    best_cost = np.inf
+    chosen = -1
+    action = np.zeros(6)
+    margin_left, capped = -np.inf, False
+    if f_ok:
+        ok, a, cost, m_left, cap = evaluate(f_box, R, f_phi, f_sep, S, R, a_nominal, lo, hi, delta, speed,
+                                            min_width, T, phi_max, ws_lower, ws_upper, guard_workspace,
+                                            wall_points, wall_normals, box_centres, box_halves, margin, half, radii)
+        if ok:
+            best_cost, chosen, action, margin_left, capped = cost, 1, a, m_left, cap
+    if has_previous:
+        ok, a, cost, m_left, cap = evaluate(prev_box, prev_R, prev_phi, prev_sep, S, R, a_nominal, lo, hi, delta,
+                                            speed, min_width, T, phi_max, ws_lower, ws_upper, guard_workspace,
+                                            wall_points, wall_normals, box_centres, box_halves, margin, half, radii)
+        if ok and cost < best_cost - 1e-12:
+            best_cost, chosen, action, margin_left, capped = cost, 0, a, m_left, cap
+    status = np.zeros(STATUS_SIZE)
+    if chosen < 0:
+        # Outside every certificate: brake every axis toward rest as hard as U^r allows.
+        for i in range(3):
+            action[i] = min(max(-v_W[i] / T, lo[i]), hi[i])
+            action[3 + i] = min(max(-S[9 + i] / T, lo[3 + i]), hi[3 + i])
+    wrench = np.empty(6)
+    for i in range(3):
+        wrench[i] = min(max(mass * (action[i] - gravity[i]), -u_r_max[i]), u_r_max[i])
+        wrench[3 + i] = min(max(inertia[i] * action[3 + i], -u_r_max[3 + i]), u_r_max[3 + i])
+    largest, binding = 0.0, -1
+    for i in range(6):
+        change = abs(action[i] - a_nominal[i])
+        if change > 1e-9 and change > largest:
+            largest, binding = change, i
+    correction = math.sqrt((wrench[0] - u_nom[0]) ** 2 + (wrench[1] - u_nom[1]) ** 2 + (wrench[2] - u_nom[2]) ** 2)
+    status[ACTIVE] = 1.0 if binding >= 0 or chosen < 0 else 0.0
+    status[MARGIN] = margin_left
+    status[BINDING] = binding
+    status[CERTIFIED] = 1.0 if chosen >= 0 else 0.0
+    status[SPEED_CAPPED] = 1.0 if capped else 0.0
+    status[CORRECTION] = correction
+    status[PREVENTABLE] = 1.0 if chosen >= 0 or preventable(
+        S, R, lo, hi, delta, mass, gravity, u_r_max, u_h_max, ws_lower, ws_upper, guard_workspace, wall_points,
+        wall_normals, half) else 0.0
+    status[FRESH] = 1.0 if chosen == 1 else 0.0
+    if chosen == 1:
+        return wrench, status, f_box, R, f_phi, f_sep, True
+    return wrench, status, prev_box, prev_R, prev_phi, prev_sep, has_previous
