@@ -174,14 +174,11 @@ def _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor):
     if settings is None:
         return arbiter.GetOutputPort("robot_wrench")
     safety = builder.AddNamedSystem("safety_filter", SafetyFilter(settings))
-    if abs(settings.time_step - scenario.controller.time_step) > 1e-12:
-        # The filter acts at its own, faster period, on the state sampled at it.
-        fast = builder.AddNamedSystem("safety_sampler", SampleAndHold(settings.time_step, scenario.start_state))
-        builder.Connect(obj.GetOutputPort("object_state"), fast.get_input_port())
-        sampler = fast
-    builder.Connect(sampler.get_output_port(), safety.GetInputPort("object_state"))
+    # The filter acts at its own, faster period, on the state sampled at it.
+    fast = builder.AddNamedSystem("safety_sampler", SampleAndHold(settings.time_step, scenario.start_state))
+    builder.Connect(obj.GetOutputPort("object_state"), fast.get_input_port())
+    builder.Connect(fast.get_output_port(), safety.GetInputPort("object_state"))
     builder.Connect(arbiter.GetOutputPort("robot_wrench"), safety.GetInputPort("nominal_robot_wrench"))
-    builder.Connect(sensor.GetOutputPort("measured_wrench"), safety.GetInputPort("measured_human_wrench"))
     builder.ExportOutput(safety.GetOutputPort("status"), "safety_status")
     return safety.GetOutputPort("robot_wrench")
 

@@ -41,6 +41,7 @@ from cotransport.diagrams.schema import (HUMAN_MODEL_NAMES, KNOWERS, PLANNER_NAM
 from cotransport.diagrams.variants import (ARMS, HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, from_shorthand,
                                            shorthands, union_members)
 from cotransport.systems.humans import ReplayHumanConfig
+from cotransport.systems.safety import BrakingBarrierConfig
 
 __all__ = ["HUMAN_MODEL_NAMES", "KNOWERS", "PLANNER_NAMES", "POLICY_NAMES", "SAFETY_FILTER_NAMES", "SCENARIO_DIR", "ControllerConfig",
            "HumanConfig", "ObjectConfig", "ObstacleConfig", "PoseConfig", "RobotConfig", "Scenario",
@@ -308,6 +309,11 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
         depth = obstacles.workspace_violation(S, half)
         _require(depth <= 0, f, f"{name}.xyz",
                  f"the object at the {name} sticks out of the workspace by {1000 * depth:.0f} mm")
+    if isinstance(c.safety_filter, BrakingBarrierConfig):
+        from cotransport.diagrams.settings import barrier_settings
+        from cotransport.systems.safety import filter_settings, settings_problems
+        for key, problem in settings_problems(filter_settings(barrier_settings(scenario))):
+            raise ScenarioError(f, f"controller.safety_filter.{key}", problem)
     if check_reach and r.simulate_arm:
         from cotransport.systems.ur5e import check_reachable
         for name in ("start", "target"):
