@@ -27,6 +27,10 @@ WIDTH_PAD = 1.05
 FREE_ROOM_M = 0.5
 # A certificate may miss its checks by this much and still hold (rounding), m, rad, m/s.
 TOLERANCE = 1e-9
+# The rows keep the state this far inside its corridors, m and rad: riding a
+# corridor's boundary against a worst-case push, rounding drifts the state by
+# about 1e-10 a period; this buffer keeps that drift from ever reaching TOLERANCE.
+ROW_BUFFER = 1e-6
 
 # Status entries (SafetyStatus in systems/safety.py).
 ACTIVE, MARGIN, BINDING, CERTIFIED, SPEED_CAPPED, CORRECTION, PREVENTABLE, FRESH = range(8)
@@ -49,8 +53,8 @@ def max_approach(G, s, b, T):
 def _interval(G_U, G_L, v, lo, hi, delta, T, c):
     """corridor.corridor_interval for one axis: (lower, upper, upper speed row, lower speed row)."""
     b_U, b_L = -lo - delta, hi - delta
-    upper = max_approach(G_U, v, b_U, T) - delta
-    lower = delta - max_approach(G_L, -v, b_L, T)
+    upper = max_approach(max(G_U - ROW_BUFFER, 0.0), v, b_U, T) - delta
+    lower = delta - max_approach(max(G_L - ROW_BUFFER, 0.0), -v, b_L, T)
     speed_hi = (c - v) / T - delta
     speed_lo = (-c - v) / T + delta
     return max(max(lo, lower), speed_lo), min(min(hi, upper), speed_hi), speed_hi, speed_lo
@@ -303,17 +307,19 @@ def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, g
 @numba.njit(cache=True)
 def evaluate(box, R_ref, phi, separations, S, R, a_nominal, lo, hi, delta, speed, min_width, T, phi_max,
              ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres, box_halves, margin,
-             half, radii):
-    """Under one certificate: (held, action (6,), cost, physical margin, speed capped)."""
+             half, radii, check=True):
+    """Under one certificate: (held, action (6,), cost, physical margin, speed
+    capped). With ``check`` false, the action of its rows whether or not it
+    holds the object (the fallback: back toward its corridors at full)."""
     position, rates = axis_state(S, R, R_ref)
     action = np.zeros(6)
-    if not holds(box, phi, position, rates, lo, hi, delta, speed, min_width, phi_max):
+    if check and not holds(box, phi, position, rates, lo, hi, delta, speed, min_width, phi_max):
         return False, action, np.inf, -np.inf, False
     L, bound = constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres,
                                box_halves, separations, margin)
     slack = slacks(L, bound, box, R_ref, phi, half, radii)
     for c in range(slack.shape[0]):
-        if slack[c] < -TOLERANCE:
+        if check and slack[c] < -TOLERANCE:
             return False, action, np.inf, -np.inf, False
     cost = 0.0
     capped = False
@@ -406,10 +412,18 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
             best_cost, chosen, action, margin_left, capped = cost, 0, a, m_left, cap
     status = np.zeros(STATUS_SIZE)
     if chosen < 0:
-        # Outside every certificate: brake every axis toward rest as hard as U^r allows.
-        for i in range(3):
-            action[i] = min(max(-v_W[i] / T, lo[i]), hi[i])
-            action[3 + i] = min(max(-S[9 + i] / T, lo[3 + i]), hi[3 + i])
+        # Outside every certificate: back toward the last one's corridors as
+        # hard as U^r allows (each axis at full away from a face it broke),
+        # or without one, a full brake of every axis against its motion.
+        if has_previous:
+            ok, action, cost, m_left, cap = evaluate(prev_box, prev_R, prev_phi, prev_sep, S, R, a_nominal, lo, hi,
+                                                     delta, speed, min_width, T, phi_max, ws_lower, ws_upper,
+                                                     guard_workspace, wall_points, wall_normals, box_centres,
+                                                     box_halves, margin, half, radii, False)
+        else:
+            for i in range(6):
+                rate = v_W[i] if i < 3 else S[6 + i]
+                action[i] = lo[i] if rate > 0 else (hi[i] if rate < 0 else 0.5 * (lo[i] + hi[i]))
     wrench = np.empty(6)
     for i in range(3):
         wrench[i] = min(max(mass * (action[i] - gravity[i]), -u_r_max[i]), u_r_max[i])

@@ -12,7 +12,7 @@ import numpy as np
 from cotransport.systems.certificate import Axes, Certificate, Geometry
 from cotransport.systems.corridor import barriers, corridor_interval
 from cotransport.systems.rotations import rotation_matrix_WB
-from cotransport.systems.safety_kernels import FREE_ROOM_M as _FREE_ROOM_M, WIDTH_PAD as _WIDTH_PAD
+from cotransport.systems.safety_kernels import FREE_ROOM_M as _FREE_ROOM_M, ROW_BUFFER, WIDTH_PAD as _WIDTH_PAD
 
 _LOOKAHEAD_S = 0.3
 _TOLERANCE = 1e-9
@@ -122,7 +122,8 @@ def action_box(axes: Axes, certificate: Certificate, position, rates) -> tuple:
     """(lo, hi) of the robot's acceleration per axis (6,) that keeps the
     certificate for one period against any disturbance (empty where lo > hi)."""
     lower, upper = certificate.corridors()
-    return corridor_interval(upper - position, position - lower, rates, axes.lo, axes.hi, axes.delta,
+    return corridor_interval(np.maximum(upper - position - ROW_BUFFER, 0.0),
+                             np.maximum(position - lower - ROW_BUFFER, 0.0), rates, axes.lo, axes.hi, axes.delta,
                              axes.time_step, axes.speed)
 
 
@@ -236,13 +237,13 @@ def _to_wrench(settings, a) -> np.ndarray:
     return np.concatenate([settings.mass * (a[0:3] - settings.gravity_W), settings.inertia * a[3:6]])
 
 
-def _evaluate(settings, certificate: Certificate, S, R, a_nominal):
+def _evaluate(settings, certificate: Certificate, S, R, a_nominal, check=True):
     """(action, cost, lo, hi, position, rates) under a certificate, or None
-    if it is not free or does not hold the object."""
+    if it is not free or does not hold the object (unless not ``check``)."""
     position, rates = axis_state(S, R, certificate.R_ref)
-    if not holds(settings.axes, certificate, position, rates, settings.phi_max, _TOLERANCE):
+    if check and not holds(settings.axes, certificate, position, rates, settings.phi_max, _TOLERANCE):
         return None
-    if np.any(certificate_slacks(settings.geometry, certificate) < -_TOLERANCE):
+    if check and np.any(certificate_slacks(settings.geometry, certificate) < -_TOLERANCE):
         return None
     lo, hi = action_box(settings.axes, certificate, position, rates)
     hi = np.maximum(hi, lo)  # rounding at a barrier's boundary (a single point)
@@ -289,12 +290,14 @@ def preventable(settings, S, R) -> bool:
     return True
 
 
-def _fallback(settings, S, R) -> np.ndarray:
-    """Outside every certificate: brake each axis toward rest as hard as U^r allows."""
+def _fallback(settings, S, R, previous, a_nominal) -> np.ndarray:
+    """Outside every certificate: the last one's rows (back toward its
+    corridors at full), or a full brake of every axis against its motion."""
+    if previous is not None:
+        return _evaluate(settings, previous, S, R, a_nominal, check=False)[0]
     axes = settings.axes
     rates = np.concatenate([R @ S[6:9], S[9:12]])
-    a = np.clip(-rates / settings.time_step, axes.lo, axes.hi)
-    return a
+    return np.where(rates > 0, axes.lo, np.where(rates < 0, axes.hi, 0.5 * (axes.lo + axes.hi)))
 
 
 def decide(settings, S, nominal, previous: Certificate | None) -> Decision:
@@ -315,7 +318,7 @@ def decide(settings, S, nominal, previous: Certificate | None) -> Decision:
         if result is not None and (best is None or result[1] < best[1] - 1e-12):
             best, chosen, is_fresh = result, candidate, kind
     if best is None:
-        a = _fallback(settings, S, R)
+        a = _fallback(settings, S, R, previous, a_nominal)
         wrench = np.clip(_to_wrench(settings, a), -settings.u_r_max, settings.u_r_max)
         change = np.abs(a - a_nominal)
         binding = float(np.argmax(change)) if np.any(change > 1e-9) else -1.0

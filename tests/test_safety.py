@@ -1,32 +1,40 @@
-"""The safety layer: the filter on a bare context, the barrier in closed loop at
-its edge, the speed bound, the admittance follower and release detection."""
+"""The safety layer: the certified filter on a bare context, its compiled
+kernel against the numpy reference, and the closed loop at the edges of what
+it promises: a corner of the workspace pushed into diagonally at a corner of
+U^h, a yawed and rolled object under a panel beside a workspace face, a
+torque that flips between the wrist sensor's samples, a biased reading, a
+state no robot could save. The states are checked at every filter period
+with the exact separating-axis test."""
 
+import dataclasses as dc
 import math
 
 import numpy as np
 import pytest
 from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import LeafSystem
 
+import safety_reference as reference
 from cotransport.cli import main as cli_main
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
-from cotransport.diagrams.settings import arbiter_settings, barrier_settings, half_size
-from cotransport.systems.arbitration import MODE_RELEASED, decide
+from cotransport.diagrams.scenario import ScenarioError, validate
+from cotransport.diagrams.settings import arbiter_settings, barrier_settings, half_size, obstacle_set
+from cotransport.systems.arbitration import MODE_RELEASED, decide as arbiter_decide
 from cotransport.systems.humans import ReplayHumanConfig
 from cotransport.systems.obstacles import object_box_penetrations
 from cotransport.systems.policies import FollowerConfig
-from cotransport.systems.safety import SafetyFilter, SafetyStatus, barrier_constraints
+from cotransport.systems.safety import SafetyFilter, SafetyStatus, decide, filter_settings
 
 from conftest import box, wall
 
 
-def _filter_output(settings, S, nominal, measured=np.zeros(6)):
+def _filter_output(settings, S, nominal):
     system = SafetyFilter(settings)
     context = system.CreateDefaultContext()
     system.GetInputPort("object_state").FixValue(context, S)
     system.GetInputPort("nominal_robot_wrench").FixValue(context, nominal)
-    system.GetInputPort("measured_human_wrench").FixValue(context, measured)
     return (system.GetOutputPort("robot_wrench").Eval(context).copy(),
             SafetyStatus(system.GetOutputPort("status").Eval(context).copy()))
 
@@ -38,9 +46,9 @@ def test_far_from_everything_the_filter_passes_the_policy_wrench_unchanged(scena
     S[6:9] = [0.05, -0.1, 0.02]
     rng = np.random.default_rng(0)
     for _ in range(20):
-        nominal = rng.uniform(-1, 1, 6) * [20, 20, 20, 0.5, 0.5, 0.5]  # within the angular speed bound
+        nominal = rng.uniform(-1, 1, 6) * [60, 60, 60, 5, 5, 5]
         u, status = _filter_output(settings, S, nominal)
-        np.testing.assert_array_equal(u, nominal)
+        np.testing.assert_allclose(u, nominal, atol=1e-9)
         assert status.active == 0 and status.feasible == 1 and status.min_barrier_m > 0.1
 
 
@@ -48,115 +56,230 @@ def test_near_a_wall_the_filter_takes_only_the_push_toward_it(scenario):
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
     settings = barrier_settings(scenario)
     S = scenario.start_state.copy()
-    S[1] = -0.2 + 0.15 + 0.12  # the -y face 12 cm from the wall
-    S[7] = -0.5  # approaching at 0.5 m/s
+    S[1] = -0.2 + 0.15 + 0.0332  # 5 mm margin + 26.7 mm to stop + 0.8 mm for the worst turn + 0.7 mm
+    S[7] = -0.4  # approaching at 0.4 m/s: 26.7 mm to stop against the worst push (3 m/s²)
     u, status = _filter_output(settings, S, np.array([30.0, -60.0, 0, 0, 0, 0]))
-    assert status.active == 1
+    assert status.active == 1 and status.feasible == 1
     assert u[1] > 0  # it brakes instead of pushing on into the wall
     assert u[0] == pytest.approx(30.0)  # across the wall's normal, the policy's force stands
 
 
-# The barrier holds exactly for translation; the torque-measurement error turns
-# the object by up to rho sigma_tau Ts^2 / J a period (systems/safety.py): 1 mm
-# covers it at 3 sigma.
-ROTATION_TOLERANCE_M = 0.001
+def test_a_nan_wrench_never_reaches_the_actuator(scenario):
+    settings = arbiter_settings(scenario)
+    S = scenario.start_state
+    d = arbiter_decide(settings, S, np.ones(6), np.ones(6), np.full(6, np.nan), latched=False)
+    assert np.all(np.isfinite(d.u_r))
+    u, _ = _filter_output(barrier_settings(scenario), S, np.full(6, np.nan))
+    assert np.all(np.isfinite(u))
 
 
-def _edge_run(scenario, S0, push, seconds=3.0, tmp_path=None):
-    """A closed loop: the robot only follows (alpha = 0, the policy that adds the
-    human's push) and a recorded human pushes with `push` throughout."""
-    profile = tmp_path / "push.csv"
-    profile.write_text("t,Fx,Fy,Fz,tx,ty,tz\n" + "\n".join(
-        f"{t},{push[0]},{push[1]},{push[2]},0,0,0" for t in (0.0, 100.0)) + "\n")
-    scenario.human.model = ReplayHumanConfig(csv=str(profile))
-    scenario.controller.policy = FollowerConfig()
+def test_a_state_no_robot_could_save_is_reported_as_not_preventable(scenario):
+    """0.5 m/s toward a robot-known wall 1 mm away: against a human pushing
+    toward it the best brake, 3 m/s², needs 42 mm."""
+    scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
+    S = scenario.start_state.copy()
+    S[1] = -0.2 + 0.15 + 0.001
+    S[7] = -0.5
+    u, status = _filter_output(barrier_settings(scenario), S, np.zeros(6))
+    assert status.feasible == 0 and status.preventable == 0
+    assert u[1] == pytest.approx(100.0)  # it still brakes as hard as U^r allows
+    # The same state 5 cm further out is saved, and certified.
+    S[1] += 0.05
+    _, status = _filter_output(barrier_settings(scenario), S, np.zeros(6))
+    assert status.feasible == 1 and status.preventable == 1
+
+
+def test_the_kernel_is_the_numpy_reference(scenario):
+    scenario.obstacles = [box("panel", [0.55, -0.2, 0.45], [1.2, 0.02, 0.3], known_by="robot"),
+                          box("crate", [0.3, 0.3, 0.2], [0.1, 0.2, 0.1], known_by="both"),
+                          wall("slope", [1.6, 0.0, 0.0], [0.6, 0.8, 0.0], known_by="robot")]
+    settings = filter_settings(barrier_settings(scenario))
+    rng = np.random.default_rng(0)
+    previous, certified = None, 0
+    for _ in range(1500):
+        S = scenario.start_state.copy()
+        S[0:3] += rng.uniform(-0.25, 0.25, 3)
+        S[3:6] = rng.uniform(-0.2, 0.2, 3) * (rng.random() < 0.7)
+        S[6:9] = rng.uniform(-0.3, 0.3, 3) * (rng.random() < 0.7)
+        S[9:12] = rng.uniform(-0.3, 0.3, 3) * (rng.random() < 0.5)
+        nominal = rng.uniform(-1, 1, 6) * [100, 100, 100, 15, 15, 15]
+        if rng.random() < 0.2:
+            previous = None
+        mine = reference.decide(settings, S, nominal, previous)
+        compiled = decide(settings, S, nominal, previous)
+        np.testing.assert_allclose(compiled.wrench, mine.wrench, atol=1e-8)
+        np.testing.assert_allclose(np.nan_to_num(compiled.status, neginf=-1e9),
+                                   np.nan_to_num(mine.status, neginf=-1e9), atol=1e-8)
+        certified += int(compiled.status[3])
+        if compiled.certificate is not None and rng.random() < 0.8:
+            previous = compiled.certificate
+    assert certified > 300  # the comparison covers certified states, not only the fallback
+
+
+def test_loading_refuses_a_rate_bound_the_rows_cannot_keep(scenario):
+    scenario.controller.safety_filter.time_step_s = 0.01
+    with pytest.raises(ScenarioError, match="max_angular_speed_rad_per_s.*must be >= "):
+        validate(scenario)
+
+
+def test_a_bad_safety_setting_is_one_line_and_exit_code_2(tmp_path, capsys):
+    assert cli_main(["run", "--no-arm", "--no-html", "--out", str(tmp_path),
+                     "--set", "controller.safety_filter.max_speed_m_per_s=2.5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "controller.safety_filter.max_speed_m_per_s" in err and "(0, 1]" in err
+
+
+# ----------------------------------------------------------------------------
+# Closed loop at the edges
+# ----------------------------------------------------------------------------
+
+@dc.dataclass
+class _PushingHumanConfig:
+    """A test adversary: a constant force (W, N) and torque (O, N·m), the
+    torque's sign flipped every ``flip_period_s`` if given (between the
+    wrist sensor's samples), from the first instant."""
+
+    force: tuple = (0.0, 0.0, 0.0)
+    torque: tuple = (0.0, 0.0, 0.0)
+    flip_period_s: float = 0.0
+    name = "pushing"
+
+    def make(self, task):
+        return _PushingHuman(self)
+
+
+class _PushingHuman(LeafSystem):
+    def __init__(self, config):
+        super().__init__()
+        self._config = config
+        period = config.flip_period_s or 1.0
+        self._sign = self.DeclareDiscreteState([1.0])
+        self._wrench_index = self.DeclareDiscreteState(self._wrench(1.0))
+        if config.flip_period_s:
+            self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._flip)
+        self.DeclareStateOutputPort("human_wrench", self._wrench_index)
+
+    def _wrench(self, sign):
+        return np.concatenate([self._config.force, sign * np.asarray(self._config.torque, float)])
+
+    def _flip(self, context, state):
+        if context.get_time() <= 0.0:
+            return
+        sign = -context.get_discrete_state(self._sign).GetAtIndex(0)
+        state.set_value(self._sign, [sign])
+        state.set_value(self._wrench_index, self._wrench(sign))
+
+
+def _closed_loop(scenario, seconds):
+    """Simulate, returning the object's state and the filter's status at
+    every filter period."""
     diagram = MakeCollaborativeTransportDiagram(scenario)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     diagram.SetRandomContext(context, RandomGenerator(0))
-    for name in ("object", "object_sampler"):
-        system = diagram.GetSubsystemByName(name)
-        sub = system.GetMyMutableContextFromRoot(context)
-        if name == "object":
-            sub.SetContinuousState(S0)
-        else:
-            sub.SetDiscreteState(S0)
-    states, barriers = [], []
-    Ts = scenario.controller.time_step
-    for k in range(1, int(seconds / Ts)):
-        simulator.AdvanceTo(k * Ts)
+    simulator.Initialize()
+    step = scenario.controller.safety_filter.time_step_s
+    states, statuses = [], []
+    for k in range(1, int(round(seconds / step)) + 1):
+        simulator.AdvanceTo(k * step)
         states.append(diagram.GetOutputPort("object_state").Eval(context).copy())
-        barriers.append(SafetyStatus(diagram.GetOutputPort("safety_status").Eval(context)).min_barrier_m)
-    return np.array(states), np.array(barriers)
+        statuses.append(SafetyStatus(diagram.GetOutputPort("safety_status").Eval(context).copy()))
+    return np.array(states), statuses
 
 
-def test_at_1_m_per_s_toward_a_wall_with_the_human_pushing_all_of_U_h_the_barrier_holds(scenario, tmp_path):
-    scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
-    S0 = scenario.start_state.copy()
-    S0[1] = -0.2 + 0.15 + 0.30  # 30 cm from the wall: h >= 0 at 1 m/s (braking 17 cm)
-    S0[7] = -1.0
-    settings = barrier_settings(scenario)
-    assert min(c.barrier for c in barrier_constraints(settings, S0)) >= 0
-    states, barriers = _edge_run(scenario, S0, (0.0, -70.0, 0.0), tmp_path=tmp_path)
-    assert np.min(barriers) >= -ROTATION_TOLERANCE_M
-    depth = object_box_penetrations(states, half_size(scenario), settings.walls[0])
-    assert np.max(depth) <= -settings.margin + ROTATION_TOLERANCE_M  # the margin kept at every tick
-    assert abs(states[-1, 7]) < 0.02  # held at rest against the 70 N push
+def _assert_safe(scenario, states, statuses):
+    """Nothing the robot knows entered (beyond the filter's margin less
+    1 µm of rounding), the workspace kept, the speed bound kept, and a
+    certificate held at every period."""
+    half = half_size(scenario)
+    margin = scenario.controller.safety_filter.margin_m
+    for o in obstacle_set(scenario).known_to("robot").all:
+        assert np.max(object_box_penetrations(states, half, o)) <= -margin + 1e-6, o.name
+    violation = max(obstacle_set(scenario).workspace_violation(s, half) for s in states)
+    assert violation <= -margin + 1e-6
+    speed = np.linalg.norm(states[:, 6:9], axis=1)
+    assert np.max(speed) <= scenario.controller.safety_filter.max_speed_m_per_s + 1e-9
+    assert all(s.feasible == 1 for s in statuses)
 
 
-def test_under_a_panel_the_barrier_lets_the_object_pass_and_holds_the_gap_below_it(scenario, tmp_path):
-    """3 cm below a robot-known panel, 3.5 cm in front of its face, the human
-    pushes on under it (20 N) and up into it with all of U^h (70 N), and the
-    robot follows (alpha = 0, it adds the push): the barrier holds at every
-    tick while the separating direction it enforces changes from the face's
-    to the one below the panel, and the object passes. (The filter of the
-    previous session passes this scene too, within its 1 mm rotation
-    tolerance; the direction choice was judged on the study's trials, where
-    the face's row held the pair in front of the panel.)"""
-    panel = box("panel", [0.55, 0.0, 0.45 + 0.05 + 0.03 + 0.15], [1.2, 0.02, 0.3], known_by="robot")
-    scenario.obstacles = [panel]
-    S0 = scenario.start_state.copy()
-    S0[1] = 0.01 + 0.035 + 0.15
-    settings = barrier_settings(scenario)
-    assert min(c.barrier for c in barrier_constraints(settings, S0)) >= 0
-    states, barriers = _edge_run(scenario, S0, (0.0, -20.0, 70.0), tmp_path=tmp_path)
-    assert np.min(barriers) >= -ROTATION_TOLERANCE_M
-    depth = object_box_penetrations(states, half_size(scenario), settings.boxes[0])
-    assert np.max(depth) <= -settings.margin + ROTATION_TOLERANCE_M
-    assert states[-1, 1] < -0.01 - 0.15  # all the way under the panel and out of its far side
+def _adversary(scenario, force, torque=(0.0, 0.0, 0.0), flip_period_s=0.0):
+    scenario.human.model = _PushingHumanConfig(tuple(force), tuple(torque), flip_period_s)
+    scenario.controller.policy = FollowerConfig()  # the robot adds the human's push: the worst policy
 
 
-def test_pushed_down_at_all_of_U_h_the_object_stays_above_the_workspace_floor(scenario, tmp_path):
-    S0 = scenario.start_state.copy()
-    S0[2] = scenario.workspace.lower[2] + 0.05 + 0.25
-    S0[8] = -0.5
-    states, barriers = _edge_run(scenario, S0, (0.0, 0.0, -70.0), tmp_path=tmp_path)
-    assert np.min(barriers) >= -ROTATION_TOLERANCE_M
-    bottom = states[:, 2] - half_size(scenario)[2]
-    assert np.min(bottom) >= scenario.workspace.lower[2] + barrier_settings(scenario).margin - ROTATION_TOLERANCE_M
+def test_pushed_diagonally_into_a_corner_of_the_workspace_at_a_corner_of_U_h(scenario):
+    """The issue's simplest failure of the earlier filter: (70, -70, 70) N from
+    t = 0 on the default scene, and the robot adding the push."""
+    _adversary(scenario, (70.0, -70.0, 70.0))
+    states, statuses = _closed_loop(scenario, 4.0)
+    _assert_safe(scenario, states, statuses)
+    corner = np.asarray(scenario.workspace.upper) * [1, 0, 1] + np.asarray(scenario.workspace.lower) * [0, 1, 0]
+    assert np.linalg.norm(states[-1, 0:3] - corner) < 0.5  # it was driven into the corner and held there
 
 
-def test_a_steady_push_in_free_space_keeps_the_speed_bound(scenario, tmp_path):
-    S0 = scenario.start_state.copy()
-    S0[0] = 0.3
-    states, _ = _edge_run(scenario, S0, (0.0, -35.0, 0.0), seconds=1.5, tmp_path=tmp_path)
+def test_a_yawed_and_rolled_object_under_a_panel_beside_a_workspace_face(scenario):
+    """0.5 deg of yaw and roll, the object 3 cm below a robot-known panel and
+    2 cm from the workspace's -y face, the human pushing up into the panel,
+    out through the face and along the panel at the corner of U^h, with a
+    full torque."""
+    lower = np.asarray(scenario.workspace.lower)
+    half = half_size(scenario)
+    scenario.start.xyz = [0.55, lower[1] + half[1] + 0.025, 0.45]
+    scenario.start.rpy_deg = [0.5, 0.0, 0.5]
+    top = 0.45 + half[2] + 0.03
+    scenario.obstacles = [box("panel", [0.55, lower[1] + 0.3, top + 0.01], [1.2, 0.6, 0.02], known_by="robot")]
+    validate(scenario, check_reach=False)
+    _adversary(scenario, (70.0, -70.0, 70.0), (10.0, 10.0, 10.0))
+    states, statuses = _closed_loop(scenario, 3.0)
+    _assert_safe(scenario, states, statuses)
+
+
+def test_a_torque_flipped_between_the_sensors_samples_with_a_full_push(scenario):
+    """10 N·m on every axis, its sign flipped every 2 ms (the wrist sensor
+    samples every 50 ms), with 70 N toward a robot-known panel."""
+    scenario.obstacles = [box("panel", [0.55, -0.2, 0.45], [1.2, 0.02, 0.3], known_by="robot")]
+    _adversary(scenario, (0.0, -70.0, 0.0), (10.0, 10.0, 10.0), flip_period_s=0.002)
+    states, statuses = _closed_loop(scenario, 3.0)
+    _assert_safe(scenario, states, statuses)
+    assert np.max(np.abs(states[:, 3:5])) < 0.2  # not tipped over
+
+
+def test_a_torque_bias_on_the_wrist_reading_changes_nothing_the_filter_allows(scenario):
+    """A 10 N·m bias on the reading and a steady push down at all of U^h. The
+    policy reads the biased sensor; the filter reads no sensor at all, so
+    the floor holds as without the bias."""
+    _adversary(scenario, (0.0, 0.0, -70.0))
+    scenario.sensor.torque_bias_Nm = [10.0, 10.0, 10.0]
+    scenario.sensor.force_bias_N = [0.0, 0.0, -10.0]
+    states, statuses = _closed_loop(scenario, 3.0)
+    _assert_safe(scenario, states, statuses)
+    assert not SafetyFilter(barrier_settings(scenario)).HasInputPort("measured_human_wrench")
+
+
+def test_a_steady_push_in_free_space_keeps_the_speed_bound(scenario):
+    _adversary(scenario, (0.0, -35.0, 0.0))
+    states, statuses = _closed_loop(scenario, 1.5)
+    _assert_safe(scenario, states, statuses)
     limit = scenario.controller.safety_filter.max_speed_m_per_s
     assert np.max(np.abs(states[:, 6:9])) <= limit / math.sqrt(3) + 1e-9
-    assert np.max(np.linalg.norm(states[:, 6:9], axis=1)) <= limit
 
+
+# ----------------------------------------------------------------------------
+# The policy's side of the layer (the arbiter)
+# ----------------------------------------------------------------------------
 
 def test_the_follower_branch_is_a_damped_admittance(scenario):
     settings = arbiter_settings(scenario)
     S = scenario.start_state.copy()
     S[6:9] = [0.0, -0.3, 0.0]
     measured = np.array([0, -20.0, 0, 0, 0, 0])
-    d = decide(settings, S, np.zeros(6), np.zeros(6), measured, latched=False)
+    d = arbiter_decide(settings, S, np.zeros(6), np.zeros(6), measured, latched=False)
     assert d.alpha == pytest.approx(1 - 20 / settings.delta_thr)
     follow = settings.K1 * measured[1] - (1 + settings.K1) * settings.follower_damping[1] * S[7]
     assert d.u_r[1] == pytest.approx((1 - d.alpha) * follow)
     # The paper's literal branch adds K1 u^h and no damping.
     scenario.controller.safety_filter = __import__("cotransport.systems.safety", fromlist=["x"]).NoSafetyFilterConfig()
-    literal = decide(arbiter_settings(scenario), S, np.zeros(6), np.zeros(6), measured, latched=False)
+    literal = arbiter_decide(arbiter_settings(scenario), S, np.zeros(6), np.zeros(6), measured, latched=False)
     assert literal.u_r[1] == pytest.approx((1 - d.alpha) * settings.K1 * measured[1])
 
 
@@ -180,33 +303,6 @@ def test_a_present_complying_human_is_never_taken_for_a_release(scenario):
         scenario.human.model.follower_share = share
         summary = simulate(scenario, duration_s=10.0).summary
         assert summary["released_s"] == 0.0 and summary["min_alpha"] > 0.5 and summary["reached_target"]
-
-
-def test_a_nan_reading_never_reaches_the_actuator(scenario):
-    settings = arbiter_settings(scenario)
-    S = scenario.start_state
-    d = decide(settings, S, np.ones(6), np.ones(6), np.full(6, np.nan), latched=False)
-    assert np.all(np.isfinite(d.u_r))
-    u, _ = _filter_output(barrier_settings(scenario), S, np.full(6, np.nan), np.full(6, np.nan))
-    assert np.all(np.isfinite(u))
-
-
-def test_a_box_the_robot_knows_is_kept_out_by_its_face_directions(scenario, tmp_path):
-    scenario.obstacles = [box("panel", [0.55, -0.05, 0.45], [1.2, 0.02, 0.3], known_by="robot")]
-    S0 = scenario.start_state.copy()
-    S0[1] = -0.05 + 0.01 + 0.15 + 0.25
-    S0[7] = -0.8
-    states, barriers = _edge_run(scenario, S0, (0.0, -70.0, 0.0), tmp_path=tmp_path)
-    assert np.min(barriers) >= -ROTATION_TOLERANCE_M
-    depth = object_box_penetrations(states, half_size(scenario), barrier_settings(scenario).boxes[0])
-    assert np.max(depth) < 0
-
-
-def test_a_bad_safety_setting_is_one_line_and_exit_code_2(tmp_path, capsys):
-    assert cli_main(["run", "--no-arm", "--no-html", "--out", str(tmp_path),
-                     "--set", "controller.safety_filter.max_speed_m_per_s=2.5"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "controller.safety_filter.max_speed_m_per_s" in err and "(0, 1]" in err
 
 
 def test_a_push_held_before_a_robot_known_wall_stalls_as_a_mutual_hold(scenario, tmp_path):
