@@ -125,7 +125,7 @@ def _safe_policy(safety) -> dict:
                                            safety.follower_rot_damping_Nms_per_rad], 3),
             "release": ReleaseDetection(safety.release_force_N, safety.release_expected_share_N,
                                         safety.release_after_s, safety.release_rest_time_constant_s,
-                                        safety.release_hold_s),
+                                        safety.release_hold_s, safety.release_rearm_s),
             "opposition": OppositionMemory(safety.trust_opposition_window_s, safety.trust_opposition_impulse_Ns)
             if safety.trust_opposition_window_s > 0 else None}
 

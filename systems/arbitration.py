@@ -132,6 +132,10 @@ class ReleaseDetection:
     after_s: float  # for this long, s
     rest_time_constant_s: float  # a released object is braked to rest with this time constant, s
     hold_s: float  # and held this long; still quiet after it, the robot carries on with all of u*, s
+    # A hand felt (above force_N) this long is a partner again, whose next quiet
+    # wrist is a new release; until then a quiet wrist is a passive hand and
+    # the robot carries the object on, without braking again, s.
+    rearm_s: float = 2.0
 
 
 @dc.dataclass(frozen=True)
@@ -255,7 +259,8 @@ def follower_wrench(settings: ArbiterSettings, S, u_h_measured) -> np.ndarray:
 
 
 def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latched: bool,
-           quiet_s: float = 0.0, released_s: float = 0.0, opposition_Ns: float = 0.0) -> Decision:
+           quiet_s: float = 0.0, released_s: float = 0.0, opposition_Ns: float = 0.0,
+           served: bool = False) -> Decision:
     """Equations (5), (7), (8) and condition (IO) for one time step.
 
     ``quiet_s`` is how long the wrist has been quiet before this tick
@@ -264,14 +269,20 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
     ``MODE_RELEASED``, alpha = 1): the robot brings it to rest and holds it for
     ``release.hold_s`` (``released_s`` is the time released so far), then, if
     the wrist is still quiet, carries on with all of u*, until the wrist feels
-    the human again. ``opposition_Ns`` is I_t of ``settings.opposition``
-    before this tick. A non-finite entry of the measured wrench (a sensor
-    fault) is read as zero."""
+    the human again. An episode under way goes on while the wrist is quiet,
+    whatever the plan expects; once one has been served (``served``), a quiet
+    wrist is a passive hand, carried on without braking again, until the
+    wrist has felt the human for ``release.rearm_s``. ``opposition_Ns`` is
+    I_t of ``settings.opposition`` before this tick. A non-finite entry of
+    the measured wrench (a sensor fault) is read as zero."""
     u_h_measured = np.where(np.isfinite(u_h_measured), u_h_measured, 0.0)
-    if settings.release is not None and is_quiet(settings, S, u_hat_h, u_h_measured) \
-            and quiet_s + settings.time_step >= settings.release.after_s - 1e-9:
+    r = settings.release
+    felt = r is not None and bool(np.linalg.norm(u_h_measured[0:3]) >= r.force_N)
+    starts = r is not None and is_quiet(settings, S, u_hat_h, u_h_measured) \
+        and quiet_s + settings.time_step >= r.after_s - 1e-9
+    if r is not None and not felt and (starts or released_s > 0.0 or served):
         R, _, j, dist, _, approach, _ = closest_point_to_obstacles(settings, S)
-        if released_s < settings.release.hold_s - 1e-9:
+        if not served and released_s < r.hold_s - 1e-9:
             command = -np.concatenate([settings.mass * (rotation_matrix_WB(S[3:6]) @ S[6:9]),
                                        settings.inertia_diagonal * S[9:12]]) / settings.release.rest_time_constant_s
         else:
@@ -329,6 +340,8 @@ class ArbiterMemory:
     safe_stop_latched: bool = False
     quiet_s: float = 0.0  # how long the wrist has read (almost) nothing, s (is_quiet)
     released_s: float = 0.0  # how long the object has been taken for released, s
+    served: bool = False  # a release was brought to rest and held; the hand has not come back since
+    felt_s: float = 0.0  # how long the wrist has felt the human without a break, s
     opposition_Ns: float = 0.0  # I_t, the windowed opposition (OppositionMemory), N·s
 
 
@@ -386,7 +399,8 @@ class TrustArbiter(LeafSystem):
         value.set_value(decide(self._settings, self._state_port.Eval(context), self._u_star_r_port.Eval(context),
                                self._u_hat_h_port.Eval(context), self._measured_port.Eval(context),
                                self._memory(context).safe_stop_latched, self._memory(context).quiet_s,
-                               self._memory(context).released_s, self._memory(context).opposition_Ns))
+                               self._memory(context).released_s, self._memory(context).opposition_Ns,
+                               self._memory(context).served))
 
     def _decide(self, context) -> Decision:
         return self._decision.Eval(context)
@@ -416,11 +430,17 @@ class TrustArbiter(LeafSystem):
                                 memory.opposition_Ns * np.exp(-Ts / self._settings.opposition.window_s)
                                 + Ts * opposition(u_hat_h, measured, rotation_matrix_WB(S[3:6]) @ S[6:9],
                                                   self._settings.opposition.moving_speed_m_per_s))
+        Ts, release = self._settings.time_step, self._settings.release
+        released = decision.mode == MODE_RELEASED
+        released_s = memory.released_s + Ts if released else 0.0
+        felt = release is not None and bool(np.linalg.norm(measured[0:3]) >= release.force_N)
+        felt_s = memory.felt_s + Ts if felt else 0.0
+        served = release is not None and not (felt_s >= release.rearm_s - 1e-9) and (
+            memory.served or (released and released_s >= release.hold_s - 1e-9))
         state.get_mutable_abstract_state(self._memory_index).set_value(
             ArbiterMemory(inferred_points=points, safe_stop_latched=decision.mode == MODE_SAFE_STOP,
-                          quiet_s=memory.quiet_s + self._settings.time_step if quiet else 0.0,
-                          released_s=memory.released_s + self._settings.time_step
-                          if decision.mode == MODE_RELEASED else 0.0, opposition_Ns=opposition_Ns))
+                          quiet_s=memory.quiet_s + Ts if quiet else 0.0, released_s=released_s,
+                          served=served, felt_s=felt_s, opposition_Ns=opposition_Ns))
 
     def _calc_robot_wrench(self, context, output):
         output.SetFromVector(self._decide(context).u_r)

@@ -130,6 +130,10 @@ class BrakingBarrierConfig:
     release_after_s: float = 0.5
     release_rest_time_constant_s: float = 0.25
     release_hold_s: float = 1.5
+    # A hand felt this long after a release is a partner again (its next quiet
+    # wrist a new release); until then a quiet wrist is a passive hand, which
+    # the robot carries on without braking again, s.
+    release_rearm_s: float = 2.0
     # Trust that sees persistent opposition (arbitration.OppositionMemory):
     # the human's push against the plan's force, integrated over an
     # exponential window of trust_opposition_window_s, takes alpha to 0 at
@@ -150,7 +154,7 @@ class BrakingBarrierConfig:
             if not getattr(self, key) >= 0:
                 yield key, f"must be >= 0, got {getattr(self, key)}"
         for key in ("time_step_s", "max_angular_speed_rad_per_s", "release_force_N", "release_expected_share_N",
-                    "release_after_s", "release_rest_time_constant_s", "release_hold_s",
+                    "release_after_s", "release_rest_time_constant_s", "release_hold_s", "release_rearm_s",
                     "trust_opposition_impulse_Ns"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"

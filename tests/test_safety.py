@@ -316,3 +316,21 @@ def test_a_push_held_before_a_robot_known_wall_stalls_as_a_mutual_hold(scenario,
     summary = simulate(scenario, duration_s=10.0).summary
     assert summary["end_reason"] == "stalled" and summary["collision_free"]
     assert summary["stall_cause"] == "mutual hold before a robot-known obstacle"
+
+
+@pytest.mark.parametrize("push_N", [15.0, 35.0, 60.0])
+def test_after_a_push_toward_a_panel_a_passive_hand_is_carried_to_the_target(scenario, tmp_path, push_N):
+    """The human pushes toward the panel only the robot knows (Fig. 4's) for
+    4.5 s, then holds on without pushing: the robot brings the object to rest
+    once, then carries it on to the target instead of taking every quiet
+    wrist for a new release (which stalled it 25 cm short)."""
+    scenario.obstacles = [box("wall", [0.55, -0.2, 0.45], [1.2, 0.02, 0.3], known_by="robot")]
+    scenario.target.xyz = [0.55, -0.55, 0.45]
+    profile = tmp_path / "push.csv"
+    profile.write_text(f"t,Fx,Fy,Fz,tx,ty,tz\n0,0,{-push_N},0,0,0,0\n4.499,0,{-push_N},0,0,0,0\n"
+                       "4.5,0,0,0,0,0,0\n100,0,0,0,0,0,0\n")
+    scenario.human.model = ReplayHumanConfig(csv=str(profile))
+    scenario.simulation.stall_timeout_s = 0.0
+    summary = simulate(scenario, duration_s=4.5 + 15.0).summary
+    assert summary["reached_target"] and summary["collision_free"]
+    assert summary["time_to_target_s"] <= 4.5 + 15.0
