@@ -9,8 +9,10 @@
                       [--set KEY=VALUE ...]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
+    cotransport check [--scenario FILE] [--policy NAME] [--set KEY=VALUE ...]
 
-Exit codes: 0 ok, 1 the run itself failed, 2 bad input.
+Exit codes: 0 ok, 1 the run itself failed (check: U^h not covered), 2 bad input.
+
 """
 
 from __future__ import annotations
@@ -180,6 +182,19 @@ def _campaign(args) -> int:
     return 0
 
 
+def _check(args) -> int:
+    """The guarantee the robot can give for a scenario, before any run."""
+    from cotransport.diagrams.guarantee import guarantee
+    entry = guarantee(_load(args))
+    print(json.dumps(entry, ensure_ascii=False))
+    verdict = "covered" if entry["covered"] else "NOT covered"
+    print(f"U^h of the scenario ({entry.get('scenario_human_force_N', '?')} N, "
+          f"{entry.get('scenario_human_torque_Nm', '?')} N·m): {verdict}; the robot certifies up to "
+          f"{entry['certified_human_force_N']} N and {entry['certified_human_torque_Nm']} N·m per axis: "
+          f"{entry['reason']}")
+    return 0 if entry["covered"] else 1
+
+
 def _show_scenario_warnings_on_one_line() -> None:
     from cotransport.diagrams.scenario import ScenarioDeprecationWarning
     show = warnings.showwarning
@@ -247,6 +262,12 @@ def main(argv=None) -> int:
     campaign.add_argument("--out", default="runs/campaign")
     campaign.add_argument("--resume", action="store_true", help="finish the campaign in --out")
     campaign.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    check = sub.add_parser("check", help="which U^h the robot can certify for a scenario, before running it")
+    check.add_argument("--scenario", help="scenario YAML (default: the shipped scenarios/default.yaml)")
+    check.add_argument("scenario_file", nargs="?", help="the scenario YAML, as a positional argument")
+    check.add_argument("--policy", help="override controller.policy")
+    check.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a scenario field, e.g. robot.arm=dynamic (repeatable)")
     args = parser.parse_args(argv)
     _show_scenario_warnings_on_one_line()
     try:
@@ -256,6 +277,12 @@ def main(argv=None) -> int:
             return _study(args)
         if args.command == "campaign":
             return _campaign(args)
+        if args.command == "check":
+            if args.scenario_file:
+                if args.scenario:
+                    raise BadInput("check: give the scenario once (positional or --scenario)")
+                args.scenario = args.scenario_file
+            return _check(args)
         return _bench(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)

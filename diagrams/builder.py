@@ -106,13 +106,20 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner |
     builder.Connect(dropout.get_output_port(), sensor.GetInputPort("dropout"))
     builder.Connect(sensor.GetOutputPort("measured_wrench"), arbiter.GetInputPort("measured_human_wrench"))
 
-    robot_wrench = _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor)
+    if dynamic:
+        # The dynamic arm's admittance decides the filter on its virtual object itself.
+        robot_wrench = arbiter.GetOutputPort("robot_wrench")
+        if obj.HasOutputPort("safety_status"):
+            builder.ExportOutput(obj.GetOutputPort("safety_status"), "safety_status")
+    else:
+        robot_wrench = _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor)
     builder.Connect(human.GetOutputPort("human_wrench"), obj.GetInputPort("human_wrench"))
     builder.Connect(robot_wrench, obj.GetInputPort("robot_wrench"))
 
     builder.ExportOutput(obj.GetOutputPort("object_state"), "object_state")
     builder.ExportOutput(human.GetOutputPort("human_wrench"), "human_wrench")
-    builder.ExportOutput(robot_wrench, "robot_wrench")
+    builder.ExportOutput(obj.GetOutputPort("robot_wrench_applied") if obj.HasOutputPort("robot_wrench_applied")
+                         else robot_wrench, "robot_wrench")
     builder.ExportOutput(arbiter.GetOutputPort("robot_wrench"), "policy_robot_wrench")
     builder.ExportOutput(sensor.GetOutputPort("measured_wrench"), "measured_human_wrench")
     builder.ExportOutput(mpc.GetOutputPort("u_star"), "u_star")
@@ -227,6 +234,21 @@ def _draw_arm(builder, scenario, joint_positions, meshcat):
     viz.set_name("meshcat_visualizer")
 
 
+def _dynamic_filter(scenario):
+    """The dynamic arm's filter settings (None without a filter): the scene's
+    problem with the arm's certified scale of U^r and U^h
+    (diagrams/guarantee.py), at the admittance's period."""
+    import dataclasses as dc
+    from cotransport.diagrams.guarantee import dynamic_filter_scale
+    from cotransport.systems.safety import filter_settings
+    settings = barrier_settings(scenario)
+    if settings is None:
+        return None
+    scale = dynamic_filter_scale(scenario)
+    return filter_settings(dc.replace(settings, u_r_max=settings.u_r_max * scale, u_h_max=settings.u_h_max * scale,
+                                      time_step=scenario.robot.arm.admittance_period_s))
+
+
 def MakeDynamicArmObject(scenario) -> Diagram:
     """``robot.arm: dynamic``: the UR5e and the object in a MultibodyPlant under
     the admittance controller (:mod:`cotransport.systems.ur5e_dynamic`), a
@@ -256,7 +278,7 @@ def MakeDynamicArmObject(scenario) -> Diagram:
                                   object_inertia=np.asarray(scenario.object.inertia_diagonal(), float),
                                   robot_weight_share=robot_share,
                                   human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
-                                  period_s=config.admittance_period_s)
+                                  period_s=config.admittance_period_s, safety=_dynamic_filter(scenario))
     controller = sub.AddNamedSystem("admittance", Ur5eAdmittanceController(settings, S0, q0))
     state = sub.AddNamedSystem("object_state", ObjectStateFromPlant(plant, scenario.controller.time_step, S0))
     wrist = sub.AddNamedSystem("wrist_sensor", WristForceTorque(plant))
@@ -283,6 +305,9 @@ def MakeDynamicArmObject(scenario) -> Diagram:
     sub.ExportOutput(controller.GetOutputPort("tracking"), "arm_tracking")
     sub.ExportOutput(controller.GetOutputPort("human_wrench_estimate"), "human_wrench_estimate")
     sub.ExportOutput(controller.GetOutputPort("reference_object_state"), "reference_object_state")
+    if settings.safety is not None:
+        sub.ExportOutput(controller.GetOutputPort("safety_status"), "safety_status")
+        sub.ExportOutput(controller.GetOutputPort("robot_wrench_applied"), "robot_wrench_applied")
     from pydrake.systems.primitives import MatrixGain
     positions = sub.AddNamedSystem("joint_positions", MatrixGain(np.hstack([np.eye(6), np.zeros((6, 6))])))
     sub.Connect(plant.get_state_output_port(arm), positions.get_input_port())

@@ -210,6 +210,8 @@ def finish_run(run: PreparedRun) -> RunResult:
     stalled = run.end_reason == "stalled"
     summary["stall_cause"] = stall_cause(scenario, log) if stalled else None
     summary["stall_free_way"] = way_is_free(scenario, [log[k][-1] for k in ("x", "y", "z")]) if stalled else None
+    from cotransport.diagrams.guarantee import run_guarantee
+    summary["guarantee"] = run_guarantee(scenario, log)
     if run.end_reason == "diverged" and not summary["error"]:
         summary["error"] = error = f"diverged: the object left the workspace by more than {_DIVERGED_M} m"
     return RunResult(scenario=scenario, log=log, summary=summary, error=error)

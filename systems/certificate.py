@@ -136,7 +136,8 @@ def make_axes(mass, inertia, gravity_W, u_r_max, u_h_max, time_step, max_speed, 
     hi = np.concatenate([Fr / mass + g, Tr / J])
     delta = np.concatenate([Fh / mass, delta_rot])
     speed = np.concatenate([np.full(3, max_speed / math.sqrt(3.0)), rate])
-    widths = np.array([corridor_min_width(lo[i], hi[i], delta[i], time_step, speed[i]) for i in range(6)])
+    widths = np.array([corridor_min_width(float(lo[i]), float(hi[i]), float(delta[i]), float(time_step),
+                                          float(speed[i])) for i in range(6)])
     return Axes(lo, hi, delta, speed, widths, float(time_step))
 
 

@@ -25,6 +25,8 @@ Everything here is vectorised over axes: arrays of equal shape (or scalars).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 # Relative safety factor on the computed minimum width (the bisection's
@@ -103,19 +105,20 @@ def _width_suffices(W, a_lo, a_hi, delta, T, c, speeds) -> bool:
     return True
 
 
+@functools.lru_cache(maxsize=4096)
 def corridor_min_width(a_lo: float, a_hi: float, delta: float, T: float, c: float) -> float:
     """The narrowest corridor in which the faces' rows are never in conflict
     while both barriers are >= 0 and |v| <= c (``docs/safety.md``), with a
     2 % safety factor; inf when the robot cannot out-brake the disturbance."""
     if not (-a_lo - delta > 0 and a_hi - delta > 0):
         return np.inf
-    speeds = np.linspace(0.0, c if np.isfinite(c) else 10.0, 4001)
+    speeds = np.linspace(0.0, c if np.isfinite(c) else 10.0, 2001)
     low, high = 0.0, 1e-3
     while not _width_suffices(high, a_lo, a_hi, delta, T, c, speeds):
         low, high = high, 2 * high
         if high > 1e3:
             return np.inf
-    for _ in range(60):
+    for _ in range(44):  # to 1e-13 of the bracket
         middle = 0.5 * (low + high)
         if _width_suffices(middle, a_lo, a_hi, delta, T, c, speeds):
             high = middle

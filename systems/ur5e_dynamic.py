@@ -293,6 +293,11 @@ class AdmittanceSettings:
     robot_weight_share: float  # of the object's weight, carried by the robot
     human_grasp_O: np.ndarray  # (3,) where the human holds the object (its share of the weight acts there), m
     period_s: float  # the admittance's
+    # The certified safety filter, decided on the virtual object at every
+    # update (systems/safety.py, its period the admittance's), or None. Its
+    # U^h also bounds the estimate the virtual object is driven by: beyond the
+    # human the arm can certify, the admittance does not yield.
+    safety: object = None
 
 
 class Ur5eAdmittanceController(LeafSystem):
@@ -312,6 +317,8 @@ class Ur5eAdmittanceController(LeafSystem):
             the rated limits (the plant clips the total again).
         human_wrench_estimate (6): u^h estimated from the wrist reading:
             force W, torque O about the CoM (what the F/T sensor model reads).
+        robot_wrench_applied (6): u^r after the safety filter (with ``safety``).
+        safety_status (8): the filter's ``SafetyStatus`` (with ``safety``).
         reference_object_state (12): the admittance's virtual object S.
         tracking (4): [position error m, angle error rad between the object
             and its reference, min singular value of J, status (0 following,
@@ -350,6 +357,14 @@ class Ur5eAdmittanceController(LeafSystem):
         self._estimate_index = self.DeclareDiscreteState(6)
         self._tracking_index = self.DeclareDiscreteState(len(TRACKING_NAMES))
         self._update_time_index = self.DeclareDiscreteState(1)
+        if s.safety is not None:
+            from cotransport.systems.safety import SAFETY_STATUS_NAMES, pack
+            self._boxes = len(s.safety.geometry.box_centres)
+            self._certificate_index = self.DeclareDiscreteState(pack(None, self._boxes))
+            self._safety_status_index = self.DeclareDiscreteState(len(SAFETY_STATUS_NAMES))
+            self._applied_index = self.DeclareDiscreteState(6)
+            self.DeclareStateOutputPort("safety_status", self._safety_status_index)
+            self.DeclareStateOutputPort("robot_wrench_applied", self._applied_index)
         self.DeclarePeriodicDiscreteUpdateEvent(s.period_s, 0.0, self._update)
         self.DeclareVectorOutputPort("desired_state", 12, self._calc_desired,
                                      prerequisites_of_calc={self.time_ticket(),
@@ -489,7 +504,18 @@ class Ur5eAdmittanceController(LeafSystem):
         # within reach of the real one (when the arm saturates it cannot follow,
         # and a reference running on would wind up).
         S_ref = self._within_reach(S_ref, self._measured_state(yaw_near=S_ref[5]))
-        total = estimate + u_r
+        driving = estimate
+        if s.safety is not None:
+            from cotransport.systems.safety import decide, pack, unpack
+            bound = s.safety.u_h_max
+            driving = np.clip(estimate, -bound, bound)
+            decision = decide(s.safety, S_ref, u_r, unpack(
+                context.get_discrete_state(self._certificate_index).get_value(), self._boxes))
+            u_r = decision.wrench
+            state.set_value(self._certificate_index, pack(decision.certificate, self._boxes))
+            state.set_value(self._safety_status_index, decision.status)
+            state.set_value(self._applied_index, u_r)
+        total = driving + u_r
         S_next = self._virtual_step(S_ref, total)
         # Inverse kinematics of the virtual grasp (pose and twist) to the desired joints, from
         # where they have moved to since the last update.
