@@ -239,14 +239,15 @@ def _dynamic_filter(scenario):
     problem with the arm's certified scale of U^r and U^h
     (diagrams/guarantee.py), at the admittance's period."""
     import dataclasses as dc
-    from cotransport.diagrams.guarantee import dynamic_filter_scale
+    from cotransport.diagrams.guarantee import dynamic_filter_scale, dynamic_wrench_limits
     from cotransport.systems.safety import filter_settings
     settings = barrier_settings(scenario)
     if settings is None:
         return None
-    scale = dynamic_filter_scale(scenario)
-    return filter_settings(dc.replace(settings, u_r_max=settings.u_r_max * scale, u_h_max=settings.u_h_max * scale,
-                                      time_step=scenario.robot.arm.admittance_period_s))
+    u_r, u_h = dynamic_wrench_limits(scenario, dynamic_filter_scale(scenario))
+    return filter_settings(dc.replace(settings, u_r_max=u_r, u_h_max=u_h,
+                                      time_step=scenario.robot.arm.admittance_period_s,
+                                      max_angular_speed=scenario.robot.arm.filter_max_angular_speed_rad_per_s))
 
 
 def MakeDynamicArmObject(scenario) -> Diagram:

@@ -32,12 +32,19 @@ ROUTE_SPACING_M = 0.02
 JOINT_NAMES = ("shoulder pan", "shoulder lift", "elbow", "wrist 1", "wrist 2", "wrist 3")
 
 
+def dynamic_wrench_limits(scenario, scale: float) -> tuple:
+    """(U^r, U^h) of the dynamic arm's filter at ``scale``: scale U^h, and the
+    brake ``robot.arm.brake_ratio`` times that (at most U^r)."""
+    u_h = scale * human_wrench_limits(scenario)
+    return np.minimum(robot_wrench_limits(scenario), scenario.robot.arm.brake_ratio * u_h), u_h
+
+
 def filter_scale_ok(scenario, scale: float, time_step: float) -> bool:
-    """Whether the filter's rows are feasible with ``scale`` U^r against
-    ``scale`` U^h at the given period (the dynamic arm's filter)."""
+    """Whether the dynamic arm's filter's rows are feasible at ``scale`` at the given period."""
     s = barrier_settings(scenario)
-    axes = make_axes(s.mass, s.inertia_diagonal, s.gravity_W, s.u_r_max * scale, s.u_h_max * scale, time_step,
-                     s.max_speed, s.max_angular_speed, PHI_MAX_RAD)
+    u_r, u_h = dynamic_wrench_limits(scenario, scale)
+    axes = make_axes(s.mass, s.inertia_diagonal, s.gravity_W, u_r, u_h, time_step, s.max_speed,
+                     scenario.robot.arm.filter_max_angular_speed_rad_per_s, PHI_MAX_RAD)
     return _axes_ok(axes)
 
 
@@ -110,18 +117,19 @@ def route_states(scenario, spacing: float = ROUTE_SPACING_M) -> np.ndarray:
     return np.array(states)
 
 
-@functools.lru_cache(maxsize=32)
-def _dynamic_scale_cached(key: str):
-    from cotransport.diagrams.scenario import Scenario
-    from pydrake.common.yaml import yaml_load_typed
-    return _dynamic_scale(yaml_load_typed(schema=Scenario, data=key))
+_CACHE: dict = {}
 
 
 def dynamic_scale(scenario):
     """(lam, binding joint, state where it binds, poses checked) of the UR5e
-    as a plant along :func:`route_states` (cached per scenario)."""
+    as a plant along :func:`route_states` (cached per scenario: the human's
+    model does not enter)."""
     from pydrake.common.yaml import yaml_dump_typed
-    return _dynamic_scale_cached(yaml_dump_typed(scenario))
+    from cotransport.systems.humans import BlendedHumanConfig
+    key = yaml_dump_typed(dc.replace(scenario, human=dc.replace(scenario.human, model=BlendedHumanConfig())))
+    if key not in _CACHE:
+        _CACHE[key] = _dynamic_scale(scenario)
+    return _CACHE[key]
 
 
 def _dynamic_scale(scenario):
@@ -142,9 +150,9 @@ def _dynamic_scale(scenario):
         q, _, _ = solve_grasp_ik(ik_plant, object_pose(S) @ mount.X_OG, q_seed=q)
         m = torque_map(model, context, body, q, S, scenario.object.mass, scenario.object.inertia_diagonal(),
                        scenario.human.grasp_offset_O, human_share)
-        lam = certified_scale(m, u_r, u_h)
+        lam = certified_scale(m, u_r, u_h, scenario.robot.arm.brake_ratio)
         if lam < best[0]:
-            best = (lam, binding_joint(m, u_r, u_h), S[0:3].copy())
+            best = (lam, binding_joint(m, u_r, u_h, scenario.robot.arm.brake_ratio, lam), S[0:3].copy())
     return best[0], best[1], best[2], len(states)
 
 
@@ -169,16 +177,18 @@ def guarantee(scenario) -> dict:
                       f"(the least margin at {np.round(where, 3).tolist()}, {JOINT_NAMES[joint]})")
         else:
             reason = (f"at {np.round(where, 3).tolist()} the {JOINT_NAMES[joint]} joint's rated "
-                      f"{TORQUE_LIMITS_NM[joint]:.0f} N·m hold only {lam_torque:.2f} of U^r against "
-                      f"{lam_torque:.2f} of U^h (the arm's and the object's weight, the arm accelerated by "
-                      f"the human, the brake through the grasp; {100 * TORQUE_RESERVE:.0f} % kept in reserve)")
+                      f"{TORQUE_LIMITS_NM[joint]:.0f} N·m hold a brake of {scenario.robot.arm.brake_ratio:g} "
+                      f"times the human against only {lam_torque:.2f} of U^h (the arm's and the object's "
+                      f"weight, the arm accelerated by the human, the brake through the grasp; "
+                      f"{100 * TORQUE_RESERVE:.0f} % kept in reserve)")
     else:
         lam_reported = kinematic_scale(scenario)
         entry.update(scale=round(float(lam_reported), 4))
         reason = ("U^r out-brakes U^h on every axis" if lam_reported >= 1.0 else
                   f"U^r out-brakes only {lam_reported:.2f} of U^h with the filter's rows feasible")
-    entry.update(covered=bool(lam_reported >= 1.0), certified_human_force_N=round(float(lam_reported * Fh), 2),
-                 certified_human_torque_Nm=round(float(lam_reported * Th), 3), reason=reason)
+    # Rounded down, so that a scenario given the certified values is covered.
+    entry.update(covered=bool(lam_reported >= 1.0), certified_human_force_N=np.floor(lam_reported * Fh * 100) / 100,
+                 certified_human_torque_Nm=np.floor(lam_reported * Th * 1000) / 1000, reason=reason)
     return entry
 
 
@@ -215,5 +225,5 @@ def _run_scale(scenario, log: dict) -> float:
         if np.all(np.isfinite(qk)) and np.all(np.isfinite(Sk)):
             m = torque_map(model, context, body, qk, Sk, scenario.object.mass, scenario.object.inertia_diagonal(),
                            scenario.human.grasp_offset_O, human_share)
-            least = min(least, certified_scale(m, u_r, u_h))
+            least = min(least, certified_scale(m, u_r, u_h, scenario.robot.arm.brake_ratio))
     return float(least)

@@ -12,11 +12,12 @@ arm moves with the virtual object, whose acceleration is the free body's under
 b0 the arm's and the robot's share of the object's weight, A the wrench
 command through the grasp (and the arm's inertia accelerated with it), B the
 arm's inertia accelerated by the human's push (the object's own inertia and
-the human's wrench cancel in the computed-torque feed-forward). For every
-wrench command in ``lam U^r`` and every human wrench in ``lam U^h`` the
-torques stay within ``(1 - reserve)`` of the rated limits when
-``|b0| + lam (|A| U^r + |B| U^h) <= (1 - reserve) tau_max`` on every joint:
-:func:`certified_scale` is the largest such ``lam``. The reserve covers the
+the human's wrench cancel in the computed-torque feed-forward). The filter
+asks the arm for a brake of ``ratio`` times the human's wrench on every axis
+(``robot.arm.brake_ratio``, at most U^r); for every such command and every
+human wrench in ``lam U^h`` the torques stay within ``(1 - reserve)`` of the
+rated limits when ``|b0| + |A| u_r + |B| lam U^h <= (1 - reserve) tau_max``
+on every joint: :func:`certified_scale` is the largest such ``lam``. The reserve covers the
 velocity-dependent terms (Coriolis, centrifugal) of a moving arm, which the
 map at rest leaves out. ``docs/safety.md`` (*The UR5e as it is*).
 """
@@ -76,17 +77,31 @@ def torque_map(model, context, body, q, S, mass: float, inertia, human_grasp_O, 
     return TorqueMap(b0, A, B)
 
 
-def certified_scale(m: TorqueMap, u_r_max, u_h_max, reserve: float = TORQUE_RESERVE) -> float:
-    """The largest lam with every command in lam U^r against every human in
-    lam U^h within (1 - reserve) of the rated torques (0 if gravity alone
-    exceeds them)."""
-    room = (1.0 - reserve) * TORQUE_LIMITS_NM - np.abs(m.b0)
-    load = np.abs(m.A) @ np.asarray(u_r_max, float) + np.abs(m.B) @ np.asarray(u_h_max, float)
-    return float(max(0.0, np.min(room / np.maximum(load, 1e-12))))
+def _load(m: TorqueMap, u_r_max, u_h_max, ratio: float, scale: float) -> np.ndarray:
+    """The worst |tau| per joint against ``scale`` U^h with the brake
+    min(U^r, ratio scale U^h)."""
+    u_h = scale * np.asarray(u_h_max, float)
+    u_r = np.minimum(np.asarray(u_r_max, float), ratio * u_h)
+    return np.abs(m.b0) + np.abs(m.A) @ u_r + np.abs(m.B) @ u_h
 
 
-def binding_joint(m: TorqueMap, u_r_max, u_h_max, reserve: float = TORQUE_RESERVE) -> int:
-    """The joint (0-5) that sets :func:`certified_scale`."""
-    room = (1.0 - reserve) * TORQUE_LIMITS_NM - np.abs(m.b0)
-    load = np.abs(m.A) @ np.asarray(u_r_max, float) + np.abs(m.B) @ np.asarray(u_h_max, float)
-    return int(np.argmin(room / np.maximum(load, 1e-12)))
+def certified_scale(m: TorqueMap, u_r_max, u_h_max, ratio: float, reserve: float = TORQUE_RESERVE) -> float:
+    """The largest lam such that the arm, asked for a brake of ``ratio`` times
+    lam U^h on every axis (at most U^r), holds every such command against
+    every human in lam U^h within (1 - reserve) of its rated torques (0 if
+    its weight alone exceeds them). Bisection to 1e-6."""
+    limit = (1.0 - reserve) * TORQUE_LIMITS_NM
+    if np.any(_load(m, u_r_max, u_h_max, ratio, 0.0) > limit):
+        return 0.0
+    low, high = 0.0, 1.0
+    while np.all(_load(m, u_r_max, u_h_max, ratio, high) <= limit) and high < 1e3:
+        low, high = high, 2.0 * high
+    while high - low > 1e-6:
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if np.all(_load(m, u_r_max, u_h_max, ratio, middle) <= limit) else (low, middle)
+    return low
+
+
+def binding_joint(m: TorqueMap, u_r_max, u_h_max, ratio: float, scale: float) -> int:
+    """The joint (0-5) nearest its limit at ``scale``."""
+    return int(np.argmax(_load(m, u_r_max, u_h_max, ratio, scale) / TORQUE_LIMITS_NM))

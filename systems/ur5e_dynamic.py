@@ -109,6 +109,18 @@ class DynamicArmConfig:
     # time). At 10 ms the loop was unstable with an estimate a period old; with
     # this one it holds on the nominal runs but not under every safe stop.
     admittance_period_s: float = 0.004
+    # The safety filter asks the arm for a brake this many times the human's
+    # wrench on every axis (at most robot.force_limit_N / torque_limit_Nm):
+    # the kinematic defaults' 100 N against 70 N. The largest human the arm
+    # certifies is the one against which it holds that brake within its
+    # rated torques (systems/ur5e_capability.py).
+    brake_ratio: float = 1.43
+    # The safety filter's bound on the attitude's rate with this arm, rad/s
+    # (in place of controller.safety_filter.max_angular_speed_rad_per_s): the
+    # gyroscopic and kinematic terms of its disturbance bound grow with the
+    # square of the rate, and against the torques a UR5e certifies at the
+    # shipped grasps (about 2 N*m) they leave no braking above ~0.5 rad/s.
+    filter_max_angular_speed_rad_per_s: float = 0.3
 
     name: typing.ClassVar[str] = "dynamic"
 
@@ -119,6 +131,10 @@ class DynamicArmConfig:
             values = getattr(self, field)
             if len(values) != 6 or any(not v >= 0 for v in values):
                 yield field, f"must be 6 values >= 0, got {values}"
+        if not self.filter_max_angular_speed_rad_per_s > 0:
+            yield "filter_max_angular_speed_rad_per_s", f"must be > 0, got {self.filter_max_angular_speed_rad_per_s}"
+        if not self.brake_ratio > 1.0:
+            yield "brake_ratio", f"must be > 1 (the robot must out-brake the human), got {self.brake_ratio}"
         if not self.admittance_period_s >= self.servo_period_s:
             yield "admittance_period_s", f"must be >= servo_period_s ({self.servo_period_s}), got {self.admittance_period_s}"
 

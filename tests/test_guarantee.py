@@ -1,0 +1,126 @@
+"""Which U^h the robot certifies (diagrams/guarantee.py, cotransport check),
+the UR5e's torque map against its inverse dynamics, and the dynamic arm's
+filter held against a human at the certified U^h."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cotransport.cli import main as cli_main
+from cotransport.diagrams.guarantee import guarantee, route_states
+from cotransport.diagrams.run import simulate
+from cotransport.diagrams.scenario import load_scenario, shipped_scenario
+from cotransport.diagrams.settings import half_size, obstacle_set, rigid_body_parameters, ur5e_mount
+from cotransport.systems.obstacles import object_box_penetrations
+from cotransport.systems.policies import FollowerConfig
+from cotransport.systems.ur5e import TORQUE_LIMITS_NM, initial_joint_positions
+from cotransport.systems.ur5e_capability import TORQUE_RESERVE, certified_scale, torque_map
+from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
+
+from test_safety import _PushingHumanConfig
+
+
+@pytest.mark.parametrize("name", ["default", "fig3_box_known_to_human", "fig4_wall_unknown_to_human"])
+def test_with_the_kinematic_arm_every_shipped_scene_is_covered(name):
+    entry = guarantee(load_scenario(shipped_scenario(name)))
+    assert entry["covered"] and entry["certified_human_force_N"] >= 70.0 and entry["certified_human_torque_Nm"] >= 10
+
+
+def test_the_paper_s_literal_controller_certifies_nothing():
+    entry = guarantee(load_scenario(shipped_scenario("default"), **{"controller.safety_filter": "none"}))
+    assert not entry["covered"] and entry["certified_human_force_N"] == 0
+
+
+def test_the_torque_map_is_the_arm_s_inverse_dynamics():
+    """At a posture of Fig. 4's start, the affine map's torque for random
+    commands and human wrenches equals the computed-torque feed-forward
+    computed directly (an independent evaluation through the plant)."""
+    scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
+    mount = ur5e_mount(scenario)
+    model, _, body = make_arm_plant(mount, rigid_body_parameters(scenario), scenario.robot.arm, time_step=0.0)
+    context = model.CreateDefaultContext()
+    S = scenario.start_state
+    q = initial_joint_positions(mount, S)
+    _, share = weight_shares(scenario.robot.grasp_offset_O, scenario.human.grasp_offset_O)
+    m = torque_map(model, context, body, q, S, 10.0, scenario.object.inertia_diagonal(),
+                   scenario.human.grasp_offset_O, share)
+    # Independent: the whole arm-and-object plant's inverse dynamics with the object's
+    # acceleration from u^r + u^h, less the human's wrench and weight share through the grasp.
+    from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
+    from cotransport.systems.ur5e_dynamic import GRAVITY_W
+    rng = np.random.default_rng(0)
+    model.SetPositions(context, q)
+    J = model.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, body.body_frame(), np.zeros(3),
+                                          model.world_frame(), model.world_frame())
+    J_h = model.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, body.body_frame(),
+                                                  np.asarray(scenario.human.grasp_offset_O), model.world_frame(),
+                                                  model.world_frame())
+    forces = MultibodyForces(model)
+    model.CalcForceElementsContribution(context, forces)
+    inertia = np.asarray(scenario.object.inertia_diagonal())
+    for _ in range(5):
+        u, w = rng.uniform(-1, 1, 6) * [100, 100, 100, 15, 15, 15], rng.uniform(-1, 1, 6) * [70, 70, 70, 10, 10, 10]
+        total = u + w
+        qdd = np.linalg.lstsq(J, np.concatenate([(total[3:6] / inertia), total[0:3] / 10.0]), rcond=None)[0]
+        expected = (model.CalcInverseDynamics(context, qdd, forces) - J_h.T @ (-share * 10.0 * GRAVITY_W)
+                    - J.T @ np.concatenate([w[3:6], w[0:3]]))
+        np.testing.assert_allclose(m.b0 + m.A @ u + m.B @ w, expected, atol=1e-8)
+    # The scale is what it says: at lam the worst corner of the boxes meets the reserve on one joint.
+    lam = certified_scale(m, np.array([100, 100, 100, 15, 15, 15.]), np.array([70, 70, 70, 10, 10, 10.]), 1.43)
+    worst = np.abs(m.b0) + lam * (np.abs(m.A) @ (1.43 * np.array([70, 70, 70, 10, 10, 10])) + np.abs(m.B) @ [70, 70, 70, 10, 10, 10])
+    assert np.max(worst / TORQUE_LIMITS_NM) == pytest.approx(1.0 - TORQUE_RESERVE, abs=1e-5)
+
+
+def test_the_routes_join_start_and_target():
+    scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"))
+    states = route_states(scenario)
+    assert np.allclose(states[0, 0:3], scenario.start.xyz) and np.allclose(states[-1, 0:3], scenario.target.xyz)
+    assert np.max(np.linalg.norm(np.diff(states[:, 0:3], axis=0), axis=1)) <= 0.02 + 1e-9 or len(states) > 30
+
+
+def test_check_says_before_the_run_that_the_ur5e_cannot_hold_fig4_s_human(capsys):
+    scene = str(shipped_scenario("fig4_wall_unknown_to_human"))
+    assert cli_main(["check", scene, "--set", "robot.arm=dynamic"]) == 1
+    first, verdict = capsys.readouterr().out.strip().split("\n")
+    entry = json.loads(first)
+    assert not entry["covered"] and 5.0 < entry["certified_human_force_N"] < 70.0
+    assert "NOT covered" in verdict and "shoulder lift" in entry["reason"] + verdict
+    assert cli_main(["check", scene]) == 0  # the kinematic arm covers it
+    assert cli_main(["check", "no_such_file.yaml"]) == 2
+
+
+@pytest.mark.slow
+def test_fig4_with_the_dynamic_arm_and_the_certified_human_is_collision_free_at_the_target():
+    scene = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
+    entry = guarantee(scene)
+    scene.human.force_limit_N = entry["certified_human_force_N"]
+    scene.human.torque_limit_Nm = entry["certified_human_torque_Nm"]
+    summary = simulate(scene).summary
+    assert summary["collision_free"] and summary["reached_target"]
+    assert summary["guarantee"]["covered"] and summary["guarantee"]["certified_fraction"] == 1.0
+    assert summary["arm"]["torque_saturated_s"] == 0.0
+
+
+@pytest.mark.slow
+def test_the_dynamic_arm_pushed_toward_a_panel_at_the_certified_U_h_keeps_out():
+    """A steady push at the certified U^h toward Fig. 4's panel, with full
+    certified torque, the robot adding the push (the follower policy): the
+    real object keeps the filter's margin less the arm's tracking error."""
+    scene = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
+    entry = guarantee(scene)
+    F, T = entry["certified_human_force_N"], entry["certified_human_torque_Nm"]
+    scene.human.force_limit_N, scene.human.torque_limit_Nm = F, T
+    scene.human.model = _PushingHumanConfig((0.0, -F, 0.0), (T, T, T))
+    scene.controller.policy = FollowerConfig()
+    scene.simulation.stall_timeout_s = 0.0
+    result = simulate(scene, duration_s=4.0)
+    summary = result.summary
+    panel = obstacle_set(scene).known_to("robot").all[0]
+    depth = np.max(object_box_penetrations(np.column_stack([result.log[n] for n in
+                                                            ("x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz",
+                                                             "wx", "wy", "wz")]), half_size(scene), panel))
+    tracking = summary["arm"]["max_tracking_error_m"]
+    assert depth <= -scene.controller.safety_filter.margin_m + tracking + 1e-6
+    assert summary["arm"]["torque_saturated_s"] == 0.0 and summary["guarantee"]["certified_fraction"] == 1.0
+    assert tracking < 0.001
