@@ -44,7 +44,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.symbolic import Expression
@@ -118,38 +117,6 @@ def continuous_dynamics(S, u, params: RigidBodyParameters):
     Jw = J * np.asarray(w_B)
     w_dot = (np.asarray(u[3:6]) - cross3(w_B, Jw)) / J
     return np.concatenate([p_dot, rpy_dot, v_dot, w_dot])
-
-
-@numba.njit(cache=True)
-def _continuous_dynamics_float(S, u, mass, J, gravity):
-    """:func:`continuous_dynamics` for floats, compiled (the simulator's
-    derivative at every integrator stage; the caller checks the pitch)."""
-    roll, pitch, yaw = S[3], S[4], S[5]
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    R[1, 0], R[1, 1], R[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sr, cp * cr
-    tp = sp / cp
-    wx, wy, wz = S[9], S[10], S[11]
-    vx, vy, vz = S[6], S[7], S[8]
-    out = np.empty(12)
-    for i in range(3):
-        out[i] = R[i, 0] * vx + R[i, 1] * vy + R[i, 2] * vz
-    out[3] = wx + sr * tp * wy + cr * tp * wz
-    out[4] = cr * wy - sr * wz
-    out[5] = (sr * wy + cr * wz) / cp
-    a0, a1, a2 = u[0] / mass + gravity[0], u[1] / mass + gravity[1], u[2] / mass + gravity[2]
-    out[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * vz - wz * vy)
-    out[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * vx - wx * vz)
-    out[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * vy - wy * vx)
-    Jx, Jy, Jz = J[0], J[1], J[2]
-    out[9] = (u[3] - (wy * Jz * wz - wz * Jy * wy)) / Jx
-    out[10] = (u[4] - (wz * Jx * wx - wx * Jz * wz)) / Jy
-    out[11] = (u[5] - (wx * Jy * wy - wy * Jx * wx)) / Jz
-    return out
 
 
 def cross3(a, b):
@@ -333,14 +300,8 @@ def ObjectDynamics_(T):
         def DoCalcTimeDerivatives(self, context, derivatives):
             S = context.get_continuous_state_vector().CopyToVector()
             u = self._human_port.Eval(context) + self._robot_port.Eval(context)
-            if T is float:
-                _check_pitch(S[4])
-                p = self._params
-                f = _continuous_dynamics_float(np.asarray(S, float), np.asarray(u, float), float(p.mass),
-                                               np.asarray(p.inertia_diagonal, float), np.asarray(p.gravity_W, float))
-            else:
-                f = continuous_dynamics(S, u, self._params)
-            derivatives.get_mutable_vector().SetFromVector(f)
+            derivatives.get_mutable_vector().SetFromVector(
+                continuous_dynamics(S, u, self._params))
 
     return Impl
 
