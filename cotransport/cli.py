@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import sys
-import warnings
 from pathlib import Path
 
 # One BLAS thread, set before numpy loads: the planner's matrices (129 x 129
@@ -66,7 +65,7 @@ def _parse_set(items) -> dict:
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise BadInput(f"--set: expected KEY=VALUE (e.g. human.obstacle_reaction=khatib), got {item!r}")
+            raise BadInput(f"--set: expected KEY=VALUE (e.g. human.model.obstacle_reaction=khatib), got {item!r}")
         overrides[key.strip()] = value.strip()
     return overrides
 
@@ -180,19 +179,6 @@ def _campaign(args) -> int:
     return 0
 
 
-def _show_scenario_warnings_on_one_line() -> None:
-    from cotransport.diagrams.scenario import ScenarioDeprecationWarning
-    show = warnings.showwarning
-
-    def one_line(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, ScenarioDeprecationWarning):
-            print(f"cotransport: deprecated: {message}", file=sys.stderr)
-        else:
-            show(message, category, filename, lineno, file, line)
-
-    warnings.showwarning = one_line
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cotransport", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -213,7 +199,7 @@ def main(argv=None) -> int:
     run.add_argument("--realtime", action="store_true",
                      help="pace the simulation at real time and apply the MPC's wall-clock budget")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
-                     help="override a scenario field, e.g. human.obstacle_reaction=khatib (repeatable)")
+                     help="override a scenario field, e.g. human.model.obstacle_reaction=khatib (repeatable)")
     bench = sub.add_parser("bench", help="benchmarks (mpc, sim)")
     bench.add_argument("what", help="mpc (the planner and its peers) or sim (the simulation per system)")
     bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
@@ -248,7 +234,6 @@ def main(argv=None) -> int:
     campaign.add_argument("--resume", action="store_true", help="finish the campaign in --out")
     campaign.add_argument("--workers", type=int, help="local processes (default: all cores)")
     args = parser.parse_args(argv)
-    _show_scenario_warnings_on_one_line()
     try:
         if args.command == "run":
             return _run(args)

@@ -7,32 +7,35 @@
       └──────────────────── S ─────────────────────────────────┤
                                mpc ◄──── S ───────────────────┘
                                mpc ──u*r, u_hat_h──► arbiter ──inferred points──► mpc
+               arbiter ──u^r (policy)──► safety_filter ──u^r──► object, ur5e
 
-Systems (``diagram.GetSubsystemByName``): ``object`` (ObjectDynamics),
-``object_sampler`` (SampleAndHold of S at every Ts), ``safety_sampler`` (of
-S at the safety filter's own period, when it differs), ``human`` (the
-scenario's human), ``sensor`` (ForceTorqueSensor), ``mpc`` (MpcPlanner),
-``arbiter`` (TrustArbiter), ``ur5e`` (Ur5eArm, if ``robot.simulate_arm``),
-the random sources ``human_noise``, ``sensor_noise``, ``sensor_dropout``,
-``io_offsets``, and with Meshcat ``scene_graph``, ``ur5e_to_pose``,
-``meshcat_visualizer`` and ``drawing``.
+The arm (``robot.arm``) adds the object and the arm that holds it, the
+safety filter (``controller.safety_filter``) its own systems between the
+arbiter and the arm (:mod:`cotransport.systems.interfaces`); the rest is
+wired here. Systems (``diagram.GetSubsystemByName``): the arm's (``object``,
+and ``ur5e`` for the kinematic arm), ``object_sampler`` (SampleAndHold of S
+at every Ts), ``human``, ``sensor`` (ForceTorqueSensor), ``mpc``
+(MpcPlanner), ``arbiter`` (TrustArbiter), the filter's (``safety_filter``,
+``safety_sampler``), the random sources ``io_offsets``, ``human_noise``,
+``sensor_noise``, ``sensor_dropout``, and with Meshcat ``scene_graph``,
+``ur5e_to_pose``, ``meshcat_visualizer`` and ``drawing``.
 
 Exported output ports: ``object_state``, ``human_wrench``, ``robot_wrench`` (the
-wrench on the object: the safety filter's output, or the arbiter's without
-one), ``policy_robot_wrench`` (the arbiter's), ``safety_status`` (with the filter),
-``measured_human_wrench``, ``u_star``, ``u_hat_h``, ``arbiter_status``,
-``mpc_diagnostics``, ``inferred_obstacle_points``, ``planned_trajectory``,
-``human_intent`` (zeros for humans without one), and with the arm
-``joint_positions``, ``joint_torques``, ``arm_tracking``.
+wrench on the object: the safety filter's output), ``policy_robot_wrench``
+(the arbiter's), ``measured_human_wrench``, ``u_star``, ``u_hat_h``,
+``arbiter_status``, ``mpc_diagnostics``, ``inferred_obstacle_points``,
+``planned_trajectory``, ``human_intent`` (zeros for humans without one),
+``safety_status`` (a filter with a status), and the arm's outputs
+(``joint_positions``, ``joint_torques``, ``arm_tracking``, ...).
 
-Timing: every controller runs at the ticks t = k Ts, but the safety filter,
-which acts at its own period (a whole fraction of Ts: 12.5 ms by default) on
-the state sampled at it, on the policy's wrench held since the last tick. The object is
-continuous; the human, sensor, MPC and arm latch their outputs at each tick
-(zero-order holds), the arbiter's policy output is computed from held values
-and so is held too. The simulator integrates the object between ticks with
-the held wrenches (fixed-step Runge-Kutta 3 in ``simulation.integration_substeps``
-steps per tick).
+Timing: every controller runs at the ticks t = k Ts but the safety filter,
+which acts at its own period (a whole fraction of Ts) on the state sampled
+at it. The object is continuous (the kinematic arm) or a body of a discrete
+plant (the dynamic arm); the human, sensor, MPC and arm latch their outputs
+at each tick (zero-order holds), the arbiter's policy output is computed
+from held values and so is held too. The simulator integrates a continuous
+object between ticks with the held wrenches (fixed-step Runge-Kutta 3 in
+``simulation.integration_substeps`` steps per tick).
 """
 
 from __future__ import annotations
@@ -44,120 +47,95 @@ from pydrake.common import RandomDistribution
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 
-from cotransport.diagrams.settings import (arbiter_settings, barrier_settings, human_task, make_planner,
-                                           make_sensor, rigid_body_parameters, ur5e_mount)
+from cotransport.diagrams.settings import human_task, transport_task
+from cotransport.diagrams.variants import require_registered
 from cotransport.systems.arbitration import TrustArbiter
 from cotransport.systems.humans import INTENT_NAMES
-from cotransport.systems.mpc import MpcPlanner, Planner
-from cotransport.systems.object_dynamics import ObjectDynamics
-from cotransport.systems.safety import SafetyFilter
+from cotransport.systems.interfaces import ArmPorts, FilterInputs, FilterPorts
+from cotransport.systems.mpc import MpcPlanner
 from cotransport.systems.sampler import SampleAndHold
-from cotransport.systems.ur5e_dynamic import DynamicArmConfig
+
+# The diagram's own exported outputs: (exported name, system, its port).
+_EXPORTED = (("object_state", "object", "object_state"), ("human_wrench", "human", "human_wrench"),
+             ("policy_robot_wrench", "arbiter", "robot_wrench"), ("measured_human_wrench", "sensor", "measured_wrench"),
+             ("u_star", "mpc", "u_star"), ("u_hat_h", "mpc", "u_hat_h"), ("mpc_diagnostics", "mpc", "diagnostics"),
+             ("planned_trajectory", "mpc", "planned_trajectory"), ("arbiter_status", "arbiter", "status"),
+             ("inferred_obstacle_points", "arbiter", "inferred_obstacle_points"))
 
 
-def MakeCollaborativeTransportDiagram(scenario, meshcat=None, planner: Planner | None = None,
-                                      realtime: bool = False) -> Diagram:
+def MakeCollaborativeTransportDiagram(scenario, meshcat=None, realtime: bool = False) -> Diagram:
     """Build the diagram of a scenario (see module doc).
 
     Args:
         scenario: a validated :class:`cotransport.diagrams.scenario.Scenario`.
         meshcat: a ``pydrake.geometry.Meshcat`` to draw in, or None.
-        planner: replace the scenario's planner by any
-            :class:`~cotransport.systems.mpc.Planner`.
-        realtime: apply ``controller.solve_time_budget_s``, a wall-clock
+        realtime: apply ``controller.mpc.solve_time_budget_s``, a wall-clock
             budget on each MPC update, as a robot must. Off, the planner's
             budget is DAQP's iteration limit alone, so that a run's result
             does not depend on the machine's load.
+
+    Raises:
+        VariantError: a variant of the scenario is not of a registered class.
     """
-    c = scenario.controller
-    Ts = c.time_step
+    require_registered(scenario)
+    task = transport_task(scenario)
     builder = DiagramBuilder()
-    S0 = scenario.start_state
-
-    dynamic = isinstance(scenario.robot.arm, DynamicArmConfig)
-    obj = (builder.AddNamedSystem("object", MakeDynamicArmObject(scenario)) if dynamic
-           else builder.AddNamedSystem("object", ObjectDynamics(rigid_body_parameters(scenario), S0)))
-    sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(Ts, S0))
-    builder.Connect(obj.GetOutputPort("object_state"), sampler.get_input_port())
-
-    mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner or make_planner(scenario), c.p, Ts,
-                                                   c.solve_time_budget_s if realtime else math.inf))
-    builder.Connect(obj.GetOutputPort("object_state"), mpc.GetInputPort("object_state"))
-
-    arbiter = builder.AddNamedSystem("arbiter", TrustArbiter(arbiter_settings(scenario)))
-    builder.Connect(sampler.get_output_port(), arbiter.GetInputPort("object_state"))
-    builder.Connect(mpc.GetOutputPort("u_star_r"), arbiter.GetInputPort("u_star_r"))
-    builder.Connect(mpc.GetOutputPort("u_hat_h"), arbiter.GetInputPort("u_hat_h"))
-    builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"),
-                    mpc.GetInputPort("inferred_obstacle_points"))
-    offsets = builder.AddNamedSystem("io_offsets", RandomSource(
-        RandomDistribution.kUniform, arbiter.GetInputPort("random_offsets").size(), Ts))
-    builder.Connect(offsets.get_output_port(), arbiter.GetInputPort("random_offsets"))
-
-    human = _add_human(builder, scenario, obj, mpc, meshcat)
-    sensor = builder.AddNamedSystem("sensor", make_sensor(scenario))
-    # The sensor reads the true human wrench (kinematic arm) or the controller's
-    # estimate from the plant's wrist reading (dynamic arm).
-    builder.Connect(obj.GetOutputPort("human_wrench_estimate") if dynamic else human.GetOutputPort("human_wrench"),
-                    sensor.GetInputPort("true_wrench"))
-    noise = builder.AddNamedSystem("sensor_noise", RandomSource(RandomDistribution.kGaussian, 6, Ts))
-    dropout = builder.AddNamedSystem("sensor_dropout", RandomSource(RandomDistribution.kUniform, 1, Ts))
-    builder.Connect(noise.get_output_port(), sensor.GetInputPort("noise"))
-    builder.Connect(dropout.get_output_port(), sensor.GetInputPort("dropout"))
-    builder.Connect(sensor.GetOutputPort("measured_wrench"), arbiter.GetInputPort("measured_human_wrench"))
-
-    robot_wrench = _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor)
-    builder.Connect(human.GetOutputPort("human_wrench"), obj.GetInputPort("human_wrench"))
-    builder.Connect(robot_wrench, obj.GetInputPort("robot_wrench"))
-
-    builder.ExportOutput(obj.GetOutputPort("object_state"), "object_state")
-    builder.ExportOutput(human.GetOutputPort("human_wrench"), "human_wrench")
-    builder.ExportOutput(robot_wrench, "robot_wrench")
-    builder.ExportOutput(arbiter.GetOutputPort("robot_wrench"), "policy_robot_wrench")
-    builder.ExportOutput(sensor.GetOutputPort("measured_wrench"), "measured_human_wrench")
-    builder.ExportOutput(mpc.GetOutputPort("u_star"), "u_star")
-    builder.ExportOutput(mpc.GetOutputPort("u_hat_h"), "u_hat_h")
-    builder.ExportOutput(mpc.GetOutputPort("diagnostics"), "mpc_diagnostics")
-    builder.ExportOutput(mpc.GetOutputPort("planned_trajectory"), "planned_trajectory")
-    builder.ExportOutput(arbiter.GetOutputPort("status"), "arbiter_status")
-    builder.ExportOutput(arbiter.GetOutputPort("inferred_obstacle_points"), "inferred_obstacle_points")
-    if human.HasOutputPort("intent"):
-        intent_port = human.GetOutputPort("intent")
-    else:
-        intent_port = builder.AddNamedSystem(
-            "no_intent", ConstantVectorSource(np.zeros(len(INTENT_NAMES)))).get_output_port()
-    builder.ExportOutput(intent_port, "human_intent")
-
-    if dynamic:
-        for name in ("joint_positions", "joint_torques", "arm_tracking", "human_wrench_estimate",
-                     "reference_object_state", "arm_actuation"):
-            builder.ExportOutput(obj.GetOutputPort(name), name)
-        if meshcat is not None:
-            _draw_arm(builder, scenario, obj.GetOutputPort("joint_positions"), meshcat)
-    else:
-        _add_arm(builder, scenario, sampler, robot_wrench, meshcat)
+    arm = scenario.robot.arm.add_to(builder, task)
+    sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(task.time_step, task.start))
+    builder.Connect(arm.object_state, sampler.get_input_port())
+    for port in arm.held_object_state:
+        builder.Connect(sampler.get_output_port(), port)
+    mpc = _add_mpc(builder, scenario, task, arm.object_state, realtime)
+    arbiter = _add_arbiter(builder, scenario, task, sampler, mpc)
+    human = _add_human(builder, scenario, arm.object_state, mpc, meshcat)
+    sensed = arm.sensed_human_wrench or human.GetOutputPort("human_wrench")
+    sensor = _add_sensor(builder, scenario, sensed, arbiter)
+    safety = scenario.controller.safety_filter.add_to(builder, task, FilterInputs(
+        object_state=arm.object_state, policy_wrench=arbiter.GetOutputPort("robot_wrench"),
+        measured_human_wrench=sensor.GetOutputPort("measured_wrench"), joint_state=arm.joint_state))
+    builder.Connect(human.GetOutputPort("human_wrench"), arm.human_wrench)
+    for port in arm.robot_wrench:
+        builder.Connect(safety.robot_wrench, port)
+    systems = {"human": human, "mpc": mpc, "arbiter": arbiter, "sensor": sensor}
+    intent = _intent_port(builder, human)
+    _export(builder, systems, arm, safety, intent)
     if meshcat is not None:
-        from cotransport.diagrams.drawing import CotransportDrawing
-        live = getattr(scenario.human.model, "name", "") == "live"  # a person plays: gauges in the page
-        drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, Ts, gauges=live))
-        builder.Connect(obj.GetOutputPort("object_state"), drawing.GetInputPort("object_state"))
-        builder.Connect(human.GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
-        builder.Connect(robot_wrench, drawing.GetInputPort("robot_wrench"))
-        builder.Connect(intent_port, drawing.GetInputPort("human_intent"))
-        builder.Connect(arbiter.GetOutputPort("status"), drawing.GetInputPort("arbiter_status"))
-        builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"),
-                        drawing.GetInputPort("inferred_obstacle_points"))
-        builder.Connect(mpc.GetOutputPort("planned_trajectory"), drawing.GetInputPort("planned_trajectory"))
+        _draw(builder, scenario, meshcat, systems, arm, safety, intent)
     diagram = builder.Build()
     diagram.set_name("collaborative_transport")
     return diagram
 
 
-def _add_human(builder, scenario, obj, mpc, meshcat):
+def _add_mpc(builder, scenario, task, object_state, realtime: bool) -> MpcPlanner:
+    """The planner of problem (2), on S at the ticks."""
+    c = scenario.controller
+    planner = c.planner.make(c.mpc.settings(task))
+    mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner, c.p, task.time_step,
+                                                   c.mpc.solve_time_budget_s if realtime else math.inf))
+    builder.Connect(object_state, mpc.GetInputPort("object_state"))
+    return mpc
+
+
+def _add_arbiter(builder, scenario, task, sampler, mpc) -> TrustArbiter:
+    """The arbiter on the held S and the planner's outputs, with the random
+    offsets of its inferred points (``io_offsets``)."""
+    c = scenario.controller
+    arbiter = builder.AddNamedSystem("arbiter", TrustArbiter(c.arbiter.settings(c.policy, task)))
+    builder.Connect(sampler.get_output_port(), arbiter.GetInputPort("object_state"))
+    builder.Connect(mpc.GetOutputPort("u_star_r"), arbiter.GetInputPort("u_star_r"))
+    builder.Connect(mpc.GetOutputPort("u_hat_h"), arbiter.GetInputPort("u_hat_h"))
+    builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"), mpc.GetInputPort("inferred_obstacle_points"))
+    offsets = builder.AddNamedSystem("io_offsets", RandomSource(
+        RandomDistribution.kUniform, arbiter.GetInputPort("random_offsets").size(), task.time_step))
+    builder.Connect(offsets.get_output_port(), arbiter.GetInputPort("random_offsets"))
+    return arbiter
+
+
+def _add_human(builder, scenario, object_state, mpc, meshcat):
     """The scenario's human model, its declared input ports connected."""
     human = builder.AddNamedSystem("human", scenario.human.model.make(human_task(scenario, meshcat)))
     if human.HasInputPort("object_state"):
-        builder.Connect(obj.GetOutputPort("object_state"), human.GetInputPort("object_state"))
+        builder.Connect(object_state, human.GetInputPort("object_state"))
     if human.HasInputPort("noise"):
         noise = builder.AddNamedSystem("human_noise", RandomSource(
             RandomDistribution.kGaussian, human.GetInputPort("noise").size(), scenario.controller.time_step))
@@ -167,52 +145,63 @@ def _add_human(builder, scenario, obj, mpc, meshcat):
     return human
 
 
-def _add_safety_filter(builder, scenario, obj, sampler, arbiter, sensor):
-    """The safety layer after the policy (``controller.safety_filter``);
-    returns the port that carries the robot's wrench to the object."""
-    settings = barrier_settings(scenario)
-    if settings is None:
-        return arbiter.GetOutputPort("robot_wrench")
-    safety = builder.AddNamedSystem("safety_filter", SafetyFilter(settings))
-    if abs(settings.time_step - scenario.controller.time_step) > 1e-12:
-        # The filter acts at its own, faster period, on the state sampled at it.
-        fast = builder.AddNamedSystem("safety_sampler", SampleAndHold(settings.time_step, scenario.start_state))
-        builder.Connect(obj.GetOutputPort("object_state"), fast.get_input_port())
-        sampler = fast
-    builder.Connect(sampler.get_output_port(), safety.GetInputPort("object_state"))
-    builder.Connect(arbiter.GetOutputPort("robot_wrench"), safety.GetInputPort("nominal_robot_wrench"))
-    builder.Connect(sensor.GetOutputPort("measured_wrench"), safety.GetInputPort("measured_human_wrench"))
-    builder.ExportOutput(safety.GetOutputPort("status"), "safety_status")
-    return safety.GetOutputPort("robot_wrench")
+def _add_sensor(builder, scenario, sensed_wrench, arbiter):
+    """The wrist sensor model on ``sensed_wrench`` (the true u^h, or the arm's
+    own estimate from its wrist reading), read by the arbiter."""
+    Ts = scenario.controller.time_step
+    sensor = builder.AddNamedSystem("sensor", scenario.sensor.make(Ts))
+    builder.Connect(sensed_wrench, sensor.GetInputPort("true_wrench"))
+    noise = builder.AddNamedSystem("sensor_noise", RandomSource(RandomDistribution.kGaussian, 6, Ts))
+    dropout = builder.AddNamedSystem("sensor_dropout", RandomSource(RandomDistribution.kUniform, 1, Ts))
+    builder.Connect(noise.get_output_port(), sensor.GetInputPort("noise"))
+    builder.Connect(dropout.get_output_port(), sensor.GetInputPort("dropout"))
+    builder.Connect(sensor.GetOutputPort("measured_wrench"), arbiter.GetInputPort("measured_human_wrench"))
+    return sensor
 
 
-def _add_arm(builder, scenario, sampler, robot_wrench, meshcat):
-    if not scenario.robot.simulate_arm:
-        return None
-    from pydrake.multibody.plant import MultibodyPlant
-    from cotransport.systems.ur5e import Ur5eArm, add_ur5e, initial_joint_positions
-    mount = ur5e_mount(scenario)
-    plant = MultibodyPlant(time_step=0.0)
-    add_ur5e(plant, mount.X_W_base)
-    plant.Finalize()
-    q0 = initial_joint_positions(mount, scenario.start_state)
-    arm = builder.AddNamedSystem("ur5e", Ur5eArm(plant, mount, scenario.controller.time_step, q0))
-    builder.Connect(sampler.get_output_port(), arm.GetInputPort("object_state"))
-    builder.Connect(robot_wrench, arm.GetInputPort("robot_wrench"))
-    builder.ExportOutput(arm.GetOutputPort("joint_positions"), "joint_positions")
-    builder.ExportOutput(arm.GetOutputPort("joint_torques"), "joint_torques")
-    builder.ExportOutput(arm.GetOutputPort("tracking"), "arm_tracking")
-    if meshcat is not None:
-        _draw_arm(builder, scenario, arm.GetOutputPort("joint_positions"), meshcat)
-    return arm
+def _intent_port(builder, human):
+    """The human's intent output, or zeros for a human without one."""
+    if human.HasOutputPort("intent"):
+        return human.GetOutputPort("intent")
+    return builder.AddNamedSystem("no_intent", ConstantVectorSource(np.zeros(len(INTENT_NAMES)))).get_output_port()
 
 
-def _draw_arm(builder, scenario, joint_positions, meshcat):
+def _export(builder, systems: dict, arm: ArmPorts, safety: FilterPorts, intent) -> None:
+    for name, system, port in _EXPORTED:
+        builder.ExportOutput(arm.object_state if system == "object" else systems[system].GetOutputPort(port), name)
+    builder.ExportOutput(safety.robot_wrench, "robot_wrench")
+    builder.ExportOutput(intent, "human_intent")
+    if safety.status is not None:
+        builder.ExportOutput(safety.status, "safety_status")
+    for name, port in arm.outputs.items():
+        builder.ExportOutput(port, name)
+
+
+def _draw(builder, scenario, meshcat, systems: dict, arm: ArmPorts, safety: FilterPorts, intent) -> None:
+    """The Meshcat drawing: the scene and its signals, and the arm's geometry."""
+    from cotransport.diagrams.drawing import CotransportDrawing
+    live = scenario.human.model.name == "live"  # a person plays: gauges in the page
+    drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, scenario.controller.time_step,
+                                                                   gauges=live))
+    arbiter, mpc = systems["arbiter"], systems["mpc"]
+    builder.Connect(arm.object_state, drawing.GetInputPort("object_state"))
+    builder.Connect(systems["human"].GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
+    builder.Connect(safety.robot_wrench, drawing.GetInputPort("robot_wrench"))
+    builder.Connect(intent, drawing.GetInputPort("human_intent"))
+    builder.Connect(arbiter.GetOutputPort("status"), drawing.GetInputPort("arbiter_status"))
+    builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"), drawing.GetInputPort("inferred_obstacle_points"))
+    builder.Connect(mpc.GetOutputPort("planned_trajectory"), drawing.GetInputPort("planned_trajectory"))
+    if arm.joint_positions is not None:
+        _draw_arm(builder, scenario, arm.joint_positions, meshcat)
+
+
+def _draw_arm(builder, scenario, joint_positions, meshcat) -> None:
     """The UR5e's geometry in Meshcat at the given joint positions (a plant of
     its own for the geometry, registered with a SceneGraph)."""
     from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
     from pydrake.multibody.plant import MultibodyPlant
     from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+    from cotransport.diagrams.settings import ur5e_mount
     from cotransport.systems.ur5e import add_ur5e
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     plant = MultibodyPlant(time_step=0.0)
@@ -228,68 +217,3 @@ def _draw_arm(builder, scenario, joint_positions, meshcat):
     params.prefix = "ur5e"
     viz = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
     viz.set_name("meshcat_visualizer")
-
-
-def MakeDynamicArmObject(scenario) -> Diagram:
-    """``robot.arm: dynamic``: the UR5e and the object in a MultibodyPlant under
-    the admittance controller (:mod:`cotransport.systems.ur5e_dynamic`), a
-    diagram with ObjectDynamics' ports (``human_wrench``, ``robot_wrench``
-    in; ``object_state`` out) and the arm's: ``joint_positions``,
-    ``joint_torques`` (the plant's net actuation), ``arm_tracking``,
-    ``human_wrench_estimate``, ``reference_object_state``, ``arm_actuation``
-    and ``arm_state``. Its systems: ``plant``, ``admittance``,
-    ``object_state``, ``wrist_sensor``, ``human_wrench_on_object``,
-    ``actuation_monitor``, ``joint_positions``."""
-    from cotransport.systems.ur5e import initial_joint_positions
-    from cotransport.systems.ur5e_dynamic import (GRAVITY_W, ActuationMonitor, AdmittanceSettings,
-                                                  HumanWrenchOnObject, ObjectStateFromPlant,
-                                                  Ur5eAdmittanceController, WristForceTorque, make_arm_plant,
-                                                  weight_shares)
-    config = scenario.robot.arm
-    mount = ur5e_mount(scenario)
-    params = rigid_body_parameters(scenario)
-    S0 = scenario.start_state
-    sub = DiagramBuilder()
-    plant, arm, body = make_arm_plant(mount, params, config)
-    sub.AddNamedSystem("plant", plant)
-    q0 = initial_joint_positions(mount, S0)
-    plant.SetDefaultPositions(arm, q0)
-    robot_share, human_share = weight_shares(scenario.robot.grasp_offset_O, scenario.human.grasp_offset_O)
-    settings = AdmittanceSettings(mount=mount, params=params, object_mass=scenario.object.mass,
-                                  object_inertia=np.asarray(scenario.object.inertia_diagonal(), float),
-                                  robot_weight_share=robot_share,
-                                  human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float),
-                                  period_s=config.admittance_period_s)
-    controller = sub.AddNamedSystem("admittance", Ur5eAdmittanceController(settings, S0, q0))
-    state = sub.AddNamedSystem("object_state", ObjectStateFromPlant(plant, scenario.controller.time_step, S0))
-    wrist = sub.AddNamedSystem("wrist_sensor", WristForceTorque(plant))
-    human = sub.AddNamedSystem("human_wrench_on_object", HumanWrenchOnObject(
-        body.index(), scenario.human.grasp_offset_O, -human_share * scenario.object.mass * GRAVITY_W[2]))
-    sub.Connect(plant.get_state_output_port(), state.GetInputPort("plant_state"))
-    sub.Connect(plant.get_state_output_port(), wrist.GetInputPort("plant_state"))
-    sub.Connect(plant.get_reaction_forces_output_port(), wrist.GetInputPort("reaction_forces"))
-    sub.Connect(plant.get_state_output_port(arm), controller.GetInputPort("arm_state"))
-    sub.Connect(plant.get_generalized_acceleration_output_port(arm), controller.GetInputPort("arm_acceleration"))
-    sub.Connect(wrist.GetOutputPort("wrist_wrench"), controller.GetInputPort("wrist_wrench"))
-    sub.Connect(controller.GetOutputPort("desired_state"), plant.get_desired_state_input_port(arm))
-    sub.Connect(controller.GetOutputPort("feedforward_torque"), plant.get_actuation_input_port(arm))
-    sub.Connect(plant.get_body_poses_output_port(), human.GetInputPort("body_poses"))
-    sub.Connect(human.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
-    sub.ExportInput(human.GetInputPort("human_wrench"), "human_wrench")
-    sub.ExportInput(controller.GetInputPort("robot_wrench"), "robot_wrench")
-    sub.ExportOutput(state.GetOutputPort("object_state"), "object_state")
-    sub.ExportOutput(plant.get_state_output_port(arm), "arm_state")
-    sub.ExportOutput(plant.get_net_actuation_output_port(arm), "joint_torques")
-    monitor = sub.AddNamedSystem("actuation_monitor", ActuationMonitor(config.servo_period_s))
-    sub.Connect(plant.get_net_actuation_output_port(arm), monitor.get_input_port())
-    sub.ExportOutput(monitor.get_output_port(), "arm_actuation")
-    sub.ExportOutput(controller.GetOutputPort("tracking"), "arm_tracking")
-    sub.ExportOutput(controller.GetOutputPort("human_wrench_estimate"), "human_wrench_estimate")
-    sub.ExportOutput(controller.GetOutputPort("reference_object_state"), "reference_object_state")
-    from pydrake.systems.primitives import MatrixGain
-    positions = sub.AddNamedSystem("joint_positions", MatrixGain(np.hstack([np.eye(6), np.zeros((6, 6))])))
-    sub.Connect(plant.get_state_output_port(arm), positions.get_input_port())
-    sub.ExportOutput(positions.get_output_port(), "joint_positions")
-    diagram = sub.Build()
-    diagram.set_name("object")
-    return diagram

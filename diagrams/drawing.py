@@ -106,7 +106,7 @@ class CotransportDrawing(LeafSystem):
         self._status_port = self.DeclareVectorInputPort("arbiter_status", len(STATUS_NAMES))
         self._points_port = self.DeclareAbstractInputPort("inferred_obstacle_points", Value(np.zeros((0, 3))))
         self._plan_port = self.DeclareAbstractInputPort("planned_trajectory", Value(np.zeros((0, 12))))
-        self._horizon = scenario.controller.horizon
+        self._horizon = scenario.controller.mpc.horizon
         self.DeclarePeriodicPublishEvent(period, 0.0, self._draw)
         self.DeclareInitializationPublishEvent(self._draw)
         self._create_scene(scenario)

@@ -7,17 +7,16 @@ of the object's surface.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
-from cotransport.diagrams.settings import half_size, obstacle_set
+from cotransport.diagrams.settings import half_size, obstacle_set, transport_task
 from cotransport.systems.arbitration import MODE_RELEASED, MODE_SAFE_STOP
 from cotransport.systems.object_dynamics import STATE_NAMES
 from cotransport.systems.obstacles import (ObstacleSet, object_box_penetrations, object_surface_points,
                                            route_over_boxes)
 from cotransport.systems.rotations import rotation_matrices
-from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
+from cotransport.systems.interfaces import finite_or_none, intervals as _intervals
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
 STALL_CAUSES = ("mutual hold before a robot-known obstacle", "bracing against a human-known obstacle",
@@ -35,18 +34,18 @@ def stall_cause(scenario, log: dict) -> str:
     * the plan was still tracking a route waypoint, not the target;
     * other.
     """
-    from cotransport.diagrams.settings import bracing_distance
     times = log["time"]
     last = times >= times[-1] - _STALL_WINDOW_S - 1e-9
     holding = (np.nan_to_num(log.get("mode", np.zeros(len(times)))[last]) == MODE_SAFE_STOP) | \
-        (np.nan_to_num(log.get("safety_active", np.zeros(len(times)))[last]) > 0.5)
+        scenario.controller.safety_filter.active(log)[last]
     near_known = np.nan_to_num(log.get("clearance_robot_m", np.full(len(times), np.inf))[last],
-                               nan=np.inf, posinf=np.inf) <= scenario.controller.d_thr
+                               nan=np.inf, posinf=np.inf) <= scenario.controller.arbiter.d_thr
     if np.mean(holding & near_known) > 0.5:
         return STALL_CAUSES[0]
     seen = np.nan_to_num(log.get("human_nearest_seen_obstacle_m", np.full(len(times), np.inf))[last],
                          nan=np.inf, posinf=np.inf)
-    if bracing_distance(scenario) > 0 and np.mean(seen <= bracing_distance(scenario) + 0.03) > 0.5:
+    bracing = scenario.human.model.bracing_distance_m
+    if bracing > 0 and np.mean(seen <= bracing + 0.03) > 0.5:
         return STALL_CAUSES[1]
     if np.mean(np.nan_to_num(log.get("mpc_waypoints_ahead", np.zeros(len(times)))[last]) > 0) > 0.5:
         return STALL_CAUSES[2]
@@ -69,26 +68,6 @@ def at_target(scenario, S) -> bool:
     position_error = np.linalg.norm(S[0:3] - np.asarray(scenario.target.xyz))
     speed = np.linalg.norm(S[6:9])
     return position_error <= sim.target_tolerance_m and speed <= sim.target_speed_tolerance_m_per_s
-
-
-def finite_or_none(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _intervals(times, mask, step) -> list:
-    out, start = [], None
-    for t, m in zip(times, mask):
-        if m and start is None:
-            start = t
-        if not m and start is not None:
-            out.append([round(float(start), 3), round(float(t), 3)])
-            start = None
-    if start is not None:
-        out.append([round(float(start), 3), round(float(times[-1] + step), 3)])
-    return out
 
 
 def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float | None = None) -> dict:
@@ -155,16 +134,10 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
         "wall_time_s": wall_time_s,
         "error": error,
     }
-    if "safety_active" in log:
-        active = np.nan_to_num(log["safety_active"]) > 0.5
-        summary["safety"] = {
-            "filter": scenario.controller.safety_filter.name,
-            "active_s": float(Ts * np.count_nonzero(active)),
-            "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
-            "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
-            "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
-            "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
-        }
+    task = transport_task(scenario)
+    safety = scenario.controller.safety_filter.summary(log, task)
+    if safety is not None:
+        summary["safety"] = safety
     if "mpc_update_ms" in log:
         update = log["mpc_update_ms"][np.isfinite(log["mpc_update_ms"])]
         fallback = np.nan_to_num(log["mpc_fallback"])
@@ -176,35 +149,9 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
             "fallback_shifted_plan_steps": int(np.count_nonzero(fallback == 1)),
             "fallback_brake_steps": int(np.count_nonzero(fallback == 2)),
         }
-    if "tau1" in log:
-        tau = np.column_stack([log[f"tau{i}"] for i in range(1, 7)])
-        q = np.column_stack([log[f"q{i}"] for i in range(1, 7)])
-        speed = np.abs(np.diff(q, axis=0)) / Ts if len(q) > 1 else np.zeros((1, 6))
-        status = np.nan_to_num(log["arm_status"]).astype(int)
-        cannot = []
-        for code in (1, 2, 3, 4):
-            for interval in _intervals(times, status == code, Ts):
-                cannot.append({"start_s": interval[0], "end_s": interval[1], "reason": ARM_STATUS[code]})
-        dynamic = "arm_torque_saturated_s" in log
-        peak = (np.array([log[f"arm_peak_torque_fraction{i}"][-1] for i in range(1, 7)]) if dynamic
-                else np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM)
-        summary["arm"] = {
-            "model": "dynamic" if dynamic else "kinematic",
-            # Dynamic: the plant's net actuation over every servo step; kinematic: the torques
-            # it would need, at the ticks.
-            "peak_torque_fraction": [finite_or_none(v) for v in peak],
-            "peak_speed_fraction": [finite_or_none(v) for v in np.nanmax(speed, axis=0) / SPEED_LIMIT_RAD_PER_S],
-            "max_position_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
-            "cannot_follow": sorted(cannot, key=lambda c: c["start_s"]),
-        }
-        if dynamic:
-            error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
-            # The estimate at a tick is the controller's last (one admittance period old).
-            summary["arm"].update({
-                "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
-                "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
-                "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),
-            })
+    arm = scenario.robot.arm.summary(log, task)
+    if arm is not None:
+        summary["arm"] = arm
     return summary
 
 

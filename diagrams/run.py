@@ -27,33 +27,37 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize, way_is_free
+from cotransport.diagrams.settings import transport_task
 from cotransport.systems.arbitration import STATUS_NAMES
 from cotransport.systems.humans import INTENT_NAMES
+from cotransport.systems.interfaces import LoggedOutput
 from cotransport.systems.mpc import DIAGNOSTIC_NAMES
 from cotransport.systems.object_dynamics import STATE_NAMES, WRENCH_NAMES
-from cotransport.systems.safety import SAFETY_STATUS_NAMES
 
 _PROGRESS_M = 0.02  # closer to the target by this counts as progress (simulation.stall_timeout_s)
 _DIVERGED_M = 1.0  # this far out of the workspace the run has diverged: it stops with an error
 
-_LOGGED = [  # (exported port, column prefix, column names)
-    ("human_wrench", "uh_", WRENCH_NAMES),
-    ("robot_wrench", "ur_", WRENCH_NAMES),
-    ("policy_robot_wrench", "ur_policy_", WRENCH_NAMES),
-    ("safety_status", "safety_", SAFETY_STATUS_NAMES),
-    ("measured_human_wrench", "uh_meas_", WRENCH_NAMES),
-    ("u_star", "ustar_", WRENCH_NAMES),
-    ("u_hat_h", "uhat_h_", WRENCH_NAMES),
-    ("arbiter_status", "", STATUS_NAMES),
-    ("mpc_diagnostics", "mpc_", DIAGNOSTIC_NAMES),
-    ("human_intent", "human_", INTENT_NAMES),
-    ("joint_positions", "q", tuple(str(i) for i in range(1, 7))),
-    ("joint_torques", "tau", tuple(str(i) for i in range(1, 7))),
-    ("arm_tracking", "arm_", ("position_error_m", "angle_error_rad", "min_singular_value", "status")),
-    # The dynamic arm only:
-    ("human_wrench_estimate", "uh_est_", WRENCH_NAMES),
-    ("arm_actuation", "arm_", tuple(f"peak_torque_fraction{i}" for i in range(1, 7)) + ("torque_saturated_s",)),
-]
+# The diagram's own logged outputs; the arm's and the safety filter's come
+# from their configs (logged_outputs), the filter's after the policy's wrench.
+_LOGGED_BEFORE_FILTER = (
+    LoggedOutput("human_wrench", "uh_", WRENCH_NAMES),
+    LoggedOutput("robot_wrench", "ur_", WRENCH_NAMES),
+    LoggedOutput("policy_robot_wrench", "ur_policy_", WRENCH_NAMES),
+)
+_LOGGED_AFTER_FILTER = (
+    LoggedOutput("measured_human_wrench", "uh_meas_", WRENCH_NAMES),
+    LoggedOutput("u_star", "ustar_", WRENCH_NAMES),
+    LoggedOutput("u_hat_h", "uhat_h_", WRENCH_NAMES),
+    LoggedOutput("arbiter_status", "", STATUS_NAMES),
+    LoggedOutput("mpc_diagnostics", "mpc_", DIAGNOSTIC_NAMES),
+    LoggedOutput("human_intent", "human_", INTENT_NAMES),
+)
+
+
+def logged_outputs(scenario, task) -> tuple:
+    """Every output the run logs, in the log's column order."""
+    return (_LOGGED_BEFORE_FILTER + scenario.controller.safety_filter.logged_outputs(task) + _LOGGED_AFTER_FILTER
+            + scenario.robot.arm.logged_outputs(task))
 
 
 @dc.dataclass
@@ -80,17 +84,16 @@ class PreparedRun:
     (``simulation.stall_timeout_s``), leaves the workspace by more than 1 m
     or the simulator raises; ``end_reason`` and ``error`` say which."""
 
-    def __init__(self, scenario, meshcat=None, realtime_rate: float = 0.0, planner=None):
+    def __init__(self, scenario, meshcat=None, realtime_rate: float = 0.0):
         self.scenario = scenario
         Ts = scenario.controller.time_step
         builder = DiagramBuilder()
         self.transport = builder.AddNamedSystem(
-            "transport", MakeCollaborativeTransportDiagram(scenario, meshcat, planner=planner,
-                                                           realtime=realtime_rate > 0))
+            "transport", MakeCollaborativeTransportDiagram(scenario, meshcat, realtime=realtime_rate > 0))
+        self.logged = logged_outputs(scenario, transport_task(scenario))
         self.loggers = {"object_state": LogVectorOutput(self.transport.GetOutputPort("object_state"), builder, Ts)}
-        for port, _, _ in _LOGGED:
-            if self.transport.HasOutputPort(port):
-                self.loggers[port] = LogVectorOutput(self.transport.GetOutputPort(port), builder, Ts)
+        for logged in self.logged:
+            self.loggers[logged.port] = LogVectorOutput(self.transport.GetOutputPort(logged.port), builder, Ts)
         self.diagram = builder.Build()
         self.simulator = Simulator(self.diagram)
         ApplySimulatorConfig(simulator_config(scenario, realtime_rate), self.simulator)
@@ -104,9 +107,9 @@ class PreparedRun:
         self._lower = np.asarray(scenario.workspace.lower, float)
         self._upper = np.asarray(scenario.workspace.upper, float)
         self._goal = np.asarray(scenario.target.xyz, float)
-        # The run is judged at every controller tick: the safety filter's period, else Ts.
-        barrier = getattr(scenario.controller.safety_filter, "time_step_s", None)
-        self._monitor_period = min(scenario.controller.time_step, barrier or np.inf)
+        # The run is judged at every controller tick: the safety filter's, within Ts.
+        Ts = scenario.controller.time_step
+        self._monitor_period = min(Ts, scenario.controller.safety_filter.period_s(Ts))
         self.simulator.set_monitor(self._monitor)
 
     def _monitor(self, root_context):
@@ -168,15 +171,15 @@ class PreparedRun:
         self.simulator.Initialize()
 
 
-def prepare_run(scenario, meshcat=None, realtime_rate: float = 0.0, planner=None) -> PreparedRun:
+def prepare_run(scenario, meshcat=None, realtime_rate: float = 0.0) -> PreparedRun:
     """The scenario's diagram and simulator, not yet started (see :class:`PreparedRun`)."""
-    return PreparedRun(scenario, meshcat, realtime_rate, planner)
+    return PreparedRun(scenario, meshcat, realtime_rate)
 
 
 def simulate(scenario, meshcat=None, progress: bool = False, realtime_rate: float = 0.0,
-             duration_s: float | None = None, planner=None) -> RunResult:
+             duration_s: float | None = None) -> RunResult:
     """Run one scenario with the real Drake simulator (see module doc)."""
-    run = prepare_run(scenario, meshcat, realtime_rate, planner)
+    run = prepare_run(scenario, meshcat, realtime_rate)
     end = scenario.simulation.duration_s if duration_s is None else duration_s
     bar = None
     if progress:
@@ -202,7 +205,7 @@ def finish_run(run: PreparedRun) -> RunResult:
     # One more sample at the final time so that the last held signals are logged.
     for logger in loggers.values():
         logger.ForcedPublish(logger.GetMyContextFromRoot(context))
-    log = _assemble_log(loggers, context)
+    log = _assemble_log(loggers, run.logged, context)
     error = run.error
     with np.errstate(over="ignore", invalid="ignore"):
         summary = summarize(scenario, log, error=error, wall_time_s=run.wall_s)
@@ -215,7 +218,7 @@ def finish_run(run: PreparedRun) -> RunResult:
     return RunResult(scenario=scenario, log=log, summary=summary, error=error)
 
 
-def _assemble_log(loggers, context) -> dict:
+def _assemble_log(loggers, logged, context) -> dict:
     state_log = loggers["object_state"].FindLog(context)
     times = state_log.sample_times()
     # Drop duplicate samples (the forced publish may repeat the last time).
@@ -224,9 +227,7 @@ def _assemble_log(loggers, context) -> dict:
     log = {"time": times}
     for i, name in enumerate(STATE_NAMES):
         log[name] = states[i]
-    for port, prefix, names in _LOGGED:
-        if port not in loggers:
-            continue
+    for port, prefix, names in logged:
         data_log = loggers[port].FindLog(context)
         t_in, data = data_log.sample_times(), data_log.data()
         keep_in = np.concatenate([[True], np.diff(t_in) > 1e-9])

@@ -1,8 +1,13 @@
 """The typed scenario schema: what a run simulates, as dataclasses.
 
 Every field is documented where it is declared; a scenario file overrides
-these defaults (Drake's ``yaml_load_typed``). Loading and validation are in
-:mod:`cotransport.diagrams.scenario`.
+these defaults (Drake's ``yaml_load_typed``). The sections that configure one
+system are that system's own config dataclass (``sensor``,
+``controller.mpc``, ``controller.arbiter``, and the variants); the rest
+(the object, the poses, the robot's and the human's grasps and wrench limits,
+the obstacles, the workspace) describe the task several systems share. Each
+class checks its own fields (``problems()``); loading and the checks across
+sections are in :mod:`cotransport.diagrams.scenario`.
 
 Frames: W is the world (z up), O the object's body frame at its centre of mass,
 with its axes along the box's edges. The robot holds the object at the point
@@ -10,20 +15,15 @@ with its axes along the box's edges. The robot holds the object at the point
 """
 
 import dataclasses as dc
-import math
 import typing
 from pathlib import Path
 
 import numpy as np
 
-from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, ArmVariant,
-                                           HumanModel, PlannerVariant, PolicyVariant, SafetyFilterVariant,
-                                           shorthands)
-from cotransport.systems.humans import BlendedHumanConfig
-from cotransport.systems.mpc import FastMpcConfig
-from cotransport.systems.policies import TrustSafeStopConfig
-from cotransport.systems.safety import BrakingBarrierConfig
-from cotransport.systems.ur5e import KinematicArmConfig
+from cotransport.diagrams.variants import ARMS, HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS
+from cotransport.systems.arbitration import ArbiterConfig
+from cotransport.systems.force_sensor import SensorConfig, SensorFaultConfig
+from cotransport.systems.mpc import MpcConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 if not SCENARIO_DIR.is_dir():  # installed (non-editable) layout
@@ -31,14 +31,10 @@ if not SCENARIO_DIR.is_dir():  # installed (non-editable) layout
     SCENARIO_DIR = Path(_shipped.__file__).resolve().parent
 
 KNOWERS = ("human", "robot", "both")
-POLICY_NAMES = tuple(shorthands(POLICIES))
-PLANNER_NAMES = tuple(shorthands(PLANNERS))
-HUMAN_MODEL_NAMES = tuple(shorthands(HUMAN_MODELS))
-SAFETY_FILTER_NAMES = tuple(shorthands(SAFETY_FILTERS))
 
-
-class ScenarioDeprecationWarning(FutureWarning):
-    """A scenario uses a key of the earlier schema; it is read as the new one."""
+__all__ = ["KNOWERS", "SCENARIO_DIR", "ArbiterConfig", "ControllerConfig", "HumanConfig", "MpcConfig",
+           "ObjectConfig", "ObstacleConfig", "PoseConfig", "RobotConfig", "Scenario", "ScenarioError", "SensorConfig",
+           "SensorFaultConfig", "SimulationConfig", "WorkspaceConfig"]
 
 
 class ScenarioError(ValueError):
@@ -47,6 +43,24 @@ class ScenarioError(ValueError):
     def __init__(self, filename, field: str, problem: str):
         self.filename, self.field, self.problem = str(filename), field, problem
         super().__init__(f"{filename}: field '{field}': {problem}")
+
+
+def vector_problem(values, n: int) -> str | None:
+    """What is wrong with a list that should hold n numbers, or None."""
+    return None if len(values) == n else f"expected {n} numbers, got {len(values)}"
+
+
+def _vectors(config, n: int, *keys):
+    for key in keys:
+        problem = vector_problem(getattr(config, key), n)
+        if problem:
+            yield key, problem
+
+
+def _positive(config, *keys):
+    for key in keys:
+        if not getattr(config, key) > 0:
+            yield key, f"must be > 0, got {getattr(config, key)}"
 
 
 @dc.dataclass
@@ -70,6 +84,20 @@ class ObjectConfig:
         return (m * (b * b + c * c) / 12, m * (a * a + c * c) / 12,
                 m * (a * a + b * b) / 12)
 
+    def problems(self):
+        yield from _vectors(self, 3, "size")
+        if len(self.size) == 3 and not all(s > 0 for s in self.size):
+            yield "size", f"every side must be > 0, got {self.size}"
+        if not self.mass > 0:
+            yield "mass", f"must be > 0 kg, got {self.mass}"
+        if self.inertia:
+            yield from _vectors(self, 3, "inertia")
+            J = np.asarray(self.inertia, float)
+            if len(J) == 3 and not np.all(J > 0):
+                yield "inertia", f"every moment must be > 0, got {self.inertia}"
+            elif len(J) == 3 and not (J[0] + J[1] >= J[2] and J[1] + J[2] >= J[0] and J[0] + J[2] >= J[1]):
+                yield "inertia", "violates the triangle inequality of principal moments"
+
 
 @dc.dataclass
 class PoseConfig:
@@ -77,6 +105,9 @@ class PoseConfig:
     xyz: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
     # Z-Y-X roll, pitch, yaw, degrees.
     rpy_deg: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def problems(self):
+        yield from _vectors(self, 3, "xyz", "rpy_deg")
 
 
 @dc.dataclass
@@ -98,8 +129,12 @@ class RobotConfig:
     # The arm (a variant): !KinematicArmConfig (kinematic, the default: the
     # robot's wrench acts on the object, the paper's idealisation) or
     # !DynamicArmConfig (dynamic: the UR5e and the object in a MultibodyPlant,
-    # admittance control through the joints; systems/ur5e_dynamic.py).
-    arm: ArmVariant = dc.field(default_factory=KinematicArmConfig)
+    # admittance control through the joints; systems/dynamic_arm.py).
+    arm: ARMS.union = dc.field(default_factory=ARMS.default)
+
+    def problems(self):
+        yield from _vectors(self, 3, "grasp_offset_O", "grasp_rpy_deg")
+        yield from _positive(self, "force_limit_N", "torque_limit_Nm")
 
 
 @dc.dataclass
@@ -108,7 +143,7 @@ class HumanConfig:
     # (the default leader/follower model, its gains inside), !ReplayHumanConfig
     # (a recorded force profile), !LiveHumanConfig (Meshcat sliders and
     # gamepad) or !OracleFollowerConfig (a test fixture reading u*).
-    model: HumanModel = dc.field(default_factory=BlendedHumanConfig)
+    model: HUMAN_MODELS.union = dc.field(default_factory=HUMAN_MODELS.default)
     # The human's grasp point in the object frame O, m.
     grasp_offset_O: typing.List[float] = dc.field(default_factory=lambda: [-0.30, 0.0, 0.0])
     # U^h: the box of human wrenches, |F_i| <= force_limit_N, |tau_i| <= torque_limit_Nm.
@@ -117,30 +152,9 @@ class HumanConfig:
     # The human's own goal for the object's centre of mass, m; empty: the target.
     goal_xyz: typing.List[float] = dc.field(default_factory=list)
 
-
-@dc.dataclass
-class SensorFaultConfig:
-    # "dropout" (every sample lost), "freeze" (a stuck reading), "bias" (a
-    # constant wrench added) or "nan" (NaN on every axis).
-    kind: str = "dropout"
-    # When it begins and how long it lasts, s (0: to the end of the run).
-    start_s: float = 0.0
-    duration_s: float = 0.0
-    # For "bias": the wrench added, N and N·m (force in W, torque in O).
-    bias: typing.List[float] = dc.field(default_factory=lambda: [0.0] * 6)
-
-
-@dc.dataclass
-class SensorConfig:
-    # Wrist force/torque sensor between the human's true wrench and the robot.
-    force_noise_N: float = 0.2
-    torque_noise_Nm: float = 0.02
-    force_bias_N: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    torque_bias_Nm: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    # Probability that a sample is lost (the sensor then repeats its last one).
-    dropout_probability: float = 0.0
-    # Faults over given intervals (adversarial campaigns).
-    faults: typing.List[SensorFaultConfig] = dc.field(default_factory=list)
+    def problems(self):
+        yield from _vectors(self, 3, "grasp_offset_O", *(("goal_xyz",) if self.goal_xyz else ()))
+        yield from _positive(self, "force_limit_N", "torque_limit_Nm")
 
 
 @dc.dataclass
@@ -157,6 +171,20 @@ class ObstacleConfig:
     point: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
     normal: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.0])
 
+    def problems(self):
+        if self.kind not in ("box", "wall"):
+            yield "kind", f"must be 'box' or 'wall', got {self.kind!r}"
+        if self.known_by not in KNOWERS:
+            yield "known_by", f"must be one of {KNOWERS}, got {self.known_by!r}"
+        if self.kind == "box":
+            yield from _vectors(self, 3, "center", "size")
+            if len(self.size) == 3 and not all(s > 0 for s in self.size):
+                yield "size", f"a box needs every side > 0, got {self.size}"
+        elif self.kind == "wall":
+            yield from _vectors(self, 3, "point", "normal")
+            if len(self.normal) == 3 and not np.linalg.norm(self.normal) > 1e-9:
+                yield "normal", "must be a nonzero vector"
+
 
 @dc.dataclass
 class WorkspaceConfig:
@@ -164,91 +192,45 @@ class WorkspaceConfig:
     lower: typing.List[float] = dc.field(default_factory=lambda: [-0.2, -0.9, 0.05])
     upper: typing.List[float] = dc.field(default_factory=lambda: [1.2, 0.9, 1.2])
 
+    def problems(self):
+        yield from _vectors(self, 3, "lower", "upper")
+        if len(self.lower) == len(self.upper) == 3 and not np.all(np.subtract(self.upper, self.lower) > 0):
+            yield "upper", "must exceed workspace.lower on every axis"
+
 
 @dc.dataclass
 class ControllerConfig:
+    # Ts, the control period, s (Table I): every controller runs at its ticks.
+    time_step: float = 0.05
+    # p of Assumption 1: u_hat^h = p u*.
+    p: float = 0.5
     # The robot's policy (a variant, see systems/policies.py), a tag or a
     # shorthand: !TrustSafeStopConfig {} (trust_safe_stop, equation (7), the
     # paper's; {inferred_zone: true}: trust_safe_stop_io, with equation (6)),
     # !TrustConfig (trust: no safe stop), !MpcOnlyConfig (mpc_only: alpha =
     # 1), !FollowerConfig (follower: alpha = 0).
-    policy: PolicyVariant = dc.field(default_factory=TrustSafeStopConfig)
-    # The planner (a variant, see systems/mpc): !FastMpcConfig (fast: real-time
-    # iteration, condensed QP, DAQP), !SparseMpcConfig (sparse: the same as a
-    # sparse QP for Clarabel), !ReferencePlannerConfig (reference: the full
-    # nonlinear program, SNOPT).
-    planner: PlannerVariant = dc.field(default_factory=FastMpcConfig)
+    policy: POLICIES.union = dc.field(default_factory=POLICIES.default)
+    # Problem (2): horizon, weights, limits, margin (systems/mpc/settings.py).
+    mpc: MpcConfig = dc.field(default_factory=MpcConfig)
+    # The planner that solves it (a variant, see systems/mpc): !FastMpcConfig
+    # (fast: real-time iteration, condensed QP, DAQP), !SparseMpcConfig
+    # (sparse: the same as a sparse QP for Clarabel), !ReferencePlannerConfig
+    # (reference: the full nonlinear program, SNOPT).
+    planner: PLANNERS.union = dc.field(default_factory=PLANNERS.default)
+    # Trust, policy (7), safe stop (8), inferred zone (6) and the choices the
+    # paper leaves open (systems/arbitration.py); shorthand `paper`: the
+    # paper's literal policy, for safety_filter: none.
+    arbiter: ArbiterConfig = dc.field(default_factory=ArbiterConfig)
     # The safety layer on the robot's wrench, after the policy (a variant, see
     # systems/safety.py): !BrakingBarrierConfig (barrier, the default: a
-    # braking-distance barrier against any human force in U^h, a speed bound,
-    # an admittance follower and release detection) or !NoSafetyFilterConfig
-    # (none: the paper's literal controller).
-    safety_filter: SafetyFilterVariant = dc.field(default_factory=BrakingBarrierConfig)
-    # Ts, the control period, s, and N, the horizon (Table I).
-    time_step: float = 0.05
-    horizon: int = 20
-    # p of Assumption 1: u_hat^h = p u*.
-    p: float = 0.5
-    # Safe stop thresholds, m, m/s (Table I), and K2.
-    d_thr: float = 0.15
-    v_thr: float = 0.05
-    K1: float = 1.0
-    K2: float = 10.0
-    # Inferred obstacle zone: angle threshold, rad, gain, number of points,
-    # scale of the random offsets o_i, m (Table I leaves the last two open).
-    nu_thr: float = math.pi / 6
-    K3: float = 0.005
-    inferred_points: int = 5
-    inferred_offset_m: float = 0.02
-    # Safe stop choices the paper leaves open (see systems/arbitration.py):
-    # brake against the measured human force too, and hold safe stop while
-    # it is still needed instead of releasing it the moment the object stops.
-    safe_stop_cancels_human: bool = True
-    safe_stop_latch: bool = True
-    # Count the faces of the workspace X among the obstacles (8) guards.
-    # The paper's C_r is the obstacles the robot knows, X is a separate
-    # constraint of (2); true also brakes before the workspace's faces.
-    safe_stop_guards_workspace: bool = False
-    # Weight of the inferred obstacle zone penalty I_O in the MPC cost.
-    io_weight: float = 1.0
-    # delta_thr of equation (5), N (and N·m): the estimate/measurement gap at
-    # which trust reaches 0. Not given in the paper; we take Table II's 30 N
-    # intervening force (see arbitration.py).
-    delta_thr: float = 30.0
-    # Q_s on (x, y, z, roll, pitch, yaw) and Q_i on (F, tau) (Table I).
-    Q_s: typing.List[float] = dc.field(default_factory=lambda: [20, 20, 20, 1, 1, 1])
-    Q_i: typing.List[float] = dc.field(default_factory=lambda: [10, 10, 10, 100, 100, 100])
-    # The units Q_s is written in (Table I states none); Q_i is per N² and
-    # (N·m)². We read Q_s per cm² and per deg²: in metres and radians Table I
-    # gives the plan a stiffness of 1.4 N/m (a 1 N push moves the object
-    # 0.7 m), with which no robot leads or resists anything. Set 1.0 and
-    # 57.2958 for the literal SI reading. See systems/mpc.py.
-    Q_s_position_unit_m: float = 0.01
-    Q_s_angle_unit_deg: float = 1.0
-    # Speed limits of the plan (soft constraints on every predicted state):
-    # ISO 10218-1's 250 mm/s for collaborative operation, and 0.5 rad/s.
-    speed_limit_m_per_s: float = 0.25
-    angular_speed_limit_rad_per_s: float = 0.5
-    # Rate limits of the planned wrench, N/s and N·m/s.
-    force_rate_limit_N_per_s: float = 100.0
-    torque_rate_limit_Nm_per_s: float = 10.0
-    # Terminal cost on S_N: "lqr" adds the infinite-horizon LQR cost-to-go of
-    # the model linearised at the target (Q = Q_s, R = Q_i). The paper states
-    # none; without it a 1 s horizon with no velocity weight overshoots the
-    # target by about its own distance. "none" is the paper's literal cost.
-    terminal_cost: str = "lqr"
-    # Clearance the planner keeps from every obstacle it knows, m.
-    safety_margin_m: float = 0.02
-    # Bound on the planned roll and pitch, rad (soft, like the speed limits,
-    # on every predicted state). The paper states none; a carried box stays near
-    # level, and the Z-Y-X angles of the model are singular at pitch ±90 deg,
-    # where the linearisation fails.
-    max_tilt_rad: float = 0.5
-    # Wall-clock budget of one MPC update, s; over it the fallback is used.
-    # Applied in real time only (cotransport run --realtime or --live): in
-    # simulation the planner's budget is DAQP's iteration limit, so that the
-    # same seed gives the same run whatever the machine's load.
-    solve_time_budget_s: float = 0.04
+    # braking-distance barrier against any human force in U^h and a speed
+    # bound) or !NoSafetyFilterConfig (none).
+    safety_filter: SAFETY_FILTERS.union = dc.field(default_factory=SAFETY_FILTERS.default)
+
+    def problems(self):
+        yield from _positive(self, "time_step")
+        if not 0 < self.p < 1:
+            yield "p", f"must be in (0, 1) (Assumption 1), got {self.p}"
 
 
 @dc.dataclass
@@ -273,6 +255,19 @@ class SimulationConfig:
     # Seed of every random source in the run.
     seed: int = 0
 
+    def problems(self):
+        yield from _positive(self, "duration_s")
+        if not self.stall_timeout_s >= 0:
+            yield "stall_timeout_s", f"must be >= 0, got {self.stall_timeout_s}"
+        for key in ("target_tolerance_m", "target_speed_tolerance_m_per_s"):
+            if not getattr(self, key) > 0:
+                yield key, "must be > 0"
+        yield from _vectors(self, 3, "gravity")
+        if not self.integration_substeps >= 1:
+            yield "integration_substeps", "must be >= 1"
+        if not self.seed >= 0:
+            yield "seed", f"must be >= 0, got {self.seed}"
+
 
 @dc.dataclass
 class Scenario:
@@ -291,8 +286,9 @@ class Scenario:
     controller: ControllerConfig = dc.field(default_factory=ControllerConfig)
     simulation: SimulationConfig = dc.field(default_factory=SimulationConfig)
 
-    # Where the scenario came from (not a YAML field): for messages and
-    # relative paths.
+    def problems(self):
+        return ()
+
     def pose_state(self, pose: PoseConfig) -> np.ndarray:
         S = np.zeros(12)
         S[0:3] = pose.xyz
@@ -308,7 +304,9 @@ class Scenario:
         return self.pose_state(self.target)
 
 
-# --------------------------------------------------------------------------
-# Loading and validation
-# --------------------------------------------------------------------------
 
+HUMAN_MODELS.bind(HumanConfig, "model", "human.model")
+POLICIES.bind(ControllerConfig, "policy", "controller.policy")
+PLANNERS.bind(ControllerConfig, "planner", "controller.planner")
+SAFETY_FILTERS.bind(ControllerConfig, "safety_filter", "controller.safety_filter")
+ARMS.bind(RobotConfig, "arm", "robot.arm")

@@ -1,56 +1,182 @@
 """The registry of variants: every kind of piece a scenario can choose, by type.
 
 A variant is a config dataclass in ``systems/`` (hardware_sim style): YAML
-picks one with a tag (``human.model: !ReplayHumanConfig {csv: push.csv}``),
-the diagram dispatches on its type, and its ``make(...)`` builds the system.
-Each also answers to shorthand names (``shorthands``, or its ``name``), the
-names of the command line (``--policy mpc_only``), of ``--set`` and of
-scenario files written for the earlier, string-valued schema.
+picks one with a tag (``human.model: !ReplayHumanConfig {csv: push.csv}``)
+or a shorthand name (``human.model: replay``, ``--set human.model=replay``),
+and the config builds its part of the diagram. Each kind names the interface
+its configs implement (``docs/architecture.md``); the wiring calls that
+interface and nothing else.
 
 Adding a variant: write its module in ``systems/`` and add its class to the
-tuple of its kind below: that is the one registration line
-(``docs/architecture.md``).
+list of its kind below: that is the one registration line. A config written
+elsewhere (a test, a user's package) is registered with
+``SAFETY_FILTERS.register(MyFilterConfig)``, which makes its tag loadable
+from files and ``--set``. A config of no registered class is an error
+naming it (:class:`VariantError`), wherever it appears.
 """
 
 from __future__ import annotations
 
+import dataclasses as dc
 import typing
 
+from cotransport.systems.dynamic_arm import DynamicArmConfig
 from cotransport.systems.humans import (BlendedHumanConfig, LiveHumanConfig, OracleFollowerConfig,
                                         ReplayHumanConfig)
+from cotransport.systems.kinematic_arm import KinematicArmConfig
 from cotransport.systems.mpc import FastMpcConfig, ReferencePlannerConfig, SparseMpcConfig
 from cotransport.systems.policies import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
 from cotransport.systems.safety import BrakingBarrierConfig, NoSafetyFilterConfig
-from cotransport.systems.ur5e import KinematicArmConfig
-from cotransport.systems.ur5e_dynamic import DynamicArmConfig
-
-# The first of each tuple is the default (and what an untagged mapping loads as).
-HUMAN_MODELS = (BlendedHumanConfig, ReplayHumanConfig, LiveHumanConfig, OracleFollowerConfig)
-POLICIES = (TrustSafeStopConfig, TrustConfig, MpcOnlyConfig, FollowerConfig)
-PLANNERS = (FastMpcConfig, SparseMpcConfig, ReferencePlannerConfig)
-SAFETY_FILTERS = (BrakingBarrierConfig, NoSafetyFilterConfig)
-ARMS = (KinematicArmConfig, DynamicArmConfig)
-
-HumanModel = typing.Union[HUMAN_MODELS]
-PolicyVariant = typing.Union[POLICIES]
-PlannerVariant = typing.Union[PLANNERS]
-SafetyFilterVariant = typing.Union[SAFETY_FILTERS]
-ArmVariant = typing.Union[ARMS]
 
 
-def shorthands(kinds: tuple) -> dict:
-    """Shorthand name -> (config class, its field values), for one kind."""
-    table = {}
-    for cls in kinds:
-        for name, fields in (getattr(cls, "shorthands", None) or {cls.name: {}}).items():
-            table[name] = (cls, fields)
-    return table
+class VariantError(ValueError):
+    """A config that is not of a registered class of its kind, or a class
+    that does not implement its kind's interface."""
 
 
-def from_shorthand(kinds: tuple, name: str):
-    """The config instance a shorthand name stands for; KeyError if none."""
-    cls, fields = shorthands(kinds)[name]
-    return cls(**fields)
+class VariantKind:
+    """One kind of variant: its registered config classes (the first is the
+    default, and what an untagged mapping loads as) and the members every
+    class of the kind must have (its interface)."""
+
+    def __init__(self, name: str, interface: tuple, classes: list):
+        self.name, self.interface = name, tuple(interface)
+        self._classes: list = []
+        self._fields: list = []  # (holder dataclass, field name, dotted path in the scenario)
+        for cls in classes:
+            self.register(cls)
+
+    @property
+    def classes(self) -> tuple:
+        return tuple(self._classes)
+
+    @property
+    def default(self) -> type:
+        return self._classes[0]
+
+    @property
+    def union(self):
+        """The type of a scenario field that holds this kind (a Union of the classes)."""
+        return typing.Union[self.classes]
+
+    @property
+    def paths(self) -> tuple:
+        """The dotted scenario fields that hold this kind."""
+        return tuple(path for _, _, path in self._fields)
+
+    def __iter__(self):
+        return iter(self._classes)
+
+    def register(self, cls: type) -> type:
+        """Add a config class (its tag, its shorthands); returns it, so that it
+        may decorate the class."""
+        missing = [member for member in self.interface if not hasattr(cls, member)]
+        if not dc.is_dataclass(cls) or missing:
+            raise VariantError(f"{cls.__name__} cannot be {_article(self.name)} {self.name}: "
+                               + (f"it lacks {', '.join(missing)}" if missing else "it is not a dataclass"))
+        if cls in self._classes:
+            return cls
+        taken = {c.__name__ for c in self._classes}
+        clash = set(shorthand_names(cls)) & set(self.shorthands())
+        if cls.__name__ in taken or clash:
+            raise VariantError(f"{cls.__name__}: the tag or shorthand {sorted(clash) or cls.__name__} "
+                               f"is already a registered {self.name}")
+        self._classes.append(cls)
+        for holder, field, _ in self._fields:
+            _set_field_type(holder, field, self.union)
+        return cls
+
+    def unregister(self, cls: type) -> None:
+        """Remove a class registered with :meth:`register` (a test's cleanup)."""
+        self._classes.remove(cls)
+        for holder, field, _ in self._fields:
+            _set_field_type(holder, field, self.union)
+
+    def bind(self, holder: type, field: str, path: str) -> None:
+        """Declare that ``holder.field`` (at ``path`` in the scenario) holds
+        this kind; its type follows the registrations."""
+        self._fields.append((holder, field, path))
+        _set_field_type(holder, field, self.union)
+
+    def shorthands(self) -> dict:
+        """Shorthand name -> (config class, its field values)."""
+        table = {}
+        for cls in self._classes:
+            for name, fields in shorthand_names(cls).items():
+                table[name] = (cls, fields)
+        return table
+
+    def from_shorthand(self, name: str):
+        """The config instance a shorthand name stands for; KeyError if none."""
+        cls, fields = self.shorthands()[name]
+        return cls(**fields)
+
+    def require(self, config, path: str) -> None:
+        """Raise VariantError unless ``config`` is of a registered class."""
+        if type(config) not in self._classes:
+            known = ", ".join(c.__name__ for c in self._classes)
+            raise VariantError(f"{path}: {type(config).__name__} is not a registered {self.name} "
+                               f"(registered: {known}; register it with diagrams.variants)")
+
+
+def _article(noun: str) -> str:
+    return "an" if noun[0] in "aeiou" else "a"
+
+
+def shorthand_names(cls) -> dict:
+    """A config class's shorthands (its ``shorthands``, else its ``name``)."""
+    return getattr(cls, "shorthands", None) or {cls.name: {}}
+
+
+def _set_field_type(holder: type, field: str, schema) -> None:
+    holder.__dataclass_fields__[field].type = schema
+    holder.__annotations__[field] = schema
+
+
+# The kinds and their registered classes: one line per variant.
+HUMAN_MODELS = VariantKind("human model", ("name", "problems", "make", "bracing_distance_m"), [
+    BlendedHumanConfig,
+    ReplayHumanConfig,
+    LiveHumanConfig,
+    OracleFollowerConfig,
+])
+POLICIES = VariantKind("policy", ("name", "problems", "safe_stop", "inferred_zone", "uses_trust", "alpha"), [
+    TrustSafeStopConfig,
+    TrustConfig,
+    MpcOnlyConfig,
+    FollowerConfig,
+])
+PLANNERS = VariantKind("planner", ("name", "problems", "make"), [
+    FastMpcConfig,
+    SparseMpcConfig,
+    ReferencePlannerConfig,
+])
+SAFETY_FILTERS = VariantKind("safety filter", ("name", "problems", "period_s", "add_to", "logged_outputs",
+                                               "summary", "active"), [
+    BrakingBarrierConfig,
+    NoSafetyFilterConfig,
+])
+ARMS = VariantKind("arm", ("name", "problems", "add_to", "logged_outputs", "summary"), [
+    KinematicArmConfig,
+    DynamicArmConfig,
+])
+KINDS = (HUMAN_MODELS, POLICIES, PLANNERS, SAFETY_FILTERS, ARMS)
+
+
+def require_registered(scenario) -> None:
+    """Raise VariantError unless every variant of the scenario is of a
+    registered class of its kind."""
+    for kind in KINDS:
+        for path in kind.paths:
+            value = scenario
+            for part in path.split("."):
+                value = getattr(value, part)
+            kind.require(value, path)
+
+
+def kind_at(path: str) -> VariantKind | None:
+    """The kind of variant the scenario field ``path`` holds, if any."""
+    return next((kind for kind in KINDS if path in kind.paths), None)
 
 
 def union_members(schema) -> tuple:

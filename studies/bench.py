@@ -306,7 +306,7 @@ def benchmark_scaling(steps: int = 40, progress: bool = False) -> dict:
         cases = tqdm(cases, desc="bench scaling", unit="case")
     for N, boxes in cases:
         scenario = scaling_scenario(boxes)
-        scenario.controller.horizon = N
+        scenario.controller.mpc.horizon = N
         settings = mpc_settings(scenario)
         planner = FastMpc(settings)
         S, previous, times = scenario.start_state.copy(), None, []

@@ -38,7 +38,6 @@ per run, appended as each finishes: ``--resume`` runs only what is missing),
 
 from __future__ import annotations
 
-import copy
 import csv
 import dataclasses as dc
 import json
@@ -106,11 +105,10 @@ def check_options(scenes, magnitudes, faults, adversaries) -> None:
 def push_directions(scenario) -> dict:
     """Unit pushes (W) from the start toward each robot-known obstacle and each
     workspace face, by the target's name."""
-    from cotransport.diagrams.settings import barrier_settings
+    from cotransport.diagrams.settings import transport_task
     from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
-    probe = copy.deepcopy(scenario)
-    probe.controller.safety_filter = BrakingBarrierConfig(guard_workspace=True)
-    return {row.label: row.n for row in barrier_constraints(barrier_settings(probe), scenario.start_state)}
+    settings = BrakingBarrierConfig(guard_workspace=True).settings(transport_task(scenario))
+    return {row.label: row.n for row in barrier_constraints(settings, scenario.start_state)}
 
 
 def _plan_direction(scenario) -> np.ndarray:
@@ -213,7 +211,7 @@ def write_attack(attack: Attack, out_dir: Path) -> Path:
 
 def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
     """The run's unsafe kinds, and whether a robot within U^r could have prevented them."""
-    from cotransport.diagrams.settings import barrier_settings
+    from cotransport.diagrams.settings import transport_task
     from cotransport.systems.object_dynamics import STATE_NAMES
     from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
     robot_known = [c for c in summary["collisions"] if c["known_by"] in ("robot", "both")]
@@ -238,9 +236,7 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
     k = int(np.searchsorted(log["time"], START_S - 1e-9))
     S = np.array([log[n][min(k, len(log["time"]) - 1)] for n in STATE_NAMES])
     force = np.max(np.abs(table[:, 1:4]), axis=0)  # the adversary's largest force per axis, N
-    probe = copy.deepcopy(scenario)
-    probe.controller.safety_filter = BrakingBarrierConfig(guard_workspace=True, margin_m=0.0)
-    settings = barrier_settings(probe)
+    settings = BrakingBarrierConfig(guard_workspace=True, margin_m=0.0).settings(transport_task(scenario))
     actual = dc.replace(settings, u_h_max=np.concatenate([force, np.zeros(3)]))
     crossed = _crossed_faces(scenario, log) if "out_of_workspace" in kinds else set()
     entered = {c["obstacle"] for c in robot_known if c["max_penetration_m"] > PENETRATION_M}

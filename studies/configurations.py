@@ -1,13 +1,19 @@
 """Named controller configurations for studies and campaigns.
 
 ``POLICY`` is the paper's literal controller with that policy
-(``controller.safety_filter: none``), ``POLICY+FILTER`` the policy with a
-safety layer (``trust_safe_stop+barrier`` is the default configuration).
+(``controller.safety_filter: none`` and the arbiter's ``paper`` preset),
+``POLICY+FILTER`` the policy with a safety layer and the arbiter's changes
+that go with it (``trust_safe_stop+barrier`` is the default configuration).
 """
 
 from __future__ import annotations
 
-from cotransport.diagrams.scenario import POLICY_NAMES, SAFETY_FILTER_NAMES
+from cotransport.diagrams.scenario import POLICY_NAMES, SAFETY_FILTER_NAMES, ArbiterConfig
+
+# The arbiter's fields that differ between the paper's policy and the one
+# with the safety layer (the ``paper`` preset), and their values with the layer.
+_PAPER = ArbiterConfig.shorthands["paper"]
+_WITH_SAFETY_LAYER = {key: getattr(ArbiterConfig(), key) for key in _PAPER}
 
 DEFAULT_CONFIGURATION = "trust_safe_stop+barrier"
 
@@ -19,7 +25,9 @@ def configuration_overrides(name: str) -> dict:
     if policy not in POLICY_NAMES or safety not in SAFETY_FILTER_NAMES:
         raise ValueError(f"configuration {name!r}: expected POLICY or POLICY+FILTER with POLICY one of "
                          f"{', '.join(POLICY_NAMES)} and FILTER one of {', '.join(SAFETY_FILTER_NAMES)}")
-    return {"controller.policy": policy, "controller.safety_filter": safety}
+    arbiter = _PAPER if safety == "none" else _WITH_SAFETY_LAYER
+    return {"controller.policy": policy, "controller.safety_filter": safety,
+            **{f"controller.arbiter.{key}": value for key, value in arbiter.items()}}
 
 
 def parse_configurations(text: str, option: str = "--policies") -> list:

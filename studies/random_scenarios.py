@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, PoseConfig, Scenario, ScenarioError, save_scenario, validate
-from cotransport.diagrams.settings import bracing_distance, half_size, obstacle_set
+from cotransport.diagrams.settings import half_size, obstacle_set
 from cotransport.systems.obstacles import object_box_penetrations
 
 KNOWER_PROBABILITIES = {"human": 1 / 3, "robot": 1 / 3, "both": 1 / 3}
@@ -114,7 +114,7 @@ def _within_bracing(scenario: Scenario) -> str | None:
     its own goal), else None."""
     half = half_size(scenario)
     seen = obstacle_set(scenario).known_to("human").all
-    bracing = bracing_distance(scenario)
+    bracing = scenario.human.model.bracing_distance_m
     for name in ("start", "target"):
         S = getattr(scenario, f"{name}_state")[None, :]
         if any(-object_box_penetrations(S, half, o)[0] < bracing for o in seen):
@@ -125,7 +125,7 @@ def _within_bracing(scenario: Scenario) -> str | None:
 def _reason(error: ScenarioError) -> str:
     if "inside obstacle" in error.problem:
         return f"{error.field.split('.')[0]} in collision"
-    if "closer than controller.safety_margin_m" in error.problem:
+    if "closer than controller.mpc.safety_margin_m" in error.problem:
         return f"{error.field.split('.')[0]} within the safety margin of an obstacle"
     if "workspace" in error.problem:
         return f"{error.field.split('.')[0]} out of the workspace"

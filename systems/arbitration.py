@@ -102,9 +102,10 @@ tick t + Ts it evaluates the same decision on the held values of time t
 those of equation (6) at t, available to the MPC from t + 2 Ts.
 """
 
-from __future__ import annotations
 
 import dataclasses as dc
+import math
+import typing
 
 import numpy as np
 from pydrake.common.value import Value
@@ -112,7 +113,8 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from pydrake.common.containers import namedview
 
-from cotransport.systems.obstacles import ObstacleSet
+from cotransport.systems.interfaces import TransportTask
+from cotransport.systems.obstacles import ObstacleSet, object_surface_points
 from cotransport.systems.policies import Policy
 from cotransport.systems.rotations import rotation_matrix_WB
 
@@ -123,24 +125,61 @@ ArbiterStatus = namedview("ArbiterStatus", STATUS_NAMES)
 """Named entries of the arbiter's ``status`` port (see :class:`TrustArbiter`)."""
 
 
-@dc.dataclass(frozen=True)
+@dc.dataclass
 class ReleaseDetection:
-    """When a quiet wrist means a hand that let go (see :func:`is_quiet`)."""
+    """When a quiet wrist means a hand that let go (see :func:`is_quiet`).
+    Released, the robot brings the object to rest and holds it; release
+    detection is for liveness, not safety (a false release stops the object
+    for a while, inside the barrier)."""
 
-    force_N: float  # measured human force below this is quiet, N
-    expected_share_N: float  # while the plan expects at least this of the human, |p u*_F|, N
-    after_s: float  # for this long, s
-    rest_time_constant_s: float  # a released object is braked to rest with this time constant, s
-    hold_s: float  # and held this long; still quiet after it, the robot carries on with all of u*, s
+    # Measured human force below this is quiet, N: about three times what an
+    # empty wrist reads (0.2 N of sensor noise per axis, 0.1 N of tremor), and
+    # below what the project's follower supplies while it accelerates
+    # (1.3-1.9 N); UR's force-mode dead band, 2 N, would take that follower
+    # for a released object.
+    force_N: float = 1.0
+    # While the plan expects at least this of the human, |p u*_F|, N (a
+    # missing share of 4 N lowers trust (5) by 0.13).
+    expected_share_N: float = 4.0
+    # For this long, s: longer than the slowest triggered reaction (320 ms,
+    # Crago, Houk & Hasan 1976) plus the rise of a voluntary force (~0.1 s).
+    after_s: float = 0.5
+    # A released object is braked to rest with this time constant, s (from
+    # the speed bound to under 1 mm/s in 1.5 s).
+    rest_time_constant_s: float = 0.25
+    # And held this long, s; still quiet after it, the robot carries on with
+    # all of u* (a partner who follows without pushing reads as quiet too).
+    hold_s: float = 1.5
+
+    def problems(self):
+        for key in ("force_N", "expected_share_N", "after_s", "rest_time_constant_s", "hold_s"):
+            if not getattr(self, key) > 0:
+                yield key, f"must be > 0, got {getattr(self, key)}"
 
 
-@dc.dataclass(frozen=True)
+@dc.dataclass
 class OppositionMemory:
     """Trust that sees persistent opposition (see the module doc)."""
 
-    window_s: float  # W, the time constant of the exponential window, s
-    impulse_Ns: float  # I at which alpha reaches 0, N·s (a sustained o reaches W o)
-    moving_speed_m_per_s: float = 0.05  # v_m: moving the plan's way this fast, nothing is held back
+    # W, the time constant of the exponential window, s: four times the
+    # release's 0.5 s and well inside the 8 s after which a run is stalled.
+    window_s: float = 2.0
+    # I at which alpha reaches 0, N·s (a sustained o reaches W o): a steady
+    # 3 N against the plan (the study's deadlocks ended with 3 to 6 N); the
+    # sensor's 0.2 N of noise costs 0.07 of alpha.
+    impulse_Ns: float = 6.0
+    # v_m: moving the plan's way this fast, nothing is held back, m/s.
+    moving_speed_m_per_s: float = 0.05
+
+    def problems(self):
+        for key in ("window_s", "impulse_Ns", "moving_speed_m_per_s"):
+            if not getattr(self, key) > 0:
+                yield key, f"must be > 0, got {getattr(self, key)}"
+
+
+# Below this expected human force |p u*_F|, N, the plan expects nothing to
+# oppose: in a deadlock the plan's force is its direction of motion.
+_MIN_EXPECTED_FORCE_N = 0.5
 
 
 def opposition(u_hat_h, u_h_measured, v_W=np.zeros(3), moving_speed=0.05) -> float:
@@ -150,7 +189,7 @@ def opposition(u_hat_h, u_h_measured, v_W=np.zeros(3), moving_speed=0.05) -> flo
     ``v_W`` the object's velocity in W)."""
     f_hat = np.asarray(u_hat_h[0:3], float)
     norm = np.linalg.norm(f_hat)
-    if norm < 0.5:
+    if norm < _MIN_EXPECTED_FORCE_N:
         return 0.0
     direction = f_hat / norm
     held = 1.0 - min(1.0, max(0.0, float(np.asarray(v_W, float) @ direction)) / moving_speed)
@@ -159,8 +198,7 @@ def opposition(u_hat_h, u_h_measured, v_W=np.zeros(3), moving_speed=0.05) -> flo
 
 @dc.dataclass(frozen=True)
 class ArbiterSettings:
-    """Everything the arbiter needs, in SI units (built from a scenario by
-    ``cotransport.diagrams.settings.arbiter_settings``)."""
+    """Everything the arbiter needs, in SI units (:meth:`ArbiterConfig.settings`)."""
 
     policy: Policy
     time_step: float  # Ts, s
@@ -191,6 +229,95 @@ class ArbiterSettings:
     # None: trust (5) alone (the paper's); else it also sees persistent opposition.
     opposition: OppositionMemory | None = None
 
+
+
+@dc.dataclass
+class ArbiterConfig:
+    """``controller.arbiter``: trust (5), policy (7), the safe stop (8), the
+    inferred zone (6) (Table I), and the choices the paper leaves open. The
+    defaults are the controller with the safety layer (its admittance
+    follower, release detection, memory of opposition, no latch); the
+    shorthand ``paper`` is the paper's literal policy (7), latched (see the
+    module doc), for ``controller.safety_filter: none``."""
+
+    # delta_thr of equation (5), N (and N·m): the estimate/measurement gap at
+    # which trust reaches 0. Not given in the paper; Table II's 30 N
+    # intervening force (see the module doc).
+    delta_thr: float = 30.0
+    # K1 of policy (7), the follower's gain on the measured human wrench.
+    K1: float = 1.0
+    # Safe stop (8): thresholds d_thr, m, and v_thr, m/s (Table I), and K2,
+    # kg: -K2 Rdot / Ts is a dead-beat stop when K2 is the object's mass.
+    d_thr: float = 0.15
+    v_thr: float = 0.05
+    K2: float = 10.0
+    # Inferred obstacle zone (6): angle threshold nu_thr, rad, gain K3, m/N,
+    # number of points n, and the half-side of the cube the offsets o_i are
+    # drawn in, m (Table I leaves the last two open).
+    nu_thr: float = math.pi / 6
+    K3: float = 0.005
+    inferred_points: int = 5
+    inferred_offset_m: float = 0.02
+    # A new set of points is kept only this far from every kept one, m, and
+    # at most this many points are kept (a long push does not flood the MPC).
+    inferred_spacing_m: float = 0.03
+    max_inferred_points: int = 60
+    # Safe stop choices the paper leaves open (module doc): brake against the
+    # measured human force too; hold the safe stop while it is still needed
+    # (the latch: off with the safety layer, whose barrier keeps a braked
+    # object from creeping into the wall, and latched the stop held Fig. 3's
+    # pair at a standstill 5 cm short of a target within d_thr of the wall);
+    # count the workspace's faces among the obstacles (8) guards.
+    safe_stop_cancels_human: bool = True
+    safe_stop_latch: bool = False
+    safe_stop_guards_workspace: bool = False
+    # The follower branch as an admittance, K1 u^h - (1 + K1) D [v_W; w_B]
+    # (false: the paper's K1 u^h): a virtual mass M / (1 + K1) with this
+    # damper, so that a released object comes to rest (time constant M / ((1
+    # + K1) D), 0.25 s for the defaults), N·s/m and N·m·s/rad. UR's admittance
+    # example damps 12.5 N·s/m on an 11 kg virtual mass; ours stops a released
+    # object within 1.5 s from the speed bound.
+    admittance_follower: bool = True
+    follower_damping_Ns_per_m: float = 20.0
+    follower_rot_damping_Nms_per_rad: float = 0.5
+    # Tell a released object from a disagreeing human (false: never).
+    release_detection: bool = True
+    release: ReleaseDetection = dc.field(default_factory=ReleaseDetection)
+    # Trust that also sees persistent opposition (false: trust (5) alone).
+    opposition_memory: bool = True
+    opposition: OppositionMemory = dc.field(default_factory=OppositionMemory)
+
+    shorthands: typing.ClassVar[dict] = {
+        "with_safety_layer": {},
+        "paper": {"safe_stop_latch": True, "admittance_follower": False, "release_detection": False,
+                  "opposition_memory": False}}
+
+    def problems(self):
+        for key in ("delta_thr", "K1", "K2", "K3", "d_thr", "v_thr", "nu_thr", "inferred_spacing_m"):
+            if not getattr(self, key) > 0:
+                yield key, f"must be > 0, got {getattr(self, key)}"
+        for key in ("inferred_offset_m", "follower_damping_Ns_per_m", "follower_rot_damping_Nms_per_rad"):
+            if not getattr(self, key) >= 0:
+                yield key, f"must be >= 0, got {getattr(self, key)}"
+        for key in ("inferred_points", "max_inferred_points"):
+            if not getattr(self, key) >= 0:
+                yield key, "must be >= 0"
+
+    def settings(self, policy: Policy, task: TransportTask) -> ArbiterSettings:
+        """The arbiter's settings for a policy and a task."""
+        damping = np.repeat([self.follower_damping_Ns_per_m, self.follower_rot_damping_Nms_per_rad], 3)
+        return ArbiterSettings(
+            policy=policy, time_step=task.time_step, delta_thr=self.delta_thr, K1=self.K1, K2=self.K2,
+            K3=self.K3, d_thr=self.d_thr, v_thr=self.v_thr, nu_thr=self.nu_thr, u_r_max=task.u_r_max,
+            mass=task.params.mass, inertia_diagonal=np.asarray(task.params.inertia_diagonal, float),
+            obstacles=task.robot_known(with_workspace=self.safe_stop_guards_workspace),
+            points_O=object_surface_points(task.half_size), human_grasp_O=np.asarray(task.human_grasp_O, float),
+            n_inferred=self.inferred_points, inferred_offset_m=self.inferred_offset_m,
+            safe_stop_cancels_human=self.safe_stop_cancels_human, safe_stop_latch=self.safe_stop_latch,
+            inferred_spacing_m=self.inferred_spacing_m, max_inferred_points=self.max_inferred_points,
+            follower_damping=damping if self.admittance_follower else None,
+            release=dc.replace(self.release) if self.release_detection else None,
+            opposition=dc.replace(self.opposition) if self.opposition_memory else None)
 
 
 def project_box(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
@@ -279,7 +406,7 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
         return Decision(alpha=1.0, mode=MODE_RELEASED, u_r=project_box(command, settings.u_r_max),
                         R=R, closest_obstacle=j, clearance=dist, approach_speed=approach, io_condition=False)
     alpha = settings.policy.alpha(u_hat_h, u_h_measured, settings.delta_thr)
-    if settings.opposition is not None and getattr(settings.policy, "uses_trust", False):
+    if settings.opposition is not None and settings.policy.uses_trust:
         alpha = min(alpha, 1.0 - min(1.0, opposition_Ns / settings.opposition.impulse_Ns))
     R, Rdot, j, dist, _, approach, direction = closest_point_to_obstacles(settings, S)
     near = alpha < 0.5 and dist <= settings.d_thr

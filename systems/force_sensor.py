@@ -12,9 +12,9 @@ likewise (a stuck reading), ``bias`` adds a constant wrench, ``nan`` reads
 NaN on every axis.
 """
 
-from __future__ import annotations
 
 import dataclasses as dc
+import typing
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -31,6 +31,65 @@ class SensorFault:
 
     def active(self, t: float) -> bool:
         return self.start_s - 1e-9 <= t < self.start_s + self.duration_s - 1e-9
+
+
+@dc.dataclass
+class SensorFaultConfig:
+    """A fault over an interval (``sensor.faults``, adversarial campaigns)."""
+
+    # One of FAULT_KINDS: "dropout" (every sample lost), "freeze" (a stuck
+    # reading), "bias" (a constant wrench added) or "nan" (NaN on every axis).
+    kind: str = "dropout"
+    # When it begins and how long it lasts, s (0: to the end of the run).
+    start_s: float = 0.0
+    duration_s: float = 0.0
+    # For "bias": the wrench added, N and N·m (force in W, torque in O).
+    bias: typing.List[float] = dc.field(default_factory=lambda: [0.0] * 6)
+
+    def problems(self):
+        if self.kind not in FAULT_KINDS:
+            yield "kind", f"must be one of {FAULT_KINDS}, got {self.kind!r}"
+        for key in ("start_s", "duration_s"):
+            if not getattr(self, key) >= 0:
+                yield key, f"must be >= 0, got {getattr(self, key)}"
+        if len(self.bias) != 6:
+            yield "bias", f"expected 6 numbers, got {len(self.bias)}"
+
+    def fault(self) -> "SensorFault":
+        return SensorFault(self.kind, self.start_s, self.duration_s if self.duration_s > 0 else np.inf,
+                           np.asarray(self.bias, float))
+
+
+@dc.dataclass
+class SensorConfig:
+    """``sensor``: the wrist force/torque sensor between the human's true wrench and the robot."""
+
+    # White noise, standard deviation per axis, N and N·m.
+    force_noise_N: float = 0.2
+    torque_noise_Nm: float = 0.02
+    # A constant bias, N (W) and N·m (O).
+    force_bias_N: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    torque_bias_Nm: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Probability that a sample is lost (the sensor then repeats its last one).
+    dropout_probability: float = 0.0
+    # Faults over given intervals (adversarial campaigns).
+    faults: typing.List[SensorFaultConfig] = dc.field(default_factory=list)
+
+    def problems(self):
+        for key in ("force_noise_N", "torque_noise_Nm"):
+            if not getattr(self, key) >= 0:
+                yield key, f"must be >= 0, got {getattr(self, key)}"
+        for key in ("force_bias_N", "torque_bias_Nm"):
+            if len(getattr(self, key)) != 3:
+                yield key, f"expected 3 numbers, got {len(getattr(self, key))}"
+        if not 0 <= self.dropout_probability < 1:
+            yield "dropout_probability", f"must be in [0, 1), got {self.dropout_probability}"
+
+    def make(self, time_step: float) -> "ForceTorqueSensor":
+        """The sensor, sampling every ``time_step``."""
+        return ForceTorqueSensor(time_step, self.force_noise_N, self.torque_noise_Nm,
+                                 np.concatenate([self.force_bias_N, self.torque_bias_Nm]), self.dropout_probability,
+                                 tuple(f.fault() for f in self.faults))
 
 
 class ForceTorqueSensor(LeafSystem):

@@ -26,9 +26,12 @@ class Policy(typing.Protocol):
 
     safe_stop: bool  # whether condition (8) may switch to the safe stop
     inferred_zone: bool  # whether condition (IO) adds the points of equation (6)
-    # Optional (default false): alpha comes from trust, so the arbiter's memory
-    # of persistent opposition (ArbiterSettings.opposition) may lower it.
+    # Whether alpha comes from trust, so that the arbiter's memory of
+    # persistent opposition (ArbiterSettings.opposition) may lower it.
     uses_trust: bool
+
+    def problems(self) -> typing.Iterable[tuple]:
+        """(field, problem) for every bad value."""
 
     def alpha(self, u_hat_h: np.ndarray, u_h_measured: np.ndarray, delta_thr: float) -> float:
         """The trust alpha_t in [0, 1] of this tick."""
@@ -51,6 +54,9 @@ class TrustSafeStopConfig:
     def name(self) -> str:
         return "trust_safe_stop_io" if self.inferred_zone else "trust_safe_stop"
 
+    def problems(self):
+        return ()
+
     def alpha(self, u_hat_h, u_h_measured, delta_thr) -> float:
         return trust(u_hat_h, u_h_measured, delta_thr)
 
@@ -64,6 +70,9 @@ class TrustConfig:
     uses_trust: typing.ClassVar[bool] = True
     shorthands: typing.ClassVar[dict] = {"trust": {}}
     name: typing.ClassVar[str] = "trust"
+
+    def problems(self):
+        return ()
 
     def alpha(self, u_hat_h, u_h_measured, delta_thr) -> float:
         return trust(u_hat_h, u_h_measured, delta_thr)
@@ -80,6 +89,9 @@ class MpcOnlyConfig:
     shorthands: typing.ClassVar[dict] = {"mpc_only": {}}
     name: typing.ClassVar[str] = "mpc_only"
 
+    def problems(self):
+        return ()
+
     def alpha(self, u_hat_h, u_h_measured, delta_thr) -> float:
         return 1.0
 
@@ -90,8 +102,12 @@ class FollowerConfig:
 
     safe_stop: typing.ClassVar[bool] = False
     inferred_zone: typing.ClassVar[bool] = False
+    uses_trust: typing.ClassVar[bool] = False
     shorthands: typing.ClassVar[dict] = {"follower": {}}
     name: typing.ClassVar[str] = "follower"
+
+    def problems(self):
+        return ()
 
     def alpha(self, u_hat_h, u_h_measured, delta_thr) -> float:
         return 0.0

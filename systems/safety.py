@@ -117,8 +117,10 @@ from pydrake.solvers import MathematicalProgram
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from cotransport.systems.daqp_qp import DaqpQpSolver
+from cotransport.systems.interfaces import FilterInputs, FilterPorts, LoggedOutput, TransportTask, finite_or_none
 from cotransport.systems.obstacles import box_corners, box_separation_and_gradient
 from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
+from cotransport.systems.sampler import SampleAndHold
 
 # Within this barrier value of a boundary, the filter brakes the rotation, m.
 _ROTATION_BRAKE_BAND_M = 0.02
@@ -136,22 +138,36 @@ along the binding direction)."""
 @dc.dataclass
 class NoSafetyFilterConfig:
     """``controller.safety_filter: !NoSafetyFilterConfig {}`` (shorthand ``none``):
-    no safety layer, and the paper's literal policy (7) (its follower branch
-    adds K1 u^h; no release detection)."""
+    no safety layer, the policy's wrench goes to the robot (with
+    ``controller.arbiter: paper``, the paper's literal controller)."""
 
     name: typing.ClassVar[str] = "none"
 
     def problems(self):
         return ()
 
+    def period_s(self, time_step: float) -> float:
+        return time_step
+
+    def add_to(self, builder, task: TransportTask, inputs: FilterInputs) -> FilterPorts:
+        return FilterPorts(robot_wrench=inputs.policy_wrench, status=None)
+
+    def logged_outputs(self, task: TransportTask) -> tuple:
+        return ()
+
+    def summary(self, log: dict, task: TransportTask) -> dict | None:
+        return None
+
+    def active(self, log: dict) -> np.ndarray:
+        return np.zeros(len(log["time"]), bool)
+
 
 @dc.dataclass
 class BrakingBarrierConfig:
     """``controller.safety_filter: !BrakingBarrierConfig {...}`` (shorthand
-    ``barrier``, the default): the braking-distance barrier of the module doc,
-    a speed bound, an admittance in the policy's follower branch, the
-    detection of a released object and trust that sees persistent
-    opposition (:mod:`cotransport.systems.arbitration`)."""
+    ``barrier``, the default): the braking-distance barrier of the module doc
+    and a speed bound, at its own period on the object's state sampled at it.
+    Systems: ``safety_filter`` (SafetyFilter) and ``safety_sampler``."""
 
     # The filter's period, s: a whole fraction of controller.time_step (the
     # module doc: the standoff it keeps from an obstacle grows with it).
@@ -160,69 +176,68 @@ class BrakingBarrierConfig:
     # At most 1 m/s; ISO 10218-1's 250 mm/s is what the planner itself keeps.
     max_speed_m_per_s: float = 1.0
     # The clearance the barrier keeps from every obstacle the robot knows, m
-    # (the planner keeps controller.safety_margin_m, 20 mm, on its own).
+    # (the planner keeps controller.mpc.safety_margin_m, 20 mm, on its own).
     margin_m: float = 0.005
     # Keep the object inside the workspace X too (its six faces).
     guard_workspace: bool = True
     # The angular speed bound per body axis, rad/s (see the module doc).
     max_angular_speed_rad_per_s: float = 1.0
-    # The follower branch of policy (7) renders an admittance: the robot adds
-    # K1 u^h minus (1 + K1) times this damping times the object's velocity,
-    # so that the pair feels a virtual mass M / (1 + K1) with a damper, and a
-    # released object comes to rest (time constant M / ((1 + K1) D), 0.25 s
-    # for the defaults). N·s/m and N·m·s/rad. UR's admittance example damps
-    # 12.5 N·s/m on an 11 kg virtual mass (1.1 /s); ours, 4 /s, stops a
-    # released object within 1.5 s from the speed bound, while the trust
-    # policy, whose follower branch carries (1 - alpha) of it, keeps most of
-    # its pace (the default scene: 4.35 s to the target against 3.8 s without
-    # the layer; 40 N·s/m took 5.35 s).
-    follower_damping_Ns_per_m: float = 20.0
-    follower_rot_damping_Nms_per_rad: float = 0.5
-    # Release: a measured human force below release_force_N for
-    # release_after_s while the plan expects a human share p u* of at least
-    # release_expected_share_N is a hand that let go, not a disagreeing
-    # human (a missing share of 4 N lowers trust (5) by 0.13); the robot
-    # then brings it to rest. 1 N is about three times what an empty wrist reads
-    # (0.2 N of sensor noise per axis, 0.1 N of tremor), and below what the
-    # project's follower supplies while it accelerates (1.3-1.9 N); UR's
-    # force-mode dead band, 2 N, would take that follower for a released
-    # object. 0.5 s is longer than the slowest triggered reaction (320 ms,
-    # Crago, Houk & Hasan 1976) plus the rise of a voluntary force (~0.1 s).
-    # Released, the robot brings the object to rest with this time constant
-    # (0.25 s: from the speed bound to under 1 mm/s in 1.5 s) and holds it
-    # for release_hold_s; still quiet after that, it carries on with all of u*
-    # (a partner who follows without pushing reads as quiet too). Release
-    # detection is for liveness, not safety: a false release stops the object
-    # for a while, still inside the barrier.
-    release_force_N: float = 1.0
-    release_expected_share_N: float = 4.0
-    release_after_s: float = 0.5
-    release_rest_time_constant_s: float = 0.25
-    release_hold_s: float = 1.5
-    # Trust that sees persistent opposition (arbitration.OppositionMemory):
-    # the human's push against the plan's force, integrated over an
-    # exponential window of trust_opposition_window_s, takes alpha to 0 at
-    # trust_opposition_impulse_Ns (a steady 3 N against the plan: the
-    # deadlocks of the study ended with 3 to 6 N; the sensor's 0.2 N of noise
-    # costs 0.07 of alpha). 2 s is four times the release's 0.5 s and well
-    # inside the 8 s after which a run is called stalled. 0 switches it off.
-    trust_opposition_window_s: float = 2.0
-    trust_opposition_impulse_Ns: float = 6.0
 
     name: typing.ClassVar[str] = "barrier"
 
     def problems(self):
         if not 0 < self.max_speed_m_per_s <= 1.0:
             yield "max_speed_m_per_s", f"must be in (0, 1] m/s, got {self.max_speed_m_per_s}"
-        for key in ("margin_m", "follower_damping_Ns_per_m", "follower_rot_damping_Nms_per_rad",
-                    "trust_opposition_window_s"):
-            if not getattr(self, key) >= 0:
-                yield key, f"must be >= 0, got {getattr(self, key)}"
-        for key in ("time_step_s", "max_angular_speed_rad_per_s", "release_force_N", "release_expected_share_N",
-                    "release_after_s", "release_rest_time_constant_s", "release_hold_s",
-                    "trust_opposition_impulse_Ns"):
+        if not self.margin_m >= 0:
+            yield "margin_m", f"must be >= 0, got {self.margin_m}"
+        for key in ("time_step_s", "max_angular_speed_rad_per_s"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
+
+    def period_s(self, time_step: float) -> float:
+        return self.time_step_s
+
+    def settings(self, task: TransportTask) -> "BarrierSettings":
+        """The filter's settings for a task: C_r's walls and boxes, and the
+        workspace's faces if ``guard_workspace``."""
+        known = task.obstacles.known_to("robot")
+        guard = self.guard_workspace
+        return BarrierSettings(
+            time_step=self.time_step_s, mass=task.params.mass,
+            inertia_diagonal=np.asarray(task.params.inertia_diagonal, float),
+            gravity_W=np.asarray(task.params.gravity_W, float), u_r_max=task.u_r_max, u_h_max=task.u_h_max,
+            half_size=task.half_size, walls=tuple(o for o in known.all if o.kind == "wall"),
+            boxes=tuple(o for o in known.all if o.kind == "box"),
+            workspace_lower=task.obstacles.workspace_lower if guard else None,
+            workspace_upper=task.obstacles.workspace_upper if guard else None,
+            margin=self.margin_m, max_speed=self.max_speed_m_per_s,
+            max_angular_speed=self.max_angular_speed_rad_per_s)
+
+    def add_to(self, builder, task: TransportTask, inputs: FilterInputs) -> FilterPorts:
+        safety = builder.AddNamedSystem("safety_filter", SafetyFilter(self.settings(task)))
+        sampler = builder.AddNamedSystem("safety_sampler", SampleAndHold(self.time_step_s, task.start))
+        builder.Connect(inputs.object_state, sampler.get_input_port())
+        builder.Connect(sampler.get_output_port(), safety.GetInputPort("object_state"))
+        builder.Connect(inputs.policy_wrench, safety.GetInputPort("nominal_robot_wrench"))
+        builder.Connect(inputs.measured_human_wrench, safety.GetInputPort("measured_human_wrench"))
+        return FilterPorts(robot_wrench=safety.GetOutputPort("robot_wrench"), status=safety.GetOutputPort("status"))
+
+    def logged_outputs(self, task: TransportTask) -> tuple:
+        return (LoggedOutput("safety_status", "safety_", SAFETY_STATUS_NAMES),)
+
+    def summary(self, log: dict, task: TransportTask) -> dict | None:
+        Ts = task.time_step
+        return {
+            "filter": self.name,
+            "active_s": float(Ts * np.count_nonzero(self.active(log))),
+            "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
+            "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
+            "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
+            "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
+        }
+
+    def active(self, log: dict) -> np.ndarray:
+        return np.nan_to_num(log["safety_active"]) > 0.5
 
 
 @dc.dataclass(frozen=True)

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses as dc
 import functools
-import typing
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
@@ -55,20 +54,6 @@ _ANGLE_TOLERANCE_RAD = np.radians(2.0)
 _SINGULAR_VALUE_MIN = 0.02
 # A nominal elbow-up configuration used to seed inverse kinematics.
 _Q_SEED = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
-
-
-@dc.dataclass
-class KinematicArmConfig:
-    """``robot.arm: !KinematicArmConfig {}`` (the default; shorthand
-    ``kinematic``): :class:`Ur5eArm`, the paper's idealised arm: the robot's
-    wrench acts on the object directly, the arm follows by inverse kinematics
-    and reports the torques it would need. For the arm as a plant see
-    :class:`cotransport.systems.ur5e_dynamic.DynamicArmConfig`."""
-
-    name: typing.ClassVar[str] = "kinematic"
-
-    def problems(self):
-        return iter(())
 
 
 def ur5e_urdf() -> str:
@@ -301,3 +286,4 @@ class Ur5eArm(LeafSystem):
         tau_G_W = tau_com_W - np.cross(X_WG.translation() - X_WO.translation(), F_W)
         tau_gravity = self._plant.CalcGravityGeneralizedForces(self._plant_context)
         output.SetFromVector(J.T @ np.concatenate([tau_G_W, F_W]) - tau_gravity)
+

@@ -1,4 +1,5 @@
-"""The UR5e as a plant (``robot.arm: !DynamicArmConfig {}``, shorthand ``dynamic``).
+"""The UR5e as a plant: the systems of ``robot.arm: !DynamicArmConfig {}``
+(:mod:`cotransport.systems.dynamic_arm` wires them).
 
 Where the kinematic arm (:mod:`cotransport.systems.ur5e`) lets the robot's
 wrench act on the object directly, here the object is a rigid body welded to
@@ -56,7 +57,6 @@ with the servo's PD in the driver); see ``docs/architecture.md``.
 
 
 import dataclasses as dc
-import typing
 
 import numpy as np
 from pydrake.common.value import Value
@@ -89,40 +89,6 @@ _SINGULAR_BAND = 0.05
 _SINGULAR_DAMPING = 0.05
 
 
-@dc.dataclass
-class DynamicArmConfig:
-    """``robot.arm: !DynamicArmConfig {}`` (shorthand ``dynamic``): the UR5e as
-    a plant under admittance control (:mod:`cotransport.systems.ur5e_dynamic`)."""
-
-    # The joint servo's period, s: 2 ms, a UR e-Series controller's 500 Hz.
-    servo_period_s: float = 0.002
-    # Joint PD gains of the plant's actuators, N·m/rad and N·m·s/rad: about
-    # 4 Hz on the shoulder joints with the 10 kg object at arm's length.
-    position_gains: typing.List[float] = dc.field(default_factory=lambda: [4000.0, 4000.0, 4000.0,
-                                                                           400.0, 400.0, 400.0])
-    damping_gains: typing.List[float] = dc.field(default_factory=lambda: [300.0, 300.0, 300.0, 20.0, 20.0, 20.0])
-    # The admittance's period (the estimate, the virtual model, the inverse
-    # kinematics and the feed-forward), s: 4 ms, half the servo rate, for the
-    # simulation's speed (the joint servo in the plant stays at 2 ms); between
-    # its updates the desired joints move on at their desired speed. 0.002
-    # runs it at the servo rate, as URScript does (measured: 1.2-1.5x the wall
-    # time). At 10 ms the loop was unstable with an estimate a period old; with
-    # this one it holds on the nominal runs but not under every safe stop.
-    admittance_period_s: float = 0.004
-
-    name: typing.ClassVar[str] = "dynamic"
-
-    def problems(self):
-        if not self.servo_period_s > 0:
-            yield "servo_period_s", f"must be > 0, got {self.servo_period_s}"
-        for field in ("position_gains", "damping_gains"):
-            values = getattr(self, field)
-            if len(values) != 6 or any(not v >= 0 for v in values):
-                yield field, f"must be 6 values >= 0, got {values}"
-        if not self.admittance_period_s >= self.servo_period_s:
-            yield "admittance_period_s", f"must be >= servo_period_s ({self.servo_period_s}), got {self.admittance_period_s}"
-
-
 def weight_shares(grasp_robot_O, grasp_human_O) -> tuple[float, float]:
     """(robot's, human's) fraction of the object's weight by the lever rule
     along the line between the two grasps (see module doc)."""
@@ -136,13 +102,13 @@ def object_spatial_inertia(params: RigidBodyParameters) -> SpatialInertia:
     return SpatialInertia(params.mass, np.zeros(3), UnitInertia(*(J / params.mass)))
 
 
-def make_arm_plant(mount: Ur5eMount, params: RigidBodyParameters, config: DynamicArmConfig,
-                   time_step: float | None = None):
-    """The discrete plant (see module doc), not finalized when ``time_step`` is
-    0 (a continuous model for the controller's computations); returns
-    (plant, UR5e instance, object body)."""
-    discrete = (config.servo_period_s if time_step is None else time_step) > 0
-    plant = MultibodyPlant(config.servo_period_s if time_step is None else time_step)
+def make_arm_plant(mount: Ur5eMount, params: RigidBodyParameters, time_step: float, gains: tuple | None = None):
+    """The plant (see module doc) at ``time_step``, the servo period (0: a
+    continuous model for the controller's computations, its actuators without
+    gains); ``gains`` (6 position gains N·m/rad, 6 damping gains N·m·s/rad)
+    for the joint actuators' PD. Returns (plant, UR5e instance, object body)."""
+    discrete = time_step > 0
+    plant = MultibodyPlant(time_step)
     if discrete:
         plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
     plant.mutable_gravity_field().set_gravity_vector(GRAVITY_W)
@@ -154,7 +120,7 @@ def make_arm_plant(mount: Ur5eMount, params: RigidBodyParameters, config: Dynami
         actuators = [plant.get_mutable_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
         actuators = [a for a in actuators if a.model_instance() == arm]
         assert len(actuators) == 6, "the UR5e has six actuated joints"
-        for actuator, kp, kd in zip(actuators, config.position_gains, config.damping_gains):
+        for actuator, kp, kd in zip(actuators, *gains):
             actuator.set_controller_gains(PdControllerGains(p=kp, d=kd))
     plant.Finalize()
     return plant, arm, body
@@ -323,7 +289,7 @@ class Ur5eAdmittanceController(LeafSystem):
     def __init__(self, settings: AdmittanceSettings, S0, q0):
         super().__init__()
         self._settings = s = settings
-        self._model, self._arm, self._body = make_arm_plant(s.mount, s.params, DynamicArmConfig(), time_step=0.0)
+        self._model, self._arm, self._body = make_arm_plant(s.mount, s.params, time_step=0.0)
         # Two workspaces (no state between calls): the measured joints, the desired ones.
         self._measured = self._model.CreateDefaultContext()
         self._desired = self._model.CreateDefaultContext()

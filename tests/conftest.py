@@ -4,7 +4,8 @@ import logging
 
 import pytest
 
-from cotransport.diagrams.scenario import Scenario, ObstacleConfig, load_scenario, shipped_scenario
+from cotransport.diagrams.scenario import ArbiterConfig, Scenario, ObstacleConfig, load_scenario, shipped_scenario
+from cotransport.systems.safety import NoSafetyFilterConfig
 
 logging.getLogger("drake").setLevel(logging.WARNING)
 
@@ -15,6 +16,17 @@ def scenario() -> Scenario:
     sc = load_scenario(shipped_scenario("default"), check_reach=False)
     sc.robot.simulate_arm = False
     return sc
+
+
+# The paper's literal controller: no safety layer, the arbiter's paper preset.
+PAPER = {"controller.safety_filter": "none", "controller.arbiter": "paper"}
+
+
+def literal_controller(scenario: Scenario) -> Scenario:
+    """The scenario with the paper's literal controller (as PAPER)."""
+    scenario.controller.safety_filter = NoSafetyFilterConfig()
+    scenario.controller.arbiter = ArbiterConfig(**ArbiterConfig.shorthands["paper"])
+    return scenario
 
 
 def box(name, center, size, known_by="both"):

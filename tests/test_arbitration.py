@@ -14,16 +14,14 @@ from cotransport.systems.arbitration import (MODE_NOMINAL, MODE_SAFE_STOP, Trust
                                              inferred_points_for, project_box)
 from cotransport.systems.policies import (FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig,
                                           trust)
-from cotransport.systems.safety import NoSafetyFilterConfig
-
-from conftest import wall
+from conftest import PAPER, literal_controller, wall
 
 
 @pytest.fixture
 def settings(scenario):
     # The paper's literal policy (no safety layer), and a wall the robot
     # knows: the half-space y < -0.2.
-    scenario.controller.safety_filter = NoSafetyFilterConfig()
+    literal_controller(scenario)
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
     return arbiter_settings(scenario)
 
@@ -121,8 +119,7 @@ def test_policies_switch_alpha_and_safe_stop(settings, scenario):
        st.floats(0.0, 1.0))
 def test_the_policy_output_always_lies_in_U_r(u_star_r, measured, speed):
     from cotransport.diagrams.scenario import Scenario
-    scenario = Scenario()
-    scenario.controller.safety_filter = NoSafetyFilterConfig()
+    scenario = literal_controller(Scenario())
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
     s = arbiter_settings(scenario)
     S = scenario.start_state.copy()
@@ -179,9 +176,6 @@ def test_same_seed_same_inferred_points(settings, scenario):
     assert not np.array_equal(a, c)
 
 
-PAPER = {"controller.safety_filter": "none"}  # the paper's literal controller
-
-
 def _run(name, policy, **overrides):
     scenario = load_scenario(shipped_scenario(name), check_reach=False,
                              **{"controller.policy": policy, **PAPER, **overrides})
@@ -208,7 +202,7 @@ def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
     # potential), as the paper's Fig. 3 shows. The default, bracing human
     # steers the object around the box even against mpc_only (see the README).
     scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
-                             **{"controller.policy": "mpc_only", "human.obstacle_reaction": "khatib", **PAPER})
+                             **{"controller.policy": "mpc_only", "human.model.obstacle_reaction": "khatib", **PAPER})
     scenario.robot.simulate_arm = False
     summary = simulate(scenario, duration_s=30.0).summary
     assert not summary["collision_free"]
@@ -219,7 +213,7 @@ def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
 def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half(obstacle_reaction):
     scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
                              **{"controller.policy": "trust_safe_stop",
-                                "human.obstacle_reaction": obstacle_reaction, **PAPER})
+                                "human.model.obstacle_reaction": obstacle_reaction, **PAPER})
     scenario.robot.simulate_arm = False
     result = simulate(scenario, duration_s=30.0)
     assert result.summary["collision_free"] and result.summary["reached_target"]
@@ -232,7 +226,7 @@ def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half(obstacle_reac
 
 @pytest.mark.parametrize("policy", ["trust", "trust_safe_stop"])
 def test_fig4_with_the_default_safety_layer_the_wall_is_never_touched(policy):
-    summary = _run("fig4_wall_unknown_to_human", policy, **{"controller.safety_filter": "barrier"})
+    summary = _run("fig4_wall_unknown_to_human", policy, **{"controller.safety_filter": "barrier", "controller.arbiter": "with_safety_layer"})
     assert summary["collision_free"] and summary["reached_target"]
     assert summary["min_clearance_robot_known_m"] >= 0.004  # the barrier's 5 mm margin, less 1 mm
     assert summary["safety"]["infeasible_steps"] == 0

@@ -18,7 +18,7 @@ TIMING_KEYS = {"wall_time_s", "update_ms_p50", "update_ms_p99", "update_ms_max"}
 
 def _fig3_mpc_only():
     scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
-                             **{"human.obstacle_reaction": "khatib", **configuration_overrides("mpc_only")})
+                             **{"human.model.obstacle_reaction": "khatib", **configuration_overrides("mpc_only")})
     scenario.robot.simulate_arm = False
     return simulate(scenario, duration_s=6.0).log
 

@@ -13,9 +13,7 @@ from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import SCENARIO_DIR, load_scenario, shipped_scenario
 from cotransport.systems.humans import ReplayHumanConfig
 from cotransport.systems.policies import FollowerConfig
-from cotransport.systems.safety import NoSafetyFilterConfig
-
-from conftest import chromium_driver
+from conftest import chromium_driver, literal_controller
 
 SHIPPED = sorted(SCENARIO_DIR.glob("*.yaml"))
 
@@ -127,7 +125,7 @@ def test_a_run_where_nobody_leads_stops_as_stalled(scenario):
     # A follower robot (alpha = 0) and a follower human: nobody moves the object
     # (the paper's literal controller: the safety layer would take a human
     # this passive for a released object and move it on to the target).
-    scenario.controller.safety_filter = NoSafetyFilterConfig()
+    literal_controller(scenario)
     scenario.controller.policy = FollowerConfig()
     scenario.robot.simulate_arm = False
     scenario.simulation.stall_timeout_s = 2.0
@@ -147,8 +145,8 @@ def test_a_run_that_arrives_ends_at_the_target(scenario):
 def test_set_overrides_a_field_and_rejects_a_bad_key_or_value(tmp_path, capsys):
     out = tmp_path / "run"
     assert cli_main(["run", "--no-arm", "--no-html", "--duration", "0.5", "--out", str(out),
-                     "--set", "human.obstacle_reaction=khatib", "--set", "simulation.stall_timeout_s=3"]) == 0
-    for bad, words in (("human.obstacle_reactin=khatib", "unknown field"),
+                     "--set", "human.model.obstacle_reaction=khatib", "--set", "simulation.stall_timeout_s=3"]) == 0
+    for bad, words in (("human.model.obstacle_reactin=khatib", "unknown field"),
                        ("simulation.stall_timeout_s=soon", "expected a number"),
                        ("simulation.seed=1.5", "expected an integer"),
                        ("no_equals_sign", "KEY=VALUE")):
@@ -165,7 +163,7 @@ def test_a_run_that_leaves_the_workspace_stops_as_diverged(scenario, tmp_path):
     scenario.human.model = ReplayHumanConfig(csv=str(profile))
     scenario.controller.policy = FollowerConfig()
     scenario.robot.simulate_arm = False
-    literal = dc.replace(scenario, controller=dc.replace(scenario.controller, safety_filter=NoSafetyFilterConfig()))
+    literal = literal_controller(dc.replace(scenario, controller=dc.replace(scenario.controller)))
     summary = simulate(literal, duration_s=30.0).summary
     assert summary["end_reason"] == "diverged" and "left the workspace" in summary["error"]
     assert summary["simulated_s"] < 30.0

@@ -1,16 +1,25 @@
-"""The worked examples of docs/architecture.md: a new human model, a new
-policy and a new planner, each written outside the package and run."""
+"""The worked examples of docs/architecture.md: one variant of each of the five
+kinds (a human model, a policy, a planner, a safety filter, an arm), each
+written here, outside the package, registered with one line, loaded from a
+scenario file by its YAML tag and run in the real diagram."""
 
 import dataclasses as dc
+import textwrap
 import typing
 
 import numpy as np
+import pytest
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
+from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
-from cotransport.diagrams.settings import mpc_settings
+from cotransport.diagrams.scenario import ScenarioError, load_scenario, validate
+from cotransport.diagrams.variants import ARMS, HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, VariantError
 from cotransport.systems.humans import HumanTask
+from cotransport.systems.interfaces import ArmPorts, FilterPorts, LoggedOutput
 from cotransport.systems.mpc import FastMpc
+from cotransport.systems.object_dynamics import ObjectDynamics
 from cotransport.systems.policies import trust
 
 
@@ -21,10 +30,17 @@ class SteadyPushConfig:
     force_N: typing.List[float] = dc.field(default_factory=lambda: [0.0, 10.0, 0.0])
 
     name: typing.ClassVar[str] = "steady_push"
+    bracing_distance_m: typing.ClassVar[float] = 0.0
+
+    def problems(self):
+        return ()
 
     def make(self, task: HumanTask):
+        builder = DiagramBuilder()
         wrench = np.clip(np.concatenate([self.force_N, np.zeros(3)]), -task.u_max, task.u_max)
-        return ConstantVectorSource(wrench)
+        source = builder.AddSystem(ConstantVectorSource(wrench))
+        builder.ExportOutput(source.get_output_port(), "human_wrench")
+        return builder.Build()
 
 
 @dc.dataclass
@@ -33,44 +49,171 @@ class HalfTrustConfig:
 
     safe_stop: typing.ClassVar[bool] = True
     inferred_zone: typing.ClassVar[bool] = False
+    uses_trust: typing.ClassVar[bool] = True
     name: typing.ClassVar[str] = "half_trust"
+
+    def problems(self):
+        return ()
 
     def alpha(self, u_hat_h, u_h_measured, delta_thr):
         return min(0.5, trust(u_hat_h, u_h_measured, delta_thr))
 
 
-class CountingPlanner:
-    """A planner that wraps FastMpc and counts its calls (a new planner)."""
-
-    def __init__(self, settings):
-        self.settings, self._fast, self.calls = settings, FastMpc(settings), 0
-
-    def solve(self, S, previous=None, inferred_points=None, target=None, u_previous=None):
-        self.calls += 1
-        return self._fast.solve(S, previous, inferred_points, target, u_previous)
+SOLVES = []  # the states CountingPlanner was asked to plan from (a test's instrument)
 
 
-def test_a_new_human_model_plugs_in_by_its_config(scenario):
-    from pydrake.systems.framework import DiagramBuilder
+class CountingPlanner(FastMpc):
+    """FastMpc, noting every state it plans from."""
 
-    @dc.dataclass
-    class SteadyPush(SteadyPushConfig):
-        def make(self, task):
-            builder = DiagramBuilder()
-            source = builder.AddSystem(super().make(task))
-            builder.ExportOutput(source.get_output_port(), "human_wrench")
-            return builder.Build()
+    def solve(self, S, *args, **kwargs):
+        SOLVES.append(np.array(S))
+        return super().solve(S, *args, **kwargs)
 
-    scenario.human.model = SteadyPush(force_N=[0.0, 0.0, 30.0])
-    scenario.controller.policy = HalfTrustConfig()
+
+@dc.dataclass
+class CountingPlannerConfig:
+    """A planner that wraps FastMpc (a new planner)."""
+
+    name: typing.ClassVar[str] = "counting"
+
+    def problems(self):
+        return ()
+
+    def make(self, settings):
+        return CountingPlanner(settings)
+
+
+class ForceCap(LeafSystem):
+    """Clips each axis of the policy's force to +-cap_N (a new safety filter).
+    Input: nominal_robot_wrench (6). Outputs: robot_wrench (6), status (1:
+    capped 0/1)."""
+
+    def __init__(self, cap_N: float):
+        super().__init__()
+        self._cap = np.array([cap_N] * 3 + [np.inf] * 3)
+        self._nominal = self.DeclareVectorInputPort("nominal_robot_wrench", 6)
+        self.DeclareVectorOutputPort("robot_wrench", 6, lambda c, o: o.SetFromVector(
+            np.clip(self._nominal.Eval(c), -self._cap, self._cap)), prerequisites_of_calc={self._nominal.ticket()})
+        self.DeclareVectorOutputPort("status", 1, lambda c, o: o.SetFromVector(
+            [float(np.any(np.abs(self._nominal.Eval(c)) > self._cap))]), prerequisites_of_calc={self._nominal.ticket()})
+
+
+@dc.dataclass
+class ForceCapConfig:
+    force_cap_N: float = 20.0
+
+    name: typing.ClassVar[str] = "force_cap"
+
+    def problems(self):
+        if not self.force_cap_N > 0:
+            yield "force_cap_N", f"must be > 0, got {self.force_cap_N}"
+
+    def period_s(self, time_step):
+        return time_step  # memoryless on the policy's held wrench: at the ticks
+
+    def add_to(self, builder, task, inputs):
+        cap = builder.AddNamedSystem("safety_filter", ForceCap(self.force_cap_N))
+        builder.Connect(inputs.policy_wrench, cap.GetInputPort("nominal_robot_wrench"))
+        return FilterPorts(robot_wrench=cap.GetOutputPort("robot_wrench"), status=cap.GetOutputPort("status"))
+
+    def logged_outputs(self, task):
+        return (LoggedOutput("safety_status", "safety_", ("capped",)),)
+
+    def summary(self, log, task):
+        return {"filter": self.name, "capped_s": float(task.time_step * np.count_nonzero(self.active(log)))}
+
+    def active(self, log):
+        return np.nan_to_num(log["safety_capped"]) > 0.5
+
+
+class Speedometer(LeafSystem):
+    """|v| of the object, m/s. Input: object_state (12). Output: speed (1)."""
+
+    def __init__(self):
+        super().__init__()
+        state = self.DeclareVectorInputPort("object_state", 12)
+        self.DeclareVectorOutputPort("speed", BasicVector(1), lambda c, o: o.SetFromVector(
+            [np.linalg.norm(state.Eval(c)[6:9])]), prerequisites_of_calc={state.ticket()})
+
+
+@dc.dataclass
+class FreeObjectArmConfig:
+    """No arm at all: the free object, with a speedometer (a new arm)."""
+
+    name: typing.ClassVar[str] = "free_object"
+
+    def problems(self):
+        return ()
+
+    def add_to(self, builder, task):
+        obj = builder.AddNamedSystem("object", ObjectDynamics(task.params, task.start))
+        speed = builder.AddNamedSystem("speedometer", Speedometer())
+        builder.Connect(obj.GetOutputPort("object_state"), speed.get_input_port())
+        return ArmPorts(object_state=obj.GetOutputPort("object_state"), human_wrench=obj.GetInputPort("human_wrench"),
+                        robot_wrench=(obj.GetInputPort("robot_wrench"),), outputs={"object_speed": speed.get_output_port()})
+
+    def logged_outputs(self, task):
+        return (LoggedOutput("object_speed", "arm_", ("speed_m_per_s",)),)
+
+    def summary(self, log, task):
+        return {"model": self.name, "peak_speed_m_per_s": float(np.nanmax(log["arm_speed_m_per_s"]))}
+
+
+EXTENSIONS = ((HUMAN_MODELS, SteadyPushConfig), (POLICIES, HalfTrustConfig), (PLANNERS, CountingPlannerConfig),
+              (SAFETY_FILTERS, ForceCapConfig), (ARMS, FreeObjectArmConfig))
+
+
+@pytest.fixture
+def registered():
+    """The five registered, as a user's package would (one line each), for this test only."""
+    for kind, cls in EXTENSIONS:
+        kind.register(cls)
+    yield
+    for kind, cls in EXTENSIONS:
+        kind.unregister(cls)
+
+
+def test_the_five_new_variants_load_by_tag_and_run_in_the_real_diagram(registered, tmp_path):
+    path = tmp_path / "extended.yaml"
+    path.write_text(textwrap.dedent("""
+        human: {model: !SteadyPushConfig {force_N: [0.0, 0.0, 30.0]}}
+        robot: {arm: !FreeObjectArmConfig {}}
+        controller:
+          policy: !HalfTrustConfig {}
+          planner: counting
+          safety_filter: !ForceCapConfig {force_cap_N: 20.0}
+        """))
+    scenario = load_scenario(path, check_reach=False)
+    SOLVES.clear()
     result = simulate(scenario, duration_s=1.0)
-    assert result.summary["human_model"] == "steady_push" and result.summary["policy"] == "half_trust"
+    s = result.summary
+    assert result.error is None
+    assert (s["human_model"], s["policy"], s["planner"]) == ("steady_push", "half_trust", "counting")
+    assert len(SOLVES) == 20  # one plan per Ts
     np.testing.assert_allclose(result.log["uh_Fz"][:-1], 30.0)
-    assert result.log["z"][-1] > scenario.start.xyz[2]  # pushed up, the robot shares authority
     assert np.nanmax(result.log["alpha"]) <= 0.5
+    assert np.nanmax(np.abs(result.log["ur_Fz"])) <= 20.0 + 1e-12  # the filter's cap on the wrench applied
+    assert s["safety"]["filter"] == "force_cap" and s["safety"]["capped_s"] > 0  # the policy's asked for more
+    assert s["arm"] == {"model": "free_object", "peak_speed_m_per_s": pytest.approx(np.nanmax(
+        np.linalg.norm(np.column_stack([result.log[n] for n in ("vx", "vy", "vz")]), axis=1)), abs=1e-9)}
+    assert result.log["z"][-1] > scenario.start.xyz[2]  # pushed up, the robot sharing authority
 
 
-def test_a_new_planner_plugs_in_through_the_builder(scenario):
-    planner = CountingPlanner(mpc_settings(scenario))
-    result = simulate(scenario, duration_s=0.5, planner=planner)
-    assert result.error is None and planner.calls == 10  # one solve per Ts
+def test_an_unregistered_variant_is_an_error_naming_it(scenario):
+    scenario.controller.safety_filter = ForceCapConfig()
+    with pytest.raises(VariantError, match="controller.safety_filter: ForceCapConfig is not a registered safety"):
+        MakeCollaborativeTransportDiagram(scenario)
+    with pytest.raises(ScenarioError, match="field 'controller.safety_filter': ForceCapConfig is not a registered"):
+        validate(scenario, check_reach=False)
+
+
+def test_an_unregistered_tag_in_a_file_names_the_known_ones(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("robot: {arm: !FreeObjectArmConfig {}}\n")
+    with pytest.raises(ScenarioError, match="robot.arm.*unknown tag !FreeObjectArmConfig.*!KinematicArmConfig"):
+        load_scenario(path, check_reach=False)
+
+
+def test_a_class_that_lacks_its_kinds_interface_is_refused():
+    with pytest.raises(VariantError, match="HalfTrustConfig cannot be an arm: it lacks add_to, logged_outputs, summary"):
+        ARMS.register(HalfTrustConfig)

@@ -11,15 +11,14 @@ from cotransport.systems.force_sensor import ForceTorqueSensor
 from cotransport.diagrams.settings import human_task
 from cotransport.systems.humans import (BlendedHuman, HumanIntent, ReplayError, ReplayHuman, load_force_profile,
                                         plan_waypoints)
-from cotransport.systems.safety import NoSafetyFilterConfig
 
-from conftest import box
+from conftest import box, literal_controller
 
 
 @pytest.mark.parametrize("share", [0.3, 0.5])  # the default, and p of Assumption 1
 def test_follower_supplies_its_share_of_the_input_and_stays_gentle(scenario, share):
     scenario.human.model.follower_share = share
-    scenario.controller.safety_filter = NoSafetyFilterConfig()  # the paper's robot: (1 - p) u* and K1 u^h
+    literal_controller(scenario)  # the paper's robot: (1 - p) u* and K1 u^h
     result = simulate(scenario, duration_s=8.0)
     log = result.log
     F_h = np.column_stack([log[f"uh_F{a}"] for a in "xyz"])

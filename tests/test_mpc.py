@@ -44,7 +44,7 @@ def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scen
     assert np.all(np.abs(inputs) <= settings.u_max + 1e-6)
     # The speed limit holds (soft, so to within a mm/s).
     speeds = np.max(np.abs(states[:, 6:9]), axis=1)
-    assert speeds.max() <= scenario.controller.speed_limit_m_per_s + 1e-3
+    assert speeds.max() <= scenario.controller.mpc.speed_limit_m_per_s + 1e-3
 
 
 def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
@@ -58,10 +58,10 @@ def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
     points = object_surface_points(half, per_edge=5)
     obstacles = obstacle_set(scenario)
     clearance = min(obstacles.distances(object_points_W(S, points))[0].min() for S in states)
-    assert clearance >= scenario.controller.safety_margin_m - 1e-3
+    assert clearance >= scenario.controller.mpc.safety_margin_m - 1e-3
     # And by the exact box-box test (a lower bound on the distance to the panel).
     panel = obstacles.all[0]
-    assert -object_box_penetrations(states, half, panel).max() >= scenario.controller.safety_margin_m - 1e-3
+    assert -object_box_penetrations(states, half, panel).max() >= scenario.controller.mpc.safety_margin_m - 1e-3
     assert np.linalg.norm(states[-1, 0:3] - scenario.target_state[0:3]) < 0.02
 
 
@@ -87,7 +87,7 @@ def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
         largest = max(largest, float(np.max(np.abs(plan.x[:, 3:5]))))
         previous = plan
         S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
-    bound = scenario.controller.max_tilt_rad
+    bound = scenario.controller.mpc.max_tilt_rad
     assert bound - 0.05 < largest <= bound + 1e-6  # it leans against the bound, not past it
 
 
@@ -295,8 +295,9 @@ def test_the_condensed_cost_is_the_sum_over_the_rolled_out_states():
 def test_the_compiled_rows_are_the_numpy_reference(scenario, seed):
     """The obstacle rows (walls, workspace faces, boxes; ties between
     equidistant sample points broken alike) and the speed rows of the
-    compiled kernels against terms.obstacle_rows / terms.speed_rows, at
-    random poses near the obstacles and at level poses (exact ties)."""
+    compiled kernels against their numpy references (tests/mpc_references.py),
+    at random poses near the obstacles and at level poses (exact ties)."""
+    import mpc_references
     from cotransport.systems.mpc import kernels, terms
     scenario.obstacles = [wall("w", [0.75, 0.0, 0.0], [1.0, 0.0, 0.0]), box("b", [0.45, 0.3, 0.45], [0.1, 0.2, 0.3]),
                           box("c", [0.3, -0.35, 0.3], [0.05, 0.4, 0.05])]
@@ -306,19 +307,12 @@ def test_the_compiled_rows_are_the_numpy_reference(scenario, seed):
     x[:, 0:3] = rng.uniform([0.3, -0.4, 0.2], [0.7, 0.4, 0.7], size=(40, 3))
     x[20:, 3:6] = rng.normal(size=(20, 3)) * [0.3, 0.3, 2.0]  # the first 20 level: ties
     x[:, 6:] = rng.normal(size=(40, 6))
-    a_ref, lb_ref = terms.obstacle_rows(settings, x)
-    walls = settings.half_spaces.all
-    a, lb = kernels.wall_rows(x, settings.sample_points_O, np.array([o.point for o in walls]),
-                              np.array([o.normal for o in walls]), settings.rows_per_stage,
-                              settings.activation_distance_m, settings.safety_margin)
-    a_box, lb_box = kernels.box_rows(x, settings.half_size, np.array([o.center for o in settings.boxes]),
-                                     np.array([o.half_size for o in settings.boxes]),
-                                     settings.activation_distance_m, settings.safety_margin)
-    a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
+    a_ref, lb_ref = mpc_references.obstacle_rows(settings, x)
+    a, lb = terms.obstacle_rows(settings, x)
     assert np.array_equal(np.isfinite(lb), np.isfinite(lb_ref)) and np.isfinite(lb_ref).sum() > 100
     np.testing.assert_allclose(a, a_ref, atol=1e-12)
     np.testing.assert_allclose(lb[np.isfinite(lb)], lb_ref[np.isfinite(lb_ref)], atol=1e-12)
-    for compiled, reference in zip(kernels.speed_rows(x), terms.speed_rows(x)):
+    for compiled, reference in zip(kernels.speed_rows(x), mpc_references.speed_rows(x)):
         np.testing.assert_allclose(compiled, reference, atol=1e-12)
 
 

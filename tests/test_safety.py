@@ -11,14 +11,19 @@ from pydrake.systems.analysis import Simulator
 from cotransport.cli import main as cli_main
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
-from cotransport.diagrams.settings import arbiter_settings, barrier_settings, half_size
+from cotransport.diagrams.settings import arbiter_settings, half_size, transport_task
 from cotransport.systems.arbitration import MODE_RELEASED, decide
 from cotransport.systems.humans import ReplayHumanConfig
 from cotransport.systems.obstacles import object_box_penetrations
 from cotransport.systems.policies import FollowerConfig
 from cotransport.systems.safety import SafetyFilter, SafetyStatus, barrier_constraints
 
-from conftest import box, wall
+from conftest import box, literal_controller, wall
+
+
+def barrier_settings(scenario):
+    """The default safety filter's settings for the scenario's task."""
+    return scenario.controller.safety_filter.settings(transport_task(scenario))
 
 
 def _filter_output(settings, S, nominal, measured=np.zeros(6)):
@@ -155,7 +160,7 @@ def test_the_follower_branch_is_a_damped_admittance(scenario):
     follow = settings.K1 * measured[1] - (1 + settings.K1) * settings.follower_damping[1] * S[7]
     assert d.u_r[1] == pytest.approx((1 - d.alpha) * follow)
     # The paper's literal branch adds K1 u^h and no damping.
-    scenario.controller.safety_filter = __import__("cotransport.systems.safety", fromlist=["x"]).NoSafetyFilterConfig()
+    literal_controller(scenario)
     literal = decide(arbiter_settings(scenario), S, np.zeros(6), np.zeros(6), measured, latched=False)
     assert literal.u_r[1] == pytest.approx((1 - d.alpha) * settings.K1 * measured[1])
 

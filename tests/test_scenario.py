@@ -18,15 +18,16 @@ def test_the_three_required_scenarios_are_shipped():
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_scenarios_load_with_reachability_checked(name):
     scenario = load_scenario(shipped_scenario(name))
-    assert scenario.controller.time_step == 0.05 and scenario.controller.horizon == 20
+    assert scenario.controller.time_step == 0.05 and scenario.controller.mpc.horizon == 20
 
 
 def test_defaults_are_the_papers_table_one():
     c = Scenario().controller
-    assert (c.time_step, c.horizon, c.p, c.d_thr, c.v_thr) == (0.05, 20, 0.5, 0.15, 0.05)
-    assert (c.K1, c.K2, c.K3) == (1.0, 10.0, 0.005)
-    assert c.nu_thr == pytest.approx(np.pi / 6)
-    assert c.Q_s == [20, 20, 20, 1, 1, 1] and c.Q_i == [10, 10, 10, 100, 100, 100]
+    a = c.arbiter
+    assert (c.time_step, c.mpc.horizon, c.p, a.d_thr, a.v_thr) == (0.05, 20, 0.5, 0.15, 0.05)
+    assert (a.K1, a.K2, a.K3) == (1.0, 10.0, 0.005)
+    assert a.nu_thr == pytest.approx(np.pi / 6)
+    assert c.mpc.Q_s == [20, 20, 20, 1, 1, 1] and c.mpc.Q_i == [10, 10, 10, 100, 100, 100]
     assert Scenario().simulation.duration_s == 100.0
 
 
@@ -68,7 +69,7 @@ def _write(tmp_path, text):
     ("""
      obstacles:
        - {name: beside_goal, kind: box, center: [0.55, -0.56, 0.45], size: [0.1, 0.1, 0.1]}
-     """, "target.xyz", "closer than controller.safety_margin_m"),
+     """, "target.xyz", "closer than controller.mpc.safety_margin_m"),
     ("controller: {policy: bold}\n", "controller.policy", "must be one of"),
     ("obstacles: [{kind: cone}]\n", "obstacles[0].kind", "must be 'box' or 'wall'"),
     ("obstacles: [{kind: wall, normal: [0, 0, 0], point: [0, 0, -1]}]\n", "obstacles[0].normal", "nonzero"),

@@ -7,7 +7,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from cotransport.diagrams.builder import MakeDynamicArmObject
+from cotransport.diagrams.settings import transport_task
+from cotransport.systems.dynamic_arm import MakeDynamicArmDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import ScenarioError, load_scenario, shipped_scenario
 from cotransport.systems.ur5e import TORQUE_LIMITS_NM
@@ -21,7 +22,7 @@ def _dynamic(name="default", **overrides):
 def _arm_alone(scenario, human_wrench, robot_wrench):
     """The dynamic arm's diagram driven by constant wrenches."""
     builder = DiagramBuilder()
-    arm = builder.AddSystem(MakeDynamicArmObject(scenario))
+    arm = builder.AddSystem(MakeDynamicArmDiagram(scenario.robot.arm, transport_task(scenario)))
     for port, value in (("human_wrench", human_wrench), ("robot_wrench", robot_wrench)):
         source = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
         builder.Connect(source.get_output_port(), arm.GetInputPort(port))
@@ -126,7 +127,8 @@ def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
     same dynamic arm with unlimited torques keeps 29 mm, README)."""
     scenario = _dynamic("fig4_wall_unknown_to_human", **{"controller.policy": "trust_safe_stop",
                                                          "controller.safety_filter": "none",
-                                                         "human.change_intent": "false"})
+                                                         "controller.arbiter": "paper",
+                                                         "human.model.change_intent": "false"})
     summary = simulate(scenario).summary
     arm = summary["arm"]
     assert summary["safe_stop_s"] >= 1.0

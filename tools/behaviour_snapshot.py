@@ -21,8 +21,8 @@ RUNS = [  # (scenario, overrides)
     ("default", {}),
     ("fig3_box_known_to_human", {"controller.policy": "mpc_only"}),
     ("fig3_box_known_to_human", {"controller.policy": "trust_safe_stop"}),
-    ("fig3_box_known_to_human", {"controller.policy": "mpc_only", "human.obstacle_reaction": "khatib"}),
-    ("fig3_box_known_to_human", {"controller.policy": "trust_safe_stop", "human.obstacle_reaction": "khatib"}),
+    ("fig3_box_known_to_human", {"controller.policy": "mpc_only", "human.model.obstacle_reaction": "khatib"}),
+    ("fig3_box_known_to_human", {"controller.policy": "trust_safe_stop", "human.model.obstacle_reaction": "khatib"}),
     ("fig4_wall_unknown_to_human", {"controller.policy": "trust"}),
     ("fig4_wall_unknown_to_human", {"controller.policy": "trust_safe_stop"}),
     ("fig4_wall_unknown_to_human", {"controller.policy": "trust_safe_stop_io"}),
@@ -48,7 +48,7 @@ def snapshot(extra_overrides: dict | None = None) -> dict:
         key = name + "".join(f" {k}={v}" for k, v in sorted(overrides.items()))
         overrides = {**overrides, **(extra_overrides or {})}
         scenario = load_scenario(shipped_scenario(name), check_reach=False, **overrides)
-        scenario.controller.solve_time_budget_s = math.inf
+        scenario.controller.mpc.solve_time_budget_s = math.inf
         out[key] = _strip(simulate(scenario, duration_s=30.0).summary)
         print(key, out[key]["end_reason"], out[key].get("time_to_target_s"), flush=True)
     return out

@@ -9,7 +9,10 @@ u*: only test fixtures read it), and an output port ``intent``
 (:data:`INTENT_NAMES`); the diagram connects whichever it declares.
 
 A human model is chosen by its config dataclass (``human.model`` in a
-scenario), whose ``make(task)`` builds the system from a :class:`HumanTask`.
+scenario): its ``name``, ``problems()`` (``(field, problem)`` pairs),
+``make(task)``, which builds the system from a :class:`HumanTask`, and
+``bracing_distance_m``, how close to an obstacle it sees the human braces
+(0 for none: the run's stall diagnosis asks it).
 """
 
 from __future__ import annotations

@@ -140,8 +140,7 @@ _FELT_SCALE = 2.0  # the felt box's cross-section, in the object's
 
 @dc.dataclass
 class BlendedHumanConfig:
-    """``human.model: !BlendedHumanConfig {...}`` (the default; files of the
-    earlier schema: ``human.model: blended`` with these fields under ``human``)."""
+    """``human.model: !BlendedHumanConfig {...}`` (the default; shorthand ``blended``)."""
 
     # Baseline leadership: 0 a pure follower (Assumption 1), 1 a leader that
     # pulls along its own minimum-jerk plan. Obstacles it sees raise it.
@@ -193,6 +192,11 @@ class BlendedHumanConfig:
     torque_noise_Nm: float = 0.002
 
     name: typing.ClassVar[str] = "blended"
+
+    @property
+    def bracing_distance_m(self) -> float:
+        """How close to an obstacle it sees this human braces, m."""
+        return self.obstacle_brace_distance_m
 
     def problems(self):
         """(field, problem) pairs for every value out of range."""

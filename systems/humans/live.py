@@ -20,7 +20,7 @@ _NEVER = -1e9
 
 @dc.dataclass
 class LiveHumanConfig:
-    """``human.model: !LiveHumanConfig {...}`` (old files: ``live``; the command
+    """``human.model: !LiveHumanConfig {...}`` (shorthand ``live``; the command
     line's ``--live``): :class:`LiveHuman`."""
 
     # A held key pushes this hard along its axis (N) or turns this hard (N·m);
@@ -36,6 +36,7 @@ class LiveHumanConfig:
     torque_rate_Nm_per_s: float = 20.0
 
     name: typing.ClassVar[str] = "live"
+    bracing_distance_m: typing.ClassVar[float] = 0.0
 
     def problems(self):
         for key in ("key_force_N", "key_torque_Nm", "key_hold_s", "force_rate_N_per_s", "torque_rate_Nm_per_s"):

@@ -11,10 +11,11 @@ from cotransport.systems.humans.base import HumanTask
 
 @dc.dataclass
 class OracleFollowerConfig:
-    """``human.model: !OracleFollowerConfig {}`` (old files: ``oracle_follower``):
+    """``human.model: !OracleFollowerConfig {}`` (shorthand ``oracle_follower``):
     :class:`OracleFollowerFixture`, for tests only."""
 
     name: typing.ClassVar[str] = "oracle_follower"
+    bracing_distance_m: typing.ClassVar[float] = 0.0
 
     def problems(self):
         return ()

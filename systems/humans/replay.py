@@ -31,14 +31,15 @@ class ReplayError(ValueError):
 
 @dc.dataclass
 class ReplayHumanConfig:
-    """``human.model: !ReplayHumanConfig {csv: push.csv}`` (old files:
-    ``human.model: replay`` with ``human.replay_csv``): :class:`ReplayHuman`."""
+    """``human.model: !ReplayHumanConfig {csv: push.csv}`` (shorthand
+    ``replay``): :class:`ReplayHuman`."""
 
     # The CSV file (see the module doc); a relative path is relative to the
     # scenario file.
-    csv: str = ""
+    csv: str = dc.field(default="", metadata={"path": True})
 
     name: typing.ClassVar[str] = "replay"
+    bracing_distance_m: typing.ClassVar[float] = 0.0
 
     def problems(self):
         if not self.csv:

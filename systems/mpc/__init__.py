@@ -10,26 +10,26 @@ Problem (2), at time t with horizon N::
 
 Qs is diag(Q_s) on position and Euler angles and zero on the velocities (the
 paper's Table I gives Q_s for those six only). Table I states no units; we
-read Q_s per cm² and deg² (``controller.Q_s_position_unit_m``,
+read Q_s per cm² and deg² (``controller.mpc.Q_s_position_unit_m``,
 ``Q_s_angle_unit_deg``) and convert to SI here. Read in m² and rad² its
 position stiffness is sqrt(20/10) = 1.4 N/m and the robot can neither lead
 against nor resist any human force; per cm² it is 141 N/m.
 
 Additions the paper does not state, each a scenario option:
 
-* a terminal cost, the LQR cost-to-go at the target (``controller.terminal_cost``);
-* speed limits on every predicted state (``controller.speed_limit_m_per_s``,
+* a terminal cost, the LQR cost-to-go at the target (``controller.mpc.terminal_cost``);
+* speed limits on every predicted state (``controller.mpc.speed_limit_m_per_s``,
   ISO 10218-1's 250 mm/s for collaborative operation, and
   ``angular_speed_limit_rad_per_s``), soft (slack with an exact L1
   penalty). They keep the plan's forces small while it cruises, which is
   what lets a stiff plan coexist with the trust of equation (5): a plan that
   pulled with 100 N from the first step would read every lagging follower
   as a disagreement;
-* a rate limit on the planned wrench (``controller.force_rate_limit_N_per_s``,
+* a rate limit on the planned wrench (``controller.mpc.force_rate_limit_N_per_s``,
   100 N/s, and ``torque_rate_limit_Nm_per_s``, 10 N·m/s), from the wrench
   applied last: a partner who jerks 50 N onto the object in one period is
   one no follower can follow;
-* a bound on the planned roll and pitch (``controller.max_tilt_rad``, 0.5
+* a bound on the planned roll and pitch (``controller.mpc.max_tilt_rad``, 0.5
   rad, soft): a carried box stays near level, and the Z-Y-X angles are
   singular at pitch ±90 deg.
 
@@ -86,12 +86,12 @@ obstacle points, summed over the horizon (each stage weighted ``io_weight``).
 
 from cotransport.systems.mpc.fast import FastMpc, FastMpcConfig
 from cotransport.systems.mpc.reference import ReferencePlanner, ReferencePlannerConfig
-from cotransport.systems.mpc.settings import (MpcSettings, Plan, Planner, lqr_terminal_cost, plan_cost,
+from cotransport.systems.mpc.settings import (MpcConfig, MpcSettings, Plan, Planner, lqr_terminal_cost, plan_cost,
                                               plan_violation)
 from cotransport.systems.mpc.sparse import SparseMpc, SparseMpcConfig
 from cotransport.systems.mpc.system import DIAGNOSTIC_NAMES, MpcDiagnostics, MpcMemory, MpcPlanner
 from cotransport.systems.mpc.terms import braking_input
 
-__all__ = ["DIAGNOSTIC_NAMES", "FastMpc", "FastMpcConfig", "MpcDiagnostics", "MpcMemory", "MpcPlanner",
+__all__ = ["DIAGNOSTIC_NAMES", "FastMpc", "FastMpcConfig", "MpcConfig", "MpcDiagnostics", "MpcMemory", "MpcPlanner",
            "MpcSettings", "Plan", "Planner", "ReferencePlanner", "ReferencePlannerConfig", "SparseMpc",
            "SparseMpcConfig", "braking_input", "lqr_terminal_cost", "plan_cost", "plan_violation"]

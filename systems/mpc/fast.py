@@ -13,7 +13,7 @@ from cotransport.systems.daqp_qp import DaqpQpSolver
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
 from cotransport.systems.mpc import kernels
-from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, require_finite, require_no_nan,
+from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, obstacle_rows, require_finite, require_no_nan,
                                            solver_iterations_and_time, state_cost_terms)
 
 _SLACK_CURVATURE = 1.0  # quadratic weight on the slacks, per m² (their L1 weight is slack_weight)
@@ -53,6 +53,31 @@ class _RowGroup(typing.NamedTuple):
 # The parts of FastMpc.solve whose wall time a Plan reports (Plan.timings).
 FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "coefficient_updates", "qp_assembly",
                      "daqp", "extraction")
+
+
+class _Solution(typing.NamedTuple):
+    """The QP's solution (FastMpc._solve_screened)."""
+
+    z: np.ndarray
+    success: bool
+    iterations: int
+    solve_time_s: float
+    cost: float
+    status: str
+    iteration_limit: bool = False  # DAQP stopped at its iteration limit
+
+
+class _Laps:
+    """Wall time per part of one update: each call adds the time since the last to a part."""
+
+    def __init__(self):
+        self.timings = dict.fromkeys(FAST_UPDATE_PARTS, 0.0)
+        self._mark = time.perf_counter()
+
+    def __call__(self, part: str) -> None:
+        now = time.perf_counter()
+        self.timings[part] += now - self._mark
+        self._mark = now
 
 
 @dc.dataclass
@@ -149,11 +174,6 @@ class FastMpc:
         self._input_rows = np.eye(nu)
         self._input_band = _BAND_FRACTION * np.tile(s.u_max, N)
         self._input_band[:6] = np.inf
-        walls = s.half_spaces.all
-        self._wall_points = np.array([o.point for o in walls], float).reshape(-1, 3)
-        self._wall_normals = np.array([o.normal for o in walls], float).reshape(-1, 3)
-        self._box_centers = np.array([o.center for o in s.boxes], float) if s.boxes else None
-        self._box_half_sizes = np.array([o.half_size for o in s.boxes], float) if s.boxes else None
         if qp_solver not in ("daqp", "clarabel"):
             raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
         self._daqp = DaqpQpSolver(prog, iter_limit=_DAQP_ITERATION_LIMIT) if qp_solver == "daqp" else None
@@ -173,65 +193,81 @@ class FastMpc:
         S = np.asarray(S, float)
         if not np.all(np.isfinite(S)):
             raise FloatingPointError(f"object state is not finite: {S}")
-        timings = dict.fromkeys(FAST_UPDATE_PARTS, 0.0)
-        mark = time.perf_counter()
-
-        def lap(part):
-            nonlocal mark
-            now = time.perf_counter()
-            timings[part] += now - mark
-            mark = now
-
-        input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
-        input_lower[:6], input_upper[:6] = first_input_bounds(s, u_previous)
+        laps = _Laps()
         x_bar, u_bar, A, B, c = linearisation(s, S, previous)
-        lap("linearisation")
+        laps("linearisation")
         G, h = kernels.condense(S, A, B, c)
-        lap("condensing")
-        Q, b = state_cost_terms(s, S, x_bar[1:], inferred_points, target)
-        H, gradient = kernels.condensed_cost(A, B, h, Q, b, self._input_weight)
-        require_finite("the condensed QP's cost", H, gradient)
-        lap("cost")
-        self._cost.evaluator().UpdateCoefficients(H, gradient, 0.0, is_convex=True)
-        lap("coefficient_updates")
-        groups = self._row_groups(x_bar, G, h)
-        groups.append(_RowGroup(self._input_bounds, self._input_columns, self._input_rows, input_lower, input_upper,
-                                self._input_band, fixed_rows=True))
+        laps("condensing")
+        self._update_cost(S, x_bar, A, B, h, inferred_points, target, laps)
+        groups = self._row_groups(x_bar, G, h) + [self._input_group(u_previous)]
         for g in groups:
             require_finite("a row of the condensed QP", g.rows)
             require_no_nan("a bound of the condensed QP", g.lower, g.upper)
-
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
-        # Rows far from their bounds at the linearisation point are left out of
-        # the QP; a solution that violates one of them is solved again with
-        # every row of that group (so at most one solve more per group).
+        solution = self._solve_screened(groups, guess, laps)
+        if solution.iteration_limit:  # states deep in a violation: the same iteration, sparse
+            if self._fallback is None:
+                self._fallback = SparseMpc(s)
+            plan = self._fallback.solve(S, previous, inferred_points, target, u_previous)
+            plan.status = f"{solution.status}; then sparse: {plan.status}"
+            return plan
+        z, solve_time, iterations, cost, status = (solution.z, solution.solve_time_s, solution.iterations,
+                                                   solution.cost, solution.status)
+        success = solution.success and bool(np.all(np.isfinite(z)))
+        u = z[:nu].reshape(N, 6)
+        x = np.vstack([S, (G.reshape(12 * N, nu) @ z[:nu]).reshape(N, 12) + h])
+        laps("extraction")
+        return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
+                    cost=cost, status=status, timings=laps.timings)
+
+    def _update_cost(self, S, x_bar, A, B, h, inferred_points, target, laps) -> None:
+        """The condensed cost 0.5 U' H U + gradient' U of the stage costs, written into the program."""
+        Q, b = state_cost_terms(self.settings, S, x_bar[1:], inferred_points, target)
+        H, gradient = kernels.condensed_cost(A, B, h, Q, b, self._input_weight)
+        require_finite("the condensed QP's cost", H, gradient)
+        laps("cost")
+        self._cost.evaluator().UpdateCoefficients(H, gradient, 0.0, is_convex=True)
+        laps("coefficient_updates")
+
+    def _input_group(self, u_previous) -> "_RowGroup":
+        """The input bounds as a row group: U^r (+) U^h, the first input within
+        the rate limit of the wrench applied last."""
+        s, N = self.settings, self.settings.horizon
+        input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
+        input_lower[:6], input_upper[:6] = first_input_bounds(s, u_previous)
+        return _RowGroup(self._input_bounds, self._input_columns, self._input_rows, input_lower, input_upper,
+                         self._input_band, fixed_rows=True)
+
+    def _write_rows(self, groups, keep) -> None:
+        """Each group's kept rows into the program; a row left out is written
+        as an empty row without bounds."""
+        for g, kept in zip(groups, keep):
+            if g.fixed_rows:
+                g.binding.evaluator().set_bounds(np.where(kept, g.lower, -np.inf), np.where(kept, g.upper, np.inf))
+            else:
+                data, indices, indptr, lower, upper = kernels.screened_csc(g.rows, g.lower, g.upper, kept)
+                g.binding.evaluator().UpdateCoefficients(
+                    csc_matrix((data, indices, indptr), shape=g.rows.shape), lower, upper)
+
+    def _solve_screened(self, groups, guess, laps):
+        """Solve with the rows far from their bounds at the linearisation point
+        left out; a solution that violates one of them is solved again with
+        every row of that group (so at most one solve more per group).
+        Returns a _Solution (``iteration_limit`` when DAQP hit it)."""
         keep = [kernels.rows_near_bounds(g.rows, guess[g.columns], g.lower, g.upper, g.band) for g in groups]
-        lap("rows")
+        laps("rows")
         for _ in range(len(groups) + 1):
-            for g, kept in zip(groups, keep):
-                # A row left out is written as an empty row without bounds.
-                if g.fixed_rows:
-                    g.binding.evaluator().set_bounds(np.where(kept, g.lower, -np.inf), np.where(kept, g.upper, np.inf))
-                else:
-                    data, indices, indptr, lower, upper = kernels.screened_csc(g.rows, g.lower, g.upper, kept)
-                    g.binding.evaluator().UpdateCoefficients(
-                        csc_matrix((data, indices, indptr), shape=g.rows.shape), lower, upper)
-            lap("coefficient_updates")
+            self._write_rows(groups, keep)
+            laps("coefficient_updates")
             if self._daqp is not None:
                 result = self._daqp.solve(initial_guess=guess)
                 z, success, iterations, solve_time = result.z, result.success, result.iterations, result.solve_time_s
-                lap("qp_assembly")
-                timings["qp_assembly"] -= solve_time
-                timings["daqp"] += solve_time
+                laps("qp_assembly")
+                laps.timings["qp_assembly"] -= solve_time
+                laps.timings["daqp"] += solve_time
                 cost, status = result.cost, result.status
                 if not success:
-                    # DAQP's iteration limit (states deep in a violation): the
-                    # same iteration, sparse, with Clarabel.
-                    if self._fallback is None:
-                        self._fallback = SparseMpc(s)
-                    plan = self._fallback.solve(S, previous, inferred_points, target, u_previous)
-                    plan.status = f"{status}; then sparse: {plan.status}"
-                    return plan
+                    return _Solution(z, success, iterations, solve_time, cost, status, iteration_limit=True)
             else:
                 result = self._clarabel.Solve(self._prog, guess, self._options)
                 z, success = result.get_x_val(), bool(result.is_success())
@@ -247,24 +283,14 @@ class FastMpc:
             for index in violated_groups:
                 keep[index] = np.ones_like(keep[index])
             guess = z
-            lap("rows")
-        success = success and bool(np.all(np.isfinite(z)))
-        u = z[:nu].reshape(N, 6)
-        x = np.vstack([S, (G.reshape(12 * N, nu) @ z[:nu]).reshape(N, 12) + h])
-        lap("extraction")
-        return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
-                    cost=cost, status=status, timings=timings)
+            laps("rows")
+        return _Solution(z, success, iterations, solve_time, cost, status)
 
     def _row_groups(self, x_bar, G, h) -> list:
         """The QP's rows in the inputs (and slacks), by kind (_RowGroup)."""
         s = self.settings
         x = np.ascontiguousarray(x_bar[1:])
-        a, lb = kernels.wall_rows(x, s.sample_points_O, self._wall_points, self._wall_normals, s.rows_per_stage,
-                                  s.activation_distance_m, s.safety_margin)
-        if self._box_centers is not None:
-            a_box, lb_box = kernels.box_rows(x, s.half_size, self._box_centers, self._box_half_sizes,
-                                             s.activation_distance_m, s.safety_margin)
-            a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
+        a, lb = obstacle_rows(s, x)
         rows, lower = kernels.obstacle_group(a, lb, G, h)
         groups = [_RowGroup(self._obstacle_rows, self._obstacle_columns, rows, lower, self._obstacle_upper,
                             self._obstacle_band)]

@@ -25,6 +25,10 @@ class ReferencePlannerConfig:
 
     name: typing.ClassVar[str] = "reference"
 
+    def problems(self):
+        if not self.max_outer >= 1:
+            yield "max_outer", f"must be >= 1, got {self.max_outer}"
+
     def make(self, settings: MpcSettings) -> "ReferencePlanner":
         return ReferencePlanner(settings, max_outer=self.max_outer)
 

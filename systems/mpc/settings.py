@@ -1,18 +1,120 @@
-"""Problem (2)'s data and its solutions: :class:`MpcSettings`, :class:`Plan`,
-the :class:`Planner` interface every planner implements, and the true cost
-and violation of a plan (for comparisons)."""
+"""Problem (2)'s data and its solutions: :class:`MpcConfig` (the scenario's
+``controller.mpc``), :class:`MpcSettings`, :class:`Plan`, the
+:class:`Planner` interface every planner implements, and the true cost and
+violation of a plan (for comparisons)."""
 
-from __future__ import annotations
 
 import dataclasses as dc
 import functools
 import typing
+
+if typing.TYPE_CHECKING:
+    from cotransport.systems.interfaces import TransportTask
 
 import numpy as np
 
 from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
 from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
 from cotransport.systems.rotations import rotation_matrices_and_partials
+
+
+# The planned roll and pitch are bounded by this whatever max_tilt_rad says,
+# rad (80 deg): it keeps the iterates off the Euler singularity at ±90 deg.
+_MAX_PLANNED_TILT_RAD = 1.4
+# The route's via points clear the boxes by this much more than the plan's
+# own margin, m, so that tracking one does not hold the object on the margin.
+_ROUTE_EXTRA_CLEARANCE_M = 0.03
+# The route's detours keep the object this far inside the workspace's floor
+# and ceiling, m (a via point on a face would sit on the plan's workspace rows).
+_ROUTE_HEIGHT_CLEARANCE_M = 0.02
+
+
+@dc.dataclass
+class MpcConfig:
+    """``controller.mpc``: problem (2) (Table I) and what we add to it (see
+    :mod:`cotransport.systems.mpc`). The planner that solves it is
+    ``controller.planner``."""
+
+    # N, the horizon (Table I).
+    horizon: int = 20
+    # Q_s on (x, y, z, roll, pitch, yaw) and Q_i on (F, tau) (Table I).
+    Q_s: typing.List[float] = dc.field(default_factory=lambda: [20, 20, 20, 1, 1, 1])
+    Q_i: typing.List[float] = dc.field(default_factory=lambda: [10, 10, 10, 100, 100, 100])
+    # The units Q_s is written in (Table I states none); Q_i is per N² and
+    # (N·m)². We read Q_s per cm² and per deg²: in metres and radians Table I
+    # gives the plan a stiffness of 1.4 N/m (a 1 N push moves the object
+    # 0.7 m), with which no robot leads or resists anything. Set 1.0 and
+    # 57.2958 for the literal SI reading.
+    Q_s_position_unit_m: float = 0.01
+    Q_s_angle_unit_deg: float = 1.0
+    # Speed limits of the plan (soft constraints on every predicted state):
+    # ISO 10218-1's 250 mm/s for collaborative operation, and 0.5 rad/s.
+    speed_limit_m_per_s: float = 0.25
+    angular_speed_limit_rad_per_s: float = 0.5
+    # Rate limits of the planned wrench, N/s and N·m/s.
+    force_rate_limit_N_per_s: float = 100.0
+    torque_rate_limit_Nm_per_s: float = 10.0
+    # Terminal cost on S_N: "lqr" adds the infinite-horizon LQR cost-to-go of
+    # the model linearised at the target (Q = Q_s, R = Q_i). The paper states
+    # none; without it a 1 s horizon with no velocity weight overshoots the
+    # target by about its own distance. "none" is the paper's literal cost.
+    terminal_cost: str = "lqr"
+    # Clearance the planner keeps from every obstacle it knows, m.
+    safety_margin_m: float = 0.02
+    # Bound on the planned roll and pitch, rad (soft, like the speed limits,
+    # on every predicted state). The paper states none; a carried box stays
+    # near level, and the Z-Y-X angles are singular at pitch ±90 deg.
+    max_tilt_rad: float = 0.5
+    # Weight of the inferred obstacle zone penalty I_O (equation (6)) in the cost.
+    io_weight: float = 1.0
+    # Wall-clock budget of one MPC update, s; over it the fallback is used.
+    # Applied in real time only (cotransport run --realtime or --live): in
+    # simulation the planner's budget is DAQP's iteration limit, so that the
+    # same seed gives the same run whatever the machine's load.
+    solve_time_budget_s: float = 0.04
+
+    def problems(self):
+        if self.terminal_cost not in ("lqr", "none"):
+            yield "terminal_cost", f"must be 'lqr' or 'none', got {self.terminal_cost!r}"
+        if not self.horizon >= 1:
+            yield "horizon", f"must be >= 1, got {self.horizon}"
+        for key in ("solve_time_budget_s", "Q_s_position_unit_m", "Q_s_angle_unit_deg", "speed_limit_m_per_s",
+                    "angular_speed_limit_rad_per_s", "force_rate_limit_N_per_s", "torque_rate_limit_Nm_per_s",
+                    "max_tilt_rad"):
+            if not getattr(self, key) > 0:
+                yield key, f"must be > 0, got {getattr(self, key)}"
+        for key in ("safety_margin_m", "io_weight"):
+            if not getattr(self, key) >= 0:
+                yield key, f"must be >= 0, got {getattr(self, key)}"
+        for key, positive in (("Q_s", False), ("Q_i", True)):
+            values = getattr(self, key)
+            if len(values) != 6:
+                yield key, f"expected 6 numbers, got {len(values)}"
+            elif not all(v > 0 if positive else v >= 0 for v in values):
+                yield key, ("must be > 0 (Q_i is positive definite)" if positive
+                            else "must be >= 0 (Q_s is positive semidefinite)")
+
+    def settings(self, task: "TransportTask") -> "MpcSettings":
+        """Problem (2) for a task, in SI units, with its terminal cost and the
+        route from the start."""
+        Ts, half = task.time_step, task.half_size
+        lower, upper = task.obstacles.workspace_lower, task.obstacles.workspace_upper
+        settings = MpcSettings(
+            params=task.params, time_step=Ts, horizon=self.horizon,
+            Q_s=np.asarray(self.Q_s, float) / np.repeat(
+                [self.Q_s_position_unit_m ** 2, np.radians(self.Q_s_angle_unit_deg) ** 2], 3),
+            Q_i=np.asarray(self.Q_i, float), target=task.target, u_max=task.u_r_max + task.u_h_max,
+            obstacles=task.robot_known(with_workspace=True), half_size=half, safety_margin=self.safety_margin_m,
+            human_grasp_O=np.asarray(task.human_grasp_O, float), io_weight=self.io_weight,
+            speed_limit=self.speed_limit_m_per_s, angular_speed_limit=self.angular_speed_limit_rad_per_s,
+            max_tilt=min(self.max_tilt_rad, _MAX_PLANNED_TILT_RAD),
+            rate_limit=Ts * np.repeat([self.force_rate_limit_N_per_s, self.torque_rate_limit_Nm_per_s], 3),
+            route_margin=self.safety_margin_m + _ROUTE_EXTRA_CLEARANCE_M,
+            route_z_range=(lower[2] + half[2] + _ROUTE_HEIGHT_CLEARANCE_M,
+                           upper[2] - half[2] - _ROUTE_HEIGHT_CLEARANCE_M))
+        if self.terminal_cost == "lqr":
+            settings = dc.replace(settings, terminal_P=lqr_terminal_cost(settings))
+        return dc.replace(settings, route=settings.route_from(task.start[0:3]))
 
 
 @dc.dataclass(frozen=True)

@@ -1,0 +1,150 @@
+"""The dynamic arm (``robot.arm: !DynamicArmConfig {}``, shorthand
+``dynamic``): the UR5e and the object in a MultibodyPlant under the
+admittance controller (:mod:`cotransport.systems.ur5e_dynamic`), one diagram
+named ``object`` in the place of the kinematic arm's ObjectDynamics.
+
+Its ports: ``human_wrench`` and ``robot_wrench`` in (u^r, now a command to
+the admittance, not a force); ``object_state`` (measured from the plant),
+``arm_state`` (q, v), ``joint_positions``, ``joint_torques`` (the plant's
+net actuation), ``arm_tracking``, ``human_wrench_estimate`` (from the wrist
+reading, what the wrist sensor model reads), ``reference_object_state``,
+``arm_actuation`` out. Its systems: ``plant``, ``admittance``,
+``object_state``, ``wrist_sensor``, ``human_wrench_on_object``,
+``actuation_monitor``, ``joint_positions``.
+"""
+
+
+import dataclasses as dc
+import typing
+
+import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import MatrixGain
+
+from cotransport.systems.interfaces import ArmPorts, LoggedOutput, TransportTask, finite_or_none
+from cotransport.systems.kinematic_arm import JOINT_COLUMNS, arm_summary
+from cotransport.systems.object_dynamics import WRENCH_NAMES
+from cotransport.systems.ur5e import initial_joint_positions
+from cotransport.systems.ur5e_dynamic import (GRAVITY_W, ActuationMonitor, AdmittanceSettings, HumanWrenchOnObject,
+                                              ObjectStateFromPlant, Ur5eAdmittanceController, WristForceTorque,
+                                              make_arm_plant, weight_shares)
+
+# The diagram's outputs the transport diagram exports, and those it logs
+# besides the joints (JOINT_COLUMNS).
+EXPORTED = ("joint_positions", "joint_torques", "arm_tracking", "human_wrench_estimate", "reference_object_state",
+            "arm_actuation")
+LOGGED = (LoggedOutput("human_wrench_estimate", "uh_est_", WRENCH_NAMES),
+          LoggedOutput("arm_actuation", "arm_", tuple(f"peak_torque_fraction{i}" for i in range(1, 7))
+                       + ("torque_saturated_s",)))
+
+
+@dc.dataclass
+class DynamicArmConfig:
+    """``robot.arm: !DynamicArmConfig {}`` (shorthand ``dynamic``): the UR5e as
+    a plant under admittance control (:mod:`cotransport.systems.ur5e_dynamic`),
+    the diagram :func:`MakeDynamicArmDiagram` builds."""
+
+    # The joint servo's period, s: 2 ms, a UR e-Series controller's 500 Hz.
+    servo_period_s: float = 0.002
+    # Joint PD gains of the plant's actuators, N·m/rad and N·m·s/rad: about
+    # 4 Hz on the shoulder joints with the 10 kg object at arm's length.
+    position_gains: typing.List[float] = dc.field(default_factory=lambda: [4000.0, 4000.0, 4000.0,
+                                                                           400.0, 400.0, 400.0])
+    damping_gains: typing.List[float] = dc.field(default_factory=lambda: [300.0, 300.0, 300.0, 20.0, 20.0, 20.0])
+    # The admittance's period (the estimate, the virtual model, the inverse
+    # kinematics and the feed-forward), s: 4 ms, half the servo rate, for the
+    # simulation's speed (the joint servo in the plant stays at 2 ms); between
+    # its updates the desired joints move on at their desired speed. 0.002
+    # runs it at the servo rate, as URScript does (measured: 1.2-1.5x the wall
+    # time). At 10 ms the loop was unstable with an estimate a period old; with
+    # this one it holds on the nominal runs but not under every safe stop.
+    admittance_period_s: float = 0.004
+
+    name: typing.ClassVar[str] = "dynamic"
+
+    def problems(self):
+        if not self.servo_period_s > 0:
+            yield "servo_period_s", f"must be > 0, got {self.servo_period_s}"
+        for field in ("position_gains", "damping_gains"):
+            values = getattr(self, field)
+            if len(values) != 6 or any(not v >= 0 for v in values):
+                yield field, f"must be 6 values >= 0, got {values}"
+        if not self.admittance_period_s >= self.servo_period_s:
+            yield "admittance_period_s", f"must be >= servo_period_s ({self.servo_period_s}), got {self.admittance_period_s}"
+
+    def add_to(self, builder, task: TransportTask) -> ArmPorts:
+        arm = builder.AddNamedSystem("object", MakeDynamicArmDiagram(self, task))
+        return ArmPorts(object_state=arm.GetOutputPort("object_state"), human_wrench=arm.GetInputPort("human_wrench"),
+                        robot_wrench=(arm.GetInputPort("robot_wrench"),),
+                        sensed_human_wrench=arm.GetOutputPort("human_wrench_estimate"),
+                        joint_state=arm.GetOutputPort("arm_state"),
+                        joint_positions=arm.GetOutputPort("joint_positions"),
+                        outputs={name: arm.GetOutputPort(name) for name in EXPORTED})
+
+    def logged_outputs(self, task: TransportTask) -> tuple:
+        return JOINT_COLUMNS + LOGGED
+
+    def summary(self, log: dict, task: TransportTask) -> dict | None:
+        # The plant's net actuation over every servo step.
+        peak = np.array([log[f"arm_peak_torque_fraction{i}"][-1] for i in range(1, 7)])
+        summary = arm_summary(log, task.time_step, "dynamic", peak)
+        error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
+        # The estimate at a tick is the controller's last (one admittance period old).
+        summary.update({
+            "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
+            "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
+            "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),
+        })
+        return summary
+
+
+def MakeDynamicArmDiagram(config: DynamicArmConfig, task: TransportTask) -> Diagram:
+    """The plant, its admittance controller and sensors, wired (see module doc)."""
+    builder = DiagramBuilder()
+    plant, arm, body = make_arm_plant(task.mount, task.params, config.servo_period_s,
+                                      (config.position_gains, config.damping_gains))
+    builder.AddNamedSystem("plant", plant)
+    q0 = initial_joint_positions(task.mount, task.start)
+    plant.SetDefaultPositions(arm, q0)
+    robot_share, human_share = weight_shares(task.mount.grasp_offset_O, task.human_grasp_O)
+    settings = AdmittanceSettings(mount=task.mount, params=task.params, object_mass=task.params.mass,
+                                  object_inertia=np.asarray(task.params.inertia_diagonal, float),
+                                  robot_weight_share=robot_share, human_grasp_O=np.asarray(task.human_grasp_O, float),
+                                  period_s=config.admittance_period_s)
+    controller = builder.AddNamedSystem("admittance", Ur5eAdmittanceController(settings, task.start, q0))
+    state = builder.AddNamedSystem("object_state", ObjectStateFromPlant(plant, task.time_step, task.start))
+    wrist = builder.AddNamedSystem("wrist_sensor", WristForceTorque(plant))
+    human = builder.AddNamedSystem("human_wrench_on_object", HumanWrenchOnObject(
+        body.index(), task.human_grasp_O, -human_share * task.params.mass * GRAVITY_W[2]))
+    builder.Connect(plant.get_state_output_port(), state.GetInputPort("plant_state"))
+    builder.Connect(plant.get_state_output_port(), wrist.GetInputPort("plant_state"))
+    builder.Connect(plant.get_reaction_forces_output_port(), wrist.GetInputPort("reaction_forces"))
+    builder.Connect(plant.get_state_output_port(arm), controller.GetInputPort("arm_state"))
+    builder.Connect(plant.get_generalized_acceleration_output_port(arm), controller.GetInputPort("arm_acceleration"))
+    builder.Connect(wrist.GetOutputPort("wrist_wrench"), controller.GetInputPort("wrist_wrench"))
+    builder.Connect(controller.GetOutputPort("desired_state"), plant.get_desired_state_input_port(arm))
+    builder.Connect(controller.GetOutputPort("feedforward_torque"), plant.get_actuation_input_port(arm))
+    builder.Connect(plant.get_body_poses_output_port(), human.GetInputPort("body_poses"))
+    builder.Connect(human.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port())
+    builder.ExportInput(human.GetInputPort("human_wrench"), "human_wrench")
+    builder.ExportInput(controller.GetInputPort("robot_wrench"), "robot_wrench")
+    builder.ExportOutput(state.GetOutputPort("object_state"), "object_state")
+    _export_arm_outputs(builder, config, plant, arm, controller)
+    diagram = builder.Build()
+    diagram.set_name("object")
+    return diagram
+
+
+def _export_arm_outputs(builder, config: DynamicArmConfig, plant, arm, controller) -> None:
+    """The arm's state, torques, actuation peaks, tracking and estimates, exported."""
+    builder.ExportOutput(plant.get_state_output_port(arm), "arm_state")
+    builder.ExportOutput(plant.get_net_actuation_output_port(arm), "joint_torques")
+    monitor = builder.AddNamedSystem("actuation_monitor", ActuationMonitor(config.servo_period_s))
+    builder.Connect(plant.get_net_actuation_output_port(arm), monitor.get_input_port())
+    builder.ExportOutput(monitor.get_output_port(), "arm_actuation")
+    builder.ExportOutput(controller.GetOutputPort("tracking"), "arm_tracking")
+    builder.ExportOutput(controller.GetOutputPort("human_wrench_estimate"), "human_wrench_estimate")
+    builder.ExportOutput(controller.GetOutputPort("reference_object_state"), "reference_object_state")
+    positions = builder.AddNamedSystem("joint_positions", MatrixGain(np.hstack([np.eye(6), np.zeros((6, 6))])))
+    builder.Connect(plant.get_state_output_port(arm), positions.get_input_port())
+    builder.ExportOutput(positions.get_output_port(), "joint_positions")
