@@ -35,6 +35,7 @@ def _closed_loop(settings, steps, S0):
     return np.array(history), np.array(inputs)
 
 
+@pytest.mark.slow
 def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scenario):
     settings = mpc_settings(scenario)
     states, inputs = _closed_loop(settings, 200, scenario.start_state)
@@ -47,6 +48,7 @@ def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scen
     assert speeds.max() <= scenario.controller.mpc.speed_limit_m_per_s + 1e-3
 
 
+@pytest.mark.slow
 def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
     # A panel 2 cm thick, thinner than the spacing of the sample points.
     scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.02, 0.3]),
@@ -73,6 +75,7 @@ def test_a_target_inside_an_obstacle_is_rejected_at_load_time(tmp_path):
         load_scenario(path)
 
 
+@pytest.mark.slow
 def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
     # A target rolled 1 rad and pitched -0.8 rad: the plan turns toward it only as far as the bound.
     settings = mpc_settings(scenario)
@@ -112,6 +115,7 @@ def test_linearisation_matches_finite_differences(scenario):
     np.testing.assert_allclose(A[3] @ x_bar[3] + B[3] @ u_bar[3] + c[3], step(x_bar[3], u_bar[3]), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_condensed_daqp_and_sparse_clarabel_plans_agree(scenario):
     """Two formulations of the same QP and two solvers: the plans coincide."""
     scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.04, 0.3], known_by="robot")]
@@ -152,7 +156,8 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
             return plan
 
     from pydrake.systems.analysis import Simulator
-    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step, solve_time_budget_s=0.04)
+    # No wall-clock budget: the fallbacks come from the injected failures, not the machine's load.
+    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step, solve_time_budget_s=np.inf)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     S = scenario.start_state.copy()
@@ -295,9 +300,8 @@ def test_the_condensed_cost_is_the_sum_over_the_rolled_out_states():
 def test_the_compiled_rows_are_the_numpy_reference(scenario, seed):
     """The obstacle rows (walls, workspace faces, boxes; ties between
     equidistant sample points broken alike) and the speed rows of the
-    compiled kernels against their numpy references (tests/mpc_references.py),
-    at random poses near the obstacles and at level poses (exact ties)."""
-    import mpc_references
+    compiled kernels against terms.obstacle_rows / terms.speed_rows, at
+    random poses near the obstacles and at level poses (exact ties)."""
     from cotransport.systems.mpc import kernels, terms
     scenario.obstacles = [wall("w", [0.75, 0.0, 0.0], [1.0, 0.0, 0.0]), box("b", [0.45, 0.3, 0.45], [0.1, 0.2, 0.3]),
                           box("c", [0.3, -0.35, 0.3], [0.05, 0.4, 0.05])]
@@ -307,12 +311,19 @@ def test_the_compiled_rows_are_the_numpy_reference(scenario, seed):
     x[:, 0:3] = rng.uniform([0.3, -0.4, 0.2], [0.7, 0.4, 0.7], size=(40, 3))
     x[20:, 3:6] = rng.normal(size=(20, 3)) * [0.3, 0.3, 2.0]  # the first 20 level: ties
     x[:, 6:] = rng.normal(size=(40, 6))
-    a_ref, lb_ref = mpc_references.obstacle_rows(settings, x)
-    a, lb = terms.obstacle_rows(settings, x)
+    a_ref, lb_ref = terms.obstacle_rows(settings, x)
+    walls = settings.half_spaces.all
+    a, lb = kernels.wall_rows(x, settings.sample_points_O, np.array([o.point for o in walls]),
+                              np.array([o.normal for o in walls]), settings.rows_per_stage,
+                              settings.activation_distance_m, settings.safety_margin)
+    a_box, lb_box = kernels.box_rows(x, settings.half_size, np.array([o.center for o in settings.boxes]),
+                                     np.array([o.half_size for o in settings.boxes]),
+                                     settings.activation_distance_m, settings.safety_margin)
+    a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
     assert np.array_equal(np.isfinite(lb), np.isfinite(lb_ref)) and np.isfinite(lb_ref).sum() > 100
     np.testing.assert_allclose(a, a_ref, atol=1e-12)
     np.testing.assert_allclose(lb[np.isfinite(lb)], lb_ref[np.isfinite(lb_ref)], atol=1e-12)
-    for compiled, reference in zip(kernels.speed_rows(x), mpc_references.speed_rows(x)):
+    for compiled, reference in zip(kernels.speed_rows(x), terms.speed_rows(x)):
         np.testing.assert_allclose(compiled, reference, atol=1e-12)
 
 

@@ -13,7 +13,7 @@ from cotransport.systems.daqp_qp import DaqpQpSolver
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
 from cotransport.systems.mpc import kernels
-from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, obstacle_rows, require_finite, require_no_nan,
+from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, require_finite, require_no_nan,
                                            solver_iterations_and_time, state_cost_terms)
 
 _SLACK_CURVATURE = 1.0  # quadratic weight on the slacks, per m² (their L1 weight is slack_weight)
@@ -174,6 +174,11 @@ class FastMpc:
         self._input_rows = np.eye(nu)
         self._input_band = _BAND_FRACTION * np.tile(s.u_max, N)
         self._input_band[:6] = np.inf
+        walls = s.half_spaces.all
+        self._wall_points = np.array([o.point for o in walls], float).reshape(-1, 3)
+        self._wall_normals = np.array([o.normal for o in walls], float).reshape(-1, 3)
+        self._box_centers = np.array([o.center for o in s.boxes], float) if s.boxes else None
+        self._box_half_sizes = np.array([o.half_size for o in s.boxes], float) if s.boxes else None
         if qp_solver not in ("daqp", "clarabel"):
             raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
         self._daqp = DaqpQpSolver(prog, iter_limit=_DAQP_ITERATION_LIMIT) if qp_solver == "daqp" else None
@@ -290,7 +295,12 @@ class FastMpc:
         """The QP's rows in the inputs (and slacks), by kind (_RowGroup)."""
         s = self.settings
         x = np.ascontiguousarray(x_bar[1:])
-        a, lb = obstacle_rows(s, x)
+        a, lb = kernels.wall_rows(x, s.sample_points_O, self._wall_points, self._wall_normals, s.rows_per_stage,
+                                  s.activation_distance_m, s.safety_margin)
+        if self._box_centers is not None:
+            a_box, lb_box = kernels.box_rows(x, s.half_size, self._box_centers, self._box_half_sizes,
+                                             s.activation_distance_m, s.safety_margin)
+            a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
         rows, lower = kernels.obstacle_group(a, lb, G, h)
         groups = [_RowGroup(self._obstacle_rows, self._obstacle_columns, rows, lower, self._obstacle_upper,
                             self._obstacle_band)]

@@ -229,7 +229,7 @@ def _smallest(values, count):
 @numba.njit(cache=True)
 def wall_rows(x_bar, points_O, wall_points, wall_normals, rows, activation, margin):
     """Half-space rows of :func:`cotransport.systems.mpc.terms.obstacle_rows`
-    (their numpy reference: tests/mpc_references.py): per stage the ``rows`` (sample point, wall) pairs
+    (its numpy reference): per stage the ``rows`` (sample point, wall) pairs
     of smallest distance, in a stable order, n' P_i(S) >= n' q + margin
     linearised at x_bar. ``wall_normals`` point into the walls. Returns
     (a (N, rows, 12), lb (N, rows)); unused rows a = 0, lb = -inf."""
@@ -343,7 +343,7 @@ def box_rows(x_bar, half, centers, half_sizes, activation, margin):
 @numba.njit(cache=True)
 def speed_rows(x_bar):
     """(v_W, w_B) of the predicted states linearised, J_k S_k + offset_k, as
-    its numpy reference in tests/mpc_references.py."""
+    :func:`cotransport.systems.mpc.terms.speed_rows` (its numpy reference)."""
     N = x_bar.shape[0]
     J = np.zeros((N, 6, 12))
     offset = np.zeros((N, 6))

@@ -7,10 +7,9 @@ import typing
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
-from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.terms import (add_tilt_limit, first_input_bounds, linearisation, obstacle_rows,
-                                           require_finite, require_no_nan, solver_iterations_and_time,
+                                           require_finite, require_no_nan, solver_iterations_and_time, speed_rows,
                                            state_cost_terms)
 
 
@@ -108,7 +107,7 @@ class SparseMpc:
             self._obstacle_rows[k].evaluator().UpdateCoefficients(
                 np.hstack([a[k], slack_column[k]]), lb[k], np.full(s.obstacle_rows_per_stage, np.inf))
         if self._speed_rows:
-            J, offset = kernels.speed_rows(np.ascontiguousarray(x_bar[1:]))
+            J, offset = speed_rows(x_bar[1:])
             require_finite("a speed row", J, offset)
             for k, binding in enumerate(self._speed_rows):
                 rows = np.zeros((12, 18))
