@@ -30,9 +30,11 @@ sensor's measurement of it and shares authority accordingly:
   ``Rdot_t · (o - R_t) / ||o - R_t|| > v_thr`` (we normalise the direction so
   that v_thr is a speed, m/s, as Table I's units say).
 
-With the safety layer on (``controller.safety_filter: !BrakingBarrierConfig``,
-the default; :mod:`cotransport.systems.safety`), three changes to the policy,
-all off for the paper's literal ``none``:
+With the safety layer (``controller.safety_filter: !BrakingBarrierConfig``,
+the default; :mod:`cotransport.systems.safety`) three changes to the policy
+go, each a field of :class:`ArbiterConfig` (``admittance_follower``,
+``release_detection``, ``opposition_memory``), on by default and off in its
+``paper`` preset, the paper's literal policy:
 
 * the follower branch renders an admittance, ``K1 u^h - (1 + K1) D [v_W;
   w_B]`` (``follower_damping``): the paper's ``K1 u^h`` makes the pair
@@ -73,12 +75,15 @@ Two choices the paper leaves open, each a switch (defaults in brackets):
   velocity term; with it alone a 50 N push still drives the object into the
   wall. We subtract the measured human wrench as well; false gives the
   literal formula.
-* ``safe_stop_latch`` [true]: once braking has stopped the object, Rdot is
+* ``safe_stop_latch`` [false; true in the ``paper`` preset]: once braking has stopped the object, Rdot is
   below v_thr and (8) releases, the robot follows the still-pushing human for
   one step, and (8) fires again: the object creeps into the wall in
   increments. Latched, safe stop holds while alpha < 1/2, R_t stays within
   d_thr, and the object still approaches or the human still pushes toward
-  the obstacle. False gives the literal, memoryless condition.
+  the obstacle. False gives the literal, memoryless condition; with the
+  safety layer the barrier keeps a braked object from creeping into the
+  wall, and latched, the stop held a pair whose target lies within d_thr of
+  a wall at a standstill (Fig. 3: 12 s, 5 cm short).
 
 Equation (7)'s safe stop is a force; we brake the rotation the same way (the
 torque that stops the angular velocity in one period, K2/M times the

@@ -32,7 +32,7 @@ class KinematicArmConfig:
     named ``object``) directly, and :class:`Ur5eArm` (``ur5e``, unless
     ``robot.simulate_arm`` is false) follows it by inverse kinematics and
     reports the torques it would need. For the arm as a plant see
-    :class:`cotransport.systems.ur5e_dynamic.DynamicArmConfig`."""
+    :class:`cotransport.systems.dynamic_arm.DynamicArmConfig`."""
 
     name: typing.ClassVar[str] = "kinematic"
 

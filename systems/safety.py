@@ -3,8 +3,9 @@ object able to stop before every obstacle the robot knows, and inside the
 workspace, whatever the human does within U^h.
 
 It acts after the policy, for every policy (``controller.safety_filter``):
-:class:`NoSafetyFilterConfig` (``none``) passes the policy's wrench through,
-the paper's literal controller; :class:`BrakingBarrierConfig` (``barrier``,
+:class:`NoSafetyFilterConfig` (``none``) passes the policy's wrench through
+(with ``controller.arbiter: paper``, the paper's literal controller);
+:class:`BrakingBarrierConfig` (``barrier``,
 the default) filters it through a braking-distance control barrier function
 (Ames et al. 2019), in the discrete time the robot acts in: its own period
 Ts (``time_step_s``, 12.5 ms, 80 Hz by default), a whole fraction of the

@@ -206,8 +206,8 @@ class Plan:
 class Planner(typing.Protocol):
     """What :class:`~cotransport.systems.mpc.system.MpcPlanner` calls: one
     solve of problem (2) per tick. ``FastMpc``, ``SparseMpc`` and
-    ``ReferencePlanner`` implement it; so may any object a user passes to
-    ``MakeCollaborativeTransportDiagram(..., planner=...)``."""
+    ``ReferencePlanner`` implement it; so does the planner any registered
+    planner config (``controller.planner``) makes."""
 
     settings: MpcSettings
 
