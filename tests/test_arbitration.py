@@ -183,12 +183,14 @@ def _run(name, policy, **overrides):
     return simulate(scenario, duration_s=30.0).summary
 
 
+@pytest.mark.slow
 def test_fig4_without_safe_stop_the_object_hits_the_wall():
     summary = _run("fig4_wall_unknown_to_human", "trust")
     assert not summary["collision_free"]
     assert summary["collisions"][0]["known_by"] == "robot"
 
 
+@pytest.mark.slow
 def test_fig4_with_safe_stop_the_object_stops_short_of_the_wall():
     summary = _run("fig4_wall_unknown_to_human", "trust_safe_stop")
     assert summary["collision_free"]
@@ -197,6 +199,7 @@ def test_fig4_with_safe_stop_the_object_stops_short_of_the_wall():
     assert summary["reached_target"]  # and the human, stopped, gave way to the plan around it
 
 
+@pytest.mark.slow
 def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
     # With the human whose repulsion acts on the perceived gap (Khatib's
     # potential), as the paper's Fig. 3 shows. The default, bracing human
@@ -209,6 +212,7 @@ def test_fig3_mpc_only_hits_the_box_the_robot_does_not_know():
     assert any(c["known_by"] == "human" for c in summary["collisions"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("obstacle_reaction", ["brace", "khatib"])
 def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half(obstacle_reaction):
     scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
@@ -224,6 +228,7 @@ def test_fig3_trust_safe_stop_avoids_the_box_with_alpha_below_half(obstacle_reac
     assert np.min(log["alpha"][near_box]) < 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["trust", "trust_safe_stop"])
 def test_fig4_with_the_default_safety_layer_the_wall_is_never_touched(policy):
     summary = _run("fig4_wall_unknown_to_human", policy, **{"controller.safety_filter": "barrier", "controller.arbiter": "with_safety_layer"})

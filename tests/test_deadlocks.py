@@ -9,6 +9,7 @@ from cotransport.studies.configurations import configuration_overrides
 from conftest import box
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("configuration", ["mpc_only", "trust_safe_stop", "trust_safe_stop+barrier"])
 def test_past_the_obstacles_the_plan_lets_the_human_carry_on_to_the_target(scenario, configuration):
     """Seed 0's trial 2: the pair passes under a box both know beside a panel

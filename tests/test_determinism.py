@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
@@ -23,6 +24,7 @@ def _fig3_mpc_only():
     return simulate(scenario, duration_s=6.0).log
 
 
+@pytest.mark.slow
 def test_a_run_does_not_depend_on_the_machines_load():
     quiet = _fig3_mpc_only()
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
@@ -42,6 +44,7 @@ def _strip(summary):
     return summary
 
 
+@pytest.mark.slow
 def test_a_study_trial_rerun_alone_gives_the_studys_result(tmp_path):
     _, _, paths = draw_scenarios(1, seed=0, out_dir=tmp_path)
     for configuration in ("trust_safe_stop", "trust_safe_stop+barrier"):

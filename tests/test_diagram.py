@@ -33,6 +33,7 @@ def test_the_diagram_builds_without_meshcat_with_named_pieces_and_ports(scenario
     assert np.all(np.isfinite(S)) and np.linalg.norm(S[6:9]) > 0.01  # it moves
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_every_shipped_scenario_simulates_with_the_arm(path):
     scenario = load_scenario(path)
@@ -44,6 +45,7 @@ def test_every_shipped_scenario_simulates_with_the_arm(path):
     assert result.summary["mpc"]["fallback_brake_steps"] == 0
 
 
+@pytest.mark.slow
 def test_cli_run_writes_the_three_files(tmp_path, capsys):
     code = cli_main(["run", "--duration", "2", "--out", str(tmp_path)])
     assert code == 0
@@ -97,6 +99,7 @@ def _arm_drawn(image):
     return image.std() > 10 and (image.sum(axis=-1) < 150).sum() > 500
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arm", ["kinematic", "dynamic"])
 def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path, arm):
     assert cli_main(["run", "--duration", "1", "--set", f"robot.arm={arm}", "--out", str(tmp_path)]) == 0
@@ -109,6 +112,7 @@ def test_the_saved_meshcat_page_renders_the_arm_and_the_object(tmp_path, arm):
     assert image.std() > 10, "a blank page"
 
 
+@pytest.mark.slow
 def test_a_full_length_recording_renders(tmp_path):
     """Fig. 4 to the target (11 s, a 17 MB page) renders, the arm large in the view."""
     assert cli_main(["run", "--scenario", str(shipped_scenario("fig4_wall_unknown_to_human")),
@@ -121,6 +125,7 @@ def test_a_full_length_recording_renders(tmp_path):
     assert image.std() > 10, "a blank page"
 
 
+@pytest.mark.slow
 def test_a_run_where_nobody_leads_stops_as_stalled(scenario):
     # A follower robot (alpha = 0) and a follower human: nobody moves the object
     # (the paper's literal controller: the safety layer would take a human
@@ -135,6 +140,7 @@ def test_a_run_where_nobody_leads_stops_as_stalled(scenario):
     assert summary["stall_cause"] == "other"  # no obstacle, no route: nobody pushes
 
 
+@pytest.mark.slow
 def test_a_run_that_arrives_ends_at_the_target(scenario):
     scenario.robot.simulate_arm = False
     summary = simulate(scenario, duration_s=20.0).summary
@@ -156,6 +162,7 @@ def test_set_overrides_a_field_and_rejects_a_bad_key_or_value(tmp_path, capsys):
         assert words in err and err.count("\n") == 1, err
 
 
+@pytest.mark.slow
 def test_a_run_that_leaves_the_workspace_stops_as_diverged(scenario, tmp_path):
     # A recorded human pushing 60 N along x forever, and a robot that mirrors it.
     profile = tmp_path / "push.csv"

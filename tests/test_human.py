@@ -15,6 +15,7 @@ from cotransport.systems.humans import (BlendedHuman, HumanIntent, ReplayError, 
 from conftest import box, literal_controller
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("share", [0.3, 0.5])  # the default, and p of Assumption 1
 def test_follower_supplies_its_share_of_the_input_and_stays_gentle(scenario, share):
     scenario.human.model.follower_share = share
@@ -153,6 +154,7 @@ def _forces(scenario, seed):
     return np.array(forces)
 
 
+@pytest.mark.slow
 def test_same_seed_same_forces_other_seed_other_noise(scenario):
     a, b, c = _forces(scenario, 7), _forces(scenario, 7), _forces(scenario, 8)
     np.testing.assert_array_equal(a, b)

@@ -78,6 +78,7 @@ def _column(rows, name):
     return [float(r[name]) for r in rows if r[name] != "nan"]
 
 
+@pytest.mark.slow
 def test_a_person_starts_pushes_with_a_key_and_quits_in_a_real_browser(tmp_path):
     rows, summary, alpha_shown = _play(tmp_path, "scenarios/default.yaml",
                                        lambda driver: _press(driver, "w", times=25, every_s=0.1))
@@ -89,6 +90,7 @@ def test_a_person_starts_pushes_with_a_key_and_quits_in_a_real_browser(tmp_path)
     assert summary["live"]["started"]
 
 
+@pytest.mark.slow
 def test_fig4_by_keyboard_trust_falls_the_safe_stop_fires_and_a_reset_starts_again(tmp_path):
     """The issue's 'done when': a person holds D (push -y) toward the panel only
     the robot knows; trust falls, the safe stop fires, the panel is never

@@ -13,6 +13,7 @@ def test_there_are_the_three_notebooks():
     assert {p.stem for p in NOTEBOOKS} >= {"tour", "safe_stop", "study"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_executes_in_test_mode(path, tmp_path, monkeypatch):
     notebook = nbformat.read(path, as_version=4)

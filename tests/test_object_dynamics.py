@@ -54,6 +54,7 @@ class _FreeBodyWrench(LeafSystem):
         output.set_value([f])
 
 
+@pytest.mark.slow
 def test_matches_multibody_plant_free_body_over_two_seconds():
     # ObjectDynamics with u^h = the sequence and u^r = 0.
     builder = DiagramBuilder()

@@ -95,6 +95,7 @@ def _edge_run(scenario, S0, push, seconds=3.0, tmp_path=None):
     return np.array(states), np.array(barriers)
 
 
+@pytest.mark.slow
 def test_at_1_m_per_s_toward_a_wall_with_the_human_pushing_all_of_U_h_the_barrier_holds(scenario, tmp_path):
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
     S0 = scenario.start_state.copy()
@@ -109,6 +110,7 @@ def test_at_1_m_per_s_toward_a_wall_with_the_human_pushing_all_of_U_h_the_barrie
     assert abs(states[-1, 7]) < 0.02  # held at rest against the 70 N push
 
 
+@pytest.mark.slow
 def test_under_a_panel_the_barrier_lets_the_object_pass_and_holds_the_gap_below_it(scenario, tmp_path):
     """3 cm below a robot-known panel, 3.5 cm in front of its face, the human
     pushes on under it (20 N) and up into it with all of U^h (70 N), and the
@@ -131,6 +133,7 @@ def test_under_a_panel_the_barrier_lets_the_object_pass_and_holds_the_gap_below_
     assert states[-1, 1] < -0.01 - 0.15  # all the way under the panel and out of its far side
 
 
+@pytest.mark.slow
 def test_pushed_down_at_all_of_U_h_the_object_stays_above_the_workspace_floor(scenario, tmp_path):
     S0 = scenario.start_state.copy()
     S0[2] = scenario.workspace.lower[2] + 0.05 + 0.25
@@ -141,6 +144,7 @@ def test_pushed_down_at_all_of_U_h_the_object_stays_above_the_workspace_floor(sc
     assert np.min(bottom) >= scenario.workspace.lower[2] + barrier_settings(scenario).margin - ROTATION_TOLERANCE_M
 
 
+@pytest.mark.slow
 def test_a_steady_push_in_free_space_keeps_the_speed_bound(scenario, tmp_path):
     S0 = scenario.start_state.copy()
     S0[0] = 0.3
@@ -165,6 +169,7 @@ def test_the_follower_branch_is_a_damped_admittance(scenario):
     assert literal.u_r[1] == pytest.approx((1 - d.alpha) * settings.K1 * measured[1])
 
 
+@pytest.mark.slow
 def test_a_push_then_let_go_comes_to_rest_and_is_taken_for_a_release(scenario, tmp_path):
     profile = tmp_path / "push_release.csv"
     profile.write_text("time,Fx,Fy,Fz,tx,ty,tz\n0,25,0,0,0,0,0\n0.999,25,0,0,0,0,0\n1.0,0,0,0,0,0,0\n30,0,0,0,0,0,0\n")
@@ -180,6 +185,7 @@ def test_a_push_then_let_go_comes_to_rest_and_is_taken_for_a_release(scenario, t
     assert result.summary["collision_free"]
 
 
+@pytest.mark.slow
 def test_a_present_complying_human_is_never_taken_for_a_release(scenario):
     for share in (0.3, 0.5):
         scenario.human.model.follower_share = share
@@ -196,6 +202,7 @@ def test_a_nan_reading_never_reaches_the_actuator(scenario):
     assert np.all(np.isfinite(u))
 
 
+@pytest.mark.slow
 def test_a_box_the_robot_knows_is_kept_out_by_its_face_directions(scenario, tmp_path):
     scenario.obstacles = [box("panel", [0.55, -0.05, 0.45], [1.2, 0.02, 0.3], known_by="robot")]
     S0 = scenario.start_state.copy()
@@ -214,6 +221,7 @@ def test_a_bad_safety_setting_is_one_line_and_exit_code_2(tmp_path, capsys):
     assert err.count("\n") == 1 and "controller.safety_filter.max_speed_m_per_s" in err and "(0, 1]" in err
 
 
+@pytest.mark.slow
 def test_a_push_held_before_a_robot_known_wall_stalls_as_a_mutual_hold(scenario, tmp_path):
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
     profile = tmp_path / "push.csv"

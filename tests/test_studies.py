@@ -15,6 +15,7 @@ from cotransport.diagrams.scenario import load_scenario
 from cotransport.studies.study import run_study, wilson_interval
 
 
+@pytest.mark.slow
 def test_the_generator_is_deterministic_per_seed_and_files_reload_identically(tmp_path):
     a, _, paths = random_scenarios.draw_scenarios(5, seed=11, out_dir=tmp_path)
     b, _, _ = random_scenarios.draw_scenarios(5, seed=11)
@@ -45,6 +46,7 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
     table = run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop", "trust_safe_stop+barrier"],
                       out_dir=tmp_path, workers=2, duration_s=2.0, progress=False)
@@ -65,6 +67,7 @@ def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
     assert table["paper"]["trust_safe_stop"]["collision_free_rate"] == 0.88
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_finishes_without_rerunning_done_trials(tmp_path):
     command = [sys.executable, "-m", "cotransport.cli", "study", "--trials", "4", "--seed", "5",
                "--workers", "1", "--duration", "2", "--out", str(tmp_path)]
@@ -88,12 +91,14 @@ def test_resume_after_a_kill_finishes_without_rerunning_done_trials(tmp_path):
             assert r["wall_time_s"] == done[key]
 
 
+@pytest.mark.slow
 def test_a_finished_study_is_not_overwritten_without_resume(tmp_path):
     run_study(1, seed=5, policies=["mpc_only"], out_dir=tmp_path, workers=1, duration_s=0.5, progress=False)
     with pytest.raises(ValueError, match="--resume"):
         run_study(1, seed=5, policies=["mpc_only"], out_dir=tmp_path, workers=1, duration_s=0.5, progress=False)
 
 
+@pytest.mark.slow
 def test_the_dask_executor_gives_the_same_results_as_local_processes(tmp_path):
     pytest.importorskip("dask.distributed")
     columns = ("trial", "policy", "collision_free", "reached_target", "peak_human_force_N",
@@ -113,6 +118,7 @@ def test_wilson_interval():
     assert wilson_interval(0, 4)[0] == 0.0
 
 
+@pytest.mark.slow
 def test_the_mpc_benchmark_reports_every_required_key():
     from cotransport.studies.bench import BENCH_RUNS, benchmark_mpc
     report = benchmark_mpc(n_states=4, run_seconds=0.5, peer_states=2)
@@ -151,6 +157,7 @@ def test_the_table_does_not_depend_on_the_order_trials_finished_in(tmp_path):
     assert tables[0] == tables[1] == tables[2]
 
 
+@pytest.mark.slow
 def test_a_small_campaign_runs_judges_and_writes_every_file(tmp_path):
     from cotransport.studies.campaign import run_campaign
     report = run_campaign(tmp_path, ["trust_safe_stop+barrier", "trust_safe_stop"], scenes=["fig4_wall_unknown_to_human"],
@@ -177,6 +184,7 @@ def test_a_bad_adversary_specification_is_one_line_and_exit_code_2(tmp_path, cap
         assert err.count("\n") == 1 and words in err, err
 
 
+@pytest.mark.slow
 def test_a_field_of_a_configuration_variant_set_by_the_user_applies_on_top_of_it(tmp_path, capsys):
     """--set controller.safety_filter.FIELD=VALUE reaches the trials of a
     +barrier configuration (before, the configuration's fresh variant replaced

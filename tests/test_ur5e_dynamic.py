@@ -101,6 +101,7 @@ def test_the_torques_never_exceed_the_rated_limits_under_a_push_the_wrist_cannot
     assert peak[0:6].max() == pytest.approx(1.0, abs=1e-3) and peak[6] > 0
 
 
+@pytest.mark.slow
 def test_the_default_run_with_the_dynamic_arm_tracks_and_estimates_the_human():
     """The issue's targets on the default scenario (sensor noise off): the
     estimate's RMS error against the true human force <= 2 N, tracking <= 5
@@ -118,6 +119,7 @@ def test_the_default_run_with_the_dynamic_arm_tracks_and_estimates_the_human():
     assert summary["time_to_target_s"] == pytest.approx(kinematic["time_to_target_s"], abs=0.25)
 
 
+@pytest.mark.slow
 def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
     """Fig. 4 with trust_safe_stop (the paper's controller): the safe stop
     fires and brakes as with the kinematic arm, but holding the object against
@@ -144,6 +146,7 @@ def test_a_bad_dynamic_arm_setting_is_refused_with_its_field():
         load_scenario(shipped_scenario("default"), **{"robot.arm": "floppy"})
 
 
+@pytest.mark.slow
 def test_run_with_the_dynamic_arm_writes_its_summary_and_torque_plots(tmp_path):
     """The command line a user types: the summary's arm entries and the
     torques figure (against the rated limits) are written; a bad arm name is
