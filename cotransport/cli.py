@@ -9,10 +9,10 @@
                       [--set KEY=VALUE ...]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
-    cotransport check [--scenario FILE] [--policy NAME] [--set KEY=VALUE ...]
+
+    cotransport check [SCENARIO | --scenario FILE] [--policy NAME] [--set KEY=VALUE ...]
 
 Exit codes: 0 ok, 1 the run itself failed (check: U^h not covered), 2 bad input.
-
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ import argparse
 import json
 import os
 import sys
-import warnings
 from pathlib import Path
 
 # One BLAS thread, set before numpy loads: the planner's matrices (129 x 129
@@ -68,7 +67,7 @@ def _parse_set(items) -> dict:
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise BadInput(f"--set: expected KEY=VALUE (e.g. human.obstacle_reaction=khatib), got {item!r}")
+            raise BadInput(f"--set: expected KEY=VALUE (e.g. human.model.obstacle_reaction=khatib), got {item!r}")
         overrides[key.strip()] = value.strip()
     return overrides
 
@@ -185,27 +184,17 @@ def _campaign(args) -> int:
 def _check(args) -> int:
     """The guarantee the robot can give for a scenario, before any run."""
     from cotransport.diagrams.guarantee import guarantee
+    if args.scenario_file:
+        if args.scenario:
+            raise BadInput("check: give the scenario once (positional or --scenario)")
+        args.scenario = args.scenario_file
     entry = guarantee(_load(args))
     print(json.dumps(entry, ensure_ascii=False))
     verdict = "covered" if entry["covered"] else "NOT covered"
-    print(f"U^h of the scenario ({entry.get('scenario_human_force_N', '?')} N, "
-          f"{entry.get('scenario_human_torque_Nm', '?')} N·m): {verdict}; the robot certifies up to "
-          f"{entry['certified_human_force_N']} N and {entry['certified_human_torque_Nm']} N·m per axis: "
-          f"{entry['reason']}")
+    print(f"U^h of the scenario ({entry['scenario_human_force_N']} N, {entry['scenario_human_torque_Nm']} N·m): "
+          f"{verdict}; the robot certifies up to {entry['certified_human_force_N']} N and "
+          f"{entry['certified_human_torque_Nm']} N·m per axis: {entry['reason']}")
     return 0 if entry["covered"] else 1
-
-
-def _show_scenario_warnings_on_one_line() -> None:
-    from cotransport.diagrams.scenario import ScenarioDeprecationWarning
-    show = warnings.showwarning
-
-    def one_line(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, ScenarioDeprecationWarning):
-            print(f"cotransport: deprecated: {message}", file=sys.stderr)
-        else:
-            show(message, category, filename, lineno, file, line)
-
-    warnings.showwarning = one_line
 
 
 def main(argv=None) -> int:
@@ -228,7 +217,7 @@ def main(argv=None) -> int:
     run.add_argument("--realtime", action="store_true",
                      help="pace the simulation at real time and apply the MPC's wall-clock budget")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
-                     help="override a scenario field, e.g. human.obstacle_reaction=khatib (repeatable)")
+                     help="override a scenario field, e.g. human.model.obstacle_reaction=khatib (repeatable)")
     bench = sub.add_parser("bench", help="benchmarks (mpc, sim)")
     bench.add_argument("what", help="mpc (the planner and its peers) or sim (the simulation per system)")
     bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
@@ -263,13 +252,12 @@ def main(argv=None) -> int:
     campaign.add_argument("--resume", action="store_true", help="finish the campaign in --out")
     campaign.add_argument("--workers", type=int, help="local processes (default: all cores)")
     check = sub.add_parser("check", help="which U^h the robot can certify for a scenario, before running it")
+    check.add_argument("scenario_file", nargs="?", help="the scenario YAML (or --scenario)")
     check.add_argument("--scenario", help="scenario YAML (default: the shipped scenarios/default.yaml)")
-    check.add_argument("scenario_file", nargs="?", help="the scenario YAML, as a positional argument")
     check.add_argument("--policy", help="override controller.policy")
     check.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a scenario field, e.g. robot.arm=dynamic (repeatable)")
     args = parser.parse_args(argv)
-    _show_scenario_warnings_on_one_line()
     try:
         if args.command == "run":
             return _run(args)
@@ -278,10 +266,6 @@ def main(argv=None) -> int:
         if args.command == "campaign":
             return _campaign(args)
         if args.command == "check":
-            if args.scenario_file:
-                if args.scenario:
-                    raise BadInput("check: give the scenario once (positional or --scenario)")
-                args.scenario = args.scenario_file
             return _check(args)
         return _bench(args)
     except BadInput as e:

@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from cotransport.systems.corridor import corridor_min_width, min_speed_bound
+from cotransport.systems.safety_kernels import ROW_BUFFER, SPEED_BUFFER
 
 
 @dc.dataclass(frozen=True)
@@ -136,11 +137,15 @@ def make_axes(mass, inertia, gravity_W, u_r_max, u_h_max, time_step, max_speed, 
     hi = np.concatenate([Fr / mass + g, Tr / J])
     delta = np.concatenate([Fh / mass, delta_rot])
     speed = np.concatenate([np.full(3, max_speed / math.sqrt(3.0)), rate])
+    # The rows keep ROW_BUFFER inside both faces: the corridor Theorem 1 sees
+    # is that much narrower on each side.
     widths = np.array([corridor_min_width(float(lo[i]), float(hi[i]), float(delta[i]), float(time_step),
-                                          float(speed[i])) for i in range(6)])
+                                          float(speed[i])) for i in range(6)]) + 2 * ROW_BUFFER
     return Axes(lo, hi, delta, speed, widths, float(time_step))
 
 
 def speed_requirement(axes: Axes) -> np.ndarray:
-    """Per axis, the smallest speed bound the rows can keep (corridor.min_speed_bound)."""
-    return np.array([min_speed_bound(axes.lo[i], axes.hi[i], axes.delta[i], axes.time_step) for i in range(6)])
+    """Per axis, the smallest speed bound the rows can keep (corridor.min_speed_bound,
+    plus the rows' SPEED_BUFFER on both sides)."""
+    return np.array([min_speed_bound(axes.lo[i], axes.hi[i], axes.delta[i], axes.time_step) + 2 * SPEED_BUFFER
+                     for i in range(6)])

@@ -21,9 +21,11 @@ Sensing: the filter reads only the object's state (the arm's joints); the
 human's wrench enters as the worst case of U^h, so no wrist reading (bias,
 noise, delay, dropout, freeze, NaN) changes what it allows.
 
-Ports of :class:`SafetyFilter`: ``object_state`` (12, sampled at its period),
+Ports of :class:`SafetyFilter`: ``object_state`` (12, read at its ticks),
 ``nominal_robot_wrench`` (6, the policy's u^r: force W N, torque O N·m) in;
 ``robot_wrench`` (6, in U^r, finite) and ``status`` (``SafetyStatus``) out.
+With the UR5e as a plant the filter runs inside the arm's admittance
+controller instead, on its virtual object (``docs/safety.md``).
 """
 
 import dataclasses as dc
@@ -32,11 +34,11 @@ import typing
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.common.value import Value
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems import safety_kernels as kernels
 from cotransport.systems.certificate import Axes, Certificate, Geometry, make_axes, speed_requirement
+from cotransport.systems.interfaces import FilterInputs, FilterPorts, LoggedOutput, TransportTask, finite_or_none
 from cotransport.systems.obstacles import box_corners, box_separation_and_gradient
 from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
@@ -56,6 +58,8 @@ within U^r could keep the object safe from this state: see
 # The fresh certificate leaves room for where the policy's wrench takes the
 # object within this, s (a few planner periods).
 LOOKAHEAD_S = 0.3
+# The filter's shortest period, s (BrakingBarrierConfig.problems).
+MIN_TIME_STEP_S = 5e-4
 # The attitude corridor's largest half-width, rad: the disturbance bound's
 # kinematic coupling terms are evaluated for it (certificate.rotation_disturbance).
 PHI_MAX_RAD = 0.015
@@ -64,100 +68,167 @@ PHI_MAX_RAD = 0.015
 @dc.dataclass
 class NoSafetyFilterConfig:
     """``controller.safety_filter: !NoSafetyFilterConfig {}`` (shorthand ``none``):
-    no safety layer, and the paper's literal policy (7) (its follower branch
-    adds K1 u^h; no release detection)."""
+    no safety layer, the policy's wrench goes to the robot (with
+    ``controller.arbiter: paper``, the paper's literal controller)."""
 
     name: typing.ClassVar[str] = "none"
 
     def problems(self):
         return ()
 
+    def period_s(self, time_step: float) -> float:
+        return time_step
+
+    def add_to(self, builder, task: TransportTask, inputs: FilterInputs) -> FilterPorts:
+        return FilterPorts(robot_wrench=inputs.policy_wrench, status=None)
+
+    def embedded_settings(self, task: TransportTask, u_r_max, u_h_max, period_s: float,
+                          max_angular_speed: float, max_tilt: float, region=None) -> None:
+        return None
+
+    def task_problems(self, task: TransportTask):
+        return ()
+
+    def certified_scale(self, task: TransportTask) -> float:
+        return 0.0  # the paper's literal controller guarantees nothing against U^h
+
+    def logged_outputs(self, task: TransportTask) -> tuple:
+        return ()
+
+    def summary(self, log: dict, task: TransportTask) -> dict | None:
+        return None
+
+    def active(self, log: dict) -> np.ndarray:
+        return np.zeros(len(log["time"]), bool)
+
 
 @dc.dataclass
 class BrakingBarrierConfig:
     """``controller.safety_filter: !BrakingBarrierConfig {...}`` (shorthand
-    ``barrier``, the default): the braking-distance barrier of the module doc,
-    a speed bound, an admittance in the policy's follower branch, the
-    detection of a released object and trust that sees persistent
-    opposition (:mod:`cotransport.systems.arbitration`)."""
+    ``barrier``, the default): the certified filter of the module doc, at its
+    own period on the object's state at its ticks. System: ``safety_filter``."""
 
     # The filter's period, s: a whole fraction of controller.time_step. The
     # room it needs near an obstacle grows with its square (docs/safety.md):
     # at 2 ms (a UR5e's 500 Hz) 0.23 mm of corridor and 0.8 mm of rotation
-    # allowance against the default U^h; at 12.5 ms 9 mm and 22 mm.
+    # allowance against the default U^h; at 12.5 ms 9 mm and 31 mm.
     time_step_s: float = 0.002
     # The object's speed bound, m/s: each world axis within this / sqrt(3).
     # At most 1 m/s; ISO 10218-1's 250 mm/s is what the planner itself keeps.
     max_speed_m_per_s: float = 1.0
     # The clearance the barrier keeps from every obstacle the robot knows, m
-    # (the planner keeps controller.safety_margin_m, 20 mm, on its own).
+    # (the planner keeps controller.mpc.safety_margin_m, 20 mm, on its own).
     margin_m: float = 0.005
     # Keep the object inside the workspace X too (its six faces).
     guard_workspace: bool = True
     # The bound on the attitude's rate per body axis, rad/s; at least what the
-    # rows can keep against U^h's torque in one period (problems() names it).
+    # rows can keep against U^h's torque in one period (loading checks it).
     max_angular_speed_rad_per_s: float = 1.0
-    # The follower branch of policy (7) renders an admittance: the robot adds
-    # K1 u^h minus (1 + K1) times this damping times the object's velocity,
-    # so that the pair feels a virtual mass M / (1 + K1) with a damper, and a
-    # released object comes to rest (time constant M / ((1 + K1) D), 0.25 s
-    # for the defaults). N·s/m and N·m·s/rad. UR's admittance example damps
-    # 12.5 N·s/m on an 11 kg virtual mass (1.1 /s); ours, 4 /s, stops a
-    # released object within 1.5 s from the speed bound, while the trust
-    # policy, whose follower branch carries (1 - alpha) of it, keeps most of
-    # its pace (the default scene: 4.35 s to the target against 3.8 s without
-    # the layer; 40 N·s/m took 5.35 s).
-    follower_damping_Ns_per_m: float = 20.0
-    follower_rot_damping_Nms_per_rad: float = 0.5
-    # Release: a measured human force below release_force_N for
-    # release_after_s while the plan expects a human share p u* of at least
-    # release_expected_share_N is a hand that let go, not a disagreeing
-    # human (a missing share of 4 N lowers trust (5) by 0.13); the robot
-    # then brings it to rest. 1 N is about three times what an empty wrist reads
-    # (0.2 N of sensor noise per axis, 0.1 N of tremor), and below what the
-    # project's follower supplies while it accelerates (1.3-1.9 N); UR's
-    # force-mode dead band, 2 N, would take that follower for a released
-    # object. 0.5 s is longer than the slowest triggered reaction (320 ms,
-    # Crago, Houk & Hasan 1976) plus the rise of a voluntary force (~0.1 s).
-    # Released, the robot brings the object to rest with this time constant
-    # (0.25 s: from the speed bound to under 1 mm/s in 1.5 s) and holds it
-    # for release_hold_s; still quiet after that, it carries on with all of u*
-    # (a partner who follows without pushing reads as quiet too). Release
-    # detection is for liveness, not safety: a false release stops the object
-    # for a while, still inside the barrier.
-    release_force_N: float = 1.0
-    release_expected_share_N: float = 4.0
-    release_after_s: float = 0.5
-    release_rest_time_constant_s: float = 0.25
-    release_hold_s: float = 1.5
-    # A hand felt this long after a release is a partner again (its next quiet
-    # wrist a new release); until then a quiet wrist is a passive hand, which
-    # the robot carries on without braking again, s.
-    release_rearm_s: float = 2.0
-    # Trust that sees persistent opposition (arbitration.OppositionMemory):
-    # the human's push against the plan's force, integrated over an
-    # exponential window of trust_opposition_window_s, takes alpha to 0 at
-    # trust_opposition_impulse_Ns (a steady 3 N against the plan: the
-    # deadlocks of the study ended with 3 to 6 N; the sensor's 0.2 N of noise
-    # costs 0.07 of alpha). 2 s is four times the release's 0.5 s and well
-    # inside the 8 s after which a run is called stalled. 0 switches it off.
-    trust_opposition_window_s: float = 2.0
-    trust_opposition_impulse_Ns: float = 6.0
+    # The largest tilt of the object's body z axis from the vertical, rad: a
+    # human's steady torque would otherwise tip the object over (and the
+    # Z-Y-X angles are singular at a pitch of 90 deg).
+    max_tilt_rad: float = 1.0
 
     name: typing.ClassVar[str] = "barrier"
 
     def problems(self):
         if not 0 < self.max_speed_m_per_s <= 1.0:
             yield "max_speed_m_per_s", f"must be in (0, 1] m/s, got {self.max_speed_m_per_s}"
-        for key in ("margin_m", "follower_damping_Ns_per_m", "follower_rot_damping_Nms_per_rad",
-                    "trust_opposition_window_s"):
-            if not getattr(self, key) >= 0:
-                yield key, f"must be >= 0, got {getattr(self, key)}"
-        for key in ("time_step_s", "max_angular_speed_rad_per_s", "release_force_N", "release_expected_share_N",
-                    "release_after_s", "release_rest_time_constant_s", "release_hold_s", "release_rearm_s",
-                    "trust_opposition_impulse_Ns"):
+        if not self.margin_m >= 0:
+            yield "margin_m", f"must be >= 0, got {self.margin_m}"
+        for key in ("max_angular_speed_rad_per_s", "max_tilt_rad"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
+        if not self.time_step_s >= MIN_TIME_STEP_S:
+            yield "time_step_s", (f"must be >= {MIN_TIME_STEP_S} s (below it the rows' 1 um buffer is as wide "
+                                  f"as the corridors they keep), got {self.time_step_s}")
+        if not self.max_tilt_rad < math.pi / 2:
+            yield "max_tilt_rad", f"must be < pi/2 (the Z-Y-X angles are singular at 90 deg), got {self.max_tilt_rad}"
+
+    def period_s(self, time_step: float) -> float:
+        return self.time_step_s
+
+    def settings(self, task: TransportTask) -> "BarrierSettings":
+        """The filter's settings for a task: C_r's walls and boxes, and the
+        workspace's faces if ``guard_workspace``."""
+        known = task.obstacles.known_to("robot")
+        guard = self.guard_workspace
+        return BarrierSettings(
+            time_step=self.time_step_s, mass=task.params.mass,
+            inertia_diagonal=np.asarray(task.params.inertia_diagonal, float),
+            gravity_W=np.asarray(task.params.gravity_W, float), u_r_max=task.u_r_max, u_h_max=task.u_h_max,
+            half_size=task.half_size, walls=tuple(o for o in known.all if o.kind == "wall"),
+            boxes=tuple(o for o in known.all if o.kind == "box"),
+            workspace_lower=task.obstacles.workspace_lower if guard else None,
+            workspace_upper=task.obstacles.workspace_upper if guard else None,
+            margin=self.margin_m, max_speed=self.max_speed_m_per_s,
+            max_angular_speed=self.max_angular_speed_rad_per_s, max_tilt=self.max_tilt_rad)
+
+    def add_to(self, builder, task: TransportTask, inputs: FilterInputs) -> FilterPorts:
+        safety = builder.AddNamedSystem("safety_filter", SafetyFilter(self.settings(task)))
+        builder.Connect(inputs.object_state, safety.GetInputPort("object_state"))
+        builder.Connect(inputs.policy_wrench, safety.GetInputPort("nominal_robot_wrench"))
+        return FilterPorts(robot_wrench=safety.GetOutputPort("robot_wrench"), status=safety.GetOutputPort("status"))
+
+    def task_problems(self, task: TransportTask):
+        """(field, problem) for settings under which the rows cannot keep
+        their speed bounds against this task's U^h (:func:`settings_problems`)."""
+        return settings_problems(filter_settings(self.settings(task)))
+
+    def certified_scale(self, task: TransportTask) -> float:
+        """The largest lam such that U^r out-brakes lam U^h with the rows
+        feasible (kinematic arm; bisection to 0.03 %)."""
+        s = self.settings(task)
+
+        def ok(lam):
+            return axes_feasible(make_axes(s.mass, s.inertia_diagonal, s.gravity_W, s.u_r_max, s.u_h_max * lam,
+                                           s.time_step, s.max_speed, s.max_angular_speed, PHI_MAX_RAD))
+        if not ok(1e-6):
+            return 0.0
+        low, high = 1e-6, 1.0
+        while ok(high) and high < 1e3:
+            low, high = high, 2 * high
+        for _ in range(12):
+            middle = 0.5 * (low + high)
+            low, high = (middle, high) if ok(middle) else (low, middle)
+        return low
+
+    def embedded_settings(self, task: TransportTask, u_r_max, u_h_max, period_s: float,
+                          max_angular_speed: float, max_tilt: float, region=None) -> "FilterSettings":
+        """The filter for an arm that runs it in its own loop (the dynamic arm):
+        this config's, with the arm's certified U^r and U^h, its period, rate
+        and tilt bounds, and the workspace narrowed to ``region`` ((lower,
+        upper) of the centre, W m: where the arm's capability was certified)."""
+        s = dc.replace(self.settings(task), u_r_max=np.asarray(u_r_max, float), u_h_max=np.asarray(u_h_max, float),
+                       time_step=period_s, max_angular_speed=max_angular_speed, max_tilt=max_tilt)
+        if region is not None:
+            # The region bounds the centre; the filter's workspace bounds the whole object.
+            lower = np.asarray(region[0], float) - task.half_size
+            upper = np.asarray(region[1], float) + task.half_size
+            if s.workspace_lower is not None:
+                lower, upper = np.maximum(lower, s.workspace_lower), np.minimum(upper, s.workspace_upper)
+            s = dc.replace(s, workspace_lower=lower, workspace_upper=upper)
+        return filter_settings(s)
+
+    def logged_outputs(self, task: TransportTask) -> tuple:
+        return (LoggedOutput("safety_status", "safety_", SAFETY_STATUS_NAMES),)
+
+    def summary(self, log: dict, task: TransportTask) -> dict | None:
+        """The ``safety`` entry: time active and speed-capped, periods without a
+        certificate (``infeasible_steps``, on the log's rows), the least
+        physical margin left after a worst-case stop, the largest correction."""
+        Ts = task.time_step
+        return {
+            "filter": self.name,
+            "active_s": float(Ts * np.count_nonzero(self.active(log))),
+            "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
+            "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
+            "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
+            "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
+        }
+
+    def active(self, log: dict) -> np.ndarray:
+        return np.nan_to_num(log["safety_active"]) > 0.5
 
 
 @dc.dataclass(frozen=True)
@@ -178,6 +249,7 @@ class BarrierSettings:
     margin: float  # m
     max_speed: float  # m/s (norm)
     max_angular_speed: float  # rad/s per body axis
+    max_tilt: float = 1.0  # rad, the body z axis from the vertical
 
     @property
     def constraint_count(self) -> int:
@@ -197,6 +269,7 @@ class FilterSettings:
     u_h_max: np.ndarray  # (6,)
     phi_max: float  # rad
     time_step: float  # s
+    max_tilt: float = 1.0  # rad: the body z axis from the vertical, at most
 
 
 def filter_settings(s: BarrierSettings) -> FilterSettings:
@@ -212,20 +285,32 @@ def filter_settings(s: BarrierSettings) -> FilterSettings:
                      s.max_angular_speed, PHI_MAX_RAD)
     return FilterSettings(axes, geometry, float(s.mass), np.asarray(s.inertia_diagonal, float),
                           np.asarray(s.gravity_W, float), np.asarray(s.u_r_max, float), np.asarray(s.u_h_max, float),
-                          PHI_MAX_RAD, float(s.time_step))
+                          PHI_MAX_RAD, float(s.time_step), float(s.max_tilt))
+
+
+def axes_feasible(axes: Axes) -> bool:
+    """Whether certificates can exist on these axes: the robot out-brakes the
+    disturbance on every axis, the rows keep their speed bounds, and the
+    attitude corridors fit within PHI_MAX_RAD."""
+    return bool(np.all(axes.certified()) and np.all(speed_requirement(axes) <= axes.speed + 1e-12)
+                and np.all(axes.min_width[3:6] * kernels.WIDTH_PAD / 2 <= PHI_MAX_RAD))
 
 
 def settings_problems(settings: FilterSettings):
-    """(field, message) for settings under which no certificate can exist:
-    a rate bound below what the rows can keep, a human stronger than the robot."""
+    """(field, message) for settings under which the rows cannot keep their
+    speed bounds (Theorem 1's condition on c, on every axis)."""
     needed = speed_requirement(settings.axes)
     names = ("x", "y", "z", "roll", "pitch", "yaw")
-    for i in range(3, 6):
-        if needed[i] > settings.axes.speed[i]:
-            yield ("max_angular_speed_rad_per_s", f"must be >= {needed[i]:.2f} rad/s at time_step_s "
-                   f"{settings.time_step} s: in one period U^h's torque changes the {names[i]} rate by that much")
-    if needed[0] > settings.axes.speed[0]:
-        yield "max_speed_m_per_s", f"must be >= {np.sqrt(3) * needed[0]:.2f} m/s at time_step_s {settings.time_step} s"
+    for i in range(6):
+        if not needed[i] <= settings.axes.speed[i]:
+            if i < 3:
+                yield ("max_speed_m_per_s", f"must be >= {math.sqrt(3) * needed[i]:.3f} m/s at time_step_s "
+                       f"{settings.time_step} s: in one period the worst push changes the {names[i]} speed by that "
+                       f"much over sqrt(3)")
+            else:
+                yield ("max_angular_speed_rad_per_s", f"must be >= {needed[i]:.2f} rad/s at time_step_s "
+                       f"{settings.time_step} s: in one period U^h's torque changes the {names[i]} rate by that much")
+            return
 
 
 @dc.dataclass(frozen=True)
@@ -251,7 +336,7 @@ def decide(settings: FilterSettings, S, nominal, previous: Certificate | None) -
         a.time_step, settings.phi_max, settings.mass, settings.inertia, settings.gravity_W, settings.u_r_max,
         settings.u_h_max, g.workspace_lower if guard else np.zeros(3), g.workspace_upper if guard else np.zeros(3),
         guard, g.wall_points, g.wall_normals, g.box_centres, g.box_halves, g.margin, g.half_size, g.corner_radii,
-        LOOKAHEAD_S)
+        LOOKAHEAD_S, settings.max_tilt, bool(np.all(a.certified())))
     certificate = Certificate(box[0].copy(), box[1].copy(), R_ref.copy(), phi[0].copy(), phi[1].copy(),
                               sep.copy()) if held else None
     return Decision(wrench, status, certificate)
@@ -279,16 +364,16 @@ class SafetyFilter(LeafSystem):
     """The certified safety layer (see the module doc).
 
     Input ports:
-        object_state (12): S sampled at the filter's period (see object_dynamics).
+        object_state (12): S (see object_dynamics), read at the filter's ticks.
         nominal_robot_wrench (6): the policy's u^r (force W N, torque O N·m).
     Output ports:
-        robot_wrench (6): the filtered u^r, in U^r and finite.
-        status (8): ``SafetyStatus``.
+        robot_wrench (6): the filtered u^r, in U^r and finite, held over the period.
+        status (8): ``SafetyStatus``, held likewise.
 
-    Memory (discrete state, :func:`pack`): the certificate kept. The outputs
-    are the decision on the inputs and the memory; at each period the memory
-    takes the certificate of the decision that acted over the period that
-    ends (its inputs are still held then), as the arbiter's memory does.
+    State (discrete, :func:`pack`): the wrench, the status and the certificate
+    of the last decision. Every period a discrete update decides on S at the
+    tick and the policy's wrench as it stands then, and stores the three
+    together, so the certificate kept is always the one whose action acted.
     """
 
     def __init__(self, settings: BarrierSettings):
@@ -298,18 +383,13 @@ class SafetyFilter(LeafSystem):
         self._boxes = len(self._settings.geometry.box_centres)
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._nominal_port = self.DeclareVectorInputPort("nominal_robot_wrench", 6)
+        status = np.zeros(len(SAFETY_STATUS_NAMES))
+        self._wrench_index = self.DeclareDiscreteState(6)
+        self._status_index = self.DeclareDiscreteState(status)
         self._memory = self.DeclareDiscreteState(pack(None, self._boxes))
-        empty = Decision(np.zeros(6), np.zeros(len(SAFETY_STATUS_NAMES)), None)
-        self._decision = self.DeclareCacheEntry(
-            "decision", ValueProducer(allocate=Value(empty).Clone, calc=lambda c, v: v.set_value(self._decide(c))),
-            {self.all_input_ports_ticket(), self.discrete_state_ticket(self._memory)})
-        decided = {self._decision.ticket()}
-        self.DeclareVectorOutputPort("robot_wrench", 6, lambda c, o: o.SetFromVector(self._decision.Eval(c).wrench),
-                                     prerequisites_of_calc=decided)
-        self.DeclareVectorOutputPort("status", len(SAFETY_STATUS_NAMES),
-                                     lambda c, o: o.SetFromVector(self._decision.Eval(c).status),
-                                     prerequisites_of_calc=decided)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._settings.time_step, 0.0, self._remember)
+        self.DeclareStateOutputPort("robot_wrench", self._wrench_index)
+        self.DeclareStateOutputPort("status", self._status_index)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._settings.time_step, 0.0, self._update)
 
     @property
     def settings(self) -> BarrierSettings:
@@ -323,14 +403,17 @@ class SafetyFilter(LeafSystem):
         """The certificate the filter keeps in ``context``."""
         return unpack(context.get_discrete_state(self._memory).get_value(), self._boxes)
 
-    def _decide(self, context) -> Decision:
+    def decision(self, context) -> Decision:
+        """The decision on the inputs in ``context`` and the kept certificate
+        (what the next update will store)."""
         return decide(self._settings, self._state_port.Eval(context), self._nominal_port.Eval(context),
                       self.certificate(context))
 
-    def _remember(self, context, discrete_state):
-        if context.get_time() <= 0.0:
-            return  # no decision has acted yet
-        discrete_state.set_value(self._memory, pack(self._decision.Eval(context).certificate, self._boxes))
+    def _update(self, context, discrete_state):
+        d = self.decision(context)
+        discrete_state.set_value(self._wrench_index, d.wrench)
+        discrete_state.set_value(self._status_index, d.status)
+        discrete_state.set_value(self._memory, pack(d.certificate, self._boxes))
 
 
 # ----------------------------------------------------------------------------

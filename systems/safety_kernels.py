@@ -31,6 +31,10 @@ TOLERANCE = 1e-9
 # corridor's boundary against a worst-case push, rounding drifts the state by
 # about 1e-10 a period; this buffer keeps that drift from ever reaching TOLERANCE.
 ROW_BUFFER = 1e-6
+# The rows keep the speeds this far inside their bounds, m/s and rad/s: the
+# simulator integrates the velocity in the body frame, so the world velocity
+# of a turning object drifts by up to ~4e-9 m/s a period.
+SPEED_BUFFER = 1e-6
 
 # Status entries (SafetyStatus in systems/safety.py).
 ACTIVE, MARGIN, BINDING, CERTIFIED, SPEED_CAPPED, CORRECTION, PREVENTABLE, FRESH = range(8)
@@ -39,7 +43,10 @@ STATUS_SIZE = 8
 
 @numba.njit(cache=True)
 def max_approach(G, s, b, T):
-    """corridor.max_approach_acceleration for one face (scalars)."""
+    """corridor.max_approach_acceleration for one face (scalars); -inf when
+    the robot cannot out-brake the disturbance (b <= 0)."""
+    if not b > 0.0:
+        return -np.inf
     rest = G - 0.5 * s * T
     if rest >= 0.0:
         u = b * (-0.5 * T + math.sqrt(0.25 * T * T + 2.0 * rest / b))
@@ -51,13 +58,30 @@ def max_approach(G, s, b, T):
 
 @numba.njit(cache=True)
 def _interval(G_U, G_L, v, lo, hi, delta, T, c):
-    """corridor.corridor_interval for one axis: (lower, upper, upper speed row, lower speed row)."""
+    """corridor.corridor_interval for one axis, each row ROW_BUFFER (speeds:
+    SPEED_BUFFER) inside its bound: (lower, upper, upper speed row, lower
+    speed row). Every bound is clamped into the robot's box [lo, hi] (a face
+    row of -inf means: away from that face at full). Where the rows leave
+    nothing (rounding at a boundary, or a state outside the certified set)
+    the faces' rows win over the speed rows, and of two faces in conflict the
+    one with the smaller barrier."""
     b_U, b_L = -lo - delta, hi - delta
     upper = max_approach(max(G_U - ROW_BUFFER, 0.0), v, b_U, T) - delta
     lower = delta - max_approach(max(G_L - ROW_BUFFER, 0.0), -v, b_L, T)
-    speed_hi = (c - v) / T - delta
-    speed_lo = (-c - v) / T + delta
-    return max(max(lo, lower), speed_lo), min(min(hi, upper), speed_hi), speed_hi, speed_lo
+    speed_hi = (c - SPEED_BUFFER - v) / T - delta
+    speed_lo = (-c + SPEED_BUFFER - v) / T + delta
+    face_hi = min(max(min(hi, upper), lo), hi)
+    face_lo = max(min(max(lo, lower), hi), lo)
+    a_hi = min(max(min(face_hi, speed_hi), lo), hi)
+    a_lo = max(min(max(face_lo, speed_lo), hi), lo)
+    if a_lo <= a_hi:
+        return a_lo, a_hi, speed_hi, speed_lo
+    if face_lo <= face_hi:
+        return face_lo, face_hi, speed_hi, speed_lo
+    h_U = G_U - (v * v / (2.0 * b_U) if v > 0 and b_U > 0 else 0.0)
+    h_L = G_L - (v * v / (2.0 * b_L) if v < 0 and b_L > 0 else 0.0)
+    a = face_lo if h_L < h_U else face_hi
+    return a, a, speed_hi, speed_lo
 
 
 @numba.njit(cache=True)
@@ -157,24 +181,37 @@ def slacks(L, bound, box, R_ref, phi, half, radii):
 
 
 @numba.njit(cache=True)
-def holds(box, phi, position, rates, lo, hi, delta, speed, min_width, phi_max):
+def tilt_reach(R_ref, phi):
+    """The largest tilt of the body z axis from the vertical over the
+    attitudes of the corridor: tilt(R_ref) + |phi| at the corridor's corner, rad."""
+    corner = 0.0
+    for j in range(3):
+        corner += max(abs(phi[0, j]), abs(phi[1, j])) ** 2
+    return math.acos(min(1.0, max(-1.0, R_ref[2, 2]))) + math.sqrt(corner)
+
+
+@numba.njit(cache=True)
+def holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi_max, max_tilt):
+    """Whether the state is in the certificate's corridors with both barriers
+    >= 0, within the rate bounds, the corridors wide enough, the attitude
+    corridor within phi_max and the tilt bound (NaN anywhere: no)."""
     for i in range(6):
         low = box[0, i] if i < 3 else phi[0, i - 3]
         high = box[1, i] if i < 3 else phi[1, i - 3]
-        if high - low < min_width[i] * (1.0 - 1e-9) - TOLERANCE:
+        if not high - low >= min_width[i] * (1.0 - 1e-9) - TOLERANCE:
             return False
-        if abs(rates[i]) > speed[i] + TOLERANCE:
+        if not abs(rates[i]) <= speed[i] + TOLERANCE:
             return False
         v = rates[i]
         b_U, b_L = -lo[i] - delta[i], hi[i] - delta[i]
         h_U = high - position[i] - (v * v / (2.0 * b_U) if v > 0 else 0.0)
         h_L = position[i] - low - (v * v / (2.0 * b_L) if v < 0 else 0.0)
-        if h_U < -TOLERANCE or h_L < -TOLERANCE:
+        if not (h_U >= -TOLERANCE and h_L >= -TOLERANCE):
             return False
     for j in range(3):
-        if max(abs(phi[0, j]), abs(phi[1, j])) > phi_max + TOLERANCE:
+        if not max(abs(phi[0, j]), abs(phi[1, j])) <= phi_max + TOLERANCE:
             return False
-    return True
+    return tilt_reach(R_ref, phi) <= max_tilt + TOLERANCE
 
 
 @numba.njit(cache=True)
@@ -231,7 +268,7 @@ def _extend(L, slack, want_up, want_down):
 
 @numba.njit(cache=True)
 def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, guard_workspace, wall_points,
-          wall_normals, box_centres, box_halves, margin, half, radii, previous_separations, has_previous):
+          wall_normals, box_centres, box_halves, margin, half, radii, previous_separations, has_previous, max_tilt):
     """A fresh certificate (box, phi, separations) and whether one is free."""
     box = np.empty((2, 3))
     phi = np.empty((2, 3))
@@ -239,8 +276,10 @@ def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, g
     for i in range(3):
         box[0, i], box[1, i] = _reach(S[i], v_W[i], lo[i], hi[i], delta[i], min_width[i])
         phi[0, i], phi[1, i] = _reach(0.0, S[9 + i], lo[3 + i], hi[3 + i], delta[3 + i], min_width[3 + i])
-        if max(-phi[0, i], phi[1, i]) > phi_max:
+        if not max(-phi[0, i], phi[1, i]) <= phi_max:
             return box, phi, np.zeros((box_centres.shape[0], 3)), False
+    if not tilt_reach(R, phi) <= max_tilt:
+        return box, phi, np.zeros((box_centres.shape[0], 3)), False
     allowance = 0.0
     for j in range(3):
         allowance += radii[j] * max(abs(phi[0, j]), abs(phi[1, j]))
@@ -269,7 +308,7 @@ def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, g
                     now += L[i] * (box[1, i] if L[i] > 0 else box[0, i])
                     later += L[i] * (ahead[1, i] if L[i] > 0 else ahead[0, i])
                 room_now = bound - now - extent - allowance
-                if room_now < 0:
+                if not room_now >= 0:
                     continue
                 room_ahead = bound - later - extent - allowance
                 score = min(room_ahead, 0.0) * 1e3 + min(room_ahead, 0.2)
@@ -289,7 +328,7 @@ def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, g
                                box_halves, separations, margin)
     slack = slacks(L, bound, box, R, phi, half, radii)
     for c in range(slack.shape[0]):
-        if slack[c] < 0:
+        if not slack[c] >= 0:
             return box, phi, separations, False
     need_up, need_down = _extend(L, slack, np.maximum(motion, 0.0), np.maximum(-motion, 0.0))
     left = slack.copy()
@@ -307,19 +346,19 @@ def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, g
 @numba.njit(cache=True)
 def evaluate(box, R_ref, phi, separations, S, R, a_nominal, lo, hi, delta, speed, min_width, T, phi_max,
              ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres, box_halves, margin,
-             half, radii, check=True):
+             half, radii, max_tilt, check=True):
     """Under one certificate: (held, action (6,), cost, physical margin, speed
     capped). With ``check`` false, the action of its rows whether or not it
     holds the object (the fallback: back toward its corridors at full)."""
     position, rates = axis_state(S, R, R_ref)
     action = np.zeros(6)
-    if check and not holds(box, phi, position, rates, lo, hi, delta, speed, min_width, phi_max):
+    if check and not holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi_max, max_tilt):
         return False, action, np.inf, -np.inf, False
     L, bound = constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres,
                                box_halves, separations, margin)
     slack = slacks(L, bound, box, R_ref, phi, half, radii)
     for c in range(slack.shape[0]):
-        if check and slack[c] < -TOLERANCE:
+        if check and not slack[c] >= -TOLERANCE:
             return False, action, np.inf, -np.inf, False
     cost = 0.0
     capped = False
@@ -329,7 +368,6 @@ def evaluate(box, R_ref, phi, separations, S, R, a_nominal, lo, hi, delta, speed
         high = box[1, i] if i < 3 else phi[1, i - 3]
         a_lo, a_hi, speed_hi, speed_lo = _interval(high - position[i], position[i] - low, rates[i], lo[i], hi[i],
                                                    delta[i], T, speed[i])
-        a_hi = max(a_hi, a_lo)  # rounding at a barrier's boundary: a single point
         action[i] = min(max(a_nominal[i], a_lo), a_hi)
         if i < 3 and ((a_nominal[i] > a_hi and a_hi == speed_hi) or (a_nominal[i] < a_lo and a_lo == speed_lo)):
             capped = True
@@ -349,28 +387,37 @@ def evaluate(box, R_ref, phi, separations, S, R, a_nominal, lo, hi, delta, speed
 @numba.njit(cache=True)
 def preventable(S, R, lo, hi, delta, mass, gravity, u_r_max, u_h_max, ws_lower, ws_upper, guard_workspace,
                 wall_points, wall_normals, half):
-    """False where no robot within U^r could keep the object out of a known
-    half-space (a workspace face or a wall) against the worst constant
-    push, or the human out-pushes the robot along an axis."""
-    for i in range(3):
-        if -lo[i] - delta[i] <= 0 or hi[i] - delta[i] <= 0:
-            return False
+    """False only where provably no robot within U^r could keep the object out
+    of a half-space the robot knows (a workspace face or a wall) against the
+    human pushing toward it at the worst corner of U^h: it is through it
+    already, the human out-pushes the robot along the normal of an
+    axis-aligned one, or even at the smallest extent any attitude gives the
+    object (its smallest half side) the full brake along the normal cannot
+    stop in the gap."""
     L, bound = constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals,
                                np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), 0.0)
     v = R @ S[6:9]
+    smallest = min(half[0], min(half[1], half[2]))
     for c in range(L.shape[0]):
-        occupied = L[c] @ S[0:3]
+        centre = L[c] @ S[0:3]
+        extent = 0.0
         for j in range(3):
-            occupied += half[j] * abs(L[c, 0] * R[0, j] + L[c, 1] * R[1, j] + L[c, 2] * R[2, j])
-        gap = bound[c] - occupied
+            extent += half[j] * abs(L[c, 0] * R[0, j] + L[c, 1] * R[1, j] + L[c, 2] * R[2, j])
+        if bound[c] - centre - extent < 0:
+            return False  # already through it
         brake = 0.0
+        aligned = False
         for i in range(3):
             brake += abs(L[c, i]) * (u_r_max[i] - u_h_max[i])
+            if abs(L[c, i]) > 1.0 - 1e-12:
+                aligned = True
         brake = (brake - mass * (L[c] @ gravity)) / mass
+        if brake <= 0:
+            if aligned:
+                return False  # the human pushes it there whatever the robot does
+            continue
         approach = L[c] @ v
-        if gap < 0 or brake <= 0:
-            return False
-        if approach > 0 and gap < approach * approach / (2.0 * brake):
+        if approach > 0 and bound[c] - centre - smallest < approach * approach / (2.0 * brake):
             return False
     return True
 
@@ -378,7 +425,7 @@ def preventable(S, R, lo, hi, delta, mass, gravity, u_r_max, u_h_max, ws_lower, 
 @numba.njit(cache=True)
 def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, hi, delta, speed, min_width, T,
            phi_max, mass, inertia, gravity, u_r_max, u_h_max, ws_lower, ws_upper, guard_workspace, wall_points,
-           wall_normals, box_centres, box_halves, margin, half, radii, lookahead):
+           wall_normals, box_centres, box_halves, margin, half, radii, lookahead, max_tilt, axes_certified):
     """One period of the filter: (wrench (6,), status (8,), box, R_ref, phi, separations, has_certificate)."""
     u_nom = np.empty(6)
     for i in range(6):
@@ -393,7 +440,8 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
     motion = v_W * lookahead + 0.5 * a_nominal[0:3] * lookahead * lookahead
     f_box, f_phi, f_sep, f_ok = fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper,
                                       guard_workspace, wall_points, wall_normals, box_centres, box_halves, margin,
-                                      half, radii, prev_sep, has_previous)
+                                      half, radii, prev_sep, has_previous, max_tilt)
+    f_ok = f_ok and axes_certified
     best_cost = np.inf
     chosen = -1
     action = np.zeros(6)
@@ -401,13 +449,15 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
     if f_ok:
         ok, a, cost, m_left, cap = evaluate(f_box, R, f_phi, f_sep, S, R, a_nominal, lo, hi, delta, speed,
                                             min_width, T, phi_max, ws_lower, ws_upper, guard_workspace,
-                                            wall_points, wall_normals, box_centres, box_halves, margin, half, radii)
+                                            wall_points, wall_normals, box_centres, box_halves, margin, half, radii,
+                                            max_tilt)
         if ok:
             best_cost, chosen, action, margin_left, capped = cost, 1, a, m_left, cap
-    if has_previous:
+    if has_previous and axes_certified:
         ok, a, cost, m_left, cap = evaluate(prev_box, prev_R, prev_phi, prev_sep, S, R, a_nominal, lo, hi, delta,
                                             speed, min_width, T, phi_max, ws_lower, ws_upper, guard_workspace,
-                                            wall_points, wall_normals, box_centres, box_halves, margin, half, radii)
+                                            wall_points, wall_normals, box_centres, box_halves, margin, half, radii,
+                                            max_tilt)
         if ok and cost < best_cost - 1e-12:
             best_cost, chosen, action, margin_left, capped = cost, 0, a, m_left, cap
     status = np.zeros(STATUS_SIZE)
@@ -419,7 +469,7 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
             ok, action, cost, m_left, cap = evaluate(prev_box, prev_R, prev_phi, prev_sep, S, R, a_nominal, lo, hi,
                                                      delta, speed, min_width, T, phi_max, ws_lower, ws_upper,
                                                      guard_workspace, wall_points, wall_normals, box_centres,
-                                                     box_halves, margin, half, radii, False)
+                                                     box_halves, margin, half, radii, max_tilt, False)
         else:
             for i in range(6):
                 rate = v_W[i] if i < 3 else S[6 + i]

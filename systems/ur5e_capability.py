@@ -105,3 +105,134 @@ def certified_scale(m: TorqueMap, u_r_max, u_h_max, ratio: float, reserve: float
 def binding_joint(m: TorqueMap, u_r_max, u_h_max, ratio: float, scale: float) -> int:
     """The joint (0-5) nearest its limit at ``scale``."""
     return int(np.argmax(_load(m, u_r_max, u_h_max, ratio, scale) / TORQUE_LIMITS_NM))
+
+
+# ----------------------------------------------------------------------------
+# Along the way: where the object is taken, and the region the filter keeps it in
+# ----------------------------------------------------------------------------
+
+ROUTE_SPACING_M = 0.02  # the routes are sampled this finely
+ROUTE_MARGIN_M = 0.05  # the routes' clearance from the boxes (the planner's 20 mm + 30 mm)
+REGION_MARGINS_M = (0.05, 0.02, 0.0)  # the certified region: the routes' box grown by the first that the arm reaches
+JOINT_NAMES = ("shoulder pan", "shoulder lift", "elbow", "wrist 1", "wrist 2", "wrist 3")
+
+
+@dc.dataclass(frozen=True)
+class Capability:
+    """What the UR5e certifies for a task (see :func:`certify`)."""
+
+    scale: float  # the least certified scale over the postures checked
+    joint: int  # the joint that sets it
+    where: np.ndarray  # (3,) the centre where it is set, m
+    poses: int  # postures checked
+    region: tuple  # (lower, upper) (3,) W m: where the filter keeps the object
+    reason: str  # "" when every posture checked is held by the grasp's IK, else why not
+
+
+def route_states(task, spacing: float = ROUTE_SPACING_M) -> np.ndarray:
+    """Object states (at rest) along the straight way, the route over the
+    boxes the robot knows and the route over those the human knows, start to
+    target, every ``spacing`` m, the attitude interpolated."""
+    from cotransport.systems.obstacles import route_over_boxes
+    start, target = task.start, task.target
+    half = task.half_size
+    lower, upper = task.obstacles.workspace_lower, task.obstacles.workspace_upper
+    z_range = (lower[2] + half[2], upper[2] - half[2]) if lower is not None else (-np.inf, np.inf)
+    routes = [np.array([start[0:3], target[0:3]])]
+    for who in ("robot", "human"):
+        boxes = [o for o in task.obstacles.known_to(who).all if o.kind == "box"]
+        if boxes:
+            routes.append(route_over_boxes(start[0:3], target[0:3], boxes, half, margin=ROUTE_MARGIN_M,
+                                           z_range=z_range))
+    states = []
+    for route in routes:
+        lengths = np.linalg.norm(np.diff(route, axis=0), axis=1)
+        total, along = max(float(np.sum(lengths)), 1e-9), 0.0
+        for a, b, length in zip(route[:-1], route[1:], lengths):
+            for t in np.linspace(0.0, 1.0, max(2, int(np.ceil(length / spacing)) + 1)):
+                S = np.zeros(12)
+                S[0:3] = a + t * (b - a)
+                S[3:6] = start[3:6] + (along + t * length) / total * (target[3:6] - start[3:6])
+                states.append(S)
+            along += length
+    return np.array(states)
+
+
+def _corners(lower, upper) -> np.ndarray:
+    return np.array([[x, y, z] for x in (lower[0], upper[0]) for y in (lower[1], upper[1])
+                     for z in (lower[2], upper[2])])
+
+
+def certification_states(task, max_tilt: float) -> tuple:
+    """(states, region, reason): the route states, and the region the filter
+    will keep the object's centre in (the routes' box grown by the largest of
+    REGION_MARGINS_M whose corners the UR5e reaches, within the workspace),
+    with its corners and centre at the start's and target's attitudes, each
+    also tilted by ``max_tilt`` about the world x and y axes."""
+    from cotransport.systems.ur5e import check_reachable
+    route = route_states(task)
+    reason = ""
+    for margin in REGION_MARGINS_M:
+        lower, upper = route[:, 0:3].min(axis=0) - margin, route[:, 0:3].max(axis=0) + margin
+        if task.obstacles.workspace_lower is not None:
+            lower = np.maximum(lower, task.obstacles.workspace_lower + task.half_size)
+            upper = np.minimum(upper, task.obstacles.workspace_upper - task.half_size)
+        extra = []
+        for attitude in (task.start[3:6], task.target[3:6]):
+            for p in np.vstack([_corners(lower, upper), 0.5 * (lower + upper)]):
+                for tilt in (np.zeros(3), [max_tilt, 0, 0], [-max_tilt, 0, 0], [0, max_tilt, 0], [0, -max_tilt, 0]):
+                    S = np.zeros(12)
+                    S[0:3], S[3:6] = p, np.asarray(attitude) + np.asarray(tilt, float)
+                    extra.append(S)
+        unreachable = [S for S in extra if check_reachable(task.mount, S) is not None]
+        if not unreachable:
+            return np.vstack([route, np.array(extra)]), (lower, upper), reason
+        reason = (f"{len(unreachable)} of the region's corner postures are out of the UR5e's reach even with "
+                  f"a margin of {margin} m around the routes")
+    return route, (route[:, 0:3].min(axis=0), route[:, 0:3].max(axis=0)), reason
+
+
+_CACHE: dict = {}
+
+
+def certify(task, brake_ratio: float, max_tilt: float) -> Capability:
+    """The UR5e's least certified scale over :func:`certification_states`
+    (cached per task, ratio and tilt)."""
+    key = repr((task.start.tolist(), task.target.tolist(), task.half_size.tolist(), task.u_r_max.tolist(),
+                task.u_h_max.tolist(), task.params, task.mount, task.human_grasp_O.tolist(),
+                [(o.name, o.kind, o.known_by, o.center.tolist(), o.half_size.tolist(), o.point.tolist(),
+                  o.normal.tolist()) for o in task.obstacles.all],
+                None if task.obstacles.workspace_lower is None else task.obstacles.workspace_lower.tolist(),
+                None if task.obstacles.workspace_upper is None else task.obstacles.workspace_upper.tolist(),
+                brake_ratio, max_tilt))
+    if key not in _CACHE:
+        _CACHE[key] = _certify(task, brake_ratio, max_tilt)
+    return _CACHE[key]
+
+
+def _certify(task, brake_ratio: float, max_tilt: float) -> Capability:
+    from cotransport.systems.ur5e import _plant_for, object_pose, solve_grasp_ik
+    from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
+    states, region, reason = certification_states(task, max_tilt)
+    model, _, body = make_arm_plant(task.mount, task.params, 0.0)
+    context = model.CreateDefaultContext()
+    ik_plant = _plant_for(task.mount)
+    _, human_share = weight_shares(task.mount.grasp_offset_O, task.human_grasp_O)
+    best = (np.inf, -1, np.zeros(3))
+    q = None
+    for S in states:
+        q, position_error, _ = solve_grasp_ik(ik_plant, object_pose(S) @ task.mount.X_OG, q_seed=q)
+        m = torque_map(model, context, body, q, S, task.params.mass, task.params.inertia_diagonal,
+                       task.human_grasp_O, human_share)
+        lam = certified_scale(m, task.u_r_max, task.u_h_max, brake_ratio)
+        if lam < best[0]:
+            best = (lam, binding_joint(m, task.u_r_max, task.u_h_max, brake_ratio, lam), S[0:3].copy())
+    return Capability(scale=float(best[0]), joint=best[1], where=best[2], poses=len(states), region=region,
+                      reason=reason)
+
+
+def filter_wrench_limits(task, brake_ratio: float, scale: float) -> tuple:
+    """(U^r, U^h) the arm's filter runs with at ``scale``: scale U^h, and a
+    brake of ``brake_ratio`` times that (at most U^r)."""
+    u_h = scale * np.asarray(task.u_h_max, float)
+    return np.minimum(np.asarray(task.u_r_max, float), brake_ratio * u_h), u_h

@@ -10,9 +10,10 @@ import math
 import numpy as np
 
 from cotransport.systems.certificate import Axes, Certificate, Geometry
-from cotransport.systems.corridor import barriers, corridor_interval
+from cotransport.systems.corridor import barriers, max_approach_acceleration
 from cotransport.systems.rotations import rotation_matrix_WB
-from cotransport.systems.safety_kernels import FREE_ROOM_M as _FREE_ROOM_M, ROW_BUFFER, WIDTH_PAD as _WIDTH_PAD
+from cotransport.systems.safety_kernels import (FREE_ROOM_M as _FREE_ROOM_M, ROW_BUFFER, SPEED_BUFFER,
+                                              WIDTH_PAD as _WIDTH_PAD)
 
 _LOOKAHEAD_S = 0.3
 _TOLERANCE = 1e-9
@@ -105,26 +106,50 @@ def certificate_slacks(geometry: Geometry, certificate: Certificate) -> np.ndarr
 # Hold: the state inside the certificate, and the robot's action box
 # ----------------------------------------------------------------------------
 
-def holds(axes: Axes, certificate: Certificate, position, rates, phi_max: float, tolerance: float = 1e-9) -> bool:
+def tilt_reach(R_ref, phi_lower, phi_upper) -> float:
+    """The largest tilt of the body z axis from the vertical over the corridor's attitudes, rad."""
+    corner = np.maximum(np.abs(phi_lower), np.abs(phi_upper))
+    return float(np.arccos(np.clip(R_ref[2, 2], -1.0, 1.0)) + np.linalg.norm(corner))
+
+
+def holds(axes: Axes, certificate: Certificate, position, rates, phi_max: float, max_tilt: float,
+          tolerance: float = 1e-9) -> bool:
     """Whether the state is inside the certificate's corridors with both
-    barriers >= 0, the rates within their bounds, every corridor wide enough
-    and the attitude corridor within phi_max (the disturbance bound's domain)."""
+    barriers >= 0, the rates within their bounds, every corridor wide enough,
+    the attitude corridor within phi_max and the tilt bound (NaN: no)."""
     lower, upper = certificate.corridors()
     b_U, b_L = axes.brake
     h_U, h_L = barriers(upper - position, position - lower, rates, b_U, b_L)
-    wide = np.all(upper - lower >= axes.min_width * (1 - 1e-9) - tolerance)
-    wide = wide and max(np.max(-certificate.phi_lower), np.max(certificate.phi_upper)) <= phi_max + tolerance
-    return bool(wide and np.all(h_U >= -tolerance) and np.all(h_L >= -tolerance)
-                and np.all(np.abs(rates) <= axes.speed + tolerance))
+    checks = [np.all(upper - lower >= axes.min_width * (1 - 1e-9) - tolerance),
+              max(np.max(-certificate.phi_lower), np.max(certificate.phi_upper)) <= phi_max + tolerance,
+              np.all(h_U >= -tolerance), np.all(h_L >= -tolerance), np.all(np.abs(rates) <= axes.speed + tolerance),
+              tilt_reach(certificate.R_ref, certificate.phi_lower, certificate.phi_upper) <= max_tilt + tolerance]
+    return bool(all(checks))
 
 
 def action_box(axes: Axes, certificate: Certificate, position, rates) -> tuple:
-    """(lo, hi) of the robot's acceleration per axis (6,) that keeps the
-    certificate for one period against any disturbance (empty where lo > hi)."""
+    """(lo, hi) of the robot's acceleration per axis (6,): the rows ROW_BUFFER
+    (speeds SPEED_BUFFER) inside their bounds, clamped into the robot's box;
+    where they leave nothing, the faces' rows, and of two faces in conflict
+    the one with the smaller barrier (a single point)."""
     lower, upper = certificate.corridors()
-    return corridor_interval(np.maximum(upper - position - ROW_BUFFER, 0.0),
-                             np.maximum(position - lower - ROW_BUFFER, 0.0), rates, axes.lo, axes.hi, axes.delta,
-                             axes.time_step, axes.speed)
+    G_U, G_L = upper - position, position - lower
+    b_U, b_L = axes.brake
+    upper_row = max_approach_acceleration(np.maximum(G_U - ROW_BUFFER, 0.0), rates, b_U, axes.time_step) - axes.delta
+    lower_row = axes.delta - max_approach_acceleration(np.maximum(G_L - ROW_BUFFER, 0.0), -rates, b_L,
+                                                       axes.time_step)
+    speed_hi = (axes.speed - SPEED_BUFFER - rates) / axes.time_step - axes.delta
+    speed_lo = (-axes.speed + SPEED_BUFFER - rates) / axes.time_step + axes.delta
+    face_hi = np.clip(np.minimum(axes.hi, upper_row), axes.lo, axes.hi)
+    face_lo = np.clip(np.maximum(axes.lo, lower_row), axes.lo, axes.hi)
+    hi = np.clip(np.minimum(face_hi, speed_hi), axes.lo, axes.hi)
+    lo = np.clip(np.maximum(face_lo, speed_lo), axes.lo, axes.hi)
+    h_U, h_L = barriers(G_U, G_L, rates, b_U, b_L)
+    point = np.where(h_L < h_U, face_lo, face_hi)
+    faces_ok = face_lo <= face_hi
+    lo_out = np.where(lo <= hi, lo, np.where(faces_ok, face_lo, point))
+    hi_out = np.where(lo <= hi, hi, np.where(faces_ok, face_hi, point))
+    return lo_out, hi_out
 
 
 # ----------------------------------------------------------------------------
@@ -171,7 +196,8 @@ def _extend(L, slack, wanted_up, wanted_down) -> tuple:
 
 
 def fresh_certificate(axes: Axes, geometry: Geometry, S: np.ndarray, R: np.ndarray, motion: np.ndarray,
-                      phi_max: float, previous_separations: np.ndarray | None = None) -> Certificate | None:
+                      phi_max: float, max_tilt: float, previous_separations: np.ndarray | None = None
+                      ) -> Certificate | None:
     """A certificate around the object's reach at state S (attitude R), with
     room for ``motion`` (m, W: where the policy takes the centre soon), or
     None if none is free. Its reference attitude is R (phi = 0, phi' = w).
@@ -182,7 +208,9 @@ def fresh_certificate(axes: Axes, geometry: Geometry, S: np.ndarray, R: np.ndarr
     phi_lower, phi_upper = _reach(axes, np.zeros(3), S[9:12])
     lower0, upper0 = lower0[0:3], upper0[0:3]
     phi_lower, phi_upper = phi_lower[3:6], phi_upper[3:6]
-    if max(np.max(-phi_lower), np.max(phi_upper)) > phi_max:
+    if not max(np.max(-phi_lower), np.max(phi_upper)) <= phi_max:
+        return None
+    if not tilt_reach(R, phi_lower, phi_upper) <= max_tilt:
         return None
     allowance = rotation_allowance(geometry, phi_lower, phi_upper)
     half = geometry.half_size
@@ -210,7 +238,7 @@ def fresh_certificate(axes: Axes, geometry: Geometry, S: np.ndarray, R: np.ndarr
             separations[b] = L[int(np.argmax(score))]
     L, bound = constraint_rows(geometry, separations)
     slack = bound - (_support_box(L, lower0, upper0) + _object_extent(L, R, half) + allowance)
-    if np.any(slack < 0):
+    if not np.all(slack >= 0):
         return None
     wanted_up = np.maximum(motion, 0.0) + _FREE_ROOM_M
     wanted_down = np.maximum(-motion, 0.0) + _FREE_ROOM_M
@@ -241,12 +269,12 @@ def _evaluate(settings, certificate: Certificate, S, R, a_nominal, check=True):
     """(action, cost, lo, hi, position, rates) under a certificate, or None
     if it is not free or does not hold the object (unless not ``check``)."""
     position, rates = axis_state(S, R, certificate.R_ref)
-    if check and not holds(settings.axes, certificate, position, rates, settings.phi_max, _TOLERANCE):
+    if check and not holds(settings.axes, certificate, position, rates, settings.phi_max, settings.max_tilt,
+                           _TOLERANCE):
         return None
-    if check and np.any(certificate_slacks(settings.geometry, certificate) < -_TOLERANCE):
+    if check and not np.all(certificate_slacks(settings.geometry, certificate) >= -_TOLERANCE):
         return None
     lo, hi = action_box(settings.axes, certificate, position, rates)
-    hi = np.maximum(hi, lo)  # rounding at a barrier's boundary (a single point)
     a = np.clip(a_nominal, lo, hi)
     scale = settings.axes.hi - settings.axes.lo
     return a, float(np.sum(((a - a_nominal) / scale) ** 2)), lo, hi, position, rates
@@ -265,29 +293,26 @@ def _physical_margin(settings, certificate: Certificate, position, rates) -> flo
 
 
 def preventable(settings, S, R) -> bool:
-    """False where no robot within U^r could keep the object out of a
-    half-space the robot knows (a workspace face or a wall) against a human
-    pushing toward it at the worst corner of U^h, or the human out-pushes
-    the robot along an axis (docs/safety.md); True otherwise."""
-    axes = settings.axes
-    if not np.all(axes.certified()[0:3]):
-        return False
+    """False only with a proof that no robot within U^r could keep the object
+    out of a known half-space against the worst constant push toward it:
+    already through it; the human out-pushes the robot along the normal of
+    an axis-aligned one; or even at the object's smallest half side (no
+    attitude gives less extent) the full brake along the normal cannot stop
+    in the gap."""
     g = settings.geometry
     L, bound = constraint_rows(dc.replace(g, margin=0.0), np.zeros((0, 3)))
     if not len(L):
         return True
-    occupied = L @ S[0:3] + np.abs(L @ R) @ g.half_size
-    gap = bound - occupied
-    v = R @ S[6:9]
-    approach = L @ v
+    centre = L @ S[0:3]
+    through = bound - centre - np.abs(L @ R) @ g.half_size < 0
     Fr, Fh = settings.u_r_max[0:3], settings.u_h_max[0:3]
     brake = (np.abs(L) @ (Fr - Fh) - settings.mass * (L @ settings.gravity_W)) / settings.mass
-    for gap_c, approach_c, brake_c in zip(gap, approach, brake):
-        if gap_c < 0 or brake_c <= 0:
-            return False  # already through, or the human out-pushes the robot toward it
-        if approach_c > 0 and gap_c < approach_c ** 2 / (2 * brake_c):
-            return False  # the full brake against the worst push does not stop in time
-    return True
+    aligned = np.any(np.abs(L) > 1.0 - 1e-12, axis=1)
+    approach = L @ (R @ S[6:9])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        late = (brake > 0) & (approach > 0) & (bound - centre - np.min(g.half_size)
+                                               < approach ** 2 / (2 * np.where(brake > 0, brake, 1.0)))
+    return not bool(np.any(through | ((brake <= 0) & aligned) | late))
 
 
 def _fallback(settings, S, R, previous, a_nominal) -> np.ndarray:
@@ -308,11 +333,12 @@ def decide(settings, S, nominal, previous: Certificate | None) -> Decision:
     R = rotation_matrix_WB(S[3:6])
     a_nominal = _to_acceleration(settings, nominal)
     motion = planned_motion(R @ S[6:9], a_nominal)
-    fresh = fresh_certificate(settings.axes, settings.geometry, S, R, motion, settings.phi_max,
+    certified_axes = bool(np.all(settings.axes.certified()))
+    fresh = fresh_certificate(settings.axes, settings.geometry, S, R, motion, settings.phi_max, settings.max_tilt,
                               None if previous is None else previous.separations)
     best, chosen, is_fresh = None, None, False
     for candidate, kind in ((fresh, True), (previous, False)):
-        if candidate is None:
+        if candidate is None or not certified_axes:
             continue
         result = _evaluate(settings, candidate, S, R, a_nominal)
         if result is not None and (best is None or result[1] < best[1] - 1e-12):
@@ -328,8 +354,10 @@ def decide(settings, S, nominal, previous: Certificate | None) -> Decision:
     a, _, lo, hi, position, rates = best
     wrench = np.clip(_to_wrench(settings, a), -settings.u_r_max, settings.u_r_max)
     change = np.abs(a - a_nominal)
-    speed_bound_hi = (settings.axes.speed - rates) / settings.time_step - settings.axes.delta
-    speed_capped = bool(np.any(np.isclose(hi[0:3], speed_bound_hi[0:3]) & (a_nominal[0:3] > hi[0:3])))
+    speed_bound_hi = (settings.axes.speed - SPEED_BUFFER - rates) / settings.time_step - settings.axes.delta
+    speed_bound_lo = (-settings.axes.speed + SPEED_BUFFER - rates) / settings.time_step + settings.axes.delta
+    speed_capped = bool(np.any(((hi[0:3] == speed_bound_hi[0:3]) & (a_nominal[0:3] > hi[0:3]))
+                               | ((lo[0:3] == speed_bound_lo[0:3]) & (a_nominal[0:3] < lo[0:3]))))
     status = np.array([float(np.any(change > 1e-9)), _physical_margin(settings, chosen, position, rates),
                        float(np.argmax(change)) if np.any(change > 1e-9) else -1.0, 1.0, float(speed_capped),
                        float(np.linalg.norm(wrench[0:3] - nominal[0:3])), 1.0, float(is_fresh)])

@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 
 from cotransport.cli import main as cli_main
-from cotransport.diagrams.guarantee import guarantee, route_states
+from cotransport.diagrams.guarantee import guarantee
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
-from cotransport.diagrams.settings import half_size, obstacle_set, rigid_body_parameters, ur5e_mount
+from cotransport.diagrams.settings import half_size, obstacle_set, rigid_body_parameters, transport_task, ur5e_mount
 from cotransport.systems.obstacles import object_box_penetrations
 from cotransport.systems.policies import FollowerConfig
 from cotransport.systems.ur5e import TORQUE_LIMITS_NM, initial_joint_positions
-from cotransport.systems.ur5e_capability import TORQUE_RESERVE, certified_scale, torque_map
+from cotransport.systems.ur5e_capability import TORQUE_RESERVE, certified_scale, route_states, torque_map
 from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
 
-from test_safety import _PushingHumanConfig
+from test_safety import _PushingHumanConfig, _pushing_human_registered  # noqa: F401 (the fixture)
 
 
 @pytest.mark.parametrize("name", ["default", "fig3_box_known_to_human", "fig4_wall_unknown_to_human"])
@@ -28,7 +28,8 @@ def test_with_the_kinematic_arm_every_shipped_scene_is_covered(name):
 
 
 def test_the_paper_s_literal_controller_certifies_nothing():
-    entry = guarantee(load_scenario(shipped_scenario("default"), **{"controller.safety_filter": "none"}))
+    entry = guarantee(load_scenario(shipped_scenario("default"), **{"controller.safety_filter": "none",
+                                                                    "controller.arbiter": "paper"}))
     assert not entry["covered"] and entry["certified_human_force_N"] == 0
 
 
@@ -38,7 +39,7 @@ def test_the_torque_map_is_the_arm_s_inverse_dynamics():
     computed directly (an independent evaluation through the plant)."""
     scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
     mount = ur5e_mount(scenario)
-    model, _, body = make_arm_plant(mount, rigid_body_parameters(scenario), scenario.robot.arm, time_step=0.0)
+    model, _, body = make_arm_plant(mount, rigid_body_parameters(scenario), 0.0)
     context = model.CreateDefaultContext()
     S = scenario.start_state
     q = initial_joint_positions(mount, S)
@@ -74,7 +75,7 @@ def test_the_torque_map_is_the_arm_s_inverse_dynamics():
 
 def test_the_routes_join_start_and_target():
     scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"))
-    states = route_states(scenario)
+    states = route_states(transport_task(scenario))
     assert np.allclose(states[0, 0:3], scenario.start.xyz) and np.allclose(states[-1, 0:3], scenario.target.xyz)
     assert np.max(np.linalg.norm(np.diff(states[:, 0:3], axis=0), axis=1)) <= 0.02 + 1e-9 or len(states) > 30
 

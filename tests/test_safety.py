@@ -20,21 +20,29 @@ from cotransport.cli import main as cli_main
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import ScenarioError, validate
-from cotransport.diagrams.settings import arbiter_settings, barrier_settings, half_size, obstacle_set
+from cotransport.diagrams.settings import arbiter_settings, half_size, obstacle_set, transport_task
+from cotransport.diagrams.variants import HUMAN_MODELS
 from cotransport.systems.arbitration import MODE_RELEASED, decide as arbiter_decide
 from cotransport.systems.humans import ReplayHumanConfig
 from cotransport.systems.obstacles import object_box_penetrations
 from cotransport.systems.policies import FollowerConfig
 from cotransport.systems.safety import SafetyFilter, SafetyStatus, decide, filter_settings
 
-from conftest import box, wall
+from conftest import box, literal_controller, wall
+
+
+def barrier_settings(scenario):
+    """The default safety filter's settings for the scenario's task."""
+    return scenario.controller.safety_filter.settings(transport_task(scenario))
 
 
 def _filter_output(settings, S, nominal):
+    """The filter's outputs after one update on a bare context."""
     system = SafetyFilter(settings)
     context = system.CreateDefaultContext()
     system.GetInputPort("object_state").FixValue(context, S)
     system.GetInputPort("nominal_robot_wrench").FixValue(context, nominal)
+    context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context))
     return (system.GetOutputPort("robot_wrench").Eval(context).copy(),
             SafetyStatus(system.GetOutputPort("status").Eval(context).copy()))
 
@@ -74,17 +82,22 @@ def test_a_nan_wrench_never_reaches_the_actuator(scenario):
 
 
 def test_a_state_no_robot_could_save_is_reported_as_not_preventable(scenario):
-    """0.5 m/s toward a robot-known wall 1 mm away: against a human pushing
-    toward it the best brake, 3 m/s², needs 42 mm."""
+    """0.9 m/s toward a robot-known wall 1 mm away: against a human pushing
+    toward it the best brake, 3 m/s², needs 135 mm, more than even turning
+    the object's 0.1 m side to the wall could win (100 mm). At 0.4 m/s (27 mm
+    to stop) such a turn might save it: outside every certificate, but not
+    claimed lost. 4 cm out, the same approach is certified."""
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
     S = scenario.start_state.copy()
     S[1] = -0.2 + 0.15 + 0.001
-    S[7] = -0.5
+    S[7] = -0.9
     u, status = _filter_output(barrier_settings(scenario), S, np.zeros(6))
     assert status.feasible == 0 and status.preventable == 0
     assert u[1] == pytest.approx(100.0)  # it still brakes as hard as U^r allows
-    # The same state 5 cm further out is saved, and certified.
-    S[1] += 0.05
+    S[7] = -0.4
+    _, status = _filter_output(barrier_settings(scenario), S, np.zeros(6))
+    assert status.feasible == 0 and status.preventable == 1
+    S[1] += 0.04
     _, status = _filter_output(barrier_settings(scenario), S, np.zeros(6))
     assert status.feasible == 1 and status.preventable == 1
 
@@ -143,9 +156,21 @@ class _PushingHumanConfig:
     torque: tuple = (0.0, 0.0, 0.0)
     flip_period_s: float = 0.0
     name = "pushing"
+    bracing_distance_m = 0.0
+
+    def problems(self):
+        return ()
 
     def make(self, task):
         return _PushingHuman(self)
+
+
+@pytest.fixture(autouse=True)
+def _pushing_human_registered():
+    """The test adversary registered as a human model, for these tests only."""
+    HUMAN_MODELS.register(_PushingHumanConfig)
+    yield
+    HUMAN_MODELS.unregister(_PushingHumanConfig)
 
 
 class _PushingHuman(LeafSystem):
@@ -181,7 +206,8 @@ def _closed_loop(scenario, seconds):
     step = scenario.controller.safety_filter.time_step_s
     states, statuses = [], []
     for k in range(1, int(round(seconds / step)) + 1):
-        simulator.AdvanceTo(k * step)
+        # Just past the tick: its updates handled, the object 1 ns on.
+        simulator.AdvanceTo(k * step + 1e-9)
         states.append(diagram.GetOutputPort("object_state").Eval(context).copy())
         statuses.append(SafetyStatus(diagram.GetOutputPort("safety_status").Eval(context).copy()))
     return np.array(states), statuses
@@ -207,6 +233,7 @@ def _adversary(scenario, force, torque=(0.0, 0.0, 0.0), flip_period_s=0.0):
     scenario.controller.policy = FollowerConfig()  # the robot adds the human's push: the worst policy
 
 
+@pytest.mark.slow
 def test_pushed_diagonally_into_a_corner_of_the_workspace_at_a_corner_of_U_h(scenario):
     """The issue's simplest failure of the earlier filter: (70, -70, 70) N from
     t = 0 on the default scene, and the robot adding the push."""
@@ -217,6 +244,7 @@ def test_pushed_diagonally_into_a_corner_of_the_workspace_at_a_corner_of_U_h(sce
     assert np.linalg.norm(states[-1, 0:3] - corner) < 0.5  # it was driven into the corner and held there
 
 
+@pytest.mark.slow
 def test_a_yawed_and_rolled_object_under_a_panel_beside_a_workspace_face(scenario):
     """0.5 deg of yaw and roll, the object 3 cm below a robot-known panel and
     2 cm from the workspace's -y face, the human pushing up into the panel,
@@ -234,6 +262,7 @@ def test_a_yawed_and_rolled_object_under_a_panel_beside_a_workspace_face(scenari
     _assert_safe(scenario, states, statuses)
 
 
+@pytest.mark.slow
 def test_a_torque_flipped_between_the_sensors_samples_with_a_full_push(scenario):
     """10 N·m on every axis, its sign flipped every 2 ms (the wrist sensor
     samples every 50 ms), with 70 N toward a robot-known panel."""
@@ -244,6 +273,7 @@ def test_a_torque_flipped_between_the_sensors_samples_with_a_full_push(scenario)
     assert np.max(np.abs(states[:, 3:5])) < 0.2  # not tipped over
 
 
+@pytest.mark.slow
 def test_a_torque_bias_on_the_wrist_reading_changes_nothing_the_filter_allows(scenario):
     """A 10 N·m bias on the reading and a steady push down at all of U^h. The
     policy reads the biased sensor; the filter reads no sensor at all, so
@@ -253,9 +283,12 @@ def test_a_torque_bias_on_the_wrist_reading_changes_nothing_the_filter_allows(sc
     scenario.sensor.force_bias_N = [0.0, 0.0, -10.0]
     states, statuses = _closed_loop(scenario, 3.0)
     _assert_safe(scenario, states, statuses)
-    assert not SafetyFilter(barrier_settings(scenario)).HasInputPort("measured_human_wrench")
+    system = SafetyFilter(barrier_settings(scenario))
+    assert [system.get_input_port(i).get_name() for i in range(system.num_input_ports())] == \
+        ["object_state", "nominal_robot_wrench"]
 
 
+@pytest.mark.slow
 def test_a_steady_push_in_free_space_keeps_the_speed_bound(scenario):
     _adversary(scenario, (0.0, -35.0, 0.0))
     states, statuses = _closed_loop(scenario, 1.5)
@@ -278,11 +311,12 @@ def test_the_follower_branch_is_a_damped_admittance(scenario):
     follow = settings.K1 * measured[1] - (1 + settings.K1) * settings.follower_damping[1] * S[7]
     assert d.u_r[1] == pytest.approx((1 - d.alpha) * follow)
     # The paper's literal branch adds K1 u^h and no damping.
-    scenario.controller.safety_filter = __import__("cotransport.systems.safety", fromlist=["x"]).NoSafetyFilterConfig()
+    literal_controller(scenario)
     literal = arbiter_decide(arbiter_settings(scenario), S, np.zeros(6), np.zeros(6), measured, latched=False)
     assert literal.u_r[1] == pytest.approx((1 - d.alpha) * settings.K1 * measured[1])
 
 
+@pytest.mark.slow
 def test_a_push_then_let_go_comes_to_rest_and_is_taken_for_a_release(scenario, tmp_path):
     profile = tmp_path / "push_release.csv"
     profile.write_text("time,Fx,Fy,Fz,tx,ty,tz\n0,25,0,0,0,0,0\n0.999,25,0,0,0,0,0\n1.0,0,0,0,0,0,0\n30,0,0,0,0,0,0\n")
@@ -298,6 +332,7 @@ def test_a_push_then_let_go_comes_to_rest_and_is_taken_for_a_release(scenario, t
     assert result.summary["collision_free"]
 
 
+@pytest.mark.slow
 def test_a_present_complying_human_is_never_taken_for_a_release(scenario):
     for share in (0.3, 0.5):
         scenario.human.model.follower_share = share
@@ -305,6 +340,7 @@ def test_a_present_complying_human_is_never_taken_for_a_release(scenario):
         assert summary["released_s"] == 0.0 and summary["min_alpha"] > 0.5 and summary["reached_target"]
 
 
+@pytest.mark.slow
 def test_a_push_held_before_a_robot_known_wall_stalls_as_a_mutual_hold(scenario, tmp_path):
     scenario.obstacles = [wall("wall", [0, -0.2, 0], [0, -1, 0], known_by="robot")]
     profile = tmp_path / "push.csv"
@@ -318,6 +354,7 @@ def test_a_push_held_before_a_robot_known_wall_stalls_as_a_mutual_hold(scenario,
     assert summary["stall_cause"] == "mutual hold before a robot-known obstacle"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("push_N", [15.0, 35.0, 60.0])
 def test_after_a_push_toward_a_panel_a_passive_hand_is_carried_to_the_target(scenario, tmp_path, push_N):
     """The human pushes toward the panel only the robot knows (Fig. 4's) for

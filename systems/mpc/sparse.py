@@ -19,6 +19,9 @@ class SparseMpcConfig:
 
     name: typing.ClassVar[str] = "sparse"
 
+    def problems(self):
+        return ()
+
     def make(self, settings: MpcSettings) -> "SparseMpc":
         return SparseMpc(settings)
 
