@@ -42,6 +42,15 @@ STATUS_SIZE = 8
 
 
 @numba.njit(cache=True)
+def _stop(v, b):
+    """The distance a speed v toward a face takes to stop at deceleration b
+    (inf when b <= 0 and v > 0)."""
+    if v <= 0.0:
+        return 0.0
+    return v * v / (2.0 * b) if b > 0.0 else np.inf
+
+
+@numba.njit(cache=True)
 def max_approach(G, s, b, T):
     """corridor.max_approach_acceleration for one face (scalars); -inf when
     the robot cannot out-brake the disturbance (b <= 0)."""
@@ -78,8 +87,8 @@ def _interval(G_U, G_L, v, lo, hi, delta, T, c):
         return a_lo, a_hi, speed_hi, speed_lo
     if face_lo <= face_hi:
         return face_lo, face_hi, speed_hi, speed_lo
-    h_U = G_U - (v * v / (2.0 * b_U) if v > 0 and b_U > 0 else 0.0)
-    h_L = G_L - (v * v / (2.0 * b_L) if v < 0 and b_L > 0 else 0.0)
+    h_U = G_U - _stop(v, b_U)
+    h_L = G_L - _stop(-v, b_L)
     a = face_lo if h_L < h_U else face_hi
     return a, a, speed_hi, speed_lo
 
@@ -204,8 +213,10 @@ def holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi
             return False
         v = rates[i]
         b_U, b_L = -lo[i] - delta[i], hi[i] - delta[i]
-        h_U = high - position[i] - (v * v / (2.0 * b_U) if v > 0 else 0.0)
-        h_L = position[i] - low - (v * v / (2.0 * b_L) if v < 0 else 0.0)
+        if not (b_U > 0.0 and b_L > 0.0):
+            return False
+        h_U = high - position[i] - _stop(v, b_U)
+        h_L = position[i] - low - _stop(-v, b_L)
         if not (h_U >= -TOLERANCE and h_L >= -TOLERANCE):
             return False
     for j in range(3):
@@ -217,8 +228,8 @@ def holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi
 @numba.njit(cache=True)
 def _reach(x, v, lo, hi, delta, min_width):
     b_U, b_L = -lo - delta, hi - delta
-    up = x + (v * v / (2.0 * b_U) if v > 0 else 0.0)
-    down = x - (v * v / (2.0 * b_L) if v < 0 else 0.0)
+    up = x + _stop(v, b_U)
+    down = x - _stop(-v, b_L)
     pad = max(0.0, 0.5 * (WIDTH_PAD * min_width - (up - down)))
     return down - pad, up + pad
 
@@ -375,8 +386,8 @@ def evaluate(box, R_ref, phi, separations, S, R, a_nominal, lo, hi, delta, speed
         if i < 3:
             v = rates[i]
             b_U, b_L = -lo[i] - delta[i], hi[i] - delta[i]
-            reach[1, i] = position[i] + (v * v / (2.0 * b_U) if v > 0 else 0.0)
-            reach[0, i] = position[i] - (v * v / (2.0 * b_L) if v < 0 else 0.0)
+            reach[1, i] = position[i] + _stop(v, b_U)
+            reach[0, i] = position[i] - _stop(-v, b_L)
     physical = slacks(L, bound, reach, R_ref, phi, half, radii)
     margin_left = np.inf
     for c in range(physical.shape[0]):
@@ -438,10 +449,12 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
         a_nominal[3 + i] = u_nom[3 + i] / inertia[i]
     v_W = R @ S[6:9]
     motion = v_W * lookahead + 0.5 * a_nominal[0:3] * lookahead * lookahead
-    f_box, f_phi, f_sep, f_ok = fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper,
-                                      guard_workspace, wall_points, wall_normals, box_centres, box_halves, margin,
-                                      half, radii, prev_sep, has_previous, max_tilt)
-    f_ok = f_ok and axes_certified
+    if axes_certified:
+        f_box, f_phi, f_sep, f_ok = fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper,
+                                          guard_workspace, wall_points, wall_normals, box_centres, box_halves,
+                                          margin, half, radii, prev_sep, has_previous, max_tilt)
+    else:
+        f_box, f_phi, f_sep, f_ok = prev_box, prev_phi, prev_sep, False
     best_cost = np.inf
     chosen = -1
     action = np.zeros(6)

@@ -371,3 +371,61 @@ def test_after_a_push_toward_a_panel_a_passive_hand_is_carried_to_the_target(sce
     summary = simulate(scenario, duration_s=4.5 + 15.0).summary
     assert summary["reached_target"] and summary["collision_free"]
     assert summary["time_to_target_s"] <= 4.5 + 15.0
+
+
+# ----------------------------------------------------------------------------
+# The red team's breaks of the first certified filter, kept broken-proof
+# ----------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_riding_the_speed_bound_while_turning_keeps_the_certificate(scenario):
+    """A corner push with torques flipped every 3-6 ms: the body-frame
+    integration drifts the world velocity by ~1e-9 m/s a period, which
+    broke the speed rows when they had no buffer."""
+    scenario.obstacles = []
+    _adversary(scenario, (-70.0, 70.0, 70.0), (10.0, 10.0, 10.0), flip_period_s=0.006)
+    states, statuses = _closed_loop(scenario, 1.0)
+    _assert_safe(scenario, states, statuses)
+
+
+def test_a_lower_face_at_its_buffer_gives_a_finite_full_push_away():
+    """The corridor's lower face within ROW_BUFFER while approaching it: the
+    row is the full push away, not +inf (which dropped a holding certificate)."""
+    from cotransport.systems.safety_kernels import ROW_BUFFER, _interval
+    lo, hi, _, _ = _interval(0.3, 0.5 * ROW_BUFFER, -1e-4, -10.0, 10.0, 7.0, 0.002, 0.577)
+    assert lo == hi == 10.0
+
+
+@pytest.mark.slow
+def test_a_steady_pitch_torque_cannot_tip_the_object_past_the_tilt_bound(scenario):
+    _adversary(scenario, (0.0, 0.0, 0.0), (0.0, 10.0, 0.0))
+    states, statuses = _closed_loop(scenario, 4.0)
+    _assert_safe(scenario, states, statuses)
+    from cotransport.systems.rotations import rotation_matrices
+    tilt = np.arccos(np.clip(rotation_matrices(states[:, 3:6])[:, 2, 2], -1, 1))
+    assert np.max(tilt) <= scenario.controller.safety_filter.max_tilt_rad + 1e-6
+
+
+@pytest.mark.parametrize("human_N", [100.0, 120.0])
+def test_a_human_as_strong_as_the_robot_is_never_certified_and_never_raises(scenario, human_N):
+    scenario.human.force_limit_N = human_N
+    S = scenario.start_state.copy()
+    S[8] = -0.2
+    u, status = _filter_output(barrier_settings(scenario), S, np.full(6, 5.0))
+    assert status.feasible == 0 and status.preventable == 0 and np.all(np.isfinite(u))
+
+
+def test_loading_refuses_a_speed_bound_gravity_makes_too_tight(scenario):
+    scenario.simulation.gravity = [0.0, 0.0, -9.81]
+    scenario.robot.force_limit_N = 200.0
+    scenario.controller.safety_filter.time_step_s = 0.005
+    scenario.controller.safety_filter.max_angular_speed_rad_per_s = 1.6
+    scenario.controller.safety_filter.max_speed_m_per_s = 0.236
+    with pytest.raises(ScenarioError, match="max_speed_m_per_s.*must be >= "):
+        validate(scenario)
+
+
+def test_loading_refuses_a_filter_period_below_its_buffers(scenario):
+    scenario.controller.safety_filter.time_step_s = 1e-4
+    with pytest.raises(ScenarioError, match="time_step_s"):
+        validate(scenario)
