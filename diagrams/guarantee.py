@@ -41,7 +41,7 @@ def guarantee(scenario) -> dict:
                      region_m=[np.round(b, 3).tolist() for b in capability.region])
         where, joint = np.round(capability.where, 3).tolist(), capability.joint
         if capability.reason:
-            reason = capability.reason
+            reason, scale = capability.reason, min(scale, 0.0)
         elif scale >= 1.0:
             reason = (f"the UR5e holds its brake against U^h at every one of {capability.poses} postures along "
                       f"the routes and in the region (the least margin at {where}, {JOINT_NAMES[joint]})")

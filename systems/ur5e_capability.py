@@ -186,9 +186,9 @@ def certification_states(task, max_tilt: float) -> tuple:
                     extra.append(S)
         unreachable = [S for S in extra if check_reachable(task.mount, S) is not None]
         if not unreachable:
-            return np.vstack([route, np.array(extra)]), (lower, upper), reason
-        reason = (f"{len(unreachable)} of the region's corner postures are out of the UR5e's reach even with "
-                  f"a margin of {margin} m around the routes")
+            return np.vstack([route, np.array(extra)]), (lower, upper), ""
+        reason = (f"{len(unreachable)} of the postures at the corners of the routes' own box (tilted by up to "
+                  f"{max_tilt} rad) are out of the UR5e's reach: no region around the routes is certified")
     return route, (route[:, 0:3].min(axis=0), route[:, 0:3].max(axis=0)), reason
 
 
