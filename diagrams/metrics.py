@@ -1,8 +1,10 @@
 """What a run measured: the summary of its log (``summary.json``).
 
-Every key is listed in the README. Collisions are judged exactly (the
-separating-axis test, whoever knows the obstacle); clearances on a fine grid
-of the object's surface.
+Every key is listed in the README. Collisions, clearances, the workspace
+and the speed come from one measure, the exact signed distance at the fine
+state log's rate and between its samples where a contact could hide
+(:mod:`cotransport.diagrams.clearance`); ``safety_property`` is the
+falsifier's property on the run (``docs/falsification.md``).
 """
 
 from __future__ import annotations
@@ -11,12 +13,12 @@ import math
 
 import numpy as np
 
+from cotransport.diagrams.clearance import (COLLISION_M, RunGeometry, measure_run, property_signals, robustness,
+                                            violated_terms)
 from cotransport.diagrams.settings import half_size, obstacle_set
 from cotransport.systems.arbitration import MODE_RELEASED, MODE_SAFE_STOP
 from cotransport.systems.object_dynamics import STATE_NAMES
-from cotransport.systems.obstacles import (ObstacleSet, object_box_penetrations, object_surface_points,
-                                           route_over_boxes)
-from cotransport.systems.rotations import rotation_matrices
+from cotransport.systems.obstacles import route_over_boxes
 from cotransport.systems.ur5e import SPEED_LIMIT_RAD_PER_S, STATUS_NAMES as ARM_STATUS, TORQUE_LIMITS_NM
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
@@ -91,120 +93,164 @@ def _intervals(times, mask, step) -> list:
     return out
 
 
-def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float | None = None) -> dict:
-    """The per-run summary (summary.json); see the README for every key."""
-    Ts = scenario.controller.time_step
-    times = log["time"]
-    S = np.column_stack([log[n] for n in STATE_NAMES])
-    half = half_size(scenario)
+def run_geometry(scenario, log: dict, fine_log: dict | None = None) -> RunGeometry:
+    """The run's one measure of clearance (:mod:`~cotransport.diagrams.clearance`),
+    on the fine state log if there is one, else on the log's rows."""
+    source = fine_log if fine_log is not None and len(fine_log.get("time", ())) else log
     obstacles = obstacle_set(scenario)
-    depth = np.column_stack([object_box_penetrations(S, half, o) for o in obstacles.all]) \
-        if len(obstacles) else np.zeros((len(S), 0))
-    collided = depth > 1e-9
-    collisions = []
-    for j, o in enumerate(obstacles.all):
-        if np.any(collided[:, j]):
-            collisions.append({"obstacle": o.name, "known_by": o.known_by,
-                               "first_time_s": float(times[np.argmax(collided[:, j])]),
-                               "max_penetration_m": float(depth[:, j].max())})
-    points_O = object_surface_points(half, per_edge=5)
-    R = rotation_matrices(S[:, 3:6])
-    surface_W = (S[:, None, 0:3] + np.einsum("kij,mj->kmi", R, points_O)).reshape(-1, 3)
+    return measure_run(obstacles.all, half_size(scenario), obstacles.workspace_lower, obstacles.workspace_upper,
+                       source["time"], np.column_stack([source[n] for n in STATE_NAMES]))
 
-    def min_clearance(who):
-        group = [o for o in obstacles.all if o.known_to(who)]
-        if not group:
-            return None
-        d, _, _ = ObstacleSet(group).distances(surface_W)
-        return float(d.min())
 
+def collisions(geometry: RunGeometry) -> list:
+    """Every obstacle the object overlapped (deeper than COLLISION_M): when first, how deep."""
+    out = []
+    for j, o in enumerate(geometry.obstacles):
+        inside = geometry.distances[:, j] < -COLLISION_M
+        if np.any(inside):
+            out.append({"obstacle": o.name, "known_by": o.known_by,
+                        "first_time_s": float(geometry.times[np.argmax(inside)]),
+                        "max_penetration_m": float(-geometry.distances[:, j].min())})
+    return out
+
+
+def safety_property(geometry: RunGeometry, time_step: float) -> dict:
+    """The falsifier's property on this run (docs/falsification.md): its
+    robustness (m, < 0 violated) and the terms it violates."""
+    signals = property_signals(geometry, time_step)
+    return {"robustness_m": finite_or_none(robustness(signals)), "violated": violated_terms(signals)}
+
+
+def geometry_summary(scenario, geometry: RunGeometry) -> dict:
+    """Collisions, clearances, the workspace and the speed: all from the one measure."""
+    found = collisions(geometry)
+    speed = geometry.speed[geometry.sampled]
+    return {
+        "collision_free": not found,
+        "collisions": found,
+        "min_clearance_robot_known_m": geometry.min_distance("robot"),
+        "min_clearance_human_known_m": geometry.min_distance("human"),
+        "workspace_violation_m": float(-geometry.workspace.min()) if len(geometry.times) else None,
+        "max_speed_m_per_s": finite_or_none(speed.max()) if len(speed) else None,
+        "safety_property": safety_property(geometry, scenario.controller.time_step),
+    }
+
+
+def identity_summary(scenario) -> dict:
+    return {"scenario": scenario.name, "policy": scenario.controller.policy.name,
+            "planner": scenario.controller.planner.name, "human_model": scenario.human.model.name,
+            "seed": int(scenario.simulation.seed)}
+
+
+def task_summary(scenario, log: dict, S: np.ndarray) -> dict:
+    """Whether and when the object reached the target."""
     arrived = np.array([at_target(scenario, s) for s in S])
     reached = bool(arrived.any())
-    F_h = np.column_stack([log["uh_Fx"], log["uh_Fy"], log["uh_Fz"]])
-    force_norm = np.linalg.norm(F_h, axis=1)
+    return {"reached_target": reached,
+            "time_to_target_s": float(log["time"][np.argmax(arrived)]) if reached else None,
+            "final_distance_to_target_m": float(np.linalg.norm(S[-1, 0:3] - np.asarray(scenario.target.xyz)))}
+
+
+def effort_summary(scenario, log: dict) -> dict:
+    """The human's force, the robot's modes and trust (Table II's measures)."""
+    Ts = scenario.controller.time_step
+    times = log["time"]
+    force_norm = np.linalg.norm(np.column_stack([log["uh_Fx"], log["uh_Fy"], log["uh_Fz"]]), axis=1)
     valid = np.isfinite(force_norm)
-    mode = log.get("mode", np.zeros(len(times)))
-    safe_stop = np.nan_to_num(mode) == MODE_SAFE_STOP
-    speed = np.linalg.norm(np.einsum("kij,kj->ki", R, S[:, 6:9]), axis=1)
+    mode = np.nan_to_num(log.get("mode", np.zeros(len(times))))
+    safe_stop = mode == MODE_SAFE_STOP
     alpha = log.get("alpha", np.ones(len(times)))
-    summary = {
-        "scenario": scenario.name,
-        "policy": scenario.controller.policy.name,
-        "planner": scenario.controller.planner.name,
-        "human_model": scenario.human.model.name,
-        "seed": int(scenario.simulation.seed),
-        "collision_free": not collisions,
-        "collisions": collisions,
-        "reached_target": reached,
-        "time_to_target_s": float(times[np.argmax(arrived)]) if reached else None,
-        "final_distance_to_target_m": float(np.linalg.norm(S[-1, 0:3] - np.asarray(scenario.target.xyz))),
+    return {
         "peak_human_force_N": float(force_norm[valid].max()) if valid.any() else None,
         "intervening_force_s": float(Ts * np.count_nonzero(force_norm[valid] > INTERVENING_FORCE_N)),
-        "min_clearance_robot_known_m": min_clearance("robot"),
-        "min_clearance_human_known_m": min_clearance("human"),
-        "workspace_violation_m": float(max(obstacles.workspace_violation(s, half) for s in S)),
         "safe_stop_s": float(Ts * np.count_nonzero(safe_stop)),
         "safe_stop_intervals_s": _intervals(times, safe_stop, Ts),
-        "released_s": float(Ts * np.count_nonzero(np.nan_to_num(mode) == MODE_RELEASED)),
-        "max_speed_m_per_s": finite_or_none(np.nanmax(speed)) if len(speed) else None,
+        "released_s": float(Ts * np.count_nonzero(mode == MODE_RELEASED)),
         "mean_alpha": finite_or_none(np.nanmean(alpha)),
         "min_alpha": finite_or_none(np.nanmin(alpha)),
         "inferred_points": int(np.nan_to_num(log.get("inferred_points", [0])[-1])),
-        "simulated_s": float(times[-1]),
-        "steps": int(len(times)),
-        "wall_time_s": wall_time_s,
-        "error": error,
     }
+
+
+def filter_summary(scenario, log: dict) -> dict:
+    """The safety layer's activity (with one)."""
+    Ts = scenario.controller.time_step
+    active = np.nan_to_num(log["safety_active"]) > 0.5
+    return {
+        "filter": scenario.controller.safety_filter.name,
+        "active_s": float(Ts * np.count_nonzero(active)),
+        "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
+        "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
+        "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
+        "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
+    }
+
+
+def mpc_summary(log: dict) -> dict:
+    """The planner's update times, failures and fallbacks."""
+    update = log["mpc_update_ms"][np.isfinite(log["mpc_update_ms"])]
+    fallback = np.nan_to_num(log["mpc_fallback"])
+    return {
+        "update_ms_p50": finite_or_none(np.percentile(update, 50)) if len(update) else None,
+        "update_ms_p99": finite_or_none(np.percentile(update, 99)) if len(update) else None,
+        "update_ms_max": finite_or_none(update.max()) if len(update) else None,
+        "solver_failures": int(np.count_nonzero(np.nan_to_num(log["mpc_solver_success"], nan=1) < 0.5)),
+        "fallback_shifted_plan_steps": int(np.count_nonzero(fallback == 1)),
+        "fallback_brake_steps": int(np.count_nonzero(fallback == 2)),
+    }
+
+
+def arm_summary(scenario, log: dict) -> dict:
+    """The UR5e's torques, speeds, tracking and the instants it could not follow."""
+    Ts = scenario.controller.time_step
+    times = log["time"]
+    tau = np.column_stack([log[f"tau{i}"] for i in range(1, 7)])
+    q = np.column_stack([log[f"q{i}"] for i in range(1, 7)])
+    speed = np.abs(np.diff(q, axis=0)) / Ts if len(q) > 1 else np.zeros((1, 6))
+    status = np.nan_to_num(log["arm_status"]).astype(int)
+    cannot = []
+    for code in (1, 2, 3, 4):
+        for interval in _intervals(times, status == code, Ts):
+            cannot.append({"start_s": interval[0], "end_s": interval[1], "reason": ARM_STATUS[code]})
+    dynamic = "arm_torque_saturated_s" in log
+    peak = (np.array([log[f"arm_peak_torque_fraction{i}"][-1] for i in range(1, 7)]) if dynamic
+            else np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM)
+    arm = {
+        "model": "dynamic" if dynamic else "kinematic",
+        # Dynamic: the plant's net actuation over every servo step; kinematic: the torques
+        # it would need, at the ticks.
+        "peak_torque_fraction": [finite_or_none(v) for v in peak],
+        "peak_speed_fraction": [finite_or_none(v) for v in np.nanmax(speed, axis=0) / SPEED_LIMIT_RAD_PER_S],
+        "max_position_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
+        "cannot_follow": sorted(cannot, key=lambda c: c["start_s"]),
+    }
+    if dynamic:
+        error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
+        # The estimate at a tick is the controller's last (one admittance period old).
+        arm.update({
+            "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
+            "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
+            "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),
+        })
+    return arm
+
+
+def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float | None = None,
+              fine_log: dict | None = None) -> dict:
+    """The per-run summary (summary.json); see the README for every key.
+
+    ``log``: the rows at every Ts (``diagrams/run.py``); ``fine_log``: the
+    object's state at the fine rate, which the clearances are measured on."""
+    S = np.column_stack([log[n] for n in STATE_NAMES])
+    geometry = run_geometry(scenario, log, fine_log)
+    summary = {**identity_summary(scenario), **geometry_summary(scenario, geometry),
+               **task_summary(scenario, log, S), **effort_summary(scenario, log),
+               "simulated_s": float(log["time"][-1]), "steps": int(len(log["time"])),
+               "wall_time_s": wall_time_s, "error": error}
     if "safety_active" in log:
-        active = np.nan_to_num(log["safety_active"]) > 0.5
-        summary["safety"] = {
-            "filter": scenario.controller.safety_filter.name,
-            "active_s": float(Ts * np.count_nonzero(active)),
-            "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
-            "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
-            "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
-            "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
-        }
+        summary["safety"] = filter_summary(scenario, log)
     if "mpc_update_ms" in log:
-        update = log["mpc_update_ms"][np.isfinite(log["mpc_update_ms"])]
-        fallback = np.nan_to_num(log["mpc_fallback"])
-        summary["mpc"] = {
-            "update_ms_p50": finite_or_none(np.percentile(update, 50)) if len(update) else None,
-            "update_ms_p99": finite_or_none(np.percentile(update, 99)) if len(update) else None,
-            "update_ms_max": finite_or_none(update.max()) if len(update) else None,
-            "solver_failures": int(np.count_nonzero(np.nan_to_num(log["mpc_solver_success"], nan=1) < 0.5)),
-            "fallback_shifted_plan_steps": int(np.count_nonzero(fallback == 1)),
-            "fallback_brake_steps": int(np.count_nonzero(fallback == 2)),
-        }
+        summary["mpc"] = mpc_summary(log)
     if "tau1" in log:
-        tau = np.column_stack([log[f"tau{i}"] for i in range(1, 7)])
-        q = np.column_stack([log[f"q{i}"] for i in range(1, 7)])
-        speed = np.abs(np.diff(q, axis=0)) / Ts if len(q) > 1 else np.zeros((1, 6))
-        status = np.nan_to_num(log["arm_status"]).astype(int)
-        cannot = []
-        for code in (1, 2, 3, 4):
-            for interval in _intervals(times, status == code, Ts):
-                cannot.append({"start_s": interval[0], "end_s": interval[1], "reason": ARM_STATUS[code]})
-        dynamic = "arm_torque_saturated_s" in log
-        peak = (np.array([log[f"arm_peak_torque_fraction{i}"][-1] for i in range(1, 7)]) if dynamic
-                else np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM)
-        summary["arm"] = {
-            "model": "dynamic" if dynamic else "kinematic",
-            # Dynamic: the plant's net actuation over every servo step; kinematic: the torques
-            # it would need, at the ticks.
-            "peak_torque_fraction": [finite_or_none(v) for v in peak],
-            "peak_speed_fraction": [finite_or_none(v) for v in np.nanmax(speed, axis=0) / SPEED_LIMIT_RAD_PER_S],
-            "max_position_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
-            "cannot_follow": sorted(cannot, key=lambda c: c["start_s"]),
-        }
-        if dynamic:
-            error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
-            # The estimate at a tick is the controller's last (one admittance period old).
-            summary["arm"].update({
-                "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
-                "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
-                "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),
-            })
+        summary["arm"] = arm_summary(scenario, log)
     return summary
-
-

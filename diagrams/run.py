@@ -9,6 +9,11 @@ signal that acts over [t_k, t_k + Ts): the wrenches, the planner's outputs,
 the arbiter's alpha and mode, the human's intent, the arm's joints and
 torques. (Drake's loggers sample those held signals at t_{k+1}, before the
 tick's updates; we shift them back one row.)
+
+The fine log (``RunResult.fine_log``, ``log_fine.csv``) holds the object's
+state and the two wrenches on it at the fastest period of the run's
+controllers (:func:`fine_period`: the safety filter's, or the human's if
+faster), shifted the same way; the summary's clearances are measured on it.
 """
 
 from __future__ import annotations
@@ -56,12 +61,25 @@ _LOGGED = [  # (exported port, column prefix, column names)
 ]
 
 
+_FINE_LOGGED = [("human_wrench", "uh_", WRENCH_NAMES), ("robot_wrench", "ur_", WRENCH_NAMES)]
+
+
 @dc.dataclass
 class RunResult:
     scenario: object
     log: dict  # column name -> (rows,) array
     summary: dict
     error: str | None = None
+    fine_log: dict | None = None  # the same, at fine_period(scenario): time, state, wrenches
+
+
+def fine_period(scenario) -> float:
+    """The fastest period a controller of the run acts at, s: Ts, the safety
+    filter's (``controller.safety_filter.time_step_s``) and the human's own
+    (its config's ``period_s``, where it has one)."""
+    periods = [scenario.controller.time_step, getattr(scenario.controller.safety_filter, "time_step_s", None),
+               getattr(scenario.human.model, "period_s", None)]
+    return min(p for p in periods if p)
 
 
 def simulator_config(scenario, realtime_rate: float = 0.0) -> SimulatorConfig:
@@ -91,6 +109,10 @@ class PreparedRun:
         for port, _, _ in _LOGGED:
             if self.transport.HasOutputPort(port):
                 self.loggers[port] = LogVectorOutput(self.transport.GetOutputPort(port), builder, Ts)
+        fine = fine_period(scenario)
+        self.fine_loggers = {"object_state": LogVectorOutput(self.transport.GetOutputPort("object_state"), builder, fine)}
+        for port, _, _ in _FINE_LOGGED:
+            self.fine_loggers[port] = LogVectorOutput(self.transport.GetOutputPort(port), builder, fine)
         self.diagram = builder.Build()
         self.simulator = Simulator(self.diagram)
         ApplySimulatorConfig(simulator_config(scenario, realtime_rate), self.simulator)
@@ -200,22 +222,23 @@ def finish_run(run: PreparedRun) -> RunResult:
     """The log and summary of what ``run`` simulated."""
     scenario, context, loggers = run.scenario, run.context, run.loggers
     # One more sample at the final time so that the last held signals are logged.
-    for logger in loggers.values():
+    for logger in list(loggers.values()) + list(run.fine_loggers.values()):
         logger.ForcedPublish(logger.GetMyContextFromRoot(context))
     log = _assemble_log(loggers, context)
+    fine_log = _assemble_log(run.fine_loggers, context, _FINE_LOGGED)
     error = run.error
     with np.errstate(over="ignore", invalid="ignore"):
-        summary = summarize(scenario, log, error=error, wall_time_s=run.wall_s)
+        summary = summarize(scenario, log, error=error, wall_time_s=run.wall_s, fine_log=fine_log)
     summary["end_reason"] = run.end_reason
     stalled = run.end_reason == "stalled"
     summary["stall_cause"] = stall_cause(scenario, log) if stalled else None
     summary["stall_free_way"] = way_is_free(scenario, [log[k][-1] for k in ("x", "y", "z")]) if stalled else None
     if run.end_reason == "diverged" and not summary["error"]:
         summary["error"] = error = f"diverged: the object left the workspace by more than {_DIVERGED_M} m"
-    return RunResult(scenario=scenario, log=log, summary=summary, error=error)
+    return RunResult(scenario=scenario, log=log, summary=summary, error=error, fine_log=fine_log)
 
 
-def _assemble_log(loggers, context) -> dict:
+def _assemble_log(loggers, context, logged=_LOGGED) -> dict:
     state_log = loggers["object_state"].FindLog(context)
     times = state_log.sample_times()
     # Drop duplicate samples (the forced publish may repeat the last time).
@@ -224,7 +247,7 @@ def _assemble_log(loggers, context) -> dict:
     log = {"time": times}
     for i, name in enumerate(STATE_NAMES):
         log[name] = states[i]
-    for port, prefix, names in _LOGGED:
+    for port, prefix, names in logged:
         if port not in loggers:
             continue
         data_log = loggers[port].FindLog(context)
@@ -245,18 +268,27 @@ def _assemble_log(loggers, context) -> dict:
     return log
 
 
-def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
-    """Write log.csv, summary.json (and meshcat.html with a Meshcat); returns the paths."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    columns = list(result.log)
-    with (out / "log.csv").open("w", newline="") as f:
+def write_log(log: dict, path) -> None:
+    """A log (column name -> array) as CSV, 9 significant digits."""
+    columns = list(log)
+    with Path(path).open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(columns)
-        for row in zip(*(result.log[c] for c in columns)):
+        for row in zip(*(log[c] for c in columns)):
             writer.writerow([f"{v:.9g}" for v in row])
-    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, default=finite_or_none) + "\n")
+
+
+def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
+    """Write log.csv, log_fine.csv, summary.json (and meshcat.html with a
+    Meshcat); returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_log(result.log, out / "log.csv")
     paths = {"log": out / "log.csv", "summary": out / "summary.json"}
+    if result.fine_log is not None:
+        write_log(result.fine_log, out / "log_fine.csv")
+        paths["fine_log"] = out / "log_fine.csv"
+    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, default=finite_or_none) + "\n")
     if meshcat is not None:
         (out / "meshcat.html").write_text(meshcat.StaticHtml())
         paths["meshcat"] = out / "meshcat.html"
