@@ -157,7 +157,7 @@ def human_task(scenario, meshcat=None) -> HumanTask:
         goal_xyz=np.asarray(h.goal_xyz if h.goal_xyz else scenario.target.xyz, float),
         goal_rpy=np.radians(scenario.target.rpy_deg), seen=obstacle_set(scenario).known_to("human"),
         half_size=half_size(scenario), force_limit=h.force_limit_N, torque_limit=h.torque_limit_Nm,
-        p=scenario.controller.p, meshcat=meshcat)
+        p=scenario.controller.p, meshcat=meshcat, robot_known=obstacle_set(scenario).known_to("robot"))
 
 
 def bracing_distance(scenario) -> float:

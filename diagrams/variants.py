@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import typing
 
-from cotransport.systems.humans import (BlendedHumanConfig, LiveHumanConfig, OracleFollowerConfig,
-                                        ReplayHumanConfig)
+from cotransport.systems.humans import (AdversaryHumanConfig, BlendedHumanConfig, LiveHumanConfig,
+                                        OracleFollowerConfig, ReplayHumanConfig)
 from cotransport.systems.mpc import FastMpcConfig, ReferencePlannerConfig, SparseMpcConfig
 from cotransport.systems.policies import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
 from cotransport.systems.safety import BrakingBarrierConfig, NoSafetyFilterConfig
@@ -25,7 +25,7 @@ from cotransport.systems.ur5e import KinematicArmConfig
 from cotransport.systems.ur5e_dynamic import DynamicArmConfig
 
 # The first of each tuple is the default (and what an untagged mapping loads as).
-HUMAN_MODELS = (BlendedHumanConfig, ReplayHumanConfig, LiveHumanConfig, OracleFollowerConfig)
+HUMAN_MODELS = (BlendedHumanConfig, ReplayHumanConfig, LiveHumanConfig, OracleFollowerConfig, AdversaryHumanConfig)
 POLICIES = (TrustSafeStopConfig, TrustConfig, MpcOnlyConfig, FollowerConfig)
 PLANNERS = (FastMpcConfig, SparseMpcConfig, ReferencePlannerConfig)
 SAFETY_FILTERS = (BrakingBarrierConfig, NoSafetyFilterConfig)

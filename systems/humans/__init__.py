@@ -8,9 +8,13 @@ given. The models, each chosen by its config dataclass:
 * :class:`ReplayHuman` (``ReplayHumanConfig``): a recorded CSV profile;
 * :class:`LiveHuman` (``LiveHumanConfig``): a person in the Meshcat page;
 * :class:`OracleFollowerFixture` (``OracleFollowerConfig``): a test fixture
-  that reads u*.
+  that reads u*;
+* :class:`AdversaryHuman` (``AdversaryHumanConfig``): reads the object's
+  state and pushes toward what the robot knows (the falsifier's closed-loop
+  strategies).
 """
 
+from cotransport.systems.humans.adversary import AdversaryHuman, AdversaryHumanConfig
 from cotransport.systems.humans.base import INTENT_NAMES, HumanIntent, HumanTask
 from cotransport.systems.humans.blended import BlendedHuman, BlendedHumanConfig, plan_waypoints
 from cotransport.systems.humans.live import LiveHuman, LiveHumanConfig
@@ -18,6 +22,6 @@ from cotransport.systems.humans.minimum_jerk import MinimumJerkPath
 from cotransport.systems.humans.oracle import OracleFollowerConfig, OracleFollowerFixture
 from cotransport.systems.humans.replay import ReplayError, ReplayHuman, ReplayHumanConfig, load_force_profile
 
-__all__ = ["INTENT_NAMES", "BlendedHuman", "BlendedHumanConfig", "HumanIntent", "HumanTask", "LiveHuman",
+__all__ = ["INTENT_NAMES", "AdversaryHuman", "AdversaryHumanConfig", "BlendedHuman", "BlendedHumanConfig", "HumanIntent", "HumanTask", "LiveHuman",
            "LiveHumanConfig", "MinimumJerkPath", "OracleFollowerConfig", "OracleFollowerFixture",
            "ReplayError", "ReplayHuman", "ReplayHumanConfig", "load_force_profile", "plan_waypoints"]

@@ -45,6 +45,8 @@ class HumanTask:
     torque_limit: float  # U^h: |tau_i| <= this, N·m
     p: float  # Assumption 1's share (only the oracle fixture uses it)
     meshcat: object = None  # the Meshcat of the run, or None (the live human needs one)
+    # C_r and the workspace: what the robot knows (only an adversary reads it).
+    robot_known: ObstacleSet | None = None
 
     @property
     def u_max(self) -> np.ndarray:
