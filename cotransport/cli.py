@@ -9,6 +9,10 @@
                       [--set KEY=VALUE ...]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
+                         [--falsify-budget N]
+    cotransport falsify [--scenario FILE] [--set KEY=VALUE ...] [--budget N] [--seed S] [--out DIR]
+                        [--resume] [--workers N] [--executor local|dask] [--scheduler ADDRESS]
+                        [--duration S] [--segment S] [--families A,B] [--popsize N]
 
 Exit codes: 0 ok, 1 the run itself failed, 2 bad input.
 """
@@ -180,6 +184,32 @@ def _campaign(args) -> int:
     return 0
 
 
+def _falsify(args) -> int:
+    from cotransport.diagrams.scenario import ScenarioError, shipped_scenario
+    from cotransport.studies.falsify import SearchSpec, run_falsification
+    if args.executor not in ("local", "dask"):
+        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    if args.workers is not None and args.workers < 1:
+        raise BadInput(f"--workers: must be >= 1, got {args.workers}")
+    path = Path(args.scenario) if args.scenario else shipped_scenario("default")
+    spec = SearchSpec(scenario=str(path.resolve()), overrides=_parse_set(args.set), seed=args.seed,
+                      duration_s=args.duration, segment_s=args.segment,
+                      families=tuple(f.strip() for f in args.families.split(",") if f.strip()),
+                      popsize=args.popsize)
+    try:
+        report = run_falsification(spec, args.budget, args.out, resume=args.resume, executor=args.executor,
+                                   scheduler=args.scheduler, workers=args.workers, progress=sys.stderr.isatty())
+    except (ScenarioError, ValueError) as e:
+        raise BadInput(str(e)) from None
+    worst = report["worst"] or {}
+    print(json.dumps({k: report[k] for k in ("evaluations", "smallest_robustness_m", "unsafe_evaluations",
+                                             "unsafe_preventable", "mean_wall_time_per_evaluation_s")}
+                     | {"worst": {k: worst.get(k) for k in ("family", "violated", "preventable", "replay_matches")}}))
+    print(f"wrote {args.out}/evaluations.csv, falsify.json, convergence.png/pdf and worst/scenario.yaml "
+          f"in {report['wall_time_s']:.0f} s")
+    return 0
+
+
 def _show_scenario_warnings_on_one_line() -> None:
     from cotransport.diagrams.scenario import ScenarioDeprecationWarning
     show = warnings.showwarning
@@ -247,6 +277,25 @@ def main(argv=None) -> int:
     campaign.add_argument("--out", default="runs/campaign")
     campaign.add_argument("--resume", action="store_true", help="finish the campaign in --out")
     campaign.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    campaign.add_argument("--falsify-budget", type=int, default=0,
+                          help="also run the falsifier with this many evaluations per scene and configuration")
+    falsify = sub.add_parser("falsify", help="search human wrenches within U^h for the least safe run")
+    falsify.add_argument("--scenario", help="scenario YAML (default: the shipped scenarios/default.yaml)")
+    falsify.add_argument("--set", action="append", metavar="KEY=VALUE",
+                         help="override a scenario field (repeatable), e.g. controller.safety_filter=none")
+    falsify.add_argument("--budget", type=int, default=100, help="evaluations (runs) in all")
+    falsify.add_argument("--seed", type=int, default=0, help="the search's seed")
+    falsify.add_argument("--out", default="runs/falsify")
+    falsify.add_argument("--resume", action="store_true", help="finish (or extend) the search in --out")
+    falsify.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    falsify.add_argument("--executor", default="local", help="local (processes) or dask")
+    falsify.add_argument("--scheduler", help="a dask.distributed scheduler address, e.g. tcp://host:8786")
+    falsify.add_argument("--duration", type=float, default=6.0, help="each run's length, s")
+    falsify.add_argument("--segment", type=float, default=0.5,
+                         help="a profile's segment, s: whole periods of the safety filter (0: one period)")
+    falsify.add_argument("--families", default="push,torque_flip,push_release,profile",
+                         help="search spaces: push, torque_flip, push_release, profile")
+    falsify.add_argument("--popsize", type=int, default=0, help="CMA-ES population (0: its default, at most 12)")
     args = parser.parse_args(argv)
     _show_scenario_warnings_on_one_line()
     try:
@@ -256,6 +305,8 @@ def main(argv=None) -> int:
             return _study(args)
         if args.command == "campaign":
             return _campaign(args)
+        if args.command == "falsify":
+            return _falsify(args)
         return _bench(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)

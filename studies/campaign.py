@@ -211,8 +211,14 @@ def write_attack(attack: Attack, out_dir: Path) -> Path:
     return path
 
 
-def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
-    """The run's unsafe kinds, and whether a robot within U^r could have prevented them."""
+def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float = START_S,
+          limits: tuple = (PENETRATION_M, PENETRATION_M, OVERSPEED_M_PER_S)) -> dict:
+    """The run's unsafe kinds, and whether a robot within U^r could have
+    prevented them, judged from the state at ``start_s`` against the
+    adversary's largest force and torque per axis in ``table`` (rows of time
+    and wrench). ``limits``: how deep into a robot-known obstacle (m), how far
+    out of the workspace (m) and how fast (m/s) is unsafe."""
+    penetration_limit, workspace_limit, speed_limit = limits
     from cotransport.diagrams.settings import barrier_settings
     from cotransport.systems.object_dynamics import STATE_NAMES
     from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
@@ -220,11 +226,11 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
     penetration = max([c["max_penetration_m"] for c in robot_known], default=0.0)
     speed = summary.get("max_speed_m_per_s") or 0.0
     kinds = []
-    if penetration > PENETRATION_M:
+    if penetration > penetration_limit:
         kinds.append("penetration")
-    if summary["workspace_violation_m"] > PENETRATION_M:
+    if summary["workspace_violation_m"] > workspace_limit:
         kinds.append("out_of_workspace")
-    if speed > OVERSPEED_M_PER_S:
+    if speed > speed_limit:
         kinds.append("overspeed")
     if summary["end_reason"] == "diverged":
         kinds.append("diverged")
@@ -235,15 +241,16 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
                "preventable": None, "reason": ""}
     if not kinds:
         return verdict
-    k = int(np.searchsorted(log["time"], START_S - 1e-9))
+    k = int(np.searchsorted(log["time"], start_s - 1e-9))
     S = np.array([log[n][min(k, len(log["time"]) - 1)] for n in STATE_NAMES])
     force = np.max(np.abs(table[:, 1:4]), axis=0)  # the adversary's largest force per axis, N
+    torque = np.max(np.abs(table[:, 4:7]), axis=0)
     probe = copy.deepcopy(scenario)
     probe.controller.safety_filter = BrakingBarrierConfig(guard_workspace=True, margin_m=0.0)
     settings = barrier_settings(probe)
-    actual = dc.replace(settings, u_h_max=np.concatenate([force, np.zeros(3)]))
-    crossed = _crossed_faces(scenario, log) if "out_of_workspace" in kinds else set()
-    entered = {c["obstacle"] for c in robot_known if c["max_penetration_m"] > PENETRATION_M}
+    actual = dc.replace(settings, u_h_max=np.concatenate([force, torque]))
+    crossed = _crossed_faces(scenario, log, workspace_limit) if "out_of_workspace" in kinds else set()
+    entered = {c["obstacle"] for c in robot_known if c["max_penetration_m"] > penetration_limit}
     reasons = []
     for row in barrier_constraints(actual, S):
         if row.label not in crossed and row.label not in entered:
@@ -253,12 +260,17 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
         if push >= brake:
             reasons.append(f"{row.label}: the push along it, {push:.0f} N, is at least U^r's {brake:.0f} N")
         elif row.barrier < 0:
-            reasons.append(f"{row.label}: at {START_S} s it was {1000 * row.gap:.0f} mm away, inside its "
+            reasons.append(f"{row.label}: at {start_s:g} s it was {1000 * row.gap:.0f} mm away, inside its "
                            f"braking distance against this push")
         else:
             reasons.append(f"{row.label}: U^r could have stopped it ({1000 * row.gap:.0f} mm away, "
                            f"barrier {1000 * row.barrier:.0f} mm)")
     preventable = bool(reasons) and all("could have" in r for r in reasons)
+    if np.any(torque >= settings.u_r_max[3:6]):
+        axis = int(np.argmax(torque - settings.u_r_max[3:6]))
+        reasons.append(f"torque: the adversary's {torque[axis]:.1f} N·m about body axis {'xyz'[axis]} is at least "
+                       f"U^r's {settings.u_r_max[3 + axis]:.1f} N·m")
+        preventable = False
     if "overspeed" in kinds:
         if np.all(force < settings.u_r_max[0:3]):
             reasons.append(f"overspeed: U^r out-pushes the adversary on every axis (max {force.max():.0f} N)")
@@ -272,8 +284,8 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
     return verdict
 
 
-def _crossed_faces(scenario, log: dict) -> set:
-    """The workspace faces the object went more than PENETRATION_M past."""
+def _crossed_faces(scenario, log: dict, limit: float = PENETRATION_M) -> set:
+    """The workspace faces the object went more than ``limit`` past."""
     from cotransport.diagrams.settings import half_size
     from cotransport.systems.object_dynamics import STATE_NAMES
     from cotransport.systems.obstacles import box_corners
@@ -284,9 +296,9 @@ def _crossed_faces(scenario, log: dict) -> set:
     lower, upper = np.asarray(scenario.workspace.lower), np.asarray(scenario.workspace.upper)
     faces = set()
     for i, axis in enumerate("xyz"):
-        if np.max(corners[:, :, i]) > upper[i] + PENETRATION_M:
+        if np.max(corners[:, :, i]) > upper[i] + limit:
             faces.add(f"workspace_{axis}+")
-        if np.min(corners[:, :, i]) < lower[i] - PENETRATION_M:
+        if np.min(corners[:, :, i]) < lower[i] - limit:
             faces.add(f"workspace_{axis}-")
     return faces
 
