@@ -172,10 +172,13 @@ def _campaign(args) -> int:
     except ValueError as e:
         raise BadInput(str(e) if "--" in str(e) else f"--magnitudes: expected numbers, got {args.magnitudes!r}") from None
     scenes, faults, adversaries = split(args.scenes), split(args.faults), split(args.adversaries)
+    if args.falsify_budget < 0:
+        raise BadInput(f"--falsify-budget: must be >= 0 evaluations per scene, got {args.falsify_budget}")
     try:
         campaign.check_options(scenes, magnitudes, faults, adversaries)
         report = campaign.run_campaign(args.out, configurations, scenes, magnitudes, faults, adversaries,
-                                       resume=args.resume, workers=args.workers, progress=sys.stderr.isatty())
+                                       resume=args.resume, workers=args.workers, progress=sys.stderr.isatty(),
+                                       falsify_budget=args.falsify_budget)
     except ValueError as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "campaign.md").read_text())

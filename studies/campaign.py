@@ -34,6 +34,11 @@ Files in ``DIR``: ``profiles/`` and ``scenarios/`` (each run reruns alone with
 ``cotransport run --scenario DIR/scenarios/ID.yaml``), ``campaign.csv`` (a row
 per run, appended as each finishes: ``--resume`` runs only what is missing),
 ``campaign.json``, ``campaign.md`` and ``campaign_unsafe.png``/``.pdf``.
+
+With a falsification budget (``--falsify-budget N``) each scene, under each
+configuration, is also searched by the falsifier (:mod:`cotransport.studies.falsify`)
+for N evaluations, in ``DIR/falsify/SCENE__CONFIGURATION/``; the report
+gains each search's smallest robustness and unsafe runs.
 """
 
 from __future__ import annotations
@@ -333,7 +338,7 @@ def run_attack(attack: Attack, scenario_file: str) -> dict:
 
 def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS,
                  adversaries=ADVERSARIES, resume: bool = False, workers: int | None = None,
-                 progress: bool = True) -> dict:
+                 progress: bool = True, falsify_budget: int = 0) -> dict:
     """Run the campaign (see the module doc); returns the report (campaign.json)."""
     from cotransport.studies.parallel import append_row, run_local
     out = Path(out_dir)
@@ -368,11 +373,37 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
     if bar is not None:
         bar.close()
     report = make_report(results, configurations)
+    if falsify_budget > 0:
+        report["falsification"] = falsify_scenes(out / "falsify", scenes, configurations, falsify_budget,
+                                                 resume=resume, workers=workers, progress=progress)
     report["wall_time_s"] = time.perf_counter() - start
     (out / "campaign.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "campaign.md").write_text(report_markdown(report))
     plot_campaign(report, out)
     return report
+
+
+def falsify_scenes(out: Path, scenes, configurations, budget: int, resume: bool = False,
+                   workers: int | None = None, progress: bool = True) -> dict:
+    """The falsifier on every scene under every configuration, ``budget``
+    evaluations each (runs of DURATION_S); a summary per search."""
+    from cotransport.studies.falsify import FAMILIES, SearchSpec, run_falsification
+    found = {}
+    for scene in scenes:
+        for configuration in configurations:
+            name = f"{Path(scene).stem}__{configuration.replace('+', '-')}"
+            spec = SearchSpec(scenario=str(scene_path(scene).resolve()), overrides=configuration_overrides(configuration),
+                              seed=0, duration_s=DURATION_S, segment_s=0.5, families=tuple(FAMILIES), popsize=0)
+            folder = out / name
+            report = run_falsification(spec, budget, folder, resume=resume,
+                                       workers=workers, progress=progress)
+            worst = report["worst"] or {}
+            found[name] = {"scene": scene, "configuration": configuration, "evaluations": report["evaluations"],
+                           "smallest_robustness_m": report["smallest_robustness_m"],
+                           "unsafe": report["unsafe_evaluations"], "unsafe_preventable": report["unsafe_preventable"],
+                           "worst_family": worst.get("family"), "worst_violated": worst.get("violated"),
+                           "worst_preventable": worst.get("preventable"), "worst_reason": worst.get("reason")}
+    return found
 
 
 def make_report(results_csv, configurations) -> dict:
@@ -412,6 +443,15 @@ def report_markdown(report: dict) -> str:
     lines += ["", "Per kind: unsafe runs (of which preventable).", "", "Unsafe runs:", ""]
     for r in report["unsafe_runs"]:
         lines.append(f"- `{r['id']}` ({r['kinds']}; preventable: {r['preventable']}): {r['reason']}")
+    if report.get("falsification"):
+        lines += ["", "Falsification (`falsify/*/falsify.json`; robustness < 0: unsafe):", "",
+                  "| scene | configuration | evaluations | smallest robustness mm | unsafe | of which preventable | "
+                  "worst: family, violated |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for f in report["falsification"].values():
+            value = f["smallest_robustness_m"]
+            lines.append(f"| {f['scene']} | {f['configuration']} | {f['evaluations']} | "
+                         f"{'–' if value is None else f'{1000 * value:.2f}'} | {f['unsafe']} | "
+                         f"{f['unsafe_preventable']} | {f['worst_family']}, {', '.join(f['worst_violated'] or []) or '–'} |")
     return "\n".join(lines) + "\n"
 
 

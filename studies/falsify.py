@@ -233,7 +233,10 @@ def check_spec(spec: SearchSpec) -> None:
 def stl_robustness(geometry, time_step: float) -> float:
     """The property's robustness (m), computed by rtamt (dense time, offline)
     from the run's signals: d_robot, ws_margin, speed (the module doc)."""
-    import rtamt
+    import warnings
+    with warnings.catch_warnings():  # its parser imports typing.io, deprecated
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import rtamt
     from cotransport.diagrams.clearance import (PENETRATION_TOLERANCE_M, SPEED_BOUND_M_PER_S,
                                                 WORKSPACE_TOLERANCE_M)
     signals = {"ws_margin": geometry.workspace, "speed": geometry.speed}
