@@ -27,9 +27,9 @@ import dataclasses as dc
 
 import numpy as np
 
-from cotransport.systems.obstacles import Obstacle, _separating_axis_gaps
+from cotransport.systems.obstacles import Obstacle, separating_axis_gaps
 from cotransport.systems.rotations import rotation_matrices
-from cotransport.systems.signed_distance import _box_box_separation, wall_signed_distances
+from cotransport.systems.signed_distance import box_box_separation, wall_signed_distances
 
 RESOLUTION_M = 1e-4  # between samples, no contact or minimum hides by more than half of this
 EXACT_BAND_M = 0.05  # boxes: exact within this of the smallest value, the SAT lower bound beyond
@@ -138,17 +138,17 @@ def _box_values(S: np.ndarray, half, o: Obstacle, smallest) -> np.ndarray:
     if not len(S):
         return np.zeros(0)
     R = rotation_matrices(S[:, 3:6])
-    gap = _separating_axis_gaps(S, R, half, o)[0]
+    gap = separating_axis_gaps(S, R, half, o)[0]
     value = gap.copy()
     apart = gap > 0.0
     if smallest is None:
         first = int(np.argmin(gap))
         if apart[first]:
-            value[first] = _box_box_separation(S[first:first + 1, 0:3], R[first:first + 1], half, o)[0]
+            value[first] = box_box_separation(S[first:first + 1, 0:3], R[first:first + 1], half, o)[0]
         smallest = value[first]
     exact = apart & (gap <= smallest + EXACT_BAND_M)
     if np.any(exact):
-        value[exact] = _box_box_separation(S[exact, 0:3], R[exact], half, o)
+        value[exact] = box_box_separation(S[exact, 0:3], R[exact], half, o)
     return value
 
 

@@ -156,10 +156,10 @@ def object_box_penetrations(S: np.ndarray, half, o: Obstacle) -> np.ndarray:
     if o.kind == "wall":
         corners = p[:, None, :] + np.einsum("nij,cj->nci", R, box_corners(a))
         return np.max((corners - o.point) @ o.normal, axis=1)
-    return -_separating_axis_gaps(S, R, a, o)[0]
+    return -separating_axis_gaps(S, R, a, o)[0]
 
 
-def _separating_axis_gaps(S: np.ndarray, R: np.ndarray, half: np.ndarray, o: Obstacle):
+def separating_axis_gaps(S: np.ndarray, R: np.ndarray, half: np.ndarray, o: Obstacle):
     """The object's gap to a box along the best of the 15 separating axes
     (3 body axes, 3 world axes, their 9 cross products), and that axis.
 
@@ -198,7 +198,7 @@ def box_separation_and_gradient(S: np.ndarray, half, o: Obstacle, dR: tuple, R: 
         (g (n,), dg/dS (n, 12), the signed axis sigma L (n, 3)).
     """
     a = np.asarray(half, float)
-    g, Lb, along, LRb = _separating_axis_gaps(S, R, a, o)
+    g, Lb, along, LRb = separating_axis_gaps(S, R, a, o)
     sigma = np.sign(along)
     gradient = np.zeros((len(S), 12))
     gradient[:, 0:3] = sigma[:, None] * Lb

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cotransport.systems.obstacles import Obstacle, _separating_axis_gaps, box_corners
+from cotransport.systems.obstacles import Obstacle, separating_axis_gaps, box_corners
 from cotransport.systems.rotations import rotation_matrices
 
 _CHUNK = 2048  # poses per batch of the edge-edge pairs (12 x 12 x 3 floats each)
@@ -68,7 +68,7 @@ def _point_box_distances(P, lower, upper) -> np.ndarray:
     return np.sqrt(np.einsum("...i,...i->...", outside, outside))
 
 
-def _box_box_separation(p, R, half, o: Obstacle) -> np.ndarray:
+def box_box_separation(p, R, half, o: Obstacle) -> np.ndarray:
     """The exact distance between the object (centres p (n, 3), rotations R
     (n, 3, 3)) and box o, for poses where they are apart (see the module doc)."""
     half = np.asarray(half, float)
@@ -92,11 +92,11 @@ def box_signed_distances(S: np.ndarray, half, o: Obstacle) -> np.ndarray:
     for start in range(0, len(S), _CHUNK):
         chunk = S[start:start + _CHUNK]
         R = rotation_matrices(chunk[:, 3:6])
-        gap = _separating_axis_gaps(chunk, R, np.asarray(half, float), o)[0]
+        gap = separating_axis_gaps(chunk, R, np.asarray(half, float), o)[0]
         apart = gap > 0.0
         value = gap.copy()  # overlapping: minus the smallest overlap
         if np.any(apart):
-            value[apart] = _box_box_separation(chunk[apart, 0:3], R[apart], half, o)
+            value[apart] = box_box_separation(chunk[apart, 0:3], R[apart], half, o)
         out[start:start + len(chunk)] = value
     return out
 

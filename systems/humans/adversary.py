@@ -34,7 +34,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.humans.base import HumanTask
-from cotransport.systems.obstacles import ObstacleSet, _separating_axis_gaps
+from cotransport.systems.obstacles import ObstacleSet, separating_axis_gaps
 from cotransport.systems.rotations import rotation_matrices
 from cotransport.systems.signed_distance import signed_distances
 
@@ -127,7 +127,7 @@ class AdversaryHuman(LeafSystem):
         nearest = candidates[int(np.argmin(distances))]
         if nearest.kind == "wall":
             return np.asarray(nearest.normal, float)
-        _, axis, along, _ = _separating_axis_gaps(S[None], rotation_matrices(S[None, 3:6]), self._half, nearest)
+        _, axis, along, _ = separating_axis_gaps(S[None], rotation_matrices(S[None, 3:6]), self._half, nearest)
         return -np.sign(along[0] if along[0] != 0 else 1.0) * axis[0]  # from the object toward the box
 
     def push(self, S: np.ndarray) -> np.ndarray:
