@@ -594,7 +594,7 @@ def plot_convergence(out: Path) -> None:
     ax.set_xlabel("evaluation")
     ax.set_ylabel("robustness, mm (< 0: unsafe)")
     ax.set_yscale("symlog", linthresh=1.0)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     for suffix in ("png", "pdf"):
         fig.savefig(out / f"convergence.{suffix}", dpi=150)

@@ -96,6 +96,17 @@ def test_a_resumed_search_runs_only_what_is_missing_and_ends_as_an_uninterrupted
         run_falsification(_spec(seed=4), 9, tmp_path / "a", resume=True, workers=1, progress=False)
 
 
+@pytest.mark.slow
+def test_the_dask_executor_gives_the_same_evaluations_as_local_processes(tmp_path):
+    pytest.importorskip("dask.distributed")
+    spec = _spec(families=("push", "profile"), popsize=2)
+    run_falsification(spec, 4, tmp_path / "local", workers=1, progress=False)
+    run_falsification(spec, 4, tmp_path / "dask", executor="dask", workers=2, progress=False)
+    local, dask = ({r["index"]: (r["x"], r["robustness_m"]) for r in _rows(tmp_path / name / "evaluations.csv")}
+                   for name in ("local", "dask"))
+    assert len(local) == 4 and local == dask
+
+
 @pytest.mark.parametrize("args, words", [
     (["--budget", "0"], "--budget"),
     (["--families", "push,tickle"], "--families"),
