@@ -51,7 +51,6 @@ from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, 
                                      plan_violation)
 from cotransport.systems.mpc.fast import FAST_UPDATE_PARTS
 from cotransport.systems.object_dynamics import discrete_step
-from cotransport.systems.obstacles import object_box_penetrations, object_points_W, object_surface_points
 
 BENCH_RUNS = (("default", "trust_safe_stop", 6.0),
               ("fig3_box_known_to_human", "mpc_only", 6.0),
@@ -93,17 +92,17 @@ def sample_planner_inputs(name: str, policy: str, duration_s: float):
 
 
 def _robot_known_clearance(scenario, states: np.ndarray) -> float:
-    """The closed loop's smallest clearance, m, to what the robot knows: boxes
-    by the exact box-box test (a lower bound on the distance), walls and the
-    workspace faces on a fine grid of the object's surface."""
-    settings = mpc_settings(scenario)
-    half = settings.half_size
-    clearance = [-object_box_penetrations(states, half, box).max() for box in settings.boxes]
-    if len(settings.half_spaces):
-        points = object_surface_points(half, per_edge=7)
-        for S in states:
-            clearance.append(settings.half_spaces.distances(object_points_W(S, points))[0].min())
-    return float(min(clearance))
+    """The closed loop's smallest clearance, m, to what the robot knows and
+    the workspace's faces (problem (2)'s obstacles), by the runs' one measure
+    (:mod:`cotransport.diagrams.clearance`) on the planner's states, every Ts."""
+    from cotransport.diagrams.clearance import measure_run
+    from cotransport.diagrams.settings import half_size, obstacle_set
+    obstacles = obstacle_set(scenario)
+    times = scenario.controller.time_step * np.arange(len(states))
+    geometry = measure_run(obstacles.known_to("robot").all, half_size(scenario), obstacles.workspace_lower,
+                           obstacles.workspace_upper, times, states)
+    nearest = geometry.min_distance("robot")
+    return float(min(geometry.workspace.min(), np.inf if nearest is None else nearest))
 
 
 def _rollout(settings, S, u):
