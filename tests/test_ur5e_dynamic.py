@@ -122,8 +122,11 @@ def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
     fires and brakes as with the kinematic arm, but holding the object against
     the human's 70 N push at 0.6 m takes more than the UR5e's 28 N·m wrist:
     the arm saturates (never beyond its limits) and, yielding, lets the object
-    touch the panel by about a centimetre (the kinematic arm keeps 32 mm; the
-    same dynamic arm with unlimited torques keeps 29 mm, README)."""
+    through the panel: 18 cm deep at the middle of the 2 cm panel, between two
+    50 ms samples (the kinematic arm keeps 32 mm; the same dynamic arm with
+    unlimited torques keeps 29 mm, README). The grid of surface points that
+    measured clearance before read about a centimetre: the most a point inside
+    a 2 cm panel is from its surface."""
     scenario = _dynamic("fig4_wall_unknown_to_human", **{"controller.policy": "trust_safe_stop",
                                                          "controller.safety_filter": "none",
                                                          "human.change_intent": "false"})
@@ -132,7 +135,9 @@ def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
     assert summary["safe_stop_s"] >= 1.0
     assert max(arm["peak_torque_fraction"]) <= 1.0 + 1e-9
     assert arm["torque_saturated_s"] > 0.1
-    assert -0.02 < summary["min_clearance_robot_known_m"] < 0.0
+    (collision,) = summary["collisions"]
+    assert collision["obstacle"] == "wall" and collision["max_penetration_m"] > 0.1
+    assert summary["min_clearance_robot_known_m"] == -collision["max_penetration_m"]
 
 
 def test_a_bad_dynamic_arm_setting_is_refused_with_its_field():
