@@ -9,6 +9,11 @@ signal that acts over [t_k, t_k + Ts): the wrenches, the planner's outputs,
 the arbiter's alpha and mode, the human's intent, the arm's joints and
 torques. (Drake's loggers sample those held signals at t_{k+1}, before the
 tick's updates; we shift them back one row.)
+
+The fine log (``RunResult.fine_log``, ``log_fine.csv``) holds the object's
+state and the two wrenches on it at the fastest period of the run's
+controllers (:func:`fine_period`: the safety filter's, or the human's if
+faster), shifted the same way; the summary's clearances are measured on it.
 """
 
 from __future__ import annotations
@@ -60,12 +65,25 @@ def logged_outputs(scenario, task) -> tuple:
             + scenario.robot.arm.logged_outputs(task))
 
 
+# The fine log (at the safety filter's period): the wrenches that move the object.
+_FINE_LOGGED = (LoggedOutput("human_wrench", "uh_", WRENCH_NAMES), LoggedOutput("robot_wrench", "ur_", WRENCH_NAMES))
+
+
 @dc.dataclass
 class RunResult:
     scenario: object
     log: dict  # column name -> (rows,) array
     summary: dict
     error: str | None = None
+    fine_log: dict | None = None  # the same, at fine_period(scenario): time, state, wrenches
+
+
+def fine_period(scenario) -> float:
+    """The fine log's period, s: the safety filter's (Ts without one). A
+    human faster than it is covered by the clearance's refinement between
+    samples (diagrams/clearance.py)."""
+    Ts = scenario.controller.time_step
+    return min(Ts, scenario.controller.safety_filter.period_s(Ts))
 
 
 def simulator_config(scenario, realtime_rate: float = 0.0) -> SimulatorConfig:
@@ -94,6 +112,10 @@ class PreparedRun:
         self.loggers = {"object_state": LogVectorOutput(self.transport.GetOutputPort("object_state"), builder, Ts)}
         for logged in self.logged:
             self.loggers[logged.port] = LogVectorOutput(self.transport.GetOutputPort(logged.port), builder, Ts)
+        fine = fine_period(scenario)
+        self.fine_loggers = {"object_state": LogVectorOutput(self.transport.GetOutputPort("object_state"), builder, fine)}
+        for logged in _FINE_LOGGED:
+            self.fine_loggers[logged.port] = LogVectorOutput(self.transport.GetOutputPort(logged.port), builder, fine)
         self.diagram = builder.Build()
         self.simulator = Simulator(self.diagram)
         ApplySimulatorConfig(simulator_config(scenario, realtime_rate), self.simulator)
@@ -203,12 +225,13 @@ def finish_run(run: PreparedRun) -> RunResult:
     """The log and summary of what ``run`` simulated."""
     scenario, context, loggers = run.scenario, run.context, run.loggers
     # One more sample at the final time so that the last held signals are logged.
-    for logger in loggers.values():
+    for logger in list(loggers.values()) + list(run.fine_loggers.values()):
         logger.ForcedPublish(logger.GetMyContextFromRoot(context))
     log = _assemble_log(loggers, run.logged, context)
+    fine_log = _assemble_log(run.fine_loggers, _FINE_LOGGED, context)
     error = run.error
     with np.errstate(over="ignore", invalid="ignore"):
-        summary = summarize(scenario, log, error=error, wall_time_s=run.wall_s)
+        summary = summarize(scenario, log, error=error, wall_time_s=run.wall_s, fine_log=fine_log)
     summary["end_reason"] = run.end_reason
     stalled = run.end_reason == "stalled"
     summary["stall_cause"] = stall_cause(scenario, log) if stalled else None
@@ -217,7 +240,7 @@ def finish_run(run: PreparedRun) -> RunResult:
     summary["guarantee"] = run_guarantee(scenario, log)
     if run.end_reason == "diverged" and not summary["error"]:
         summary["error"] = error = f"diverged: the object left the workspace by more than {_DIVERGED_M} m"
-    return RunResult(scenario=scenario, log=log, summary=summary, error=error)
+    return RunResult(scenario=scenario, log=log, summary=summary, error=error, fine_log=fine_log)
 
 
 def _assemble_log(loggers, logged, context) -> dict:
@@ -230,6 +253,8 @@ def _assemble_log(loggers, logged, context) -> dict:
     for i, name in enumerate(STATE_NAMES):
         log[name] = states[i]
     for port, prefix, names in logged:
+        if port not in loggers:
+            continue
         data_log = loggers[port].FindLog(context)
         t_in, data = data_log.sample_times(), data_log.data()
         keep_in = np.concatenate([[True], np.diff(t_in) > 1e-9])
@@ -248,18 +273,27 @@ def _assemble_log(loggers, logged, context) -> dict:
     return log
 
 
-def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
-    """Write log.csv, summary.json (and meshcat.html with a Meshcat); returns the paths."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    columns = list(result.log)
-    with (out / "log.csv").open("w", newline="") as f:
+def write_log(log: dict, path) -> None:
+    """A log (column name -> array) as CSV, 9 significant digits."""
+    columns = list(log)
+    with Path(path).open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(columns)
-        for row in zip(*(result.log[c] for c in columns)):
+        for row in zip(*(log[c] for c in columns)):
             writer.writerow([f"{v:.9g}" for v in row])
-    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, default=finite_or_none) + "\n")
+
+
+def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
+    """Write log.csv, log_fine.csv, summary.json (and meshcat.html with a
+    Meshcat); returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_log(result.log, out / "log.csv")
     paths = {"log": out / "log.csv", "summary": out / "summary.json"}
+    if result.fine_log is not None:
+        write_log(result.fine_log, out / "log_fine.csv")
+        paths["fine_log"] = out / "log_fine.csv"
+    (out / "summary.json").write_text(json.dumps(result.summary, indent=2, default=finite_or_none) + "\n")
     if meshcat is not None:
         (out / "meshcat.html").write_text(meshcat.StaticHtml())
         paths["meshcat"] = out / "meshcat.html"

@@ -21,8 +21,8 @@ import dataclasses as dc
 import typing
 
 from cotransport.systems.dynamic_arm import DynamicArmConfig
-from cotransport.systems.humans import (BlendedHumanConfig, LiveHumanConfig, OracleFollowerConfig,
-                                        ReplayHumanConfig)
+from cotransport.systems.humans import (AdversaryHumanConfig, BlendedHumanConfig, LiveHumanConfig,
+                                        OracleFollowerConfig, ReplayHumanConfig)
 from cotransport.systems.kinematic_arm import KinematicArmConfig
 from cotransport.systems.mpc import FastMpcConfig, ReferencePlannerConfig, SparseMpcConfig
 from cotransport.systems.policies import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
@@ -139,6 +139,7 @@ HUMAN_MODELS = VariantKind("human model", ("name", "problems", "make", "bracing_
     ReplayHumanConfig,
     LiveHumanConfig,
     OracleFollowerConfig,
+    AdversaryHumanConfig,
 ])
 POLICIES = VariantKind("policy", ("name", "problems", "safe_stop", "inferred_zone", "uses_trust", "alpha"), [
     TrustSafeStopConfig,

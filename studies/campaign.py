@@ -34,6 +34,11 @@ Files in ``DIR``: ``profiles/`` and ``scenarios/`` (each run reruns alone with
 ``cotransport run --scenario DIR/scenarios/ID.yaml``), ``campaign.csv`` (a row
 per run, appended as each finishes: ``--resume`` runs only what is missing),
 ``campaign.json``, ``campaign.md`` and ``campaign_unsafe.png``/``.pdf``.
+
+With a falsification budget (``--falsify-budget N``) each scene, under each
+configuration, is also searched by the falsifier (:mod:`cotransport.studies.falsify`)
+for N evaluations, in ``DIR/falsify/SCENE__CONFIGURATION/``; the report
+gains each search's smallest robustness and unsafe runs.
 """
 
 from __future__ import annotations
@@ -209,8 +214,14 @@ def write_attack(attack: Attack, out_dir: Path) -> Path:
     return path
 
 
-def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
-    """The run's unsafe kinds, and whether a robot within U^r could have prevented them."""
+def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float = START_S,
+          limits: tuple = (PENETRATION_M, PENETRATION_M, OVERSPEED_M_PER_S)) -> dict:
+    """The run's unsafe kinds, and whether a robot within U^r could have
+    prevented them, judged from the state at ``start_s`` against the
+    adversary's largest force and torque per axis in ``table`` (rows of time
+    and wrench). ``limits``: how deep into a robot-known obstacle (m), how far
+    out of the workspace (m) and how fast (m/s) is unsafe."""
+    penetration_limit, workspace_limit, speed_limit = limits
     from cotransport.diagrams.settings import transport_task
     from cotransport.systems.object_dynamics import STATE_NAMES
     from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
@@ -218,11 +229,11 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
     penetration = max([c["max_penetration_m"] for c in robot_known], default=0.0)
     speed = summary.get("max_speed_m_per_s") or 0.0
     kinds = []
-    if penetration > PENETRATION_M:
+    if penetration > penetration_limit:
         kinds.append("penetration")
-    if summary["workspace_violation_m"] > PENETRATION_M:
+    if summary["workspace_violation_m"] > workspace_limit:
         kinds.append("out_of_workspace")
-    if speed > OVERSPEED_M_PER_S:
+    if speed > speed_limit:
         kinds.append("overspeed")
     if summary["end_reason"] == "diverged":
         kinds.append("diverged")
@@ -233,13 +244,14 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
                "preventable": None, "reason": ""}
     if not kinds:
         return verdict
-    k = int(np.searchsorted(log["time"], START_S - 1e-9))
+    k = int(np.searchsorted(log["time"], start_s - 1e-9))
     S = np.array([log[n][min(k, len(log["time"]) - 1)] for n in STATE_NAMES])
     force = np.max(np.abs(table[:, 1:4]), axis=0)  # the adversary's largest force per axis, N
+    torque = np.max(np.abs(table[:, 4:7]), axis=0)
     settings = BrakingBarrierConfig(guard_workspace=True, margin_m=0.0).settings(transport_task(scenario))
-    actual = dc.replace(settings, u_h_max=np.concatenate([force, np.zeros(3)]))
-    crossed = _crossed_faces(scenario, log) if "out_of_workspace" in kinds else set()
-    entered = {c["obstacle"] for c in robot_known if c["max_penetration_m"] > PENETRATION_M}
+    actual = dc.replace(settings, u_h_max=np.concatenate([force, torque]))
+    crossed = _crossed_faces(scenario, log, workspace_limit) if "out_of_workspace" in kinds else set()
+    entered = {c["obstacle"] for c in robot_known if c["max_penetration_m"] > penetration_limit}
     reasons = []
     for row in barrier_constraints(actual, S):
         if row.label not in crossed and row.label not in entered:
@@ -249,12 +261,17 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
         if push >= brake:
             reasons.append(f"{row.label}: the push along it, {push:.0f} N, is at least U^r's {brake:.0f} N")
         elif row.barrier < 0:
-            reasons.append(f"{row.label}: at {START_S} s it was {1000 * row.gap:.0f} mm away, inside its "
+            reasons.append(f"{row.label}: at {start_s:g} s it was {1000 * row.gap:.0f} mm away, inside its "
                            f"braking distance against this push")
         else:
             reasons.append(f"{row.label}: U^r could have stopped it ({1000 * row.gap:.0f} mm away, "
                            f"barrier {1000 * row.barrier:.0f} mm)")
     preventable = bool(reasons) and all("could have" in r for r in reasons)
+    if np.any(torque >= settings.u_r_max[3:6]):
+        axis = int(np.argmax(torque - settings.u_r_max[3:6]))
+        reasons.append(f"torque: the adversary's {torque[axis]:.1f} N·m about body axis {'xyz'[axis]} is at least "
+                       f"U^r's {settings.u_r_max[3 + axis]:.1f} N·m")
+        preventable = False
     if "overspeed" in kinds:
         if np.all(force < settings.u_r_max[0:3]):
             reasons.append(f"overspeed: U^r out-pushes the adversary on every axis (max {force.max():.0f} N)")
@@ -268,8 +285,8 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray) -> dict:
     return verdict
 
 
-def _crossed_faces(scenario, log: dict) -> set:
-    """The workspace faces the object went more than PENETRATION_M past."""
+def _crossed_faces(scenario, log: dict, limit: float = PENETRATION_M) -> set:
+    """The workspace faces the object went more than ``limit`` past."""
     from cotransport.diagrams.settings import half_size
     from cotransport.systems.object_dynamics import STATE_NAMES
     from cotransport.systems.obstacles import box_corners
@@ -280,9 +297,9 @@ def _crossed_faces(scenario, log: dict) -> set:
     lower, upper = np.asarray(scenario.workspace.lower), np.asarray(scenario.workspace.upper)
     faces = set()
     for i, axis in enumerate("xyz"):
-        if np.max(corners[:, :, i]) > upper[i] + PENETRATION_M:
+        if np.max(corners[:, :, i]) > upper[i] + limit:
             faces.add(f"workspace_{axis}+")
-        if np.min(corners[:, :, i]) < lower[i] - PENETRATION_M:
+        if np.min(corners[:, :, i]) < lower[i] - limit:
             faces.add(f"workspace_{axis}-")
     return faces
 
@@ -317,7 +334,7 @@ def run_attack(attack: Attack, scenario_file: str) -> dict:
 
 def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS,
                  adversaries=ADVERSARIES, resume: bool = False, workers: int | None = None,
-                 progress: bool = True) -> dict:
+                 progress: bool = True, falsify_budget: int = 0) -> dict:
     """Run the campaign (see the module doc); returns the report (campaign.json)."""
     from cotransport.studies.parallel import append_row, run_local
     out = Path(out_dir)
@@ -352,11 +369,37 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
     if bar is not None:
         bar.close()
     report = make_report(results, configurations)
+    if falsify_budget > 0:
+        report["falsification"] = falsify_scenes(out / "falsify", scenes, configurations, falsify_budget,
+                                                 resume=resume, workers=workers, progress=progress)
     report["wall_time_s"] = time.perf_counter() - start
     (out / "campaign.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "campaign.md").write_text(report_markdown(report))
     plot_campaign(report, out)
     return report
+
+
+def falsify_scenes(out: Path, scenes, configurations, budget: int, resume: bool = False,
+                   workers: int | None = None, progress: bool = True) -> dict:
+    """The falsifier on every scene under every configuration, ``budget``
+    evaluations each (runs of DURATION_S); a summary per search."""
+    from cotransport.studies.falsify import FAMILIES, SearchSpec, run_falsification
+    found = {}
+    for scene in scenes:
+        for configuration in configurations:
+            name = f"{Path(scene).stem}__{configuration.replace('+', '-')}"
+            spec = SearchSpec(scenario=str(scene_path(scene).resolve()), overrides=configuration_overrides(configuration),
+                              seed=0, duration_s=DURATION_S, segment_s=0.5, families=tuple(FAMILIES), popsize=0)
+            folder = out / name
+            report = run_falsification(spec, budget, folder, resume=resume,
+                                       workers=workers, progress=progress)
+            worst = report["worst"] or {}
+            found[name] = {"scene": scene, "configuration": configuration, "evaluations": report["evaluations"],
+                           "smallest_robustness_m": report["smallest_robustness_m"],
+                           "unsafe": report["unsafe_evaluations"], "unsafe_preventable": report["unsafe_preventable"],
+                           "worst_family": worst.get("family"), "worst_violated": worst.get("violated"),
+                           "worst_preventable": worst.get("preventable"), "worst_reason": worst.get("reason")}
+    return found
 
 
 def make_report(results_csv, configurations) -> dict:
@@ -396,6 +439,15 @@ def report_markdown(report: dict) -> str:
     lines += ["", "Per kind: unsafe runs (of which preventable).", "", "Unsafe runs:", ""]
     for r in report["unsafe_runs"]:
         lines.append(f"- `{r['id']}` ({r['kinds']}; preventable: {r['preventable']}): {r['reason']}")
+    if report.get("falsification"):
+        lines += ["", "Falsification (`falsify/*/falsify.json`; robustness < 0: unsafe):", "",
+                  "| scene | configuration | evaluations | smallest robustness mm | unsafe | of which preventable | "
+                  "worst: family, violated |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for f in report["falsification"].values():
+            value = f["smallest_robustness_m"]
+            lines.append(f"| {f['scene']} | {f['configuration']} | {f['evaluations']} | "
+                         f"{'–' if value is None else f'{1000 * value:.2f}'} | {f['unsafe']} | "
+                         f"{f['unsafe_preventable']} | {f['worst_family']}, {', '.join(f['worst_violated'] or []) or '–'} |")
     return "\n".join(lines) + "\n"
 
 
