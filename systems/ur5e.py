@@ -172,7 +172,7 @@ def _cached_plant(base_xyz: tuple, base_rpy_deg: tuple) -> MultibodyPlant:
     return make_standalone_plant(Ur5eMount(base_xyz, base_rpy_deg, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
 
 
-def _plant_for(mount: Ur5eMount) -> MultibodyPlant:
+def plant_for(mount: Ur5eMount) -> MultibodyPlant:
     return _cached_plant(tuple(mount.base_xyz), tuple(mount.base_rpy_deg))
 
 
@@ -184,7 +184,7 @@ def check_reachable(mount: Ur5eMount, S) -> str | None:
     if distance > REACH_M:
         return (f"the grasp point {np.round(X_WG.translation(), 3).tolist()} is "
                 f"{distance:.3f} m from the shoulder, beyond the UR5e's {REACH_M} m reach")
-    q, pos_err, ang_err = solve_grasp_ik(_plant_for(mount), X_WG)
+    q, pos_err, ang_err = solve_grasp_ik(plant_for(mount), X_WG)
     if pos_err > 1e-3 or ang_err > np.radians(0.5):
         return (f"no joint configuration within the joint limits reaches the grasp pose "
                 f"(best: {1000 * pos_err:.1f} mm, {np.degrees(ang_err):.1f} deg off)")
@@ -192,7 +192,7 @@ def check_reachable(mount: Ur5eMount, S) -> str | None:
 
 
 def initial_joint_positions(mount: Ur5eMount, S) -> np.ndarray:
-    q, _, _ = solve_grasp_ik(_plant_for(mount), object_pose(S) @ mount.X_OG)
+    q, _, _ = solve_grasp_ik(plant_for(mount), object_pose(S) @ mount.X_OG)
     return q
 
 

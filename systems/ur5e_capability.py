@@ -211,12 +211,12 @@ def certify(task, brake_ratio: float, max_tilt: float) -> Capability:
 
 
 def _certify(task, brake_ratio: float, max_tilt: float) -> Capability:
-    from cotransport.systems.ur5e import _plant_for, object_pose, solve_grasp_ik
+    from cotransport.systems.ur5e import plant_for, object_pose, solve_grasp_ik
     from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
     states, region, reason = certification_states(task, max_tilt)
     model, _, body = make_arm_plant(task.mount, task.params, 0.0)
     context = model.CreateDefaultContext()
-    ik_plant = _plant_for(task.mount)
+    ik_plant = plant_for(task.mount)
     _, human_share = weight_shares(task.mount.grasp_offset_O, task.human_grasp_O)
     best = (np.inf, -1, np.zeros(3))
     q = None

@@ -96,14 +96,14 @@ def test_poses_the_arm_reaches_are_reached_exactly_as_constraints():
     0.1 mm per axis and 0.06 deg. A pose beyond the reach is still refused."""
     from cotransport.diagrams.scenario import load_scenario, shipped_scenario
     from cotransport.diagrams.settings import ur5e_mount
-    from cotransport.systems.ur5e import check_reachable, object_pose, solve_grasp_ik, _plant_for
+    from cotransport.systems.ur5e import check_reachable, object_pose, solve_grasp_ik, plant_for
     scenario = load_scenario(shipped_scenario("default"), check_reach=False)
     mount = ur5e_mount(scenario)
     for xyz, yaw_deg in (([0.586, 0.443, 0.59], 25.0), ([0.819, -0.349, 0.272], 8.4),
                          ([0.884, -0.124, 0.572], -28.5), ([0.626, -0.407, 0.715], -17.3)):
         S = scenario.start_state.copy()
         S[0:3], S[5] = xyz, np.radians(yaw_deg)
-        _, position_error, angle_error = solve_grasp_ik(_plant_for(mount), object_pose(S) @ mount.X_OG)
+        _, position_error, angle_error = solve_grasp_ik(plant_for(mount), object_pose(S) @ mount.X_OG)
         assert position_error <= np.sqrt(3) * 1.01e-4 and angle_error <= 1.01e-3
         assert check_reachable(mount, S) is None
     S = scenario.start_state.copy()
