@@ -122,6 +122,24 @@ def test_the_minimum_width_is_tight(case):
     assert emptiest < 0
 
 
+@pytest.mark.parametrize("case", CASES)
+def test_the_minimum_width_holds_between_its_grid_points(case):
+    """corridor_min_width checks speeds on a 2001-point grid and adds 2 %;
+    on a grid ten times finer, at exactly that width, the two end cases of
+    Theorem 1 (iv) have an action: the face approached at its boundary, and
+    the other face touching while the object moves away from it."""
+    a_lo, a_hi, delta, T, c = case
+    W = corridor_min_width(*case)
+    b_U, b_L = -a_lo - delta, a_hi - delta
+    for s in np.linspace(0.0, c, 20001):
+        for G_U, G_L, v in ((s * s / (2 * b_U), W - s * s / (2 * b_U), s), (W, 0.0, s),
+                            (W - s * s / (2 * b_L), s * s / (2 * b_L), -s), (0.0, W, -s)):
+            if min(G_U, G_L) < 0 or s * s / (2 * (b_U if v > 0 else b_L)) > (G_U if v > 0 else G_L):
+                continue  # a barrier below zero: not a certified state
+            lo, hi = corridor_interval(G_U, G_L, v, *case)
+            assert lo <= hi + 1e-9 * max(1.0, abs(lo)), (s, G_U, G_L)
+
+
 def test_the_closed_form_approach_limit_is_the_largest_that_keeps_the_barrier():
     """max_approach_acceleration against a bisection on the exact motion."""
     rng = np.random.default_rng(2)

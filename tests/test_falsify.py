@@ -110,7 +110,7 @@ def test_the_dask_executor_gives_the_same_evaluations_as_local_processes(tmp_pat
 @pytest.mark.parametrize("args, words", [
     (["--budget", "0"], "--budget"),
     (["--families", "push,tickle"], "--families"),
-    (["--segment", "0.01"], "--segment: must be a whole number of the safety filter's periods"),
+    (["--segment", "0.003"], "--segment: must be a whole number of the safety filter's periods"),
     (["--popsize", "1"], "--popsize"),
     (["--executor", "spark"], "--executor"),
     (["--duration", "-1"], "--duration"),
