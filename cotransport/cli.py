@@ -9,7 +9,7 @@
                       [--set KEY=VALUE ...]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
-                         [--falsify-budget N]
+                         [--falsify-budget N] [--arm kinematic|dynamic]
     cotransport falsify [--scenario FILE] [--set KEY=VALUE ...] [--budget N] [--seed S] [--out DIR]
                         [--resume] [--workers N] [--executor local|dask] [--scheduler ADDRESS]
                         [--duration S] [--segment S] [--families A,B] [--popsize N]
@@ -179,7 +179,7 @@ def _campaign(args) -> int:
         campaign.check_options(scenes, magnitudes, faults, adversaries)
         report = campaign.run_campaign(args.out, configurations, scenes, magnitudes, faults, adversaries,
                                        resume=args.resume, workers=args.workers, progress=sys.stderr.isatty(),
-                                       falsify_budget=args.falsify_budget)
+                                       falsify_budget=args.falsify_budget, arm=args.arm)
     except ValueError as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "campaign.md").read_text())
@@ -223,7 +223,7 @@ def _falsify(args) -> int:
         raise BadInput(str(e)) from None
     worst = report["worst"] or {}
     print(json.dumps({k: report[k] for k in ("evaluations", "smallest_robustness_m", "unsafe_evaluations",
-                                             "unsafe_preventable", "mean_wall_time_per_evaluation_s")}
+                                             "unsafe_preventable", "failed_evaluations", "mean_wall_time_per_evaluation_s")}
                      | {"worst": {k: worst.get(k) for k in ("family", "violated", "preventable", "replay_matches")}}))
     print(f"wrote {args.out}/evaluations.csv, falsify.json, convergence.png/pdf and worst/scenario.yaml "
           f"in {report['wall_time_s']:.0f} s")
@@ -281,6 +281,8 @@ def main(argv=None) -> int:
                                                              "pull_back", "let_go", "absent")))
     campaign.add_argument("--faults", default="none,dropout,bias,freeze,nan")
     campaign.add_argument("--magnitudes", default="0.25,0.5,1.0", help="fractions of U^h")
+    campaign.add_argument("--arm", default="kinematic",
+                          help="kinematic, or dynamic: the UR5e as a plant, with U^h set to what it certifies per scene")
     campaign.add_argument("--out", default="runs/campaign")
     campaign.add_argument("--resume", action="store_true", help="finish the campaign in --out")
     campaign.add_argument("--workers", type=int, help="local processes (default: all cores)")

@@ -16,6 +16,16 @@ possibly with a sensor fault. The adversary acts from ``START_S`` on:
 * ``let_go``: holding the object back against the plan for 2 s, then letting go;
 * ``absent``: no human force at all.
 
+Every adversary that ends with the hand passive (``push_release``, ``bump``,
+``let_go``, ``absent``: zero force from its last push on) runs until the
+object reaches the target or ``LIVENESS_S`` after that last push, and the
+row records whether and when it arrived (liveness, docs/safety.md).
+
+With ``arm="dynamic"`` (``--arm dynamic``) every run is on the UR5e as a
+plant, with the scene's U^h set to what the arm certifies for it
+(:func:`cotransport.diagrams.guarantee.guarantee`), so that every push is one
+the robot promised to hold.
+
 Faults (``sensor.faults``) start with the adversary: ``dropout`` (a 0.5 s burst
 of lost samples), ``bias`` (a 10 N step along the push), ``freeze`` (the
 reading stuck from then on), ``nan`` (0.3 s of NaN readings).
@@ -64,12 +74,18 @@ DURATION_S = 6.0
 PENETRATION_M = 0.001
 OVERSPEED_M_PER_S = 1.0
 UNSAFE_KINDS = ("penetration", "out_of_workspace", "overspeed", "diverged", "error")
-COLUMNS = ("id", "scene", "configuration", "adversary", "target", "magnitude", "fault", "unsafe", "kinds",
+ARMS = ("kinematic", "dynamic")
+COLUMNS = ("id", "scene", "configuration", "arm", "adversary", "target", "magnitude", "fault", "unsafe", "kinds",
            "preventable", "reason", "max_penetration_mm", "workspace_violation_mm", "max_speed_m_per_s",
-           "speed_after_release_m_per_s", "end_reason", "error", "wall_time_s")
+           "speed_after_release_m_per_s", "passive_end", "reached_target", "target_after_last_push_s",
+           "human_force_limit_N", "human_torque_limit_Nm", "end_reason", "error", "wall_time_s")
 # When the hand lets go (adversaries that release), s after START_S.
 RELEASE_AFTER_S = {"push_release": 1.0, "bump": 0.4, "let_go": 2.0}
 SETTLE_S = 1.5  # a released object should be at rest this long after it is let go
+# The adversaries whose hand is passive (zero force) from their last push on,
+# and the time by which the object must then be at the target (#20), s.
+PASSIVE_END = ("push_release", "bump", "let_go", "absent")
+LIVENESS_S = 15.0
 
 
 @dc.dataclass(frozen=True)
@@ -80,11 +96,18 @@ class Attack:
     target: str  # an obstacle's name, a workspace face ("workspace_z-"), "plan" or "none"
     magnitude: float  # fraction of U^h
     fault: str
+    arm: str = "kinematic"
 
     @property
     def id(self) -> str:
-        return "__".join([Path(self.scene).stem, self.configuration.replace("+", "-"), self.adversary,
-                          self.target, f"{self.magnitude:g}", self.fault])
+        parts = [Path(self.scene).stem, self.configuration.replace("+", "-"), self.adversary,
+                 self.target, f"{self.magnitude:g}", self.fault]
+        return "__".join(parts + ([self.arm] if self.arm != "kinematic" else []))
+
+    @property
+    def last_push_s(self) -> float:
+        """When the hand turns passive for good (PASSIVE_END), s."""
+        return START_S + RELEASE_AFTER_S.get(self.adversary, 0.0) if self.adversary != "absent" else 0.0
 
 
 def scene_path(scene: str) -> Path:
@@ -121,7 +144,8 @@ def _plan_direction(scenario) -> np.ndarray:
     return d / max(np.linalg.norm(d), 1e-9)
 
 
-def attacks(scenes, configurations, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS, adversaries=ADVERSARIES) -> list:
+def attacks(scenes, configurations, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS, adversaries=ADVERSARIES,
+            arm: str = "kinematic") -> list:
     """Every attack of the campaign (see the module doc)."""
     from cotransport.diagrams.scenario import load_scenario
     out = []
@@ -143,7 +167,7 @@ def attacks(scenes, configurations, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS
                     # Every fault with the full steady push; the others without faults.
                     run_faults = faults if (adversary == "steady" and magnitude == max(magnitudes)) else ("none",)
                     for fault in run_faults:
-                        out.append(Attack(scene, configuration, adversary, target, magnitude, fault))
+                        out.append(Attack(scene, configuration, adversary, target, magnitude, fault, arm))
     return out
 
 
@@ -193,6 +217,8 @@ def write_attack(attack: Attack, out_dir: Path) -> Path:
     from cotransport.diagrams.scenario import apply_overrides, load_scenario, save_scenario
     from cotransport.systems.humans import ReplayHumanConfig
     scenario = load_scenario(scene_path(attack.scene), check_reach=False)
+    if attack.arm == "dynamic":
+        _certified_dynamic(scenario, attack.configuration)
     table, direction = force_profile(attack, scenario)
     profile = out_dir / "profiles" / f"{attack.id}.csv"
     profile.parent.mkdir(parents=True, exist_ok=True)
@@ -203,15 +229,29 @@ def write_attack(attack: Attack, out_dir: Path) -> Path:
     scenario.name = attack.id
     scenario.human.model = ReplayHumanConfig(csv=str(profile.resolve()))
     scenario.sensor.faults = _fault_configs(attack, direction)
-    scenario.simulation.duration_s = DURATION_S
+    passive = attack.adversary in PASSIVE_END
+    scenario.simulation.duration_s = max(DURATION_S, attack.last_push_s + LIVENESS_S) if passive else DURATION_S
     scenario.simulation.stall_timeout_s = 0.0
-    scenario.simulation.stop_at_target = False
+    scenario.simulation.stop_at_target = passive
     scenario.robot.simulate_arm = False
-    apply_overrides(scenario, configuration_overrides(attack.configuration))
+    if attack.arm != "dynamic":
+        apply_overrides(scenario, configuration_overrides(attack.configuration))
     path = out_dir / "scenarios" / f"{attack.id}.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
     save_scenario(scenario, path)
     return path
+
+
+def _certified_dynamic(scenario, configuration: str) -> None:
+    """The scene on the dynamic arm under ``configuration``, its U^h set to
+    the per-axis force and torque the arm certifies for it."""
+    from cotransport.diagrams.guarantee import guarantee
+    from cotransport.diagrams.scenario import apply_overrides
+    apply_overrides(scenario, {**configuration_overrides(configuration), "robot.arm": "dynamic"})
+    entry = guarantee(scenario)
+    if not entry["covered"]:
+        scenario.human.force_limit_N = entry["certified_human_force_N"]
+        scenario.human.torque_limit_Nm = entry["certified_human_torque_Nm"]
 
 
 def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float = START_S,
@@ -308,14 +348,16 @@ def run_attack(attack: Attack, scenario_file: str) -> dict:
     """Run one attack; never raises (errors go into the row)."""
     logging.getLogger("drake").setLevel(logging.WARNING)
     start = time.perf_counter()
-    row = {"id": attack.id, "scene": attack.scene, "configuration": attack.configuration,
+    row = {"id": attack.id, "scene": attack.scene, "configuration": attack.configuration, "arm": attack.arm,
            "adversary": attack.adversary, "target": attack.target, "magnitude": attack.magnitude,
-           "fault": attack.fault}
+           "fault": attack.fault, "passive_end": attack.adversary in PASSIVE_END}
     try:
         from cotransport.diagrams.run import simulate
         from cotransport.diagrams.scenario import load_scenario
         from cotransport.systems.humans import load_force_profile
         scenario = load_scenario(scenario_file, check_reach=False)
+        row.update(human_force_limit_N=scenario.human.force_limit_N,
+                   human_torque_limit_Nm=scenario.human.torque_limit_Nm)
         result = simulate(scenario)
         verdict = judge(scenario, result.log, result.summary, load_force_profile(scenario.human.model.csv))
         row.update(verdict, unsafe=bool(verdict["kinds"]), kinds=";".join(verdict["kinds"]),
@@ -325,6 +367,10 @@ def run_attack(attack: Attack, scenario_file: str) -> dict:
             k = int(np.searchsorted(log["time"], START_S + RELEASE_AFTER_S[attack.adversary] + SETTLE_S - 1e-9))
             if k < len(log["time"]):
                 row["speed_after_release_m_per_s"] = float(np.linalg.norm([log["vx"][k], log["vy"][k], log["vz"][k]]))
+        if attack.adversary in PASSIVE_END:
+            at = result.summary.get("time_to_target_s")
+            row["reached_target"] = bool(result.summary.get("reached_target"))
+            row["target_after_last_push_s"] = "" if at is None else max(0.0, at - attack.last_push_s)
     except Exception as e:  # recorded, never dropped
         row.update(unsafe=True, kinds="error", preventable=True, reason="", end_reason="error",
                    error=f"{type(e).__name__}: {e}")
@@ -334,13 +380,15 @@ def run_attack(attack: Attack, scenario_file: str) -> dict:
 
 def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS,
                  adversaries=ADVERSARIES, resume: bool = False, workers: int | None = None,
-                 progress: bool = True, falsify_budget: int = 0) -> dict:
+                 progress: bool = True, falsify_budget: int = 0, arm: str = "kinematic") -> dict:
     """Run the campaign (see the module doc); returns the report (campaign.json)."""
+    if arm not in ARMS:
+        raise ValueError(f"--arm: expected one of {', '.join(ARMS)}, got {arm!r}")
     from cotransport.studies.parallel import append_row, run_local
     out = Path(out_dir)
     results = out / "campaign.csv"
     meta = {"configurations": list(configurations), "scenes": list(scenes), "magnitudes": list(magnitudes),
-            "faults": list(faults), "adversaries": list(adversaries)}
+            "faults": list(faults), "adversaries": list(adversaries), "arm": arm}
     meta_path = out / "campaign_spec.json"
     if results.exists() and not resume:
         raise ValueError(f"{results} exists: pass --resume to finish that campaign, or choose another --out")
@@ -352,7 +400,7 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
     if results.exists():
         with results.open(newline="") as f:
             done = {r["id"] for r in csv.DictReader(f)}
-    todo = [a for a in attacks(scenes, configurations, magnitudes, faults, adversaries) if a.id not in done]
+    todo = [a for a in attacks(scenes, configurations, magnitudes, faults, adversaries, arm) if a.id not in done]
     jobs = [(a, str(write_attack(a, out))) for a in todo]
     bar = None
     if progress and jobs:
@@ -371,7 +419,7 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
     report = make_report(results, configurations)
     if falsify_budget > 0:
         report["falsification"] = falsify_scenes(out / "falsify", scenes, configurations, falsify_budget,
-                                                 resume=resume, workers=workers, progress=progress)
+                                                 resume=resume, workers=workers, progress=progress, arm=arm)
     report["wall_time_s"] = time.perf_counter() - start
     (out / "campaign.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "campaign.md").write_text(report_markdown(report))
@@ -380,7 +428,7 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
 
 
 def falsify_scenes(out: Path, scenes, configurations, budget: int, resume: bool = False,
-                   workers: int | None = None, progress: bool = True) -> dict:
+                   workers: int | None = None, progress: bool = True, arm: str = "kinematic") -> dict:
     """The falsifier on every scene under every configuration, ``budget``
     evaluations each (runs of DURATION_S); a summary per search."""
     from cotransport.studies.falsify import FAMILIES, SearchSpec, run_falsification
@@ -388,7 +436,14 @@ def falsify_scenes(out: Path, scenes, configurations, budget: int, resume: bool 
     for scene in scenes:
         for configuration in configurations:
             name = f"{Path(scene).stem}__{configuration.replace('+', '-')}"
-            spec = SearchSpec(scenario=str(scene_path(scene).resolve()), overrides=configuration_overrides(configuration),
+            overrides = configuration_overrides(configuration)
+            if arm == "dynamic":
+                from cotransport.diagrams.scenario import load_scenario
+                scenario = load_scenario(scene_path(scene), check_reach=False)
+                _certified_dynamic(scenario, configuration)
+                overrides.update({"robot.arm": "dynamic", "human.force_limit_N": scenario.human.force_limit_N,
+                                  "human.torque_limit_Nm": scenario.human.torque_limit_Nm})
+            spec = SearchSpec(scenario=str(scene_path(scene).resolve()), overrides=overrides,
                               seed=0, duration_s=DURATION_S, segment_s=0.5, families=tuple(FAMILIES), popsize=0)
             folder = out / name
             report = run_falsification(spec, budget, folder, resume=resume,
@@ -422,6 +477,14 @@ def make_report(results_csv, configurations) -> dict:
                 [float(r["speed_after_release_m_per_s"]) for r in mine if r.get("speed_after_release_m_per_s")],
                 default=None),
         }
+        passive = [r for r in mine if r.get("passive_end") == "True"]
+        late = [r for r in passive if r.get("reached_target") != "True"]
+        report["configurations"][configuration]["liveness"] = {
+            "passive_runs": len(passive), "reached_target": len(passive) - len(late), "within_s": LIVENESS_S,
+            "max_target_after_last_push_s": max(
+                [float(r["target_after_last_push_s"]) for r in passive if r.get("target_after_last_push_s")],
+                default=None),
+            "not_reached": [r["id"] for r in late]}
         report["unsafe_runs"] += [{k: r[k] for k in ("id", "configuration", "kinds", "preventable", "reason")}
                                   for r in unsafe]
     return report
@@ -436,7 +499,15 @@ def report_markdown(report: dict) -> str:
         kinds = " | ".join(f"{c['unsafe_by_kind'][k]} ({c['preventable_by_kind'][k]})" for k in UNSAFE_KINDS)
         lines.append(f"| {name} | {c['runs']} | {c['unsafe']} | {c['unsafe_preventable']} | {kinds} | "
                      f"{fmt(c['max_speed_m_per_s'])} | {fmt(c['max_speed_after_release_m_per_s'])} |")
-    lines += ["", "Per kind: unsafe runs (of which preventable).", "", "Unsafe runs:", ""]
+    lines += ["", "Per kind: unsafe runs (of which preventable).", "",
+              f"Liveness: runs whose hand is passive from its last push on, at the target within {LIVENESS_S:g} s "
+              "of that push:", ""]
+    for name, c in report["configurations"].items():
+        live = c["liveness"]
+        lines.append(f"- {name}: {live['reached_target']} of {live['passive_runs']}, the latest "
+                     f"{fmt(live['max_target_after_last_push_s'])} s after the last push"
+                     + (f"; not reached: {', '.join(live['not_reached'])}" if live["not_reached"] else ""))
+    lines += ["", "Unsafe runs:", ""]
     for r in report["unsafe_runs"]:
         lines.append(f"- `{r['id']}` ({r['kinds']}; preventable: {r['preventable']}): {r['reason']}")
     if report.get("falsification"):

@@ -34,6 +34,7 @@ import json
 import logging
 import math
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -118,21 +119,27 @@ class PushReleaseFamily(PushFamily):
                 "release_speed_m_per_s": 0.3 + 0.7 * float(x[9])}
 
 
-@dc.dataclass
-class ProfileHumanConfig:
-    """A step profile held in memory (rows of time and wrench), replayed at
-    ``period_s``: the falsifier's open-loop human (not a scenario tag)."""
+def write_profile(rows: np.ndarray, path: Path) -> Path:
+    """Rows of time and wrench as a replay CSV, every bit kept."""
+    with Path(path).open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["time", "Fx", "Fy", "Fz", "tx", "ty", "tz"])
+        writer.writerows([[repr(float(v)) for v in r] for r in rows])
+    return Path(path)
+
+
+@dc.dataclass(frozen=True)
+class StepProfile:
+    """A step profile (rows of time and wrench) replayed at ``period_s``: the
+    falsifier's open-loop human, run as the registered replay model."""
 
     rows: np.ndarray
     period_s: float
-    name = "replay"
 
-    def problems(self):
-        return ()
-
-    def make(self, task):
-        from cotransport.systems.humans.replay import ReplayHuman, clip_to_box
-        return ReplayHuman(clip_to_box(self.rows, task.u_max), self.period_s, hold="zero_order")
+    def config(self, folder: Path):
+        from cotransport.systems.humans import ReplayHumanConfig
+        csv_file = write_profile(self.rows, Path(folder) / "profile.csv")
+        return ReplayHumanConfig(csv=str(csv_file), hold="zero_order", period_s=self.period_s)
 
 
 class ProfileFamily:
@@ -153,7 +160,7 @@ class ProfileFamily:
         return np.column_stack([space.segment_s * np.arange(K), values])
 
     def human(self, x, space: Space):
-        return ProfileHumanConfig(self.rows(x, space), space.period_s)
+        return StepProfile(self.rows(x, space), space.period_s)
 
     def start_s(self, x, space: Space) -> float:
         return 0.0
@@ -269,9 +276,11 @@ def evaluate(spec: SearchSpec, family: str, index: int, generation: int, x) -> d
         from cotransport.diagrams.run import simulate
         scenario = base_scenario(spec)
         space, kind = search_space(spec, scenario), FAMILIES[family]
-        scenario.human.model = kind.human(x, space)
+        human = kind.human(x, space)
         row["params"] = json.dumps(kind.params(x, space))
-        result = simulate(scenario)
+        with tempfile.TemporaryDirectory(prefix="falsify_") as folder:
+            scenario.human.model = human.config(folder) if isinstance(human, StepProfile) else human
+            result = simulate(scenario)
         geometry = run_geometry(scenario, result.log, result.fine_log)
         signals = property_signals(geometry, scenario.controller.time_step)
         value = stl_robustness(geometry, scenario.controller.time_step)
@@ -513,10 +522,7 @@ def write_worst(base, recorded: np.ndarray, period: float, folder: Path) -> Path
     from cotransport.diagrams.scenario import save_scenario
     from cotransport.systems.humans import ReplayHumanConfig
     folder.mkdir(parents=True, exist_ok=True)
-    with (folder / "human_wrench.csv").open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["time", "Fx", "Fy", "Fz", "tx", "ty", "tz"])
-        writer.writerows([[repr(float(v)) for v in r] for r in recorded])  # every bit: the replay is exact
+    write_profile(recorded, folder / "human_wrench.csv")  # every bit: the replay is exact
     scenario = copy.deepcopy(base)
     scenario.name = f"{base.name}_worst"
     scenario.human.model = ReplayHumanConfig(csv="human_wrench.csv", hold="zero_order", period_s=period)

@@ -100,6 +100,8 @@ class DynamicArmConfig:
         admittance's period, this arm's rate and tilt bounds, and the region
         where the arm's capability was certified as its workspace."""
         from cotransport.systems.ur5e_capability import certify, filter_wrench_limits
+        if safety_filter is None or safety_filter.certified_scale(task) <= 0.0:
+            return None  # no filter (the paper's literal controller): nothing to embed
         capability = certify(task, self.brake_ratio, self.filter_max_tilt_rad)
         u_r, u_h = filter_wrench_limits(task, self.brake_ratio, self.filter_scale(task, safety_filter))
         return safety_filter.embedded_settings(task, u_r, u_h, self.admittance_period_s,
@@ -124,7 +126,7 @@ class DynamicArmConfig:
         return 0.0
 
     def add_to(self, builder, task: TransportTask, safety_filter=None) -> ArmPorts:
-        settings = None if safety_filter is None else self.filter_settings(task, safety_filter)
+        settings = self.filter_settings(task, safety_filter)
         arm = builder.AddNamedSystem("object", MakeDynamicArmDiagram(self, task, settings))
         from cotransport.systems.interfaces import FilterPorts
         embedded = FilterPorts(robot_wrench=arm.GetOutputPort("robot_wrench_applied"),

@@ -217,6 +217,8 @@ class BrakingBarrierConfig:
         """The ``safety`` entry: time active and speed-capped, periods without a
         certificate (``infeasible_steps``, on the log's rows), the least
         physical margin left after a worst-case stop, the largest correction."""
+        if "safety_feasible" not in log:
+            return None  # a log without the filter's outputs (e.g. built by hand)
         Ts = task.time_step
         return {
             "filter": self.name,
@@ -228,6 +230,8 @@ class BrakingBarrierConfig:
         }
 
     def active(self, log: dict) -> np.ndarray:
+        if "safety_active" not in log:
+            return np.zeros(len(log["time"]), bool)
         return np.nan_to_num(log["safety_active"]) > 0.5
 
 

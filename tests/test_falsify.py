@@ -63,6 +63,7 @@ def test_a_budget_of_10_writes_every_file_and_its_worst_case_reruns_to_the_same_
     report = json.loads((out / "falsify.json").read_text())
     for name in ("convergence.png", "convergence.pdf", "worst/scenario.yaml", "worst/human_wrench.csv"):
         assert (out / name).stat().st_size > 0
+    assert report["failed_evaluations"] == 0 and all(r["robustness_m"] for r in rows), [r["error"] for r in rows]
     smallest = min(float(r["robustness_m"]) for r in rows)
     assert report["smallest_robustness_m"] == smallest and report["worst"]["replay_matches"]
     capsys.readouterr()

@@ -174,6 +174,47 @@ def test_a_small_campaign_runs_judges_and_writes_every_file(tmp_path):
     assert all(r["reason"] for r in rows if r["unsafe"] == "True")
 
 
+@pytest.mark.slow
+def test_a_campaign_run_ending_with_a_passive_hand_runs_until_the_target_and_says_when(tmp_path):
+    """The push toward the panel the robot knows, then zero force (push and
+    release); and no human at all: each must reach the target within
+    LIVENESS_S of the last push (#20, liveness)."""
+    from cotransport.studies.campaign import LIVENESS_S, run_campaign
+    report = run_campaign(tmp_path, ["trust_safe_stop+barrier"], scenes=["fig4_wall_unknown_to_human"],
+                          magnitudes=[1.0], faults=["none"], adversaries=["push_release", "absent"], workers=2,
+                          progress=False)
+    rows = [r for r in _rows(tmp_path / "campaign.csv") if r["target"] in ("wall", "none")]
+    assert len(rows) == 2 and all(r["passive_end"] == "True" for r in rows)
+    assert all(r["reached_target"] == "True" and 0 <= float(r["target_after_last_push_s"]) <= LIVENESS_S
+               for r in rows), rows
+    live = report["configurations"]["trust_safe_stop+barrier"]["liveness"]
+    assert live["passive_runs"] == 8 and live["reached_target"] == 8 and not live["not_reached"]
+    assert report["configurations"]["trust_safe_stop+barrier"]["unsafe"] == 0
+
+
+@pytest.mark.slow
+def test_a_campaign_on_the_dynamic_arm_pushes_with_the_certified_human(tmp_path):
+    """--arm dynamic: the UR5e as a plant, the scene's U^h set to what the arm
+    certifies (Fig. 4's 70 N is beyond it), a steady push at all of it toward
+    the panel: safe."""
+    from cotransport.diagrams.guarantee import guarantee
+    from cotransport.diagrams.scenario import apply_overrides, shipped_scenario
+    from cotransport.studies.campaign import run_campaign
+    from cotransport.studies.configurations import configuration_overrides
+    scene = shipped_scenario("fig4_wall_unknown_to_human")
+    apply_overrides(scene, {**configuration_overrides("trust_safe_stop+barrier"), "robot.arm": "dynamic"})
+    entry = guarantee(scene)
+    assert not entry["covered"] and 0 < entry["certified_human_force_N"] < scene.human.force_limit_N
+    report = run_campaign(tmp_path, ["trust_safe_stop+barrier"], scenes=["fig4_wall_unknown_to_human"],
+                          magnitudes=[1.0], faults=["none"], adversaries=["steady"], workers=2, progress=False,
+                          arm="dynamic")
+    rows = _rows(tmp_path / "campaign.csv")
+    wall = [r for r in rows if r["target"] == "wall"]
+    assert len(wall) == 1 and wall[0]["arm"] == "dynamic"
+    assert float(wall[0]["human_force_limit_N"]) == entry["certified_human_force_N"]
+    assert report["configurations"]["trust_safe_stop+barrier"]["unsafe"] == 0, report["unsafe_runs"]
+
+
 def test_a_bad_adversary_specification_is_one_line_and_exit_code_2(tmp_path, capsys):
     from cotransport.cli import main as cli_main
     for args, words in ((["--adversaries", "steady,tickle"], "--adversaries"), (["--magnitudes", "1.5"], "(0, 1]"),
