@@ -198,10 +198,10 @@ def test_a_campaign_on_the_dynamic_arm_pushes_with_the_certified_human(tmp_path)
     certifies (Fig. 4's 70 N is beyond it), a steady push at all of it toward
     the panel: safe."""
     from cotransport.diagrams.guarantee import guarantee
-    from cotransport.diagrams.scenario import apply_overrides, shipped_scenario
+    from cotransport.diagrams.scenario import apply_overrides, load_scenario, shipped_scenario
     from cotransport.studies.campaign import run_campaign
     from cotransport.studies.configurations import configuration_overrides
-    scene = shipped_scenario("fig4_wall_unknown_to_human")
+    scene = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), check_reach=False)
     apply_overrides(scene, {**configuration_overrides("trust_safe_stop+barrier"), "robot.arm": "dynamic"})
     entry = guarantee(scene)
     assert not entry["covered"] and 0 < entry["certified_human_force_N"] < scene.human.force_limit_N
