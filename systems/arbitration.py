@@ -1,116 +1,27 @@
 """Trust and safe stop: the robot's policy, equations (5)-(8) of the paper.
 
 Every Ts the arbiter compares the MPC's estimate of the human's input with the
-sensor's measurement of it and shares authority accordingly:
+sensor's measurement, turns the gap into trust alpha (5), and blends the
+planner's robot wrench with following the human (7), or brakes before an
+obstacle the robot knows (safe stop, (8)); it keeps the inferred obstacle
+points of (6). With the safety layer it also renders an admittance follower,
+tells a released object from a disagreeing human, and remembers persistent
+opposition (each a field of :class:`ArbiterConfig`, off in its ``paper``
+preset). What each equation becomes here, the constants the paper leaves
+open and where we differ from it: ``docs/arbiter.md``.
 
-* Trust, equation (5): ``alpha_t = 1 - min(1, ||u_hat^h_t - u^h_{t-Ts}|| / delta_thr)``,
-  the norm taken over the whole 6-vector (N and N·m), as the paper does.
-  ``delta_thr`` is not given in the paper. Our default, 30, is Table II's
-  threshold of an intervening force: a human who pushes against the plan as
-  hard as the paper counts as intervening gets full authority (alpha = 0),
-  and alpha < 1/2 once the disagreement exceeds 15 N, while sensor noise and
-  a follower's lag behind the plan's rate-limited wrench (a few N) keep
-  alpha near 1.
-* Policy, equation (7)::
-
-      u^r_t = proj_Ur(alpha u*r_t + K1 (1 - alpha) u^h_{t-Ts})      unless (SS)
-      u^r_t = proj_Ur(-K2 Rdot_t / Ts  [- u^h_f,t-Ts])             under (SS)
-      tau^r_t = proj(-(K2 / M) J w_t / Ts  [- u^h_tau,t-Ts])        (our addition)
-
-  ``proj_Ur`` onto the box U^r is exact (a clip per axis). R_t is the robot's
-  sample point on the object closest to any obstacle of C_r, Rdot_t its
-  velocity in W. C_r is the obstacles the robot knows, as in the paper;
-  ``safe_stop_guards_workspace`` [false] adds the faces of the workspace X.
-  (With them, d_thr = 0.15 m reaches 10 cm above a floor the object may
-  legitimately pass close to, e.g. under a box only the human knows, and the
-  latched brake holds it there while the human still pushes down: Fig. 3's
-  object then never reaches its target.)
-* Safe stop condition, equation (8): alpha_t < 1/2, the distance from R_t to
-  the nearest point o of that obstacle <= d_thr, and
-  ``Rdot_t · (o - R_t) / ||o - R_t|| > v_thr`` (we normalise the direction so
-  that v_thr is a speed, m/s, as Table I's units say).
-
-With the safety layer (``controller.safety_filter: !BrakingBarrierConfig``,
-the default; :mod:`cotransport.systems.safety`) three changes to the policy
-go, each a field of :class:`ArbiterConfig` (``admittance_follower``,
-``release_detection``, ``opposition_memory``), on by default and off in its
-``paper`` preset, the paper's literal policy:
-
-* the follower branch renders an admittance, ``K1 u^h - (1 + K1) D [v_W;
-  w_B]`` (``follower_damping``): the paper's ``K1 u^h`` makes the pair
-  accelerate at twice the human's rate with nothing to stop it, so a push
-  that ends leaves the object coasting; with the damper it comes to rest;
-* a released object (:func:`is_quiet` for ``release.after_s``) is told apart
-  from a disagreeing human: a missing force reads as a large gap to p u*,
-  trust falls and the robot follows a hand that is no longer there. Released
-  (mode 2), alpha = 1: the robot brings the object to rest and holds it for
-  ``release.hold_s``, then, if the wrist is still quiet, carries on with all
-  of u*, until the wrist feels the human again. Only holding would deadlock
-  with a partner who follows without pushing (Fig. 4 after the leader
-  yields); carrying on at once would carry a released object on at the
-  planner's pace instead of stopping it.
-
-* trust that sees persistence (``opposition``, :class:`OppositionMemory`):
-  (5) is memoryless, so a human who keeps pushing a little against the plan
-  (3 N against its 13 N, say) reads as agreement for ever (alpha 0.68) and
-  the pair holds each other still. The opposition o_t = max(0, -u^h_F ·
-  d_t) (1 - min(1, max(0, v_W · d_t) / v_m)), d_t the unit direction of the
-  plan's expected human force p u*_F (none below 0.5 N: in a deadlock the
-  plan's force is its direction of motion), counts a push against the plan
-  while it holds the object back: fully at a standstill, not at all once the
-  object moves the plan's way at v_m (``moving_speed_m_per_s``, 5 cm/s, the
-  safe stop's v_thr), so a follower's arm damping while the pair cruises is
-  not opposition. It is integrated over an exponential window W, I_t = sum
-  of o Ts e^(-age/W), held at most at ``impulse`` (so that a long hard push
-  does not keep trust down for long after it ends: from the cap, alpha is
-  back above 1/2 within W ln 2, 1.4 s), and trust is min((5), 1 - I_t /
-  impulse): a human who keeps opposing gets authority, within the safety
-  layer's limits. Policies whose trust is fixed (``mpc_only``) are left
-  alone.
-
-Two choices the paper leaves open, each a switch (defaults in brackets):
-
-* ``safe_stop_cancels_human`` [true]: the paper's Fig. 4 says the braking
-  input "cancels out the human inputs", but its formula has only the
-  velocity term; with it alone a 50 N push still drives the object into the
-  wall. We subtract the measured human wrench as well; false gives the
-  literal formula.
-* ``safe_stop_latch`` [false; true in the ``paper`` preset]: once braking has stopped the object, Rdot is
-  below v_thr and (8) releases, the robot follows the still-pushing human for
-  one step, and (8) fires again: the object creeps into the wall in
-  increments. Latched, safe stop holds while alpha < 1/2, R_t stays within
-  d_thr, and the object still approaches or the human still pushes toward
-  the obstacle. False gives the literal, memoryless condition; with the
-  safety layer the barrier keeps a braked object from creeping into the
-  wall, and latched, the stop held a pair whose target lies within d_thr of
-  a wall at a standstill (Fig. 3: 12 s, 5 cm short).
-
-Equation (7)'s safe stop is a force; we brake the rotation the same way (the
-torque that stops the angular velocity in one period, K2/M times the
-inertia). Without it the robot applies no torque while braking and the
-object keeps whatever spin it had (in Fig. 3 it rolled past 80 deg).
-
-Inferred obstacle zone, equation (6), condition (IO): alpha_t < 1/2 and the
-angle between u_hat^h_f,t and u^h_f,t-Ts exceeds nu_thr. Then n virtual
-obstacle points ``H_t - K3 u^h_f,t-Ts + o_i`` are placed (H_t the human's
-grasp point, o_i uniform in a cube of half-side ``inferred_offset_m`` drawn
-from the random input port) and kept for the rest of the run. A new set is
-kept only if its centre is at least ``inferred_spacing_m`` from every point
-already kept, and at most ``max_inferred_points`` are kept, so that a long
-push (IO holding for many steps at one place) does not flood the MPC.
-
-Timing. The policy output is computed from the sampled object state and the
-planner's and sensor's held outputs at t, so it is exact at every Ts. The
-memory (inferred points, latch) is a periodic unrestricted update; at the
-tick t + Ts it evaluates the same decision on the held values of time t
-(which are still the inputs before that tick's updates), so the points are
-those of equation (6) at t, available to the MPC from t + 2 Ts.
+Ports of :class:`TrustArbiter`: in ``object_state`` (12, S held at Ts),
+``u_star_r`` and ``u_hat_h`` (6 each, the MPC's, N and N·m: force in W,
+torque in B), ``measured_human_wrench`` (6, the sensor's u^h one sample
+late), ``random_offsets`` (3n, uniform in [-1, 1]: the inferred points'
+offsets); out ``robot_wrench`` (6, within U^r), ``status`` (10,
+:data:`ArbiterStatus`), ``inferred_obstacle_points`` (abstract (k, 3), W).
+Assumes the state and the held inputs are those of the tick (no algebraic
+loop: every input is a held value).
 """
 
 
 import dataclasses as dc
-import math
-import typing
 
 import numpy as np
 from pydrake.common.value import Value
@@ -118,9 +29,6 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from pydrake.common.containers import namedview
 
-from cotransport.systems.interfaces import TransportTask
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points
-from cotransport.systems.policies import Policy
 from cotransport.systems.rotations import rotation_matrix_WB
 
 MODE_NOMINAL, MODE_SAFE_STOP, MODE_RELEASED = 0, 1, 2
@@ -130,205 +38,8 @@ ArbiterStatus = namedview("ArbiterStatus", STATUS_NAMES)
 """Named entries of the arbiter's ``status`` port (see :class:`TrustArbiter`)."""
 
 
-@dc.dataclass
-class ReleaseDetection:
-    """When a quiet wrist means a hand that let go (see :func:`is_quiet`).
-    Released, the robot brings the object to rest and holds it; release
-    detection is for liveness, not safety (a false release stops the object
-    for a while, inside the barrier)."""
-
-    # Measured human force below this is quiet, N: about three times what an
-    # empty wrist reads (0.2 N of sensor noise per axis, 0.1 N of tremor), and
-    # below what the project's follower supplies while it accelerates
-    # (1.3-1.9 N); UR's force-mode dead band, 2 N, would take that follower
-    # for a released object.
-    force_N: float = 1.0
-    # While the plan expects at least this of the human, |p u*_F|, N (a
-    # missing share of 4 N lowers trust (5) by 0.13).
-    expected_share_N: float = 4.0
-    # For this long, s: longer than the slowest triggered reaction (320 ms,
-    # Crago, Houk & Hasan 1976) plus the rise of a voluntary force (~0.1 s).
-    after_s: float = 0.5
-    # A released object is braked to rest with this time constant, s (from
-    # the speed bound to under 1 mm/s in 1.5 s).
-    rest_time_constant_s: float = 0.25
-    # And held this long, s; still quiet after it, the robot carries on with
-    # all of u* (a partner who follows without pushing reads as quiet too).
-    hold_s: float = 1.5
-    # A hand felt (above force_N) this long after a release is a partner
-    # again, whose next quiet wrist is a new release; until then a quiet
-    # wrist is a passive hand, which the robot carries on without braking
-    # again, s (a passive hand read as a release every time the plan's
-    # expected share crossed expected_share_N stalled runs after a push).
-    rearm_s: float = 2.0
-
-    def problems(self):
-        for key in ("force_N", "expected_share_N", "after_s", "rest_time_constant_s", "hold_s", "rearm_s"):
-            if not getattr(self, key) > 0:
-                yield key, f"must be > 0, got {getattr(self, key)}"
-
-
-@dc.dataclass
-class OppositionMemory:
-    """Trust that sees persistent opposition (see the module doc)."""
-
-    # W, the time constant of the exponential window, s: four times the
-    # release's 0.5 s and well inside the 8 s after which a run is stalled.
-    window_s: float = 2.0
-    # I at which alpha reaches 0, N·s (a sustained o reaches W o): a steady
-    # 3 N against the plan (the study's deadlocks ended with 3 to 6 N); the
-    # sensor's 0.2 N of noise costs 0.07 of alpha.
-    impulse_Ns: float = 6.0
-    # v_m: moving the plan's way this fast, nothing is held back, m/s.
-    moving_speed_m_per_s: float = 0.05
-
-    def problems(self):
-        for key in ("window_s", "impulse_Ns", "moving_speed_m_per_s"):
-            if not getattr(self, key) > 0:
-                yield key, f"must be > 0, got {getattr(self, key)}"
-
-
-# Below this expected human force |p u*_F|, N, the plan expects nothing to
-# oppose: in a deadlock the plan's force is its direction of motion.
-_MIN_EXPECTED_FORCE_N = 0.5
-
-
-def opposition(u_hat_h, u_h_measured, v_W=np.zeros(3), moving_speed=0.05) -> float:
-    """o_t, N: how hard the human pushes against the plan's expected human
-    force p u*_F (0 when that is below 0.5 N), weighted by how little the
-    object moves the plan's way (1 at rest, 0 from ``moving_speed``, m/s;
-    ``v_W`` the object's velocity in W)."""
-    f_hat = np.asarray(u_hat_h[0:3], float)
-    norm = np.linalg.norm(f_hat)
-    if norm < _MIN_EXPECTED_FORCE_N:
-        return 0.0
-    direction = f_hat / norm
-    held = 1.0 - min(1.0, max(0.0, float(np.asarray(v_W, float) @ direction)) / moving_speed)
-    return max(0.0, -float(np.asarray(u_h_measured[0:3], float) @ direction)) * held
-
-
-@dc.dataclass(frozen=True)
-class ArbiterSettings:
-    """Everything the arbiter needs, in SI units (:meth:`ArbiterConfig.settings`)."""
-
-    policy: Policy
-    time_step: float  # Ts, s
-    delta_thr: float  # equation (5), N (and N·m)
-    K1: float
-    K2: float  # kg: the safe stop's gain, equation (7)
-    K3: float  # m/N: equation (6)
-    d_thr: float  # m
-    v_thr: float  # m/s
-    nu_thr: float  # rad
-    u_r_max: np.ndarray  # (6,) half-widths of the box U^r, N and N·m
-    mass: float  # of the object, kg
-    inertia_diagonal: np.ndarray  # of the object, kg·m²
-    obstacles: ObstacleSet  # C_r (and the workspace faces if asked)
-    points_O: np.ndarray  # the robot's sample points on the object, O frame
-    human_grasp_O: np.ndarray  # the human's grasp point, O frame, m
-    n_inferred: int  # n of equation (6)
-    inferred_offset_m: float  # half-side of the cube the offsets o_i are drawn in, m
-    safe_stop_cancels_human: bool
-    safe_stop_latch: bool
-    inferred_spacing_m: float = 0.03  # a new set of points this far from every kept one, m
-    max_inferred_points: int = 60
-    # The follower branch: None is the paper's K1 u^h; a (6,) damping (N·s/m,
-    # N·m·s/rad) renders the admittance K1 u^h - (1 + K1) D [v_W; w_B].
-    follower_damping: np.ndarray | None = None
-    # None: no release detection (the paper's policy).
-    release: ReleaseDetection | None = None
-    # None: trust (5) alone (the paper's); else it also sees persistent opposition.
-    opposition: OppositionMemory | None = None
-
-
-
-@dc.dataclass
-class ArbiterConfig:
-    """``controller.arbiter``: trust (5), policy (7), the safe stop (8), the
-    inferred zone (6) (Table I), and the choices the paper leaves open. The
-    defaults are the controller with the safety layer (its admittance
-    follower, release detection, memory of opposition, no latch); the
-    shorthand ``paper`` is the paper's literal policy (7), latched (see the
-    module doc), for ``controller.safety_filter: none``."""
-
-    # delta_thr of equation (5), N (and N·m): the estimate/measurement gap at
-    # which trust reaches 0. Not given in the paper; Table II's 30 N
-    # intervening force (see the module doc).
-    delta_thr: float = 30.0
-    # K1 of policy (7), the follower's gain on the measured human wrench.
-    K1: float = 1.0
-    # Safe stop (8): thresholds d_thr, m, and v_thr, m/s (Table I), and K2,
-    # kg: -K2 Rdot / Ts is a dead-beat stop when K2 is the object's mass.
-    d_thr: float = 0.15
-    v_thr: float = 0.05
-    K2: float = 10.0
-    # Inferred obstacle zone (6): angle threshold nu_thr, rad, gain K3, m/N,
-    # number of points n, and the half-side of the cube the offsets o_i are
-    # drawn in, m (Table I leaves the last two open).
-    nu_thr: float = math.pi / 6
-    K3: float = 0.005
-    inferred_points: int = 5
-    inferred_offset_m: float = 0.02
-    # A new set of points is kept only this far from every kept one, m, and
-    # at most this many points are kept (a long push does not flood the MPC).
-    inferred_spacing_m: float = 0.03
-    max_inferred_points: int = 60
-    # Safe stop choices the paper leaves open (module doc): brake against the
-    # measured human force too; hold the safe stop while it is still needed
-    # (the latch: off with the safety layer, whose barrier keeps a braked
-    # object from creeping into the wall, and latched the stop held Fig. 3's
-    # pair at a standstill 5 cm short of a target within d_thr of the wall);
-    # count the workspace's faces among the obstacles (8) guards.
-    safe_stop_cancels_human: bool = True
-    safe_stop_latch: bool = False
-    safe_stop_guards_workspace: bool = False
-    # The follower branch as an admittance, K1 u^h - (1 + K1) D [v_W; w_B]
-    # (false: the paper's K1 u^h): a virtual mass M / (1 + K1) with this
-    # damper, so that a released object comes to rest (time constant M / ((1
-    # + K1) D), 0.25 s for the defaults), N·s/m and N·m·s/rad. UR's admittance
-    # example damps 12.5 N·s/m on an 11 kg virtual mass; ours stops a released
-    # object within 1.5 s from the speed bound.
-    admittance_follower: bool = True
-    follower_damping_Ns_per_m: float = 20.0
-    follower_rot_damping_Nms_per_rad: float = 0.5
-    # Tell a released object from a disagreeing human (false: never).
-    release_detection: bool = True
-    release: ReleaseDetection = dc.field(default_factory=ReleaseDetection)
-    # Trust that also sees persistent opposition (false: trust (5) alone).
-    opposition_memory: bool = True
-    opposition: OppositionMemory = dc.field(default_factory=OppositionMemory)
-
-    shorthands: typing.ClassVar[dict] = {
-        "with_safety_layer": {},
-        "paper": {"safe_stop_latch": True, "admittance_follower": False, "release_detection": False,
-                  "opposition_memory": False}}
-
-    def problems(self):
-        for key in ("delta_thr", "K1", "K2", "K3", "d_thr", "v_thr", "nu_thr", "inferred_spacing_m"):
-            if not getattr(self, key) > 0:
-                yield key, f"must be > 0, got {getattr(self, key)}"
-        for key in ("inferred_offset_m", "follower_damping_Ns_per_m", "follower_rot_damping_Nms_per_rad"):
-            if not getattr(self, key) >= 0:
-                yield key, f"must be >= 0, got {getattr(self, key)}"
-        for key in ("inferred_points", "max_inferred_points"):
-            if not getattr(self, key) >= 0:
-                yield key, "must be >= 0"
-
-    def settings(self, policy: Policy, task: TransportTask) -> ArbiterSettings:
-        """The arbiter's settings for a policy and a task."""
-        damping = np.repeat([self.follower_damping_Ns_per_m, self.follower_rot_damping_Nms_per_rad], 3)
-        return ArbiterSettings(
-            policy=policy, time_step=task.time_step, delta_thr=self.delta_thr, K1=self.K1, K2=self.K2,
-            K3=self.K3, d_thr=self.d_thr, v_thr=self.v_thr, nu_thr=self.nu_thr, u_r_max=task.u_r_max,
-            mass=task.params.mass, inertia_diagonal=np.asarray(task.params.inertia_diagonal, float),
-            obstacles=task.robot_known(with_workspace=self.safe_stop_guards_workspace),
-            points_O=object_surface_points(task.half_size), human_grasp_O=np.asarray(task.human_grasp_O, float),
-            n_inferred=self.inferred_points, inferred_offset_m=self.inferred_offset_m,
-            safe_stop_cancels_human=self.safe_stop_cancels_human, safe_stop_latch=self.safe_stop_latch,
-            inferred_spacing_m=self.inferred_spacing_m, max_inferred_points=self.max_inferred_points,
-            follower_damping=damping if self.admittance_follower else None,
-            release=dc.replace(self.release) if self.release_detection else None,
-            opposition=dc.replace(self.opposition) if self.opposition_memory else None)
+from cotransport.systems.arbiter_config import (ArbiterConfig, ArbiterSettings, OppositionMemory,  # noqa: F401
+                                                 ReleaseDetection, opposition)
 
 
 def project_box(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:
