@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -32,6 +33,34 @@ for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 class BadInput(Exception):
     """An error in what the user gave us; printed as one line, exit code 2."""
+
+
+def output_folder(path, option: str = "--out") -> Path:
+    """``path`` as a folder this process can write in (created if missing);
+    BadInput, one line, if it cannot be."""
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise BadInput(f"{option} {path}: is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".cotransport-write-check-"):
+            pass
+    except OSError as e:
+        raise BadInput(f"{option} {path}: cannot write there ({e.strerror or e})") from None
+    return folder
+
+
+def output_file(path, option: str = "--out") -> Path:
+    """``path`` as a file this process can write (its folder created if
+    missing); BadInput, one line, if it cannot be."""
+    file = Path(path)
+    if file.is_dir():
+        raise BadInput(f"{option} {path}: is a folder, not a file")
+    try:
+        output_folder(file.parent, option)
+    except BadInput as e:
+        raise BadInput(f"{option} {path}: cannot write its folder ({str(e).rsplit('(', 1)[-1]}") from None
+    return file
 
 
 def _load(args):
@@ -250,6 +279,11 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     _show_scenario_warnings_on_one_line()
     try:
+        if args.command == "bench":
+            if args.out:
+                output_file(args.out)
+        else:
+            output_folder(args.out)
         if args.command == "run":
             return _run(args)
         if args.command == "study":

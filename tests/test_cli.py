@@ -1,0 +1,33 @@
+"""The command line: every command answers a bad output folder with one line and exit code 2."""
+
+import pytest
+
+from cotransport.cli import main
+
+# /proc admits no new folder; a file is no folder.
+COMMANDS = [
+    ["run", "--no-html"],
+    ["study", "--trials", "1"],
+    ["campaign"],
+]
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: c[0])
+@pytest.mark.parametrize("where", ["unwritable", "a file"])
+def test_a_bad_output_folder_is_one_line_and_exit_code_2(command, where, tmp_path, capsys):
+    if where == "a file":
+        out = tmp_path / "taken"
+        out.write_text("")
+    else:
+        out = "/proc/cotransport-test/out"
+    assert main([*command, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--out {out}" in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("out", ["/proc/cotransport-test/bench.json", "{folder}"])
+def test_the_bench_answers_a_bad_output_file_the_same_way(out, tmp_path, capsys):
+    out = out.format(folder=tmp_path)
+    assert main(["bench", "sim", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--out {out}" in err, err
