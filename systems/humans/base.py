@@ -21,12 +21,12 @@ from pydrake.common.containers import namedview
 
 from cotransport.systems.obstacles import ObstacleSet
 
-INTENT_NAMES = ("leadership", "resolve", "resistance_s", "nearest_seen_obstacle_m", "route_changes")
+INTENT_NAMES = ("leadership", "resolve", "resistance_s", "nearest_seen_obstacle_m", "route_changes", "effort_N")
 HumanIntent = namedview("HumanIntent", INTENT_NAMES)
 """Named entries of the ``intent`` port: leadership lambda (0..1), resolve (1
 while it keeps its own plan, 0 once it has yielded), resistance felt (s),
-distance to the nearest obstacle it sees (m), and how often it has planned
-its route again after yielding."""
+distance to the nearest obstacle it sees (m), how often it has planned
+its route again after yielding, and the effort it adds while it disagrees (N)."""
 
 
 @dc.dataclass(frozen=True)

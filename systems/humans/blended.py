@@ -3,7 +3,7 @@
 Ports: ``object_state`` (12, S: position W m, Z-Y-X angles rad, velocity
 and angular velocity in O) and ``noise`` (6, standard normal, one sample per
 Ts) in; ``human_wrench`` (6, u^h: force in W N, torque in O N·m, at the
-centre of mass, held over Ts) and ``intent`` (5, :data:`HumanIntent`) out.
+centre of mass, held over Ts) and ``intent`` (6, :data:`HumanIntent`) out.
 
 The model is a homotopy blend (Evrard & Kheddar 2009) of a follower, the
 human of the paper's Assumption 1 (u^h = p u*, reached without reading u*),
@@ -70,6 +70,11 @@ class BlendedHumanConfig:
     obstacle_brace_stiffness_N_per_m: float = 1000.0
     obstacle_brace_distance_m: float = 0.07
     obstacle_repulsion_Nm2: float = 0.002
+    # Within obstacle_influence_m, how hard it resists the object's approach
+    # to what it sees, N per m/s of approach (0: not at all), and how long it
+    # holds the object off it before steering around it, s (0: at once).
+    resist_approach_Ns_per_m: float = 0.0
+    hold_s: float = 0.0
     # Time constant of the leadership blend, s.
     blend_time_constant_s: float = 0.3
     # A push held this long makes it yield, s (0: never).
@@ -81,18 +86,26 @@ class BlendedHumanConfig:
     # Tremor: standard deviation, N and N·m.
     force_noise_N: float = 0.1
     torque_noise_Nm: float = 0.002
+    # Effort while its own way is not followed: the integral of its leading
+    # force over effort_time_constant_s, at most max_push_N (0: none),
+    # changing at most at effort_rate_N_per_s.
+    max_push_N: float = 0.0
+    effort_time_constant_s: float = 1.0
+    effort_rate_N_per_s: float = 200.0
 
     name: typing.ClassVar[str] = "blended"
 
     def problems(self):
         """(field, problem) pairs for every value out of range."""
-        for key in ("stiffness_N_per_m", "plan_speed_m_per_s", "obstacle_influence_m", "blend_time_constant_s"):
+        for key in ("stiffness_N_per_m", "plan_speed_m_per_s", "obstacle_influence_m", "blend_time_constant_s",
+                    "effort_time_constant_s"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
         for key in ("damping_Ns_per_m", "rot_stiffness_Nm_per_rad", "rot_damping_Nms_per_rad",
                     "obstacle_brace_stiffness_N_per_m", "obstacle_brace_distance_m", "obstacle_repulsion_Nm2",
                     "follower_damping_Ns_per_m", "yield_after_s", "force_noise_N", "torque_noise_Nm",
-                    "reaction_delay_s", "replan_distance_m"):
+                    "reaction_delay_s", "replan_distance_m", "max_push_N", "effort_rate_N_per_s",
+                    "resist_approach_Ns_per_m", "hold_s"):
             if not getattr(self, key) >= 0:
                 yield key, f"must be >= 0, got {getattr(self, key)}"
         if not 0 <= self.leadership <= 1:
@@ -224,11 +237,12 @@ def plan_pull(c: BlendedHumanConfig, path: MinimumJerkPath, t: float, seen: Perc
 
 
 def avoidance(c: BlendedHumanConfig, task: HumanTask, points_O, seen: Perception, route):
-    """(bracing force, steering force, distance to the nearest obstacle it
-    sees): N, N, m. Which obstacle and which way come from the perceived
-    state; the springs act on the present one."""
+    """(bracing force N, steering force N, distance to the nearest obstacle
+    it sees m, the unit normal from it toward the object). Which obstacle and
+    which way come from the perceived state; the springs act on the present
+    one."""
     if len(task.seen) == 0:
-        return np.zeros(3), np.zeros(3), np.inf
+        return np.zeros(3), np.zeros(3), np.inf, np.zeros(3)
     R = rotation_matrix_WB(seen.S_p[3:6])
     P = seen.S_p[0:3] + points_O @ R.T
     d, _, n = task.seen.distances(P)
@@ -243,8 +257,12 @@ def avoidance(c: BlendedHumanConfig, task: HumanTask, points_O, seen: Perception
         else:  # "khatib": the potential field on the perceived, delayed gap
             dist = max(nearest, 0.01)
             force += c.obstacle_repulsion_Nm2 * (1.0 / dist - 1.0 / c.obstacle_influence_m) / dist**2 * n[i, j]
+        # It resists the object's approach to what it sees: a one-sided damper
+        # on the present velocity along the perceived normal.
+        approach = -float(seen.v_now @ n[i, j])
+        force += c.resist_approach_Ns_per_m * max(0.0, approach) * n[i, j]
         steer = route_pull(c, seen, route)
-    return force, steer, nearest
+    return force, steer, nearest, n[i, j]
 
 
 def lead(c: BlendedHumanConfig, leadership: float, resolve: float, yielded: bool, pull, brace, steer, wrist,
@@ -276,21 +294,46 @@ def lead(c: BlendedHumanConfig, leadership: float, resolve: float, yielded: bool
     return leadership, u_lead, push
 
 
+def push_held(c: BlendedHumanConfig, task: HumanTask, resolve: float, yielded: bool, push, v_p) -> bool:
+    """Whether its push along its own way is held: above its threshold while
+    the object moves its way slower than 2 cm/s. With ``change_intent`` the
+    threshold is half the push its damper makes against a stopped object;
+    without, half of U^h, and only while its own plan dominates."""
+    if c.change_intent:
+        threshold, counts = 0.5 * c.damping_Ns_per_m * c.plan_speed_m_per_s, not yielded
+    else:
+        threshold, counts = 0.5 * task.force_limit, c.leadership * resolve > 0.5
+    push_norm = np.linalg.norm(push)
+    return bool(counts and push_norm > threshold and v_p @ push / max(push_norm, 1e-9) < _HELD_SPEED_M_PER_S)
+
+
 def resistance_felt(c: BlendedHumanConfig, task: HumanTask, resistance: float, resolve: float, yielded: bool,
                     push, v_p, Ts: float) -> float:
-    """The time its push has been held, s: it grows while the push exceeds
-    its threshold and the object moves its way slower than 2 cm/s, and
-    unwinds otherwise. With ``change_intent`` the threshold is half the push
-    its damper makes against a stopped object; without, half of U^h, and
-    only while its own plan dominates."""
-    if c.change_intent:
-        threshold, held = 0.5 * c.damping_Ns_per_m * c.plan_speed_m_per_s, not yielded
-    else:
-        threshold, held = 0.5 * task.force_limit, c.leadership * resolve > 0.5
-    push_norm = np.linalg.norm(push)
-    if held and push_norm > threshold and v_p @ push / max(push_norm, 1e-9) < _HELD_SPEED_M_PER_S:
+    """The time its push has been held (:func:`push_held`), s: it grows
+    while held and unwinds otherwise."""
+    if push_held(c, task, resolve, yielded, push, v_p):
         return resistance + Ts
     return max(0.0, resistance - Ts)
+
+
+def effort(c: BlendedHumanConfig, previous: np.ndarray, lead_force, leadership: float, Ts: float) -> np.ndarray:
+    """The force it adds the longer its own way is not followed, N, W: the
+    integral of its leading impedance force ``lead_force`` over
+    ``effort_time_constant_s``, weighted by its leadership (relaxing at the
+    same time constant as it follows), changing at most at
+    ``effort_rate_N_per_s`` and at most ``max_push_N`` in magnitude. The
+    impedance force vanishes once the object goes its way at its pace and
+    turns against an object that goes faster, so the effort regulates the
+    motion it wants, not a force."""
+    if c.max_push_N <= 0:
+        return np.zeros(3)
+    rate = (leadership * np.asarray(lead_force) - (1.0 - leadership) * previous) / c.effort_time_constant_s
+    speed = float(np.linalg.norm(rate))
+    if speed > c.effort_rate_N_per_s:
+        rate = rate * (c.effort_rate_N_per_s / speed)
+    grown = previous + Ts * rate
+    magnitude = float(np.linalg.norm(grown))
+    return grown * (c.max_push_N / magnitude) if magnitude > c.max_push_N else grown
 
 
 def tremor(c: BlendedHumanConfig, previous: np.ndarray, sample: np.ndarray, Ts: float) -> np.ndarray:
@@ -308,12 +351,14 @@ def tremor(c: BlendedHumanConfig, previous: np.ndarray, sample: np.ndarray, Ts: 
 class HumanMemory:
     """The human's discrete state, unpacked (see BlendedHuman)."""
 
-    intent: np.ndarray  # HumanIntent: leadership, resolve, resistance, nearest, route changes
+    intent: np.ndarray  # HumanIntent: leadership, resolve, resistance, nearest, route changes, effort
     route: np.ndarray  # (k, 3) waypoints, m, W
     yield_point: np.ndarray  # where it last yielded, m, W
     felt: list  # Obstacle, oldest first
     noise: np.ndarray
     follow: np.ndarray
+    effort: np.ndarray  # the force it adds while it disagrees, N, W
+    near_s: float  # how long the object has been within reach of something it sees, s
     history: np.ndarray  # (delay + 2, 12) states, newest first
 
 
@@ -325,9 +370,9 @@ class BlendedHuman(LeafSystem):
         noise (6): standard normal samples, one per Ts (a RandomSource).
     Output ports:
         human_wrench (6): u^h, force W N, torque O N·m, at the centre of mass.
-        intent (5): leadership lambda, resolve (1 while it keeps its own plan,
+        intent (6): leadership lambda, resolve (1 while it keeps its own plan,
             0 once it has yielded), resistance felt (s), distance to the
-            nearest obstacle it sees (m), route changes (count).
+            nearest obstacle it sees (m), route changes (count), effort (N).
 
     Its route, the boxes it has felt, where it last yielded and its intent
     are discrete state.
@@ -344,12 +389,14 @@ class BlendedHuman(LeafSystem):
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._noise_port = self.DeclareVectorInputPort("noise", 6)
         self._wrench_index = self.DeclareDiscreteState(6)
-        self._intent_index = self.DeclareDiscreteState(np.array([c.leadership, 1.0, 0.0, np.inf, 0.0]))
+        self._intent_index = self.DeclareDiscreteState(np.array([c.leadership, 1.0, 0.0, np.inf, 0.0, 0.0]))
         self._route_index = self.DeclareDiscreteState(self._pack_route(self._path.waypoints))
         self._yield_index = self.DeclareDiscreteState(t.start[0:3].copy())
         self._felt_index = self.DeclareDiscreteState(np.zeros(1 + 6 * _FELT_CAPACITY))  # count, (centre, half) each
         self._noise_index = self.DeclareDiscreteState(6)
         self._follow_index = self.DeclareDiscreteState(6)
+        self._effort_index = self.DeclareDiscreteState(3)
+        self._near_index = self.DeclareDiscreteState(1)
         self._history_index = self.DeclareDiscreteState(np.tile(t.start, self._delay_steps + 2))
         self.DeclarePeriodicDiscreteUpdateEvent(t.time_step, 0.0, self._update)
         self.DeclareStateOutputPort("human_wrench", self._wrench_index)
@@ -394,6 +441,8 @@ class BlendedHuman(LeafSystem):
                            yield_point=state(self._yield_index).CopyToVector(), felt=self.felt(context),
                            noise=state(self._noise_index).CopyToVector(),
                            follow=state(self._follow_index).CopyToVector(),
+                           effort=state(self._effort_index).CopyToVector(),
+                           near_s=float(state(self._near_index).GetAtIndex(0)),
                            history=state(self._history_index).CopyToVector().reshape(-1, 12))
 
     def _update(self, context, discrete_state):
@@ -408,6 +457,8 @@ class BlendedHuman(LeafSystem):
         discrete_state.set_value(self._felt_index, self._pack_felt(memory.felt))
         discrete_state.set_value(self._noise_index, memory.noise)
         discrete_state.set_value(self._follow_index, memory.follow)
+        discrete_state.set_value(self._effort_index, memory.effort)
+        discrete_state.set_value(self._near_index, [memory.near_s])
         discrete_state.set_value(self._history_index, memory.history.ravel())
 
 
@@ -418,14 +469,18 @@ def step(c: BlendedHumanConfig, task: HumanTask, path: MinimumJerkPath, points_O
     Ts = task.time_step
     seen = perceive(memory.history, delay_steps)
     u_follow = follower_wrench(c, task, seen, memory.follow, Ts)
-    leadership, resolve, resistance, _, changes = memory.intent
+    leadership, resolve, resistance, _, changes, _ = memory.intent
     route = route_summary(memory.route)
     yielded = c.change_intent and resolve == 0.0
     wrist = wrist_torque(c, task, seen.S_now)
     pull = route_pull(c, seen, route) if changes > 0 else plan_pull(c, path, t, seen)
-    brace, steer, nearest = avoidance(c, task, points_O, seen, route)
+    brace, steer, nearest, normal = avoidance(c, task, points_O, seen, route)
+    near_s = memory.near_s + Ts if nearest < c.obstacle_influence_m else 0.0
+    if near_s < c.hold_s:  # it first holds the object off what it sees, expecting its partner to turn
+        steer = np.zeros(3)
     leadership, u_lead, push = lead(c, leadership, resolve, yielded, pull, brace, steer, wrist, nearest, Ts)
     resistance = resistance_felt(c, task, resistance, resolve, yielded, push, seen.v_p, Ts)
+    own = effort(c, memory.effort, u_lead[0:3], leadership, Ts)
     felt, yield_point, waypoints = list(memory.felt), memory.yield_point, memory.route
     if c.yield_after_s > 0 and resistance >= c.yield_after_s and resolve > 0:  # it yields
         resolve, yield_point = 0.0, seen.S_p[0:3].copy()
@@ -437,6 +492,8 @@ def step(c: BlendedHumanConfig, task: HumanTask, path: MinimumJerkPath, points_O
         resolve, changes = 1.0, changes + 1
     noise = tremor(c, memory.noise, noise_sample, Ts)
     u = (1.0 - leadership) * u_follow + leadership * u_lead + noise
-    after = HumanMemory(intent=np.array([leadership, resolve, resistance, nearest, changes]), route=waypoints,
-                        yield_point=yield_point, felt=felt, noise=noise, follow=u_follow, history=memory.history)
+    u[0:3] += own  # its own, whatever the blend: a person pushing hard leads
+    after = HumanMemory(intent=np.array([leadership, resolve, resistance, nearest, changes, np.linalg.norm(own)]),
+                        route=waypoints, yield_point=yield_point, felt=felt, noise=noise, follow=u_follow,
+                        effort=own, near_s=near_s, history=memory.history)
     return np.clip(u, -task.u_max, task.u_max), after
