@@ -2,11 +2,12 @@
 
     cotransport run [--scenario FILE] [--out DIR] [--policy NAME] [--planner NAME]
                     [--duration S] [--seed N] [--no-arm] [--live] [--realtime] [--set KEY=VALUE ...]
+                    [--population FILE --seed S]
     cotransport bench mpc [--states N] [--scaling] [--out FILE]
     cotransport bench sim [--out FILE]
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
-                      [--set KEY=VALUE ...]
+                      [--set KEY=VALUE ...] [--scenes default|paper] [--population FILE]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
 
@@ -100,11 +101,39 @@ def _parse_set(items) -> dict:
     return overrides
 
 
+def _population(name_or_path):
+    """The population of --population (a file or a shipped name), or None."""
+    if not name_or_path:
+        return None
+    from cotransport.studies.population import PopulationError, load_population
+    try:
+        return load_population(name_or_path)
+    except PopulationError as e:
+        raise BadInput(f"--population: {e}") from None
+
+
 def _run(args) -> int:
     from cotransport.diagrams.run import record_run, simulate, write_run
+    from cotransport.diagrams.scenario import save_scenario
     from cotransport.systems.humans import ReplayError
+    population = _population(args.population)
+    if population is not None and args.seed is None:
+        raise BadInput("--population: give --seed S too (the person drawn is the seed's)")
     scenario = _load(args)
     out = Path(args.out)
+    if population is not None:
+        from cotransport.diagrams.scenario import ScenarioError, validate
+        from cotransport.studies.population import apply_human, draw_human
+        human = draw_human(population, args.seed)
+        try:
+            apply_human(scenario, human)
+            apply_human(scenario, _parse_set(args.set))  # --set still has the last word
+            validate(scenario, args.scenario or "--population", check_reach=False)
+        except ScenarioError as e:
+            raise BadInput(f"--population {args.population}: {e}") from None
+        print(f"human drawn from {population.name} with seed {args.seed}: "
+              + json.dumps({k: round(v, 6) if isinstance(v, float) else v for k, v in human.items()}))
+    save_scenario(scenario, out / "scenario.yaml")
     if args.duration is not None and args.duration <= 0:
         raise BadInput(f"--duration: must be > 0, got {args.duration}")
     try:
@@ -127,7 +156,8 @@ def _run(args) -> int:
     print(json.dumps({k: s[k] for k in ("scenario", "policy", "collision_free", "reached_target",
                                         "time_to_target_s", "peak_human_force_N", "intervening_force_s",
                                         "safe_stop_s", "mean_alpha", "error")}))
-    print(f"wrote {out}/log.csv, {out}/summary.json" + ("" if args.no_html else f", {out}/meshcat.html"))
+    print(f"wrote {out}/scenario.yaml, {out}/log.csv, {out}/summary.json"
+          + ("" if args.no_html else f", {out}/meshcat.html"))
     return 1 if result.error else 0
 
 
@@ -172,13 +202,16 @@ def _study(args) -> int:
         if key in overrides:
             raise BadInput(f"--set {key}: each configuration of --policies sets it; set one of its fields "
                            f"instead (e.g. {key}.FIELD=VALUE)")
+    population = _population(args.population)
     try:
         from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides
+        from cotransport.studies.random_scenarios import scene_options
         apply_overrides(Scenario(), overrides)  # a bad key or value fails here, before any trial
+        scene_options(args.scenes, None)
         table = run_study(args.trials, args.seed, policies, args.out, resume=args.resume,
                           executor=args.executor, scheduler=args.scheduler, workers=args.workers,
                           duration_s=args.duration, simulate_arm=args.arm, progress=sys.stderr.isatty(),
-                          overrides=overrides)
+                          overrides=overrides, scenes=args.scenes, population=population)
     except (ScenarioError, ValueError) as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "table.md").read_text())
@@ -242,7 +275,9 @@ def main(argv=None) -> int:
     run.add_argument("--realtime", action="store_true",
                      help="pace the simulation at real time and apply the MPC's wall-clock budget")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
-                     help="override a scenario field, e.g. human.obstacle_reaction=khatib (repeatable)")
+                     help="override a scenario field, e.g. human.model.obstacle_reaction=khatib (repeatable)")
+    run.add_argument("--population", metavar="FILE",
+                     help="draw the human from this population (a file or a shipped name) with --seed")
     bench = sub.add_parser("bench", help="benchmarks (mpc, sim)")
     bench.add_argument("what", help="mpc (the planner and its peers) or sim (the simulation per system)")
     bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
@@ -264,6 +299,11 @@ def main(argv=None) -> int:
     study.add_argument("--arm", action="store_true", help="also simulate the UR5e (slower)")
     study.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a field of every trial's scenario (repeatable)")
+    study.add_argument("--scenes", default="default",
+                       help="the scene distribution: default, or paper (the set-up of the paper's Table II)")
+    study.add_argument("--population", metavar="FILE",
+                       help="draw each trial's human from this population (a file or a shipped name, "
+                            "e.g. default, paper_calibrated)")
     campaign = sub.add_parser("campaign", help="scripted adversarial humans against the controller")
     campaign.add_argument("--policies", default="trust_safe_stop+barrier,trust_safe_stop,mpc_only",
                           help="configurations, as for study")

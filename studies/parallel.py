@@ -42,3 +42,23 @@ def run_local(function, jobs: list, workers: int | None, record) -> None:
         futures = [pool.submit(function, *job) for job in jobs]
         for future in as_completed(futures):
             record(future.result())
+
+
+def run_dask(function, jobs: list, record, scheduler: str | None = None, workers: int | None = None,
+             client=None) -> None:
+    """``record(function(*job))`` for every job on a Dask cluster, in the order
+    they finish: ``client`` if given, else one connected to ``scheduler``, else
+    a local cluster of ``workers`` processes (closed at the end)."""
+    single_blas_thread()
+    from dask.distributed import Client, as_completed
+    own = client is None
+    if own:
+        client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or os.cpu_count(),
+                                                            threads_per_worker=1)
+    try:
+        futures = [client.submit(function, *job, pure=False) for job in jobs]
+        for future in as_completed(futures):
+            record(future.result())
+    finally:
+        if own and not scheduler:
+            client.close()

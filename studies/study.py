@@ -27,7 +27,6 @@ import csv
 import json
 import logging
 import math
-import os
 import time
 from pathlib import Path
 
@@ -35,7 +34,7 @@ import numpy as np
 
 from cotransport.diagrams.metrics import STALL_CAUSES
 from cotransport.studies.configurations import configuration_overrides
-from cotransport.studies.parallel import append_row, run_local, single_blas_thread
+from cotransport.studies.parallel import append_row, run_dask, run_local
 
 PAPER_TABLE_II = {
     "mpc_only": {"collision_free_rate": 0.51, "peak_human_force_N_mean": 63.276, "intervening_force_s_mean": 5.934},
@@ -49,9 +48,11 @@ RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached
 
 
 def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
-              simulate_arm: bool = False, overrides: dict | None = None) -> dict:
+              simulate_arm: bool = False, overrides: dict | None = None, record_fields=()) -> dict:
     """Run one (scenario, configuration) pair; never raises: errors go into the
-    row. ``policy`` is a configuration name (:mod:`cotransport.studies.configurations`)."""
+    row. ``policy`` is a configuration name (:mod:`cotransport.studies.configurations`);
+    ``record_fields`` (dotted scenario fields: the drawn human's) are read
+    from the scenario as run into the row."""
     logging.getLogger("drake").setLevel(logging.WARNING)
     start = time.perf_counter()
     row = {"trial": Path(scenario_file).stem, "policy": policy, "scenario_file": str(scenario_file)}
@@ -63,6 +64,8 @@ def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
         scenario = load_scenario(scenario_file, check_reach=False,
                                  **{**configuration_overrides(policy), **(overrides or {})})
         scenario.robot.simulate_arm = simulate_arm
+        from cotransport.studies.population import field_value
+        row.update({field: field_value(scenario, field) for field in record_fields})
         result = simulate(scenario, duration_s=duration_s)
         s = result.summary
         # "policy" stays the configuration's name (the summary's is the policy's alone).
@@ -86,7 +89,16 @@ def _read_done(results_csv: Path) -> set:
 
 def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, executor: str = "local",
               scheduler: str | None = None, workers: int | None = None, duration_s: float | None = None,
-              simulate_arm: bool = False, progress: bool = True, overrides: dict | None = None) -> dict:
+              simulate_arm: bool = False, progress: bool = True, overrides: dict | None = None,
+              scenes: str = "default", scene_options: dict | None = None, population=None,
+              client=None) -> dict:
+    """A study (see the module doc). ``scenes``: the scene distribution
+    (``default`` or ``paper``, :mod:`cotransport.studies.random_scenarios`),
+    with ``scene_options``; ``population``: a population file or
+    :class:`~cotransport.studies.population.Population` from which each
+    trial's human is drawn (None: every trial has the base scenario's human);
+    ``client``: a running ``dask.distributed.Client`` to use."""
+    from cotransport.studies.population import Population, load_population
     from cotransport.studies.random_scenarios import draw_scenarios
     out = Path(out_dir)
     scenario_dir = out / "scenarios"
@@ -94,17 +106,31 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
     (out / "trials").mkdir(parents=True, exist_ok=True)
     meta_path = out / "study.json"
     overrides = dict(overrides or {})
+    if population is not None and not isinstance(population, Population):
+        population = load_population(population)
+    fields = population.fields if population is not None else []
+    columns = RESULT_COLUMNS + tuple(fields)
     meta = {"trials": trials, "seed": seed, "policies": list(policies), "duration_s": duration_s,
-            "overrides": overrides}
+            "overrides": overrides, "scenes": scenes, "scene_options": dict(scene_options or {}),
+            "population": None if population is None else {
+                "name": population.name, "file": str(population.path) if population.path else None,
+                "digest": population.digest(), "fields": fields}}
+    same = ("trials", "seed", "overrides", "scenes", "scene_options")
     if meta_path.exists() and resume:
         old = json.loads(meta_path.read_text())
-        if (old["trials"], old["seed"], old.get("overrides", {})) != (trials, seed, overrides):
+        old_population = (old.get("population") or {}).get("digest")
+        earlier = {"overrides": {}, "scenes": "default", "scene_options": {}}  # keys studies once lacked
+        if any(old.get(k, earlier.get(k)) != meta[k] for k in same) \
+                or old_population != (meta["population"] or {}).get("digest"):
             raise ValueError(f"{meta_path}: this folder holds a study of {old['trials']} trials with seed "
-                             f"{old['seed']} and overrides {old.get('overrides', {})}; use another --out "
-                             f"or the same --trials, --seed and --set")
+                             f"{old['seed']}, scenes {old.get('scenes', 'default')}, overrides "
+                             f"{old.get('overrides', {})} and population "
+                             f"{(old.get('population') or {}).get('name')}; use another --out or the same "
+                             f"--trials, --seed, --scenes, --population and --set")
     elif results_csv.exists() and not resume:
         raise ValueError(f"{results_csv} exists: pass --resume to finish that study, or choose another --out")
-    _, rejected, paths = draw_scenarios(trials, seed, scenario_dir)
+    _, rejected, paths = draw_scenarios(trials, seed, scenario_dir, scenes=scenes, options=scene_options,
+                                        population=population)
     meta["rejected_draws"] = rejected
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     done = _read_done(results_csv)
@@ -119,24 +145,15 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
         summary = row.pop("summary", None)
         if summary is not None:
             (out / "trials" / f"{row['trial']}_{row['policy']}.json").write_text(json.dumps(summary, indent=2, default=str))
-        append_row(results_csv, row, RESULT_COLUMNS)
+        append_row(results_csv, row, columns)
         if bar is not None:
             bar.update(1)
 
-    if executor == "dask":
-        single_blas_thread()
-        from dask.distributed import Client, as_completed as dask_completed
-        client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or os.cpu_count())
-        try:
-            futures = [client.submit(run_trial, f, p, duration_s, simulate_arm, overrides, pure=False)
-                       for f, p in pairs]
-            for future in dask_completed(futures):
-                record(future.result())
-        finally:
-            if not scheduler:
-                client.close()
+    jobs = [(f, p, duration_s, simulate_arm, overrides, tuple(fields)) for f, p in pairs]
+    if executor == "dask" or client is not None:
+        run_dask(run_trial, jobs, record, scheduler=scheduler, workers=workers, client=client)
     else:
-        run_local(run_trial, [(f, p, duration_s, simulate_arm, overrides) for f, p in pairs], workers, record)
+        run_local(run_trial, jobs, workers, record)
     if bar is not None:
         bar.close()
     table = make_table(results_csv, policies)

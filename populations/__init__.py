@@ -1,0 +1,1 @@
+"""The shipped human populations (``cotransport.studies.population``)."""
