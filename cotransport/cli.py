@@ -8,6 +8,8 @@
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
                       [--set KEY=VALUE ...] [--scenes default|paper] [--population FILE]
+    cotransport calibrate [--population FILE] [--seeds 1000,1001] [--rungs 25,50,100] [--evaluations N]
+                          [--predict-seeds 2000,2001] [--out DIR] [--resume] [--workers N] [--executor local|dask]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
 
@@ -220,6 +222,54 @@ def _study(args) -> int:
     return 0
 
 
+def _seeds(text: str, option: str) -> list:
+    try:
+        seeds = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise BadInput(f"{option}: expected comma-separated integers, got {text!r}") from None
+    if any(seed < 0 for seed in seeds) or len(set(seeds)) != len(seeds):
+        raise BadInput(f"{option}: expected distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def _calibrate(args) -> int:
+    from cotransport.studies.calibrate import CalibrationSpec, run_calibration
+    from cotransport.studies.population import PopulationError
+    seeds = _seeds(args.seeds, "--seeds")
+    predict = _seeds(args.predict_seeds, "--predict-seeds") if args.predict_seeds else []
+    rungs = _seeds(args.rungs, "--rungs")
+    if args.executor not in ("local", "dask"):
+        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    if args.duration is not None and args.duration <= 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    _population(args.population)  # a bad file fails here, with its own message
+    spec = CalibrationSpec(population=args.population, seeds=tuple(seeds), rungs=tuple(rungs),
+                           evaluations=args.evaluations, scenes=args.scenes, duration_s=args.duration,
+                           name=args.name)
+    try:
+        report = run_calibration(spec, args.out, resume=args.resume, workers=args.workers, executor=args.executor,
+                                 scheduler=args.scheduler, progress=sys.stderr.isatty(), predict_seeds=predict)
+    except (PopulationError, ValueError) as e:
+        raise BadInput(str(e)) from None
+    best = report["best"]
+    print(f"best candidate {best['number']} (loss {best['loss']:.2f}): "
+          + ", ".join(f"{k} = {v:.4g}" for k, v in best["params"].items()))
+    for seed, m in best["seeds"].items():
+        print(f"  calibration seed {seed}: success {m['collision_free_rate']:.2f} {m['collision_free_ci95']}, "
+              f"peak {m['peak_human_force_N_mean']:.1f} N, above 30 N {m['intervening_force_s_mean']:.2f} s")
+    for check in best["range_checks"]:
+        if check["outside_source_range"] or check["at_search_edge"]:
+            print(f"  note: {check['parameter']}:{check['hyper']} = {check['value']:.4g} "
+                  + ("lies outside its source's range " + str(check["source_range"])
+                     if check["outside_source_range"] else f"is at the edge of its search bounds {check['search_bounds']}"))
+    if "prediction" in report:
+        print(Path(args.out, "prediction", "prediction.md").read_text())
+    print(f"wrote {args.out}/calibration.json, population.yaml, calibration_progress.png/pdf"
+          + (", prediction/prediction.json and prediction.md" if predict else "")
+          + f" in {report['wall_time_s_this_run']:.0f} s")
+    return 0
+
+
 def _campaign(args) -> int:
     from cotransport.studies import campaign
     from cotransport.studies.configurations import parse_configurations
@@ -304,6 +354,23 @@ def main(argv=None) -> int:
     study.add_argument("--population", metavar="FILE",
                        help="draw each trial's human from this population (a file or a shipped name, "
                             "e.g. default, paper_calibrated)")
+    calibrate = sub.add_parser("calibrate", help="fit a human population to the paper's mpc_only column")
+    calibrate.add_argument("--population", default="default",
+                           help="the population whose fit: entries are varied (a file or a shipped name)")
+    calibrate.add_argument("--seeds", default="1000,1001", help="calibration seeds")
+    calibrate.add_argument("--rungs", default="25,50,100",
+                           help="trials per seed at each rung; a candidate goes on only if promising")
+    calibrate.add_argument("--evaluations", type=int, default=24, help="candidates in all")
+    calibrate.add_argument("--predict-seeds", default="",
+                           help="then predict trust_safe_stop on these fresh seeds (disjoint from --seeds)")
+    calibrate.add_argument("--scenes", default="paper", help="the scene distribution (paper or default)")
+    calibrate.add_argument("--name", default="paper_calibrated", help="the fitted population's name")
+    calibrate.add_argument("--out", default="runs/calibrate")
+    calibrate.add_argument("--resume", action="store_true", help="finish the calibration in --out")
+    calibrate.add_argument("--executor", default="local", help="local (processes) or dask")
+    calibrate.add_argument("--scheduler", help="a dask.distributed scheduler address")
+    calibrate.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    calibrate.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
     campaign = sub.add_parser("campaign", help="scripted adversarial humans against the controller")
     campaign.add_argument("--policies", default="trust_safe_stop+barrier,trust_safe_stop,mpc_only",
                           help="configurations, as for study")
@@ -330,6 +397,8 @@ def main(argv=None) -> int:
             return _study(args)
         if args.command == "campaign":
             return _campaign(args)
+        if args.command == "calibrate":
+            return _calibrate(args)
         return _bench(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)

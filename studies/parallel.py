@@ -62,3 +62,84 @@ def run_dask(function, jobs: list, record, scheduler: str | None = None, workers
     finally:
         if own and not scheduler:
             client.close()
+
+
+class TrialRunner:
+    """Runs (scenario file, configuration) jobs on local processes (one pool,
+    kept between batches) or Dask, and appends each finished one to the
+    results.csv its job names."""
+
+    def __init__(self, workers=None, executor="local", scheduler=None, client=None, progress=False):
+        self.workers, self.executor, self.scheduler, self.client = workers, executor, scheduler, client
+        self.progress = progress
+        self._pool = None
+        self._own_client = False
+        self._scenes = {}  # (seed, distribution, options) -> the drawn scenes, without their humans
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+        if self._own_client:
+            if not self.scheduler:
+                self.client.close()
+            self.client, self._own_client = None, False
+
+    def _dask_client(self):
+        if self.client is None:
+            single_blas_thread()
+            from dask.distributed import Client
+            self.client = Client(self.scheduler) if self.scheduler else \
+                Client(processes=True, n_workers=self.workers or os.cpu_count(), threads_per_worker=1)
+            self._own_client = True
+        return self.client
+
+    def scenes(self, seed: int, trials: int, scenes: str, options: dict | None = None) -> list:
+        """The first ``trials`` scenes of a seed, without their humans (drawn
+        once per seed and distribution: a study of n trials has the first n)."""
+        from cotransport.studies.random_scenarios import draw_scenarios
+        key = (seed, scenes, tuple(sorted((options or {}).items())))
+        have = self._scenes.get(key, [])
+        if len(have) < trials:
+            have, _, _ = draw_scenarios(trials, seed, scenes=scenes, options=options)
+            self._scenes[key] = have
+        return have[:trials]
+
+    def run(self, jobs: list, label: str) -> None:
+        """jobs: (results_csv, columns, scenario_file, configuration, duration_s, fields)."""
+        if not jobs:
+            return
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(jobs), unit="trial", desc=label, leave=False)
+        where = {(str(f), c): (results, columns) for results, columns, f, c, _, _ in jobs}
+
+        def record(row):
+            row.pop("summary", None)
+            results, columns = where[(row["scenario_file"], row["policy"])]
+            append_row(results, row, columns)
+            if bar is not None:
+                bar.update(1)
+
+        from cotransport.studies.study import run_trial
+        calls = [(str(f), c, d, False, None, tuple(fields)) for _, _, f, c, d, fields in jobs]
+        try:
+            if self.executor == "dask" or self.client is not None:
+                run_dask(run_trial, calls, record, client=self._dask_client())
+            elif self.workers == 1:
+                run_local(run_trial, calls, 1, record)
+            else:
+                self._run_pool(calls, record)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def _run_pool(self, calls, record) -> None:
+        if self._pool is None:
+            single_blas_thread()
+            self._pool = ProcessPoolExecutor(max_workers=self.workers or os.cpu_count(),
+                                             mp_context=multiprocessing.get_context("spawn"))
+        from cotransport.studies.study import run_trial
+        for future in as_completed([self._pool.submit(run_trial, *call) for call in calls]):
+            record(future.result())

@@ -9,6 +9,7 @@ COMMANDS = [
     ["run", "--no-html"],
     ["study", "--trials", "1"],
     ["campaign"],
+    ["calibrate"],
 ]
 
 

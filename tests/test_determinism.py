@@ -50,3 +50,17 @@ def test_a_study_trial_rerun_alone_gives_the_studys_result(tmp_path):
         scenario.robot.simulate_arm = False
         alone = simulate(scenario, duration_s=5.0).summary
         assert _strip(row["summary"]) == _strip(alone)
+
+
+def test_a_trial_with_a_drawn_person_reruns_alone_from_its_scenario_file(tmp_path):
+    """The person a population drew is in the trial's file: run alone, the
+    trial gives the study's row."""
+    from cotransport.studies.population import load_population
+    population = load_population("default")
+    _, _, paths = draw_scenarios(1, seed=2, out_dir=tmp_path, scenes="paper", population=population)
+    row = run_trial(str(paths[0]), "trust_safe_stop", duration_s=4.0, record_fields=population.fields)
+    scenario = load_scenario(paths[0], check_reach=False, **configuration_overrides("trust_safe_stop"))
+    scenario.robot.simulate_arm = False
+    alone = simulate(scenario, duration_s=4.0).summary
+    assert _strip(row["summary"]) == _strip(alone)
+    assert row["human.model.max_push_N"] == scenario.human.model.max_push_N != 0.0
