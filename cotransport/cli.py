@@ -10,6 +10,8 @@
                       [--set KEY=VALUE ...] [--scenes default|paper] [--population FILE]
     cotransport calibrate [--population FILE] [--seeds 1000,1001] [--rungs 25,50,100] [--evaluations N]
                           [--predict-seeds 2000,2001] [--out DIR] [--resume] [--workers N] [--executor local|dask]
+    cotransport sweep --x NAME=v1,v2 --y NAME=v1,v2 [--configurations A,B] [--trials N] [--seed S]
+                      [--scenes paper|default] [--population FILE] [--out DIR] [--resume] [--executor local|dask]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
 
@@ -270,6 +272,44 @@ def _calibrate(args) -> int:
     return 0
 
 
+def _sweep(args) -> int:
+    from cotransport.studies.configurations import parse_configurations
+    from cotransport.studies.population import PopulationError
+    from cotransport.studies.sweep import parse_axis, run_sweep
+    try:
+        x, y = parse_axis(args.x, "--x"), parse_axis(args.y, "--y")
+        configurations = parse_configurations(args.configurations, "--configurations")
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    if args.trials < 1:
+        raise BadInput(f"--trials: must be >= 1, got {args.trials}")
+    if args.executor not in ("local", "dask"):
+        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    if args.duration is not None and args.duration <= 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    overrides = _parse_set(args.set)
+    population = _population(args.population)
+    try:
+        from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides
+        apply_overrides(Scenario(), overrides)
+        report = run_sweep(x, y, configurations, args.trials, args.seed, args.out, scenes=args.scenes,
+                           population=population, overrides=overrides, resume=args.resume, executor=args.executor,
+                           scheduler=args.scheduler, workers=args.workers, progress=sys.stderr.isatty(),
+                           duration_s=args.duration)
+    except (ScenarioError, PopulationError, ValueError) as e:
+        raise BadInput(str(e)) from None
+    print(f"{report['difference']} over {x.name} x {y.name}, {args.trials} trials a cell:")
+    for cell in report["cells"]:
+        d = cell["difference"]
+        print(f"  {x.short}={cell['x']:g} {y.short}={cell['y']:g}: "
+              + ", ".join(f"{k} {d[k]['mean']:.3g} [{d[k]['ci95'][0]:.3g}, {d[k]['ci95'][1]:.3g}]"
+                          + (" (contains 0)" if d[k]["contains_zero"] else "")
+                          for k in ("success", "peak_human_force_N", "intervening_force_s")))
+    print(f"wrote {args.out}/sweep.csv, sweep.json, sweep.png/pdf and cells/*/results.csv "
+          f"in {report['wall_time_s']:.0f} s ({report['trials_run']} trials run)")
+    return 0
+
+
 def _campaign(args) -> int:
     from cotransport.studies import campaign
     from cotransport.studies.configurations import parse_configurations
@@ -371,6 +411,23 @@ def main(argv=None) -> int:
     calibrate.add_argument("--scheduler", help="a dask.distributed scheduler address")
     calibrate.add_argument("--workers", type=int, help="local processes (default: all cores)")
     calibrate.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
+    sweep = sub.add_parser("sweep", help="the paired difference of two configurations over a grid of two parameters")
+    sweep.add_argument("--x", required=True, metavar="NAME=v1,v2,...",
+                       help="population.FIELD.HYPER, scenes.OPTION or a scenario field, and its values")
+    sweep.add_argument("--y", required=True, metavar="NAME=v1,v2,...", help="the other axis, as --x")
+    sweep.add_argument("--configurations", default="mpc_only,trust_safe_stop",
+                       help="A,B: the maps show B - A on the same scenes and people")
+    sweep.add_argument("--trials", type=int, default=100, help="trials a cell")
+    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--scenes", default="paper", help="the scene distribution (paper or default)")
+    sweep.add_argument("--population", metavar="FILE", help="draw each trial's human from this population")
+    sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field of every trial")
+    sweep.add_argument("--out", default="runs/sweep")
+    sweep.add_argument("--resume", action="store_true", help="finish the sweep in --out")
+    sweep.add_argument("--executor", default="local", help="local (processes) or dask")
+    sweep.add_argument("--scheduler", help="a dask.distributed scheduler address")
+    sweep.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    sweep.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
     campaign = sub.add_parser("campaign", help="scripted adversarial humans against the controller")
     campaign.add_argument("--policies", default="trust_safe_stop+barrier,trust_safe_stop,mpc_only",
                           help="configurations, as for study")
@@ -399,6 +456,8 @@ def main(argv=None) -> int:
             return _campaign(args)
         if args.command == "calibrate":
             return _calibrate(args)
+        if args.command == "sweep":
+            return _sweep(args)
         return _bench(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)

@@ -10,6 +10,7 @@ COMMANDS = [
     ["study", "--trials", "1"],
     ["campaign"],
     ["calibrate"],
+    ["sweep", "--x", "controller.p=0.4,0.5", "--y", "controller.delta_thr=20,30"],
 ]
 
 

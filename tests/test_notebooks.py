@@ -9,8 +9,8 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
 
 
-def test_there_are_the_three_notebooks():
-    assert {p.stem for p in NOTEBOOKS} >= {"tour", "safe_stop", "study"}
+def test_there_are_the_four_notebooks():
+    assert {p.stem for p in NOTEBOOKS} >= {"tour", "safe_stop", "study", "sweep"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
