@@ -2,7 +2,8 @@
 # (cotransport study --population default). Each parameter: its
 # distribution, the range its source gives (draws are truncated to it) and
 # the source, or, where no measured figure is known to us, why the numbers
-# are a modelling choice. docs/human.md describes each parameter.
+# are a modelling choice. docs/human.md describes each parameter. The fit:
+# entries are what cotransport calibrate varies (populations/paper_calibrated.yaml).
 name: default
 description: >-
   People who differ as the sources describe them: in leadership, arm
@@ -61,6 +62,7 @@ parameters:
     choice: >-
       How far ahead of an obstacle it sees a person starts to steer around
       it; no measured figure for a carried object is known to us.
+    fit: {median: [0.05, 0.40]}
   human.model.resist_approach_Ns_per_m:
     distribution: lognormal
     median: 100.0
@@ -69,6 +71,18 @@ parameters:
     choice: >-
       How hard it resists the object's approach to an obstacle it sees, N
       per m/s: at 0.25 m/s, 5-100 N, up to the force limit of U^h.
+    fit: {median: [20.0, 400.0]}
+  human.model.hold_s:
+    distribution: lognormal
+    median: 2.0
+    sigma: 0.5
+    range: [0.1, 8.0]
+    source: >-
+      How long a person insists before changing its way after a haptic
+      disagreement: the paper's Fig. 4, 2.7 s against the safe stop; here how
+      long it holds the object off an obstacle it sees, expecting its partner
+      to turn, before steering around it. The spread is a choice.
+    fit: {median: [0.1, 8.0]}
   human.model.obstacle_brace_stiffness_N_per_m:
     distribution: lognormal
     median: 1000.0
@@ -87,6 +101,7 @@ parameters:
       The paper's people pushed 54-63 N at their peak on average (Table II);
       U^h, 70 N per axis (the 60-80 N per axis of co-manipulation studies),
       bounds a push at 121 N.
+    fit: {median: [20.0, 121.0]}
   human.model.effort_time_constant_s:
     distribution: uniform
     low: 0.5
