@@ -144,7 +144,7 @@ def measure(population: Population, seeds, trials: int, configurations, out_dir,
             person = copy.deepcopy(scene)
             apply_human(person, draw_human(population, person.simulation.seed))
             save_scenario(person, path)
-            jobs += [(results, columns, path, c, duration_s, population.fields) for c in todo]
+            jobs += [(results, columns, path, c, duration_s, population.fields, person) for c in todo]
     runner.run(jobs, label)
     tables = {}
     for seed in seeds:

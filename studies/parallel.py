@@ -106,14 +106,15 @@ class TrialRunner:
         return have[:trials]
 
     def run(self, jobs: list, label: str) -> None:
-        """jobs: (results_csv, columns, scenario_file, configuration, duration_s, fields)."""
+        """jobs: (results_csv, columns, scenario_file, configuration, duration_s, fields, scenario):
+        the scenario the file holds, in memory (or None: the worker reads the file)."""
         if not jobs:
             return
         bar = None
         if self.progress:
             from tqdm import tqdm
             bar = tqdm(total=len(jobs), unit="trial", desc=label, leave=False)
-        where = {(str(f), c): (results, columns) for results, columns, f, c, _, _ in jobs}
+        where = {(str(f), c): (results, columns) for results, columns, f, c, *_ in jobs}
 
         def record(row):
             row.pop("summary", None)
@@ -123,7 +124,7 @@ class TrialRunner:
                 bar.update(1)
 
         from cotransport.studies.study import run_trial
-        calls = [(str(f), c, d, False, None, tuple(fields)) for _, _, f, c, d, fields in jobs]
+        calls = [(str(f), c, d, False, None, tuple(fields), scenario) for _, _, f, c, d, fields, scenario in jobs]
         try:
             if self.executor == "dask" or self.client is not None:
                 run_dask(run_trial, calls, record, client=self._dask_client())

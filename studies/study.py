@@ -48,11 +48,14 @@ RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached
 
 
 def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
-              simulate_arm: bool = False, overrides: dict | None = None, record_fields=()) -> dict:
+              simulate_arm: bool = False, overrides: dict | None = None, record_fields=(),
+              scenario=None) -> dict:
     """Run one (scenario, configuration) pair; never raises: errors go into the
     row. ``policy`` is a configuration name (:mod:`cotransport.studies.configurations`);
     ``record_fields`` (dotted scenario fields: the drawn human's) are read
-    from the scenario as run into the row."""
+    from the scenario as run into the row. ``scenario``: the Scenario that
+    ``scenario_file`` holds, already in memory (it saves parsing the file,
+    about half of a short trial's time; the file is what reruns the trial)."""
     logging.getLogger("drake").setLevel(logging.WARNING)
     start = time.perf_counter()
     row = {"trial": Path(scenario_file).stem, "policy": policy, "scenario_file": str(scenario_file)}
@@ -61,8 +64,15 @@ def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
         from cotransport.diagrams.scenario import load_scenario
         # The configuration first, so that a user's field of its variant
         # (controller.safety_filter.margin_m, say) applies on top of it.
-        scenario = load_scenario(scenario_file, check_reach=False,
-                                 **{**configuration_overrides(policy), **(overrides or {})})
+        settings = {**configuration_overrides(policy), **(overrides or {})}
+        if scenario is None:
+            scenario = load_scenario(scenario_file, check_reach=False, **settings)
+        else:
+            import copy
+            from cotransport.diagrams.scenario import apply_overrides, validate
+            scenario = copy.deepcopy(scenario)
+            apply_overrides(scenario, settings)
+            validate(scenario, scenario_file, check_reach=False)
         scenario.robot.simulate_arm = simulate_arm
         from cotransport.studies.population import field_value
         row.update({field: field_value(scenario, field) for field in record_fields})

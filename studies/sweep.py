@@ -157,7 +157,7 @@ def _prepare(cell: Cell, configurations, trials: int, seed: int, scenes: str, ru
         apply_overrides(scenario, cell.overrides)
         path = cell.folder / "scenarios" / f"{scenario.name}.yaml"
         save_scenario(scenario, path)
-        jobs += [(results, columns, path, c, duration_s, fields) for c in todo]
+        jobs += [(results, columns, path, c, duration_s, fields, scenario) for c in todo]
     return jobs
 
 

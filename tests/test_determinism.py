@@ -64,3 +64,21 @@ def test_a_trial_with_a_drawn_person_reruns_alone_from_its_scenario_file(tmp_pat
     alone = simulate(scenario, duration_s=4.0).summary
     assert _strip(row["summary"]) == _strip(alone)
     assert row["human.model.max_push_N"] == scenario.human.model.max_push_N != 0.0
+
+
+def test_a_trial_run_from_the_scenario_in_memory_is_the_trial_its_file_reruns(tmp_path):
+    """Calibrations and sweeps hand the workers the scenario they wrote, not
+    its file: the file must hold exactly that scenario."""
+    import copy
+    from cotransport.diagrams.scenario import save_scenario
+    from cotransport.studies.population import apply_human, draw_human, load_population
+    scenes, _, _ = draw_scenarios(1, seed=5, scenes="paper")
+    person = copy.deepcopy(scenes[0])
+    apply_human(person, draw_human(load_population("default"), person.simulation.seed))
+    person.controller.delta_thr = 23.0
+    path = tmp_path / "trial.yaml"
+    save_scenario(person, path)
+    assert load_scenario(path, check_reach=False) == person
+    from_memory = run_trial(str(path), "trust_safe_stop", duration_s=3.0, scenario=person)
+    from_file = run_trial(str(path), "trust_safe_stop", duration_s=3.0)
+    assert _strip(from_memory["summary"]) == _strip(from_file["summary"])
