@@ -263,3 +263,47 @@ def test_a_held_key_pushes_along_its_axis_and_lets_go_after_it_is_released():
     _click(meshcat, "turn -yaw (E)")
     turn = _updates(human, context, 6)
     assert np.all(turn[:, 0:5] == 0) and turn[-1, 5] == -config.key_torque_Nm
+
+
+def test_an_effortful_leader_held_still_pushes_harder_up_to_its_limit_and_eases_once_followed(scenario):
+    """max_push_N: the integral of its leading force, capped; it falls once
+    the object goes its way (the leading force then turns against it)."""
+    plain, plain_context = _held_leader(scenario, yield_after_s=0.0, stiffness_N_per_m=20.0)
+    S = scenario.start_state.copy()
+    _ticks(plain, plain_context, S, 3.0)
+    gentle = np.linalg.norm(plain.GetOutputPort("human_wrench").Eval(plain_context)[0:3])
+    assert HumanIntent(plain.GetOutputPort("intent").Eval(plain_context)).effort_N == 0.0  # off by default
+    human, context = _held_leader(scenario, yield_after_s=0.0, stiffness_N_per_m=20.0, max_push_N=40.0,
+                                  effort_time_constant_s=0.5)
+    intent = _ticks(human, context, S, 3.0)
+    hard = np.linalg.norm(human.GetOutputPort("human_wrench").Eval(context)[0:3])
+    assert 0.0 < intent.effort_N <= 40.0 + 1e-9 and hard > gentle + 10.0
+    moving = S.copy()
+    moving[7] = -0.6  # carried its way (toward its goal, -y) faster than its pace
+    eased = _ticks(human, context, moving, 1.0)
+    assert eased.effort_N < intent.effort_N
+
+
+def test_it_resists_an_approach_to_what_it_sees_and_holds_before_steering_around(scenario):
+    scenario.obstacles = [box("crate", [0.55, 0.0, 0.45], [0.3, 0.1, 0.3], known_by="human")]
+    S = scenario.start_state.copy()
+    S[1] = 0.05 + 0.15 + 0.15  # 15 cm from the crate's +y face: within its reaction distance
+    S[7] = -0.2  # moving toward it
+    pushes = {}
+    for name, config in (("plain", {}), ("resisting", {"resist_approach_Ns_per_m": 200.0}),
+                         ("holding", {"hold_s": 1.0})):
+        for key, value in config.items():
+            setattr(scenario.human.model, key, value)
+        human = BlendedHuman(scenario.human.model, human_task(scenario))
+        context = human.CreateDefaultContext()
+        human.GetInputPort("noise").FixValue(context, np.zeros(6))
+        _ticks(human, context, S, 0.5)
+        pushes[name] = human.GetOutputPort("human_wrench").Eval(context)[0:3].copy()
+        if name == "holding":  # after its hold it steers around (over or under) the crate
+            _ticks(human, context, S, 1.0)
+            pushes["after the hold"] = human.GetOutputPort("human_wrench").Eval(context)[0:3].copy()
+        for key in config:
+            setattr(scenario.human.model, key, getattr(type(scenario.human.model)(), key))
+    assert pushes["resisting"][1] > pushes["plain"][1] + 10.0  # pushes back along +y, away from the crate
+    assert abs(pushes["holding"][2]) < 0.5 * abs(pushes["plain"][2])  # no steering over or under yet
+    assert abs(pushes["after the hold"][2]) > 2.0 * abs(pushes["holding"][2])

@@ -4,7 +4,8 @@ See :mod:`~cotransport.systems.humans.base` for what a human is and is
 given. The models, each chosen by its config dataclass:
 
 * :class:`BlendedHuman` (``BlendedHumanConfig``): the leader/follower model
-  of the project's studies;
+  of the project's studies (its route: :mod:`~cotransport.systems.humans.route`;
+  the model and its sources: ``docs/human.md``);
 * :class:`ReplayHuman` (``ReplayHumanConfig``): a recorded CSV profile;
 * :class:`LiveHuman` (``LiveHumanConfig``): a person in the Meshcat page;
 * :class:`OracleFollowerFixture` (``OracleFollowerConfig``): a test fixture

@@ -27,17 +27,16 @@ from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.humans.base import HumanTask
 from cotransport.systems.humans.minimum_jerk import MinimumJerkPath
-from cotransport.systems.obstacles import Obstacle, object_surface_points, route_over_boxes
+from cotransport.systems.humans.route import (FELT_CAPACITY, LOOKAHEAD_M, felt_box, plan_waypoints, pursuit,
+                                             route_summary)
+from cotransport.systems.obstacles import Obstacle, object_surface_points
 from cotransport.systems.rotations import rotation_matrix_WB
+
+__all__ = ["BlendedHuman", "BlendedHumanConfig", "felt_box", "plan_waypoints", "step"]
 
 _NOISE_TIME_CONSTANT_S = 0.2
 _CONTACT_DISTANCE_M = 0.03
-_LOOKAHEAD_M = 0.15
-_ROUTE_CLEARANCE_M = 0.08  # the clearance a person keeps from what they see
 _FOLLOWER_TIME_CONSTANT_S = 0.1
-_FELT_CAPACITY = 4  # felt boxes remembered (the oldest is forgotten first)
-_FELT_DEPTH_M = 0.05
-_FELT_SCALE = 2.0  # the felt box's cross-section, in the object's
 _HELD_SPEED_M_PER_S = 0.02  # slower than this the way it pushes, a push is held
 
 
@@ -122,64 +121,6 @@ class BlendedHumanConfig:
 
 
 # --------------------------------------------------------------------------
-# Routes: where the human wants the object to go
-# --------------------------------------------------------------------------
-
-def plan_waypoints(task: HumanTask, start=None, felt=()) -> np.ndarray:
-    """The human's route: ``start`` (default: the task's), over or under each
-    seen box in the way and each ``felt`` box, its goal. A felt box within
-    the route's clearance of the goal is left out (being stopped just short
-    of its goal does not tell a person the goal itself is blocked)."""
-    goal = np.asarray(task.goal_xyz, float)
-    reach = np.asarray(task.half_size, float) + _ROUTE_CLEARANCE_M
-    felt = [o for o in felt if not np.all(np.abs(goal - o.center) < o.half_size + reach)]
-    return route_over_boxes(task.start[0:3] if start is None else start, task.goal_xyz,
-                            [o for o in task.seen.all if o.kind == "box"] + felt, task.half_size,
-                            margin=_ROUTE_CLEARANCE_M)
-
-
-def felt_box(S, half_size, push) -> Obstacle:
-    """What stopped a push ``push`` (N, W) of the object at S: a box just
-    ahead of its world-aligned bounding box along the push's main axis,
-    ``_FELT_SCALE`` times its cross-section, ``_FELT_DEPTH_M`` deep."""
-    R = rotation_matrix_WB(S[3:6])
-    extent = np.abs(R) @ np.asarray(half_size, float)
-    axis = int(np.argmax(np.abs(push)))
-    sign = 1.0 if push[axis] >= 0 else -1.0
-    center, half = np.array(S[0:3], float), _FELT_SCALE * extent
-    center[axis] += sign * (extent[axis] + 0.5 * _FELT_DEPTH_M)
-    half[axis] = 0.5 * _FELT_DEPTH_M
-    return Obstacle(name="felt", kind="box", known_by="human", center=center, half_size=half)
-
-
-def route_summary(points: np.ndarray):
-    """(waypoints, segments, lengths, arc length at each waypoint)."""
-    segments = np.diff(points, axis=0)
-    lengths = np.linalg.norm(segments, axis=1)
-    return points, segments, lengths, np.concatenate([[0.0], np.cumsum(lengths)])
-
-
-def pursuit(p, route):
-    """The point ``_LOOKAHEAD_M`` ahead of p's projection on the route, the
-    route's direction there, and the route length left after p."""
-    points, seg, lengths, along = route
-    best = (np.inf, 0, 0.0)
-    for k, (a, v, L) in enumerate(zip(points[:-1], seg, lengths)):
-        t = 0.0 if L < 1e-12 else float(np.clip((p - a) @ v / L**2, 0.0, 1.0))
-        dist = np.linalg.norm(a + t * v - p)
-        if dist < best[0]:
-            best = (dist, k, t)
-    _, k, t = best
-    s_here = along[k] + t * lengths[k]
-    s_carrot = min(s_here + _LOOKAHEAD_M, along[-1])
-    m = int(np.clip(np.searchsorted(along, s_carrot, side="right") - 1, 0, len(lengths) - 1))
-    frac = 0.0 if lengths[m] < 1e-12 else (s_carrot - along[m]) / lengths[m]
-    carrot = points[m] + frac * seg[m]
-    tangent = seg[m] / max(lengths[m], 1e-12)
-    return carrot, tangent, along[-1] - s_here
-
-
-# --------------------------------------------------------------------------
 # The pieces of one tick, pure functions of what the human perceives
 # --------------------------------------------------------------------------
 
@@ -222,9 +163,9 @@ def wrist_torque(c: BlendedHumanConfig, task: HumanTask, S_now) -> np.ndarray:
 
 def route_pull(c: BlendedHumanConfig, seen: Perception, route) -> np.ndarray:
     """Pure pursuit along the route, N, W: a spring across it toward the point
-    ``_LOOKAHEAD_M`` ahead and, along it, the damper at the preferred pace."""
+    ``LOOKAHEAD_M`` ahead and, along it, the damper at the preferred pace."""
     carrot, tangent, remaining = pursuit(seen.S_p[0:3], route)
-    speed = c.plan_speed_m_per_s * min(1.0, remaining / _LOOKAHEAD_M)
+    speed = c.plan_speed_m_per_s * min(1.0, remaining / LOOKAHEAD_M)
     offset = carrot - seen.S_now[0:3]
     across = offset - (offset @ tangent) * tangent
     return c.stiffness_N_per_m * across + c.damping_Ns_per_m * (speed * tangent - seen.v_now)
@@ -384,7 +325,7 @@ class BlendedHuman(LeafSystem):
         self._delay_steps = int(round(c.reaction_delay_s / t.time_step))
         self._path = MinimumJerkPath(plan_waypoints(t), c.plan_speed_m_per_s)
         # Room for every route over the seen and felt boxes: two via points a box.
-        self._route_capacity = 2 + 2 * (sum(o.kind == "box" for o in t.seen.all) + _FELT_CAPACITY)
+        self._route_capacity = 2 + 2 * (sum(o.kind == "box" for o in t.seen.all) + FELT_CAPACITY)
         self._points_O = object_surface_points(t.half_size)
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._noise_port = self.DeclareVectorInputPort("noise", 6)
@@ -392,7 +333,7 @@ class BlendedHuman(LeafSystem):
         self._intent_index = self.DeclareDiscreteState(np.array([c.leadership, 1.0, 0.0, np.inf, 0.0, 0.0]))
         self._route_index = self.DeclareDiscreteState(self._pack_route(self._path.waypoints))
         self._yield_index = self.DeclareDiscreteState(t.start[0:3].copy())
-        self._felt_index = self.DeclareDiscreteState(np.zeros(1 + 6 * _FELT_CAPACITY))  # count, (centre, half) each
+        self._felt_index = self.DeclareDiscreteState(np.zeros(1 + 6 * FELT_CAPACITY))  # count, (centre, half) each
         self._noise_index = self.DeclareDiscreteState(6)
         self._follow_index = self.DeclareDiscreteState(6)
         self._effort_index = self.DeclareDiscreteState(3)
@@ -422,8 +363,8 @@ class BlendedHuman(LeafSystem):
         return [Obstacle(name="felt", kind="box", known_by="human", center=r[0:3], half_size=r[3:6]) for r in rows]
 
     def _pack_felt(self, boxes: list) -> np.ndarray:
-        packed = np.zeros(1 + 6 * _FELT_CAPACITY)
-        boxes = boxes[-_FELT_CAPACITY:]
+        packed = np.zeros(1 + 6 * FELT_CAPACITY)
+        boxes = boxes[-FELT_CAPACITY:]
         packed[0] = len(boxes)
         for i, o in enumerate(boxes):
             packed[1 + 6 * i:7 + 6 * i] = np.concatenate([o.center, o.half_size])
@@ -486,7 +427,7 @@ def step(c: BlendedHumanConfig, task: HumanTask, path: MinimumJerkPath, points_O
         resolve, yield_point = 0.0, seen.S_p[0:3].copy()
         if c.change_intent:
             resistance = 0.0
-            felt = (felt + [felt_box(seen.S_p, task.half_size, push)])[-_FELT_CAPACITY:]
+            felt = (felt + [felt_box(seen.S_p, task.half_size, push)])[-FELT_CAPACITY:]
     if yielded and c.replan_distance_m > 0 and np.linalg.norm(seen.S_p[0:3] - yield_point) > c.replan_distance_m:
         waypoints = plan_waypoints(task, seen.S_p[0:3], memory.felt)  # and tries again, its own way
         resolve, changes = 1.0, changes + 1
