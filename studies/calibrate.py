@@ -313,6 +313,17 @@ def _report(study, spec: CalibrationSpec, population: Population, space: list, t
             "trials_run": sum(len(_rows(p)) for p in (out / "evaluations").glob("*/seed_*/results.csv"))}
 
 
+def robot_known_collisions(results_csv, configuration: str) -> int:
+    """Trials of a configuration whose object entered an obstacle the robot
+    knows (its smallest clearance to them, on the surface grid, below 0)."""
+    count = 0
+    for r in _rows(Path(results_csv)):
+        value = r.get("min_clearance_robot_known_m")
+        if r["policy"] == configuration and value not in ("", None) and float(value) < 0.0:
+            count += 1
+    return count
+
+
 def predict(population: Population, seeds, spec: CalibrationSpec, out_dir, runner: TrialRunner) -> dict:
     """The fitted population on fresh seeds: each configuration's table, and
     for ``trust_safe_stop`` whether the paper's value lies in each interval."""
@@ -329,6 +340,8 @@ def predict(population: Population, seeds, spec: CalibrationSpec, out_dir, runne
         tss = rows["trust_safe_stop"]
         result["seeds"][str(seed)] = {
             "table": table,
+            "robot_known_collisions": {c: robot_known_collisions(Path(out_dir, f"seed_{seed}", "results.csv"), c)
+                                       for c in PREDICTED},
             "trust_safe_stop_paper_inside": {k: bool(tss[ci][0] is not None and tss[ci][0] <= paper[k] <= tss[ci][1])
                                              for k, ci in intervals.items()}}
     Path(out_dir, "prediction.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
@@ -343,7 +356,9 @@ def prediction_markdown(result: dict) -> str:
     for seed, entry in result["seeds"].items():
         inside = entry["trust_safe_stop_paper_inside"]
         lines += [f"Seed {seed}: the paper's trust_safe_stop value inside the interval: "
-                  + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in inside.items()), "",
+                  + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in inside.items())
+                  + "; trials into an obstacle the robot knows: "
+                  + ", ".join(f"{c} {n}" for c, n in entry.get("robot_known_collisions", {}).items()), "",
                   table_markdown(entry["table"]), ""]
     return "\n".join(lines)
 

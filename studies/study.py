@@ -8,6 +8,12 @@ its summary to ``DIR/trials/``, so an interrupted study loses nothing and
 diverged simulation) are recorded with their error, never dropped. At the end
 it writes ``DIR/table.md`` and ``DIR/table.json``.
 
+The scenes come from ``scenes`` (``default`` or ``paper``,
+:mod:`cotransport.studies.random_scenarios`); with a ``population``
+(:mod:`cotransport.studies.population`) each trial's human is drawn with the
+trial's seed and written into its scenario file, and ``results.csv`` gains a
+column per drawn field.
+
 Trials run, like every simulation that is not paced at real time, without the
 MPC's wall-clock budget (so a trial rerun alone gives the same result) and,
 unless asked, without the UR5e kinematics.
