@@ -265,9 +265,9 @@ def _calibrate(args) -> int:
                   + ("lies outside its source's range " + str(check["source_range"])
                      if check["outside_source_range"] else f"is at the edge of its search bounds {check['search_bounds']}"))
     if "prediction" in report:
-        print(Path(args.out, "prediction", "prediction.md").read_text())
+        print(Path(args.out, report["prediction"]["folder"], "prediction.md").read_text())
     print(f"wrote {args.out}/calibration.json, population.yaml, calibration_progress.png/pdf"
-          + (", prediction/prediction.json and prediction.md" if predict else "")
+          + (f", {report['prediction']['folder']}/prediction.json and prediction.md" if predict else "")
           + f" in {report['wall_time_s_this_run']:.0f} s")
     return 0
 

@@ -26,7 +26,7 @@ range), ``population.yaml`` (the fitted population), and
 ``calibration_progress.png/pdf``. With ``predict_seeds`` (disjoint from the
 calibration seeds) it then runs ``mpc_only``, ``trust_safe_stop`` and the
 default configuration with the fitted population on those seeds and writes
-``prediction.json`` and ``prediction.md``: ``trust_safe_stop``'s three
+``prediction/<the fitted population's digest>/prediction.json`` and ``.md``: ``trust_safe_stop``'s three
 numbers with intervals and whether the paper's value lies inside each.
 """
 
@@ -228,9 +228,11 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name="calibration", storage=f"sqlite:///{out / 'calibration.db'}", load_if_exists=True,
-        direction="minimize", sampler=optuna.samplers.TPESampler(seed=spec.sampler_seed, multivariate=True,
-                                                                 n_startup_trials=min(6, spec.evaluations)),
-        pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0))
+        direction="minimize", pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=0))
+    # Seeded by what the study holds already: a resumed calibration does not
+    # draw its first random candidates again (the same seed would).
+    study.sampler = optuna.samplers.TPESampler(seed=spec.sampler_seed + len(study.trials), multivariate=True,
+                                               n_startup_trials=min(6, spec.evaluations))
     for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(stale.number, state=optuna.trial.TrialState.FAIL)  # interrupted: asked again below
         study.enqueue_trial(stale.params, skip_if_exists=False)
@@ -265,7 +267,9 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
         plot_calibration(report, out)
         if predict_seeds:
             fitted = load_population(out / "population.yaml")
-            report["prediction"] = predict(fitted, predict_seeds, spec, out / "prediction", runner)
+            folder = out / "prediction" / fitted.digest()  # a later, better fit is predicted afresh
+            report["prediction"] = predict(fitted, predict_seeds, spec, folder, runner)
+            report["prediction"]["folder"] = str(folder.relative_to(out))
             report["wall_time_s_this_run"] = time.perf_counter() - start
             (out / "calibration.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     finally:

@@ -1,5 +1,6 @@
 """The calibration, shrunken: 2 parameters, 4 evaluations, 4 trials; it runs, writes its files and resumes."""
 
+import dataclasses as dc
 import json
 
 import pytest
@@ -66,6 +67,9 @@ def test_a_shrunken_calibration_runs_writes_its_files_and_resumes_without_rerunn
     trials_before = report["trials_run"]
     again = run_calibration(spec, out, resume=True, workers=2, progress=False)
     assert again["trials_run"] == trials_before  # nothing was rerun
+    more = run_calibration(dc.replace(spec, evaluations=6), out, resume=True, workers=2, progress=False)
+    params = [tuple(sorted(e["params"].items())) for e in more["evaluations"]]
+    assert len(params) == 6 and len(set(params)) == 6  # a resumed calibration asks new candidates
     with pytest.raises(ValueError, match="--resume"):
         run_calibration(spec, out, workers=2, progress=False)
 
@@ -96,4 +100,4 @@ def test_the_calibration_json_lists_the_seeds_it_used(tmp_path):
     assert report["prediction"]["prediction_seeds"] == [8] and report["prediction"]["calibration_seeds"] == [3]
     assert set(report["prediction"]["seeds"]["8"]["trust_safe_stop_paper_inside"]) == {
         "collision_free_rate", "peak_human_force_N_mean", "intervening_force_s_mean"}
-    assert (tmp_path / "c" / "prediction" / "prediction.md").stat().st_size > 0
+    assert (tmp_path / "c" / report["prediction"]["folder"] / "prediction.md").stat().st_size > 0
