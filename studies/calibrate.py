@@ -296,8 +296,10 @@ def _report(study, spec: CalibrationSpec, population: Population, space: list, t
     fitted = candidate(population, best["params"])
     fitted.name = spec.name
     checks = range_checks(population, best["params"], space)
-    fitted.description = (f"{population.description} Fitted by cotransport calibrate to the paper's literal "
-                          f"{spec.configuration} column on the {spec.scenes} scenes.")
+    fitted.description = (f"The people of the {population.name} population, with "
+                          + ", ".join(f"the {h} of {f.rsplit('.', 1)[-1]}" for f, h, _, _ in space)
+                          + f" fitted by cotransport calibrate to the paper's literal {spec.configuration} column "
+                          f"on the {spec.scenes} scenes (see calibration: below).")
     fitted.parameters = [dc.replace(p, fit={}) for p in fitted.parameters]
     fitted.calibration = {
         "fitted_to": {"configuration": spec.configuration, **{k: target[k] for k in METRICS}},
@@ -374,7 +376,7 @@ def plot_calibration(report: dict, out_dir) -> list:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from cotransport.studies.plots import _save
+    from cotransport.studies.plots import save_figure
     evaluations = sorted(report["evaluations"], key=lambda e: e["number"])
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
     x = [e["number"] for e in evaluations]
@@ -411,4 +413,4 @@ def plot_calibration(report: dict, out_dir) -> list:
         ax.set_xlabel("candidate")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, Path(out_dir), "calibration_progress")
+    return save_figure(fig, Path(out_dir), "calibration_progress")

@@ -29,7 +29,8 @@ from matplotlib.patches import Rectangle  # noqa: E402
 KNOWER_COLORS = {"human": "#9450d9", "robot": "#ff8c1a", "both": "#737373"}
 
 
-def _save(fig, out: Path, name: str) -> list:
+def save_figure(fig, out: Path, name: str) -> list:
+    """Write ``name.png`` and ``name.pdf`` in ``out`` and close the figure; the paths."""
     paths = []
     for ext in ("png", "pdf"):
         path = out / f"{name}.{ext}"
@@ -75,7 +76,7 @@ def plot_run(result, out_dir) -> list:
         ax.set_aspect("equal", adjustable="datalim")
     axes[1].legend(fontsize=7, loc="best")
     fig.suptitle(f"{scenario.name}: {scenario.controller.policy.name}")
-    paths += _save(fig, out, "path")
+    paths += save_figure(fig, out, "path")
 
     fig, ax = plt.subplots(figsize=(8, 3))
     ax.plot(t, log["alpha"], color="k")
@@ -85,7 +86,7 @@ def plot_run(result, out_dir) -> list:
     ax.set_ylabel(r"trust $\alpha$")
     ax.set_ylim(-0.05, 1.05)
     ax.set_title("trust (safe stop shaded)")
-    paths += _save(fig, out, "alpha")
+    paths += save_figure(fig, out, "alpha")
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     for ax, prefix, who in ((axes[0], "uh_", "human"), (axes[1], "ur_", "robot")):
@@ -98,7 +99,7 @@ def plot_run(result, out_dir) -> list:
         ax.set_ylabel(f"{who} force [N]")
         ax.legend(fontsize=7, ncol=5, loc="upper right")
     axes[1].set_xlabel("time [s]")
-    paths += _save(fig, out, "forces")
+    paths += save_figure(fig, out, "forces")
 
     if "tau1" in log:
         from cotransport.systems.ur5e import TORQUE_LIMITS_NM
@@ -116,7 +117,7 @@ def plot_run(result, out_dir) -> list:
                 ax.set_xlabel("time [s]")
         what = "applied (the plant's actuation)" if model == "dynamic" else "needed (kinematic arm)"
         fig.suptitle(f"UR5e joint torques, {what}; rated limits dashed")
-        paths += _save(fig, out, "torques")
+        paths += save_figure(fig, out, "torques")
     return paths
 
 
@@ -151,7 +152,7 @@ def plot_study(table: dict, results_csv, out_dir) -> list:
     axes[0].set_ylim(0, 1)
     axes[0].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    paths = _save(fig, out, "study_metrics")
+    paths = save_figure(fig, out, "study_metrics")
 
     with Path(results_csv).open(newline="") as f:
         rows = list(csv.DictReader(f))
@@ -167,4 +168,4 @@ def plot_study(table: dict, results_csv, out_dir) -> list:
     ax.set_ylabel("trials")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return paths + _save(fig, out, "peak_force_distribution")
+    return paths + save_figure(fig, out, "peak_force_distribution")

@@ -311,8 +311,11 @@ def save_population(population: Population, filename) -> None:
             "parameters": {p.field: p.as_yaml() for p in population.parameters}}
     if population.calibration:
         data["calibration"] = population.calibration
-    Path(filename).write_text(yaml.safe_dump(json.loads(json.dumps(data, default=float)), sort_keys=False,
-                                             allow_unicode=True, width=100))
+    header = ("# Written by cotransport calibrate (studies/calibrate.py): the population it started from, with\n"
+              "# the fitted hyper-parameters; calibration: says to what, on which seeds, and what it reached.\n"
+              if population.calibration else "")
+    Path(filename).write_text(header + yaml.safe_dump(json.loads(json.dumps(data, default=float)), sort_keys=False,
+                                                      allow_unicode=True, width=100, default_flow_style=None))
 
 
 # --------------------------------------------------------------------------

@@ -300,5 +300,5 @@ def plot_sweep(report: dict, out_dir=None, name: str = "sweep"):
     fig.tight_layout()
     if out_dir is None:
         return fig
-    from cotransport.studies.plots import _save
-    return _save(fig, Path(out_dir), name)
+    from cotransport.studies.plots import save_figure
+    return save_figure(fig, Path(out_dir), name)
