@@ -25,7 +25,6 @@ import json
 import os
 import sys
 import tempfile
-import warnings
 from pathlib import Path
 
 # One BLAS thread, set before numpy loads: the planner's matrices (129 x 129
@@ -100,7 +99,7 @@ def _parse_set(items) -> dict:
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise BadInput(f"--set: expected KEY=VALUE (e.g. human.obstacle_reaction=khatib), got {item!r}")
+            raise BadInput(f"--set: expected KEY=VALUE (e.g. human.model.obstacle_reaction=khatib), got {item!r}")
         overrides[key.strip()] = value.strip()
     return overrides
 
@@ -332,19 +331,6 @@ def _campaign(args) -> int:
     return 0
 
 
-def _show_scenario_warnings_on_one_line() -> None:
-    from cotransport.diagrams.scenario import ScenarioDeprecationWarning
-    show = warnings.showwarning
-
-    def one_line(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, ScenarioDeprecationWarning):
-            print(f"cotransport: deprecated: {message}", file=sys.stderr)
-        else:
-            show(message, category, filename, lineno, file, line)
-
-    warnings.showwarning = one_line
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cotransport", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -441,7 +427,6 @@ def main(argv=None) -> int:
     campaign.add_argument("--resume", action="store_true", help="finish the campaign in --out")
     campaign.add_argument("--workers", type=int, help="local processes (default: all cores)")
     args = parser.parse_args(argv)
-    _show_scenario_warnings_on_one_line()
     try:
         if args.command == "bench":
             if args.out:

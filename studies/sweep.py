@@ -12,7 +12,7 @@ An axis is ``NAME=v1,v2,...`` with NAME one of
 * ``scenes.OPTION``: an option of the scene distribution, e.g.
   ``scenes.human_only_probability`` (:class:`~cotransport.studies.random_scenarios.PaperScenes`);
 * any scenario field, set on every trial as ``--set`` does, e.g.
-  ``controller.delta_thr`` or ``controller.p``.
+  ``controller.arbiter.delta_thr`` or ``controller.p``.
 
 Every cell is a study folder of its own, ``DIR/cells/xI_yJ/`` (``scenarios/``,
 ``results.csv``, ``table.json``, ``table.md``); all cells' trials run in one
@@ -64,7 +64,7 @@ def parse_axis(text: str, option: str) -> Axis:
     except ValueError:
         numbers = ()
     if not sep or not name.strip() or not numbers:
-        raise ValueError(f"{option}: expected NAME=v1,v2,... (e.g. controller.delta_thr=20,30,40), got {text!r}")
+        raise ValueError(f"{option}: expected NAME=v1,v2,... (e.g. controller.arbiter.delta_thr=20,30,40), got {text!r}")
     if len(set(numbers)) != len(numbers):
         raise ValueError(f"{option}: the values must differ, got {values!r}")
     return Axis(name.strip(), numbers)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
@@ -18,11 +19,12 @@ TIMING_KEYS = {"wall_time_s", "update_ms_p50", "update_ms_p99", "update_ms_max"}
 
 def _fig3_mpc_only():
     scenario = load_scenario(shipped_scenario("fig3_box_known_to_human"), check_reach=False,
-                             **{"human.obstacle_reaction": "khatib", **configuration_overrides("mpc_only")})
+                             **{"human.model.obstacle_reaction": "khatib", **configuration_overrides("mpc_only")})
     scenario.robot.simulate_arm = False
     return simulate(scenario, duration_s=6.0).log
 
 
+@pytest.mark.slow
 def test_a_run_does_not_depend_on_the_machines_load():
     quiet = _fig3_mpc_only()
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
@@ -42,6 +44,7 @@ def _strip(summary):
     return summary
 
 
+@pytest.mark.slow
 def test_a_study_trial_rerun_alone_gives_the_studys_result(tmp_path):
     _, _, paths = draw_scenarios(1, seed=0, out_dir=tmp_path)
     for configuration in ("trust_safe_stop", "trust_safe_stop+barrier"):

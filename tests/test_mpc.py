@@ -35,6 +35,7 @@ def _closed_loop(settings, steps, S0):
     return np.array(history), np.array(inputs)
 
 
+@pytest.mark.slow
 def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scenario):
     settings = mpc_settings(scenario)
     states, inputs = _closed_loop(settings, 200, scenario.start_state)
@@ -44,9 +45,10 @@ def test_obstacle_free_closed_loop_reaches_the_target_at_rest_within_bounds(scen
     assert np.all(np.abs(inputs) <= settings.u_max + 1e-6)
     # The speed limit holds (soft, so to within a mm/s).
     speeds = np.max(np.abs(states[:, 6:9]), axis=1)
-    assert speeds.max() <= scenario.controller.speed_limit_m_per_s + 1e-3
+    assert speeds.max() <= scenario.controller.mpc.speed_limit_m_per_s + 1e-3
 
 
+@pytest.mark.slow
 def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
     # A panel 2 cm thick, thinner than the spacing of the sample points.
     scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.02, 0.3]),
@@ -58,10 +60,10 @@ def test_plan_goes_around_a_wall_and_a_box_with_the_margin(scenario):
     points = object_surface_points(half, per_edge=5)
     obstacles = obstacle_set(scenario)
     clearance = min(obstacles.distances(object_points_W(S, points))[0].min() for S in states)
-    assert clearance >= scenario.controller.safety_margin_m - 1e-3
+    assert clearance >= scenario.controller.mpc.safety_margin_m - 1e-3
     # And by the exact box-box test (a lower bound on the distance to the panel).
     panel = obstacles.all[0]
-    assert -object_box_penetrations(states, half, panel).max() >= scenario.controller.safety_margin_m - 1e-3
+    assert -object_box_penetrations(states, half, panel).max() >= scenario.controller.mpc.safety_margin_m - 1e-3
     assert np.linalg.norm(states[-1, 0:3] - scenario.target_state[0:3]) < 0.02
 
 
@@ -73,6 +75,7 @@ def test_a_target_inside_an_obstacle_is_rejected_at_load_time(tmp_path):
         load_scenario(path)
 
 
+@pytest.mark.slow
 def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
     # A target rolled 1 rad and pitched -0.8 rad: the plan turns toward it only as far as the bound.
     settings = mpc_settings(scenario)
@@ -87,7 +90,7 @@ def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
         largest = max(largest, float(np.max(np.abs(plan.x[:, 3:5]))))
         previous = plan
         S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
-    bound = scenario.controller.max_tilt_rad
+    bound = scenario.controller.mpc.max_tilt_rad
     assert bound - 0.05 < largest <= bound + 1e-6  # it leans against the bound, not past it
 
 
@@ -112,6 +115,7 @@ def test_linearisation_matches_finite_differences(scenario):
     np.testing.assert_allclose(A[3] @ x_bar[3] + B[3] @ u_bar[3] + c[3], step(x_bar[3], u_bar[3]), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_condensed_daqp_and_sparse_clarabel_plans_agree(scenario):
     """Two formulations of the same QP and two solvers: the plans coincide."""
     scenario.obstacles = [box("block", [0.55, 0.0, 0.45], [1.2, 0.04, 0.3], known_by="robot")]
@@ -152,7 +156,8 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
             return plan
 
     from pydrake.systems.analysis import Simulator
-    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step, solve_time_budget_s=0.04)
+    # No wall-clock budget: the fallbacks come from the injected failures, not the machine's load.
+    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step, solve_time_budget_s=np.inf)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     S = scenario.start_state.copy()

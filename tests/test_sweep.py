@@ -14,7 +14,7 @@ from cotransport.cli import main
 from cotransport.diagrams.scenario import load_scenario
 from cotransport.studies.sweep import load_sweep, parse_axis, plot_sweep, run_sweep
 
-X = "controller.delta_thr=20,40"
+X = "controller.arbiter.delta_thr=20,40"
 Y = "scenes.human_only_probability=0,1"
 CONFIGURATIONS = ("mpc_only", "trust_safe_stop")
 
@@ -42,7 +42,7 @@ def test_a_small_sweep_writes_every_cell_and_every_file(tmp_path):
         assert len(results) == 6 and {r["policy"] for r in results} == set(CONFIGURATIONS)
         for r in results:  # each trial reruns alone: the cell's settings are in its scenario file
             scenario = load_scenario(r["scenario_file"], check_reach=False)
-            assert scenario.controller.delta_thr == cell["x"]
+            assert scenario.controller.arbiter.delta_thr == cell["x"]
             if cell["y"] == 1.0:
                 assert all(o.known_by == "human" for o in scenario.obstacles)
         d = cell["difference"]["peak_human_force_N"]
@@ -88,7 +88,7 @@ def test_resume_after_a_kill_keeps_every_finished_trial(tmp_path):
     (["--x", "controller.p"], "expected NAME=v1,v2"),
 ])
 def test_a_bad_sweep_is_one_line_and_exit_code_2(tmp_path, capsys, args, words):
-    base = {"--x": "controller.p=0.4,0.5", "--y": "controller.delta_thr=20,30"}
+    base = {"--x": "controller.p=0.4,0.5", "--y": "controller.arbiter.delta_thr=20,30"}
     for i in range(0, len(args), 2):
         base[args[i]] = args[i + 1]
     argv = ["sweep", "--out", str(tmp_path / "s"), "--trials", "1", "--duration", "0.1"]

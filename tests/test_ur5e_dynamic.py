@@ -7,7 +7,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from cotransport.diagrams.builder import MakeDynamicArmObject
+from cotransport.diagrams.settings import transport_task
+from cotransport.systems.dynamic_arm import MakeDynamicArmDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import ScenarioError, load_scenario, shipped_scenario
 from cotransport.systems.ur5e import TORQUE_LIMITS_NM
@@ -21,7 +22,7 @@ def _dynamic(name="default", **overrides):
 def _arm_alone(scenario, human_wrench, robot_wrench):
     """The dynamic arm's diagram driven by constant wrenches."""
     builder = DiagramBuilder()
-    arm = builder.AddSystem(MakeDynamicArmObject(scenario))
+    arm = builder.AddSystem(MakeDynamicArmDiagram(scenario.robot.arm, transport_task(scenario)))
     for port, value in (("human_wrench", human_wrench), ("robot_wrench", robot_wrench)):
         source = builder.AddSystem(ConstantVectorSource(np.asarray(value, float)))
         builder.Connect(source.get_output_port(), arm.GetInputPort(port))
@@ -100,6 +101,7 @@ def test_the_torques_never_exceed_the_rated_limits_under_a_push_the_wrist_cannot
     assert peak[0:6].max() == pytest.approx(1.0, abs=1e-3) and peak[6] > 0
 
 
+@pytest.mark.slow
 def test_the_default_run_with_the_dynamic_arm_tracks_and_estimates_the_human():
     """The issue's targets on the default scenario (sensor noise off): the
     estimate's RMS error against the true human force <= 2 N, tracking <= 5
@@ -117,6 +119,7 @@ def test_the_default_run_with_the_dynamic_arm_tracks_and_estimates_the_human():
     assert summary["time_to_target_s"] == pytest.approx(kinematic["time_to_target_s"], abs=0.25)
 
 
+@pytest.mark.slow
 def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
     """Fig. 4 with trust_safe_stop (the paper's controller): the safe stop
     fires and brakes as with the kinematic arm, but holding the object against
@@ -126,7 +129,8 @@ def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
     same dynamic arm with unlimited torques keeps 29 mm, README)."""
     scenario = _dynamic("fig4_wall_unknown_to_human", **{"controller.policy": "trust_safe_stop",
                                                          "controller.safety_filter": "none",
-                                                         "human.change_intent": "false"})
+                                                         "controller.arbiter": "paper",
+                                                         "human.model.change_intent": "false"})
     summary = simulate(scenario).summary
     arm = summary["arm"]
     assert summary["safe_stop_s"] >= 1.0
@@ -142,6 +146,7 @@ def test_a_bad_dynamic_arm_setting_is_refused_with_its_field():
         load_scenario(shipped_scenario("default"), **{"robot.arm": "floppy"})
 
 
+@pytest.mark.slow
 def test_run_with_the_dynamic_arm_writes_its_summary_and_torque_plots(tmp_path):
     """The command line a user types: the summary's arm entries and the
     torques figure (against the rated limits) are written; a bad arm name is

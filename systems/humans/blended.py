@@ -42,8 +42,8 @@ _HELD_SPEED_M_PER_S = 0.02  # slower than this the way it pushes, a push is held
 
 @dc.dataclass
 class BlendedHumanConfig:
-    """``human.model: !BlendedHumanConfig {...}`` (the default). Each field's
-    meaning and source: ``docs/human.md``."""
+    """``human.model: !BlendedHumanConfig {...}`` (the default; shorthand
+    ``blended``). Each field's meaning and source: ``docs/human.md``."""
 
     # 0 a pure follower (Assumption 1), 1 a leader along its own plan.
     leadership: float = 0.0
@@ -93,6 +93,11 @@ class BlendedHumanConfig:
     effort_rate_N_per_s: float = 200.0
 
     name: typing.ClassVar[str] = "blended"
+
+    @property
+    def bracing_distance_m(self) -> float:
+        """How close to an obstacle it sees this human braces, m."""
+        return self.obstacle_brace_distance_m
 
     def problems(self):
         """(field, problem) pairs for every value out of range."""
