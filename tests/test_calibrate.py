@@ -48,6 +48,7 @@ def test_a_fitted_value_outside_its_sources_range_is_reported(tmp_path):
     assert not check["outside_source_range"] and not check["at_search_edge"]
 
 
+@pytest.mark.slow
 def test_a_shrunken_calibration_runs_writes_its_files_and_resumes_without_rerunning(tmp_path):
     path = tmp_path / "small.yaml"
     path.write_text(POPULATION)
@@ -90,6 +91,7 @@ def test_a_population_with_nothing_to_fit_is_refused(tmp_path, capsys):
     assert "nothing to calibrate" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_calibration_json_lists_the_seeds_it_used(tmp_path):
     path = tmp_path / "small.yaml"
     path.write_text(POPULATION)

@@ -95,6 +95,7 @@ def test_the_shipped_populations_load_and_say_where_every_number_comes_from():
         assert all(p.range is not None for p in population.parameters if p.kind != "choice")
 
 
+@pytest.mark.slow
 def test_a_study_writes_each_trials_drawn_human_into_its_scenario_and_results(tmp_path):
     from cotransport.studies.study import run_study
     population = load_population(_write(tmp_path, GOOD))

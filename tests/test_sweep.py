@@ -29,6 +29,7 @@ def _sweep(out, **kwargs):
                      duration_s=0.5, progress=False, **kwargs)
 
 
+@pytest.mark.slow
 def test_a_small_sweep_writes_every_cell_and_every_file(tmp_path):
     report = _sweep(tmp_path, workers=2)
     for name in ("sweep.csv", "sweep.json", "sweep.png", "sweep.pdf", "sweep_spec.json"):
@@ -51,6 +52,7 @@ def test_a_small_sweep_writes_every_cell_and_every_file(tmp_path):
     assert plot_sweep(report) is not None  # the figure, for a notebook
 
 
+@pytest.mark.slow
 def test_the_dask_executor_gives_the_local_result(tmp_path):
     pytest.importorskip("dask.distributed")
     local = _sweep(tmp_path / "local", workers=2)
@@ -58,6 +60,7 @@ def test_the_dask_executor_gives_the_local_result(tmp_path):
     assert [c["difference"] for c in local["cells"]] == [c["difference"] for c in dask["cells"]]
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_keeps_every_finished_trial(tmp_path):
     command = [sys.executable, "-m", "cotransport.cli", "sweep", "--x", X, "--y", Y, "--trials", "3", "--seed", "4",
                "--configurations", ",".join(CONFIGURATIONS), "--duration", "0.5", "--workers", "1",
