@@ -2,11 +2,16 @@
 
     cotransport run [--scenario FILE] [--out DIR] [--policy NAME] [--planner NAME]
                     [--duration S] [--seed N] [--no-arm] [--live] [--realtime] [--set KEY=VALUE ...]
+                    [--population FILE --seed S]
     cotransport bench mpc [--states N] [--scaling] [--out FILE]
     cotransport bench sim [--out FILE]
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
-                      [--set KEY=VALUE ...]
+                      [--set KEY=VALUE ...] [--scenes default|paper] [--population FILE]
+    cotransport calibrate [--population FILE] [--seeds 1000,1001] [--rungs 25,50,100] [--evaluations N]
+                          [--predict-seeds 2000,2001] [--out DIR] [--resume] [--workers N] [--executor local|dask]
+    cotransport sweep --x NAME=v1,v2 --y NAME=v1,v2 [--configurations A,B] [--trials N] [--seed S]
+                      [--scenes paper|default] [--population FILE] [--out DIR] [--resume] [--executor local|dask]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
                          [--magnitudes 0.25,0.5,1] [--out DIR] [--resume] [--workers N]
                          [--falsify-budget N] [--arm kinematic|dynamic]
@@ -25,6 +30,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 # One BLAS thread, set before numpy loads: the planner's matrices (129 x 129
@@ -37,6 +43,34 @@ for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 class BadInput(Exception):
     """An error in what the user gave us; printed as one line, exit code 2."""
+
+
+def output_folder(path, option: str = "--out") -> Path:
+    """``path`` as a folder this process can write in (created if missing);
+    BadInput, one line, if it cannot be."""
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise BadInput(f"{option} {path}: is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".cotransport-write-check-"):
+            pass
+    except OSError as e:
+        raise BadInput(f"{option} {path}: cannot write there ({e.strerror or e})") from None
+    return folder
+
+
+def output_file(path, option: str = "--out") -> Path:
+    """``path`` as a file this process can write (its folder created if
+    missing); BadInput, one line, if it cannot be."""
+    file = Path(path)
+    if file.is_dir():
+        raise BadInput(f"{option} {path}: is a folder, not a file")
+    try:
+        output_folder(file.parent, option)
+    except BadInput as e:
+        raise BadInput(f"{option} {path}: cannot write its folder ({str(e).rsplit('(', 1)[-1]}") from None
+    return file
 
 
 def _load(args):
@@ -76,11 +110,39 @@ def _parse_set(items) -> dict:
     return overrides
 
 
+def _population(name_or_path):
+    """The population of --population (a file or a shipped name), or None."""
+    if not name_or_path:
+        return None
+    from cotransport.studies.population import PopulationError, load_population
+    try:
+        return load_population(name_or_path)
+    except PopulationError as e:
+        raise BadInput(f"--population: {e}") from None
+
+
 def _run(args) -> int:
     from cotransport.diagrams.run import record_run, simulate, write_run
+    from cotransport.diagrams.scenario import save_scenario
     from cotransport.systems.humans import ReplayError
+    population = _population(args.population)
+    if population is not None and args.seed is None:
+        raise BadInput("--population: give --seed S too (the person drawn is the seed's)")
     scenario = _load(args)
     out = Path(args.out)
+    if population is not None:
+        from cotransport.diagrams.scenario import ScenarioError, validate
+        from cotransport.studies.population import apply_human, draw_human
+        human = draw_human(population, args.seed)
+        try:
+            apply_human(scenario, human)
+            apply_human(scenario, _parse_set(args.set))  # --set still has the last word
+            validate(scenario, args.scenario or "--population", check_reach=False)
+        except ScenarioError as e:
+            raise BadInput(f"--population {args.population}: {e}") from None
+        print(f"human drawn from {population.name} with seed {args.seed}: "
+              + json.dumps({k: round(v, 6) if isinstance(v, float) else v for k, v in human.items()}))
+    save_scenario(scenario, out / "scenario.yaml")
     if args.duration is not None and args.duration <= 0:
         raise BadInput(f"--duration: must be > 0, got {args.duration}")
     try:
@@ -103,7 +165,8 @@ def _run(args) -> int:
     print(json.dumps({k: s[k] for k in ("scenario", "policy", "collision_free", "reached_target",
                                         "time_to_target_s", "peak_human_force_N", "intervening_force_s",
                                         "safe_stop_s", "mean_alpha", "error")}))
-    print(f"wrote {out}/log.csv, {out}/summary.json" + ("" if args.no_html else f", {out}/meshcat.html"))
+    print(f"wrote {out}/scenario.yaml, {out}/log.csv, {out}/summary.json"
+          + ("" if args.no_html else f", {out}/meshcat.html"))
     return 1 if result.error else 0
 
 
@@ -148,18 +211,107 @@ def _study(args) -> int:
         if key in overrides:
             raise BadInput(f"--set {key}: each configuration of --policies sets it; set one of its fields "
                            f"instead (e.g. {key}.FIELD=VALUE)")
+    population = _population(args.population)
     try:
         from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides
+        from cotransport.studies.random_scenarios import scene_options
         apply_overrides(Scenario(), overrides)  # a bad key or value fails here, before any trial
+        scene_options(args.scenes, None)
         table = run_study(args.trials, args.seed, policies, args.out, resume=args.resume,
                           executor=args.executor, scheduler=args.scheduler, workers=args.workers,
                           duration_s=args.duration, simulate_arm=args.arm, progress=sys.stderr.isatty(),
-                          overrides=overrides)
+                          overrides=overrides, scenes=args.scenes, population=population)
     except (ScenarioError, ValueError) as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "table.md").read_text())
     print(f"wrote {args.out}/results.csv, table.md, table.json, study_metrics.png/pdf and "
           f"peak_force_distribution.png/pdf in {table['wall_time_s']:.0f} s")
+    return 0
+
+
+def _seeds(text: str, option: str) -> list:
+    try:
+        seeds = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise BadInput(f"{option}: expected comma-separated integers, got {text!r}") from None
+    if any(seed < 0 for seed in seeds) or len(set(seeds)) != len(seeds):
+        raise BadInput(f"{option}: expected distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def _calibrate(args) -> int:
+    from cotransport.studies.calibrate import CalibrationSpec, run_calibration
+    from cotransport.studies.population import PopulationError
+    seeds = _seeds(args.seeds, "--seeds")
+    predict = _seeds(args.predict_seeds, "--predict-seeds") if args.predict_seeds else []
+    rungs = _seeds(args.rungs, "--rungs")
+    if args.executor not in ("local", "dask"):
+        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    if args.duration is not None and args.duration <= 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    _population(args.population)  # a bad file fails here, with its own message
+    spec = CalibrationSpec(population=args.population, seeds=tuple(seeds), rungs=tuple(rungs),
+                           evaluations=args.evaluations, scenes=args.scenes, duration_s=args.duration,
+                           name=args.name)
+    try:
+        report = run_calibration(spec, args.out, resume=args.resume, workers=args.workers, executor=args.executor,
+                                 scheduler=args.scheduler, progress=sys.stderr.isatty(), predict_seeds=predict)
+    except (PopulationError, ValueError) as e:
+        raise BadInput(str(e)) from None
+    best = report["best"]
+    print(f"best candidate {best['number']} (loss {best['loss']:.2f}): "
+          + ", ".join(f"{k} = {v:.4g}" for k, v in best["params"].items()))
+    for seed, m in best["seeds"].items():
+        print(f"  calibration seed {seed}: success {m['collision_free_rate']:.2f} {m['collision_free_ci95']}, "
+              f"peak {m['peak_human_force_N_mean']:.1f} N, above 30 N {m['intervening_force_s_mean']:.2f} s")
+    for check in best["range_checks"]:
+        if check["outside_source_range"] or check["at_search_edge"]:
+            print(f"  note: {check['parameter']}:{check['hyper']} = {check['value']:.4g} "
+                  + ("lies outside its source's range " + str(check["source_range"])
+                     if check["outside_source_range"] else f"is at the edge of its search bounds {check['search_bounds']}"))
+    if "prediction" in report:
+        print(Path(args.out, report["prediction"]["folder"], "prediction.md").read_text())
+    print(f"wrote {args.out}/calibration.json, population.yaml, calibration_progress.png/pdf"
+          + (f", {report['prediction']['folder']}/prediction.json and prediction.md" if predict else "")
+          + f" in {report['wall_time_s_this_run']:.0f} s")
+    return 0
+
+
+def _sweep(args) -> int:
+    from cotransport.studies.configurations import parse_configurations
+    from cotransport.studies.population import PopulationError
+    from cotransport.studies.sweep import parse_axis, run_sweep
+    try:
+        x, y = parse_axis(args.x, "--x"), parse_axis(args.y, "--y")
+        configurations = parse_configurations(args.configurations, "--configurations")
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    if args.trials < 1:
+        raise BadInput(f"--trials: must be >= 1, got {args.trials}")
+    if args.executor not in ("local", "dask"):
+        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    if args.duration is not None and args.duration <= 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    overrides = _parse_set(args.set)
+    population = _population(args.population)
+    try:
+        from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides
+        apply_overrides(Scenario(), overrides)
+        report = run_sweep(x, y, configurations, args.trials, args.seed, args.out, scenes=args.scenes,
+                           population=population, overrides=overrides, resume=args.resume, executor=args.executor,
+                           scheduler=args.scheduler, workers=args.workers, progress=sys.stderr.isatty(),
+                           duration_s=args.duration)
+    except (ScenarioError, PopulationError, ValueError) as e:
+        raise BadInput(str(e)) from None
+    print(f"{report['difference']} over {x.name} x {y.name}, {args.trials} trials a cell:")
+    for cell in report["cells"]:
+        d = cell["difference"]
+        print(f"  {x.short}={cell['x']:g} {y.short}={cell['y']:g}: "
+              + ", ".join(f"{k} {d[k]['mean']:.3g} [{d[k]['ci95'][0]:.3g}, {d[k]['ci95'][1]:.3g}]"
+                          + (" (contains 0)" if d[k]["contains_zero"] else "")
+                          for k in ("success", "peak_human_force_N", "intervening_force_s")))
+    print(f"wrote {args.out}/sweep.csv, sweep.json, sweep.png/pdf and cells/*/results.csv "
+          f"in {report['wall_time_s']:.0f} s ({report['trials_run']} trials run)")
     return 0
 
 
@@ -251,6 +403,8 @@ def main(argv=None) -> int:
                      help="pace the simulation at real time and apply the MPC's wall-clock budget")
     run.add_argument("--set", action="append", metavar="KEY=VALUE",
                      help="override a scenario field, e.g. human.model.obstacle_reaction=khatib (repeatable)")
+    run.add_argument("--population", metavar="FILE",
+                     help="draw the human from this population (a file or a shipped name) with --seed")
     bench = sub.add_parser("bench", help="benchmarks (mpc, sim)")
     bench.add_argument("what", help="mpc (the planner and its peers) or sim (the simulation per system)")
     bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
@@ -272,6 +426,45 @@ def main(argv=None) -> int:
     study.add_argument("--arm", action="store_true", help="also simulate the UR5e (slower)")
     study.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a field of every trial's scenario (repeatable)")
+    study.add_argument("--scenes", default="default",
+                       help="the scene distribution: default, or paper (the set-up of the paper's Table II)")
+    study.add_argument("--population", metavar="FILE",
+                       help="draw each trial's human from this population (a file or a shipped name, "
+                            "e.g. default, paper_calibrated)")
+    calibrate = sub.add_parser("calibrate", help="fit a human population to the paper's mpc_only column")
+    calibrate.add_argument("--population", default="default",
+                           help="the population whose fit: entries are varied (a file or a shipped name)")
+    calibrate.add_argument("--seeds", default="1000,1001", help="calibration seeds")
+    calibrate.add_argument("--rungs", default="25,50,100",
+                           help="trials per seed at each rung; a candidate goes on only if promising")
+    calibrate.add_argument("--evaluations", type=int, default=24, help="candidates in all")
+    calibrate.add_argument("--predict-seeds", default="",
+                           help="then predict trust_safe_stop on these fresh seeds (disjoint from --seeds)")
+    calibrate.add_argument("--scenes", default="paper", help="the scene distribution (paper or default)")
+    calibrate.add_argument("--name", default="paper_calibrated", help="the fitted population's name")
+    calibrate.add_argument("--out", default="runs/calibrate")
+    calibrate.add_argument("--resume", action="store_true", help="finish the calibration in --out")
+    calibrate.add_argument("--executor", default="local", help="local (processes) or dask")
+    calibrate.add_argument("--scheduler", help="a dask.distributed scheduler address")
+    calibrate.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    calibrate.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
+    sweep = sub.add_parser("sweep", help="the paired difference of two configurations over a grid of two parameters")
+    sweep.add_argument("--x", required=True, metavar="NAME=v1,v2,...",
+                       help="population.FIELD.HYPER, scenes.OPTION or a scenario field, and its values")
+    sweep.add_argument("--y", required=True, metavar="NAME=v1,v2,...", help="the other axis, as --x")
+    sweep.add_argument("--configurations", default="mpc_only,trust_safe_stop",
+                       help="A,B: the maps show B - A on the same scenes and people")
+    sweep.add_argument("--trials", type=int, default=100, help="trials a cell")
+    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--scenes", default="paper", help="the scene distribution (paper or default)")
+    sweep.add_argument("--population", metavar="FILE", help="draw each trial's human from this population")
+    sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field of every trial")
+    sweep.add_argument("--out", default="runs/sweep")
+    sweep.add_argument("--resume", action="store_true", help="finish the sweep in --out")
+    sweep.add_argument("--executor", default="local", help="local (processes) or dask")
+    sweep.add_argument("--scheduler", help="a dask.distributed scheduler address")
+    sweep.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    sweep.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
     campaign = sub.add_parser("campaign", help="scripted adversarial humans against the controller")
     campaign.add_argument("--policies", default="trust_safe_stop+barrier,trust_safe_stop,mpc_only",
                           help="configurations, as for study")
@@ -313,6 +506,11 @@ def main(argv=None) -> int:
     falsify.add_argument("--popsize", type=int, default=0, help="CMA-ES population (0: its default, at most 12)")
     args = parser.parse_args(argv)
     try:
+        if args.command == "bench":
+            if args.out:
+                output_file(args.out)
+        elif args.command != "check":  # check writes nothing
+            output_folder(args.out)
         if args.command == "run":
             return _run(args)
         if args.command == "study":
@@ -323,6 +521,10 @@ def main(argv=None) -> int:
             return _check(args)
         if args.command == "falsify":
             return _falsify(args)
+        if args.command == "calibrate":
+            return _calibrate(args)
+        if args.command == "sweep":
+            return _sweep(args)
         return _bench(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)
