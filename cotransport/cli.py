@@ -77,6 +77,8 @@ def _load(args):
     from cotransport.diagrams.scenario import (PLANNER_NAMES, POLICY_NAMES, ScenarioError, load_scenario,
                                               shipped_scenario)
     path = Path(args.scenario) if args.scenario else shipped_scenario("default")
+    if args.scenario and not path.exists() and shipped_scenario(args.scenario).exists():
+        path = shipped_scenario(args.scenario)  # a shipped scenario by name, e.g. fig4_wall_unknown_to_human
     overrides = {}
     if getattr(args, "policy", None):
         if args.policy not in POLICY_NAMES:
