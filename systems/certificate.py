@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from cotransport.systems.corridor import corridor_min_width, min_speed_bound
-from cotransport.systems.safety_kernels import ROW_BUFFER, SPEED_BUFFER
+from cotransport.systems.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
 
 
 @dc.dataclass(frozen=True)

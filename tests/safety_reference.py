@@ -12,8 +12,8 @@ import numpy as np
 from cotransport.systems.certificate import Axes, Certificate, Geometry
 from cotransport.systems.corridor import barriers, max_approach_acceleration
 from cotransport.systems.rotations import rotation_matrix_WB
-from cotransport.systems.safety_kernels import (FREE_ROOM_M as _FREE_ROOM_M, ROW_BUFFER, SPEED_BUFFER,
-                                              WIDTH_PAD as _WIDTH_PAD)
+from cotransport.systems.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
+from cotransport.systems.safety_kernels import FREE_ROOM_M as _FREE_ROOM_M, WIDTH_PAD as _WIDTH_PAD
 
 _LOOKAHEAD_S = 0.3
 _TOLERANCE = 1e-9

@@ -391,8 +391,8 @@ def test_riding_the_speed_bound_while_turning_keeps_the_certificate(scenario):
 def test_a_lower_face_at_its_buffer_gives_a_finite_full_push_away():
     """The corridor's lower face within ROW_BUFFER while approaching it: the
     row is the full push away, not +inf (which dropped a holding certificate)."""
-    from cotransport.systems.safety_kernels import ROW_BUFFER, _interval
-    lo, hi, _, _ = _interval(0.3, 0.5 * ROW_BUFFER, -1e-4, -10.0, 10.0, 7.0, 0.002, 0.577)
+    from cotransport.systems.certificate_kernels import ROW_BUFFER, axis_interval
+    lo, hi, _, _ = axis_interval(0.3, 0.5 * ROW_BUFFER, -1e-4, -10.0, 10.0, 7.0, 0.002, 0.577)
     assert lo == hi == 10.0
 
 
