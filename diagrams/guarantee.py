@@ -30,7 +30,8 @@ def guarantee(scenario) -> dict:
     task = transport_task(scenario)
     if safety.certified_scale(task) <= 0.0:
         entry.update(covered=False, certified_human_force_N=0.0, certified_human_torque_Nm=0.0, scale=0.0,
-                     reason=f"the safety filter '{safety.name}' certifies no human force")
+                     reason=f"the safety filter '{safety.name}' with these settings certifies no human force "
+                            f"(the paper's literal controller: none; the barrier: not with guard_workspace false)")
         return entry
     if arm.name == "dynamic":
         capability = certify(task, arm.brake_ratio, arm.filter_max_tilt_rad)
@@ -55,6 +56,7 @@ def guarantee(scenario) -> dict:
         entry.update(scale=round(float(scale), 4))
         reason = ("U^r out-brakes U^h on every axis" if scale >= 1.0 else
                   f"U^r out-brakes only {scale:.2f} of U^h with the filter's rows feasible")
+
     # Rounded down, so that a scenario given the certified values is covered.
     entry.update(covered=bool(scale >= 1.0), certified_human_force_N=float(np.floor(scale * Fh * 100) / 100),
                  certified_human_torque_Nm=float(np.floor(scale * Th * 1000) / 1000), reason=reason)

@@ -100,7 +100,9 @@ class DynamicArmConfig:
         admittance's period, this arm's rate and tilt bounds, and the region
         where the arm's capability was certified as its workspace."""
         from cotransport.systems.ur5e_capability import certify, filter_wrench_limits
-        if safety_filter is None or safety_filter.certified_scale(task) <= 0.0:
+        if safety_filter is None or safety_filter.embedded_settings(
+                task, task.u_r_max, task.u_h_max, self.admittance_period_s, self.filter_max_angular_speed_rad_per_s,
+                self.filter_max_tilt_rad) is None:
             return None  # no filter (the paper's literal controller): nothing to embed
         capability = certify(task, self.brake_ratio, self.filter_max_tilt_rad)
         u_r, u_h = filter_wrench_limits(task, self.brake_ratio, self.filter_scale(task, safety_filter))

@@ -62,6 +62,9 @@ MIN_TIME_STEP_S = 5e-4
 # The attitude corridor's largest half-width, rad: the disturbance bound's
 # kinematic coupling terms are evaluated for it (certificate.rotation_disturbance).
 PHI_MAX_RAD = 0.015
+# The largest tilt bound a scenario may set, rad (cos 1.5 = 0.07, far from the
+# simulator's Euler-angle stop at cos(pitch) = 0.01).
+MAX_TILT_RAD = 1.5
 
 
 @dc.dataclass
@@ -141,8 +144,9 @@ class BrakingBarrierConfig:
         if not self.time_step_s >= MIN_TIME_STEP_S:
             yield "time_step_s", (f"must be >= {MIN_TIME_STEP_S} s (below it the rows' 1 um buffer is as wide "
                                   f"as the corridors they keep), got {self.time_step_s}")
-        if not self.max_tilt_rad < math.pi / 2:
-            yield "max_tilt_rad", f"must be < pi/2 (the Z-Y-X angles are singular at 90 deg), got {self.max_tilt_rad}"
+        if not self.max_tilt_rad <= MAX_TILT_RAD:
+            yield "max_tilt_rad", (f"must be <= {MAX_TILT_RAD} rad: |pitch| <= tilt, and the simulator stops where "
+                                   f"cos(pitch) < 0.01 (89.4 deg), got {self.max_tilt_rad}")
 
     def period_s(self, time_step: float) -> float:
         return self.time_step_s
@@ -171,12 +175,30 @@ class BrakingBarrierConfig:
 
     def task_problems(self, task: TransportTask):
         """(field, problem) for settings under which the rows cannot keep
-        their speed bounds against this task's U^h (:func:`settings_problems`)."""
-        return settings_problems(filter_settings(self.settings(task)))
+        their speed bounds against this task's U^h (:func:`settings_problems`),
+        or under which the object at rest at the start or at the target has no
+        certificate (the promise starts at a certified state, and the object
+        can arrive only where one holds: docs/safety.md)."""
+        settings = filter_settings(self.settings(task))
+        found = list(settings_problems(settings))
+        if found:
+            return found
+        for name, S in (("start", task.start), ("target", task.target)):
+            at_rest = np.concatenate([np.asarray(S, float)[0:6], np.zeros(6)])
+            if not decide(settings, at_rest, np.zeros(6), None).status[kernels.CERTIFIED] > 0.5:
+                return [("margin_m", f"no certificate holds the object at rest at the {name}: it is within the "
+                         f"filter's standoff (margin_m {1000 * self.margin_m:g} mm, the corridors and the rotation "
+                         f"allowance, docs/safety.md) of something the robot knows or of the workspace's faces, "
+                         f"or tilted beyond max_tilt_rad ({self.max_tilt_rad:g} rad); move the {name} or lower "
+                         f"margin_m")]
+        return []
 
     def certified_scale(self, task: TransportTask) -> float:
         """The largest lam such that U^r out-brakes lam U^h with the rows
-        feasible (kinematic arm; bisection to 0.03 %)."""
+        feasible (kinematic arm; bisection to 0.03 %); 0 when the workspace is
+        not guarded (nothing then keeps the object inside it)."""
+        if not self.guard_workspace:
+            return 0.0
         s = self.settings(task)
 
         def ok(lam):

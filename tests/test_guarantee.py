@@ -125,3 +125,40 @@ def test_the_dynamic_arm_pushed_toward_a_panel_at_the_certified_U_h_keeps_out():
     assert depth <= -scene.controller.safety_filter.margin_m + tracking + 1e-6
     assert summary["arm"]["torque_saturated_s"] == 0.0 and summary["guarantee"]["certified_fraction"] == 1.0
     assert tracking < 0.001
+
+
+def _crate(y_centre):
+    from cotransport.diagrams.schema import ObstacleConfig
+    return ObstacleConfig(name="crate", kind="box", known_by="both", center=[0.55, y_centre, 0.45], size=[0.2, 0.1, 0.2])
+
+
+@pytest.mark.parametrize("where", ["start", "target"])
+def test_a_start_or_target_the_filter_cannot_certify_is_refused_at_load(tmp_path, where):
+    """The promise starts at a certified state (a red team drove the object
+    into a box from a start 21 mm away with margin_m 30 mm, never certified);
+    and the object can arrive only where a certificate holds. 1 mm beyond the
+    margin both load."""
+    from cotransport.diagrams.scenario import ScenarioError, save_scenario
+    scenario = load_scenario(shipped_scenario("default"), check_reach=False)
+    scenario.start.xyz, scenario.target.xyz = [0.55, 0.35, 0.45], [0.55, -0.35, 0.45]
+    scenario.controller.safety_filter.margin_m = 0.03
+    side = 1.0 if where == "start" else -1.0
+    for gap, refused in ((0.021, True), (0.045, False)):
+        # The object's half width along y is 0.15 m, the crate's 0.05 m.
+        scenario.obstacles = [_crate(side * (0.35 - 0.15 - gap - 0.05))]
+        path = save_scenario(scenario, tmp_path / f"{where}_{gap}.yaml") or tmp_path / f"{where}_{gap}.yaml"
+        if refused:
+            with pytest.raises(ScenarioError, match=f"controller.safety_filter.margin_m.*at the {where}"):
+                load_scenario(path, check_reach=False)
+        else:
+            load_scenario(path, check_reach=False)
+
+
+def test_an_unguarded_workspace_is_not_covered_and_a_tilt_bound_at_the_singularity_is_refused():
+    from cotransport.diagrams.scenario import ScenarioError
+    entry = guarantee(load_scenario(shipped_scenario("default"),
+                                    **{"controller.safety_filter.guard_workspace": False}))
+    assert not entry["covered"] and entry["certified_human_force_N"] == 0 and "guard_workspace" in entry["reason"]
+    with pytest.raises(ScenarioError, match="max_tilt_rad"):
+        load_scenario(shipped_scenario("default"), **{"controller.safety_filter.max_tilt_rad": 1.5705})
+    load_scenario(shipped_scenario("default"), **{"controller.safety_filter.max_tilt_rad": 1.5})
