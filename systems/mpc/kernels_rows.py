@@ -1,0 +1,291 @@
+"""Compiled kernels of the MPC's QP rows (numba, ``cache=True``): the
+obstacle rows against walls and boxes, the speed and tilt rows in the
+condensed inputs, and the screening of rows far from their bounds.
+Imported through :mod:`cotransport.systems.mpc.kernels`; ``docs/mpc.md``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from cotransport.systems.mpc.kernels_dynamics import _rotation_and_partials
+
+
+@numba.njit(cache=True)
+def _smallest(values, count):
+    """Indices of the ``count`` smallest values, ascending, ties in index
+    order (what a stable argsort's first ``count`` entries are)."""
+    order = np.empty(count, dtype=np.int64)
+    filled = 0
+    for i in range(values.shape[0]):
+        v = values[i]
+        if filled == count and v >= values[order[count - 1]]:
+            continue
+        position = filled if filled < count else count - 1
+        while position > 0 and values[order[position - 1]] > v:
+            if position < count:
+                order[position] = order[position - 1]
+            position -= 1
+        if filled < count:
+            filled += 1
+        order[position] = i
+    return order
+
+
+@numba.njit(cache=True)
+def wall_rows(x_bar, points_O, wall_points, wall_normals, rows, activation, margin):
+    """Half-space rows of :func:`cotransport.systems.mpc.terms.obstacle_rows`
+    (its numpy reference): per stage the ``rows`` (sample point, wall) pairs
+    of smallest distance, in a stable order, n' P_i(S) >= n' q + margin
+    linearised at x_bar. ``wall_normals`` point into the walls. Returns
+    (a (N, rows, 12), lb (N, rows)); unused rows a = 0, lb = -inf."""
+    N, m, n_walls = x_bar.shape[0], points_O.shape[0], wall_points.shape[0]
+    a = np.zeros((N, rows, 12))
+    lb = np.full((N, rows), -np.inf)
+    R = np.empty((3, 3))
+    dR = np.empty((3, 3, 3))
+    P = np.empty((m, 3))
+    d = np.empty(m * n_walls)
+    used = min(rows, m * n_walls)
+    for k in range(N):
+        _rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
+        for i in range(m):
+            for r in range(3):
+                P[i, r] = x_bar[k, r] + R[r, 0] * points_O[i, 0] + R[r, 1] * points_O[i, 1] + R[r, 2] * points_O[i, 2]
+            for j in range(n_walls):
+                depth = 0.0
+                for r in range(3):
+                    depth += (P[i, r] - wall_points[j, r]) * wall_normals[j, r]
+                d[i * n_walls + j] = -depth
+        order = _smallest(d, used)
+        for row in range(used):
+            pair = order[row]
+            if d[pair] > activation:
+                continue
+            i, j = pair // n_walls, pair % n_walls
+            value = 0.0
+            for r in range(3):
+                normal = -wall_normals[j, r]
+                a[k, row, r] = normal
+                value += normal * x_bar[k, r]
+            for angle in range(3):
+                derivative = 0.0
+                for r in range(3):
+                    dP = dR[angle, r, 0] * points_O[i, 0] + dR[angle, r, 1] * points_O[i, 1] + dR[angle, r, 2] * points_O[i, 2]
+                    derivative -= wall_normals[j, r] * dP
+                a[k, row, 3 + angle] = derivative
+                value += derivative * x_bar[k, 3 + angle]
+            lb[k, row] = margin - d[pair] + value
+    return a, lb
+
+
+@numba.njit(cache=True)
+def box_rows(x_bar, half, centers, half_sizes, activation, margin):
+    """Box rows of :func:`cotransport.systems.mpc.terms.obstacle_rows`: per
+    stage and box, the separation along the best of the 15 separating axes
+    (:func:`cotransport.systems.obstacles.box_separation_and_gradient`, same
+    axis order and ties) >= margin, linearised with the axis held. Returns
+    (a (N, boxes, 12), lb (N, boxes)); boxes farther than ``activation``:
+    a = 0, lb = -inf."""
+    N, n_boxes = x_bar.shape[0], centers.shape[0]
+    a = np.zeros((N, n_boxes, 12))
+    lb = np.full((N, n_boxes), -np.inf)
+    R = np.empty((3, 3))
+    dR = np.empty((3, 3, 3))
+    axes = np.empty((15, 3))
+    for k in range(N):
+        _rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
+        for i in range(3):
+            for r in range(3):
+                axes[i, r] = R[r, i]  # body axis i
+                axes[3 + i, r] = 1.0 if r == i else 0.0
+            for j in range(3):  # body axis i x world axis j
+                e = np.zeros(3)
+                e[j] = 1.0
+                axes[6 + 3 * i + j, 0] = R[1, i] * e[2] - R[2, i] * e[1]
+                axes[6 + 3 * i + j, 1] = R[2, i] * e[0] - R[0, i] * e[2]
+                axes[6 + 3 * i + j, 2] = R[0, i] * e[1] - R[1, i] * e[0]
+        for box in range(n_boxes):
+            best, best_gap = -1, -np.inf
+            L = np.zeros(3)
+            for axis in range(15):
+                norm = np.sqrt(axes[axis, 0] ** 2 + axes[axis, 1] ** 2 + axes[axis, 2] ** 2)
+                if norm <= 1e-6:
+                    continue
+                along, extent = 0.0, 0.0
+                for r in range(3):
+                    along += axes[axis, r] / norm * (x_bar[k, r] - centers[box, r])
+                    extent += abs(axes[axis, r] / norm) * half_sizes[box, r]
+                for j in range(3):
+                    extent += abs((axes[axis, 0] * R[0, j] + axes[axis, 1] * R[1, j] + axes[axis, 2] * R[2, j])
+                                  / norm) * half[j]
+                gap = abs(along) - extent
+                if gap > best_gap:
+                    best, best_gap = axis, gap
+            if best_gap > activation:
+                continue
+            norm = np.sqrt(axes[best, 0] ** 2 + axes[best, 1] ** 2 + axes[best, 2] ** 2)
+            along = 0.0
+            for r in range(3):
+                L[r] = axes[best, r] / norm
+                along += L[r] * (x_bar[k, r] - centers[box, r])
+            sigma = np.sign(along)
+            value = 0.0
+            for r in range(3):
+                a[k, box, r] = sigma * L[r]
+                value += sigma * L[r] * x_bar[k, r]
+            for angle in range(3):
+                derivative = 0.0
+                for j in range(3):
+                    LR = L[0] * R[0, j] + L[1] * R[1, j] + L[2] * R[2, j]
+                    dLR = L[0] * dR[angle, 0, j] + L[1] * dR[angle, 1, j] + L[2] * dR[angle, 2, j]
+                    derivative -= np.sign(LR) * half[j] * dLR
+                a[k, box, 3 + angle] = derivative
+                value += derivative * x_bar[k, 3 + angle]
+            lb[k, box] = margin - best_gap + value
+    return a, lb
+
+
+@numba.njit(cache=True)
+def speed_rows(x_bar):
+    """(v_W, w_B) of the predicted states linearised, J_k S_k + offset_k, as
+    :func:`cotransport.systems.mpc.terms.speed_rows` (its numpy reference)."""
+    N = x_bar.shape[0]
+    J = np.zeros((N, 6, 12))
+    offset = np.zeros((N, 6))
+    R = np.empty((3, 3))
+    dR = np.empty((3, 3, 3))
+    for k in range(N):
+        _rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
+        for i in range(3):
+            value, linear = 0.0, 0.0
+            for j in range(3):
+                J[k, i, 6 + j] = R[i, j]
+                value += R[i, j] * x_bar[k, 6 + j]
+            for angle in range(3):
+                J[k, i, 3 + angle] = (dR[angle, i, 0] * x_bar[k, 6] + dR[angle, i, 1] * x_bar[k, 7]
+                                      + dR[angle, i, 2] * x_bar[k, 8])
+            for column in range(12):
+                linear += J[k, i, column] * x_bar[k, column]
+            offset[k, i] = value - linear
+            J[k, 3 + i, 9 + i] = 1.0
+    return J, offset
+
+
+@numba.njit(cache=True)
+def project_rows(a, G, h):
+    """Rows a_k' S_k on the condensed states S_k = G[k] U + h[k]: returns
+    (a_k' G[k] (N, R, nu), a_k' h[k] (N, R)), skipping G[k]'s zero columns."""
+    N, R, _ = a.shape
+    nu = G.shape[2]
+    rows = np.zeros((N, R, nu))
+    constant = np.zeros((N, R))
+    for k in range(N):
+        m = 6 * (k + 1)
+        rows[k, :, :m] = np.ascontiguousarray(a[k]) @ np.ascontiguousarray(G[k, :, :m])
+        constant[k] = np.ascontiguousarray(a[k]) @ h[k]
+    return rows, constant
+
+
+@numba.njit(cache=True)
+def obstacle_group(a, lb, G, h):
+    """The obstacle rows on the condensed inputs and the shared slack:
+    a_k' (G[k] U + h[k]) + slack >= lb_k. Returns (rows (N R, nu + 1), lower
+    (N R,)); an unused row (lb = -inf) has no slack entry."""
+    N, R, _ = a.shape
+    nu = G.shape[2]
+    projected, constant = project_rows(a, G, h)
+    rows = np.zeros((N * R, nu + 1))
+    lower = np.empty(N * R)
+    for k in range(N):
+        for r in range(R):
+            rows[k * R + r, :nu] = projected[k, r]
+            rows[k * R + r, nu] = 1.0 if np.isfinite(lb[k, r]) else 0.0
+            lower[k * R + r] = lb[k, r] - constant[k, r]
+    return rows, lower
+
+
+@numba.njit(cache=True)
+def speed_group(J, offset, G, h, limits):
+    """|J_k S_k + offset_k| <= limits + slack per axis on the condensed
+    inputs: rows (12 N, nu + 6) on (U, speed slacks), upper bounds (12 N,)."""
+    N = J.shape[0]
+    nu = G.shape[2]
+    projected, constant = project_rows(J, G, h)
+    rows = np.zeros((12 * N, nu + 6))
+    upper = np.empty(12 * N)
+    for k in range(N):
+        for i in range(6):
+            value = constant[k, i] + offset[k, i]
+            rows[12 * k + i, :nu] = projected[k, i]
+            rows[12 * k + 6 + i, :nu] = -projected[k, i]
+            rows[12 * k + i, nu + i] = -1.0
+            rows[12 * k + 6 + i, nu + i] = -1.0
+            upper[12 * k + i] = limits[i] - value
+            upper[12 * k + 6 + i] = limits[i] + value
+    return rows, upper
+
+
+@numba.njit(cache=True)
+def tilt_group(G, h, max_tilt):
+    """|roll_k|, |pitch_k| <= max_tilt + slack on the condensed inputs: rows
+    (4 N, nu + 2) on (U, tilt slacks), upper bounds (4 N,)."""
+    N = G.shape[0]
+    nu = G.shape[2]
+    rows = np.zeros((4 * N, nu + 2))
+    upper = np.empty(4 * N)
+    for k in range(N):
+        for i in range(2):
+            rows[4 * k + i, :nu] = G[k, 3 + i]
+            rows[4 * k + 2 + i, :nu] = -G[k, 3 + i]
+            rows[4 * k + i, nu + i] = -1.0
+            rows[4 * k + 2 + i, nu + i] = -1.0
+            upper[4 * k + i] = max_tilt - h[k, 3 + i]
+            upper[4 * k + 2 + i] = max_tilt + h[k, 3 + i]
+    return rows, upper
+
+
+@numba.njit(cache=True)
+def rows_near_bounds(rows, z, lower, upper, band):
+    """Which rows' value at z is within ``band`` of a bound or past it."""
+    value = rows @ z
+    return (value > upper - band) | (value < lower + band)
+
+
+@numba.njit(cache=True)
+def violated_rows(rows, z, lower, upper, tolerance):
+    """Which rows z violates by more than ``tolerance``."""
+    value = rows @ z
+    return (value > upper + tolerance) | (value < lower - tolerance)
+
+
+@numba.njit(cache=True)
+def screened_csc(rows, lower, upper, kept):
+    """The kept rows as a compressed sparse column matrix (data, indices,
+    indptr), the others empty and without bounds, and the bounds."""
+    m, n = rows.shape
+    count = 0
+    for i in range(m):
+        if kept[i]:
+            for j in range(n):
+                if rows[i, j] != 0.0:
+                    count += 1
+    data = np.empty(count)
+    indices = np.empty(count, dtype=np.int32)
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    position = 0
+    for j in range(n):
+        for i in range(m):
+            if kept[i] and rows[i, j] != 0.0:
+                data[position] = rows[i, j]
+                indices[position] = i
+                position += 1
+        indptr[j + 1] = position
+    out_lower = np.full(m, -np.inf)
+    out_upper = np.full(m, np.inf)
+    for i in range(m):
+        if kept[i]:
+            out_lower[i] = lower[i]
+            out_upper[i] = upper[i]
+    return data, indices, indptr, out_lower, out_upper
