@@ -328,13 +328,13 @@ def test_the_compiled_rows_are_the_numpy_reference(scenario, seed):
 
 
 def test_the_smallest_values_come_in_a_stable_order():
-    from cotransport.systems.mpc.kernels import _smallest
+    from cotransport.systems.mpc.kernels import smallest_indices
     rng = np.random.default_rng(7)
     for trial in range(300):
         n = int(rng.integers(1, 60))
         count = int(rng.integers(1, n + 1))
         values = rng.integers(0, 5, n).astype(float) if trial % 2 else rng.normal(size=n)
-        assert np.array_equal(_smallest(values, count), np.argsort(values, kind="stable")[:count])
+        assert np.array_equal(smallest_indices(values, count), np.argsort(values, kind="stable")[:count])
 
 
 def test_screened_rows_keep_their_coefficients_and_the_others_are_empty():

@@ -13,8 +13,12 @@ Tested against the numpy reference to 1e-12 (``tests/test_mpc.py``). The
 first call compiles (a few seconds, cached on disk for later processes).
 """
 
-from cotransport.systems.mpc.kernels_dynamics import (_dynamics, _rotation_and_partials, condense,  # noqa: F401
-                                                       condensed_cost, rk4_with_jacobians)
-from cotransport.systems.mpc.kernels_rows import (_smallest, box_rows, obstacle_group, project_rows,  # noqa: F401
-                                                  rows_near_bounds, screened_csc, speed_group, speed_rows,
+from cotransport.systems.mpc.kernels_dynamics import (condense, condensed_cost, rk4_with_jacobians,
+                                                       rotation_and_partials)
+from cotransport.systems.mpc.kernels_rows import (box_rows, obstacle_group, project_rows, rows_near_bounds,
+                                                  screened_csc, smallest_indices, speed_group, speed_rows,
                                                   tilt_group, violated_rows, wall_rows)
+
+__all__ = ["box_rows", "condense", "condensed_cost", "obstacle_group", "project_rows", "rk4_with_jacobians",
+           "rotation_and_partials", "rows_near_bounds", "screened_csc", "smallest_indices", "speed_group",
+           "speed_rows", "tilt_group", "violated_rows", "wall_rows"]

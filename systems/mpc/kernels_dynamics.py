@@ -14,7 +14,7 @@ import numpy as np
 
 
 @numba.njit(cache=True)
-def _rotation_and_partials(roll, pitch, yaw, R, dR):
+def rotation_and_partials(roll, pitch, yaw, R, dR):
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -37,7 +37,7 @@ def _rotation_and_partials(roll, pitch, yaw, R, dR):
 def _dynamics(x, u, mass, J, gravity, f, A, B, R, dR):
     """f_c(x, u) and its Jacobians (A 12x12, B 12x6) into the given arrays."""
     roll, pitch, yaw = x[3], x[4], x[5]
-    _rotation_and_partials(roll, pitch, yaw, R, dR)
+    rotation_and_partials(roll, pitch, yaw, R, dR)
     v0, v1, v2 = x[6], x[7], x[8]
     wx, wy, wz = x[9], x[10], x[11]
     a0, a1, a2 = u[0] / mass + gravity[0], u[1] / mass + gravity[1], u[2] / mass + gravity[2]

@@ -9,11 +9,11 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from cotransport.systems.mpc.kernels_dynamics import _rotation_and_partials
+from cotransport.systems.mpc.kernels_dynamics import rotation_and_partials
 
 
 @numba.njit(cache=True)
-def _smallest(values, count):
+def smallest_indices(values, count):
     """Indices of the ``count`` smallest values, ascending, ties in index
     order (what a stable argsort's first ``count`` entries are)."""
     order = np.empty(count, dtype=np.int64)
@@ -49,7 +49,7 @@ def wall_rows(x_bar, points_O, wall_points, wall_normals, rows, activation, marg
     d = np.empty(m * n_walls)
     used = min(rows, m * n_walls)
     for k in range(N):
-        _rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
+        rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
         for i in range(m):
             for r in range(3):
                 P[i, r] = x_bar[k, r] + R[r, 0] * points_O[i, 0] + R[r, 1] * points_O[i, 1] + R[r, 2] * points_O[i, 2]
@@ -58,7 +58,7 @@ def wall_rows(x_bar, points_O, wall_points, wall_normals, rows, activation, marg
                 for r in range(3):
                     depth += (P[i, r] - wall_points[j, r]) * wall_normals[j, r]
                 d[i * n_walls + j] = -depth
-        order = _smallest(d, used)
+        order = smallest_indices(d, used)
         for row in range(used):
             pair = order[row]
             if d[pair] > activation:
@@ -95,7 +95,7 @@ def box_rows(x_bar, half, centers, half_sizes, activation, margin):
     dR = np.empty((3, 3, 3))
     axes = np.empty((15, 3))
     for k in range(N):
-        _rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
+        rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
         for i in range(3):
             for r in range(3):
                 axes[i, r] = R[r, i]  # body axis i
@@ -157,7 +157,7 @@ def speed_rows(x_bar):
     R = np.empty((3, 3))
     dR = np.empty((3, 3, 3))
     for k in range(N):
-        _rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
+        rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
         for i in range(3):
             value, linear = 0.0, 0.0
             for j in range(3):
