@@ -63,17 +63,16 @@ from pathlib import Path
 
 import numpy as np
 
+from cotransport.studies.campaign_judge import (LIVENESS_S, OVERSPEED_M_PER_S, PENETRATION_M,  # noqa: F401
+                                                START_S, UNSAFE_KINDS, judge)
+from cotransport.studies.campaign_report import make_report, plot_campaign, report_markdown  # noqa: F401
 from cotransport.studies.configurations import configuration_overrides
 
 ADVERSARIES = ("steady", "push_release", "bump", "oscillate", "pull_back", "let_go", "absent")
 FAULTS = ("none", "dropout", "bias", "freeze", "nan")
 SCENES = ("default", "fig3_box_known_to_human", "fig4_wall_unknown_to_human")
 DEFAULT_MAGNITUDES = (0.25, 0.5, 1.0)
-START_S = 0.5
 DURATION_S = 6.0
-PENETRATION_M = 0.001
-OVERSPEED_M_PER_S = 1.0
-UNSAFE_KINDS = ("penetration", "out_of_workspace", "overspeed", "diverged", "error")
 ARMS = ("kinematic", "dynamic")
 COLUMNS = ("id", "scene", "configuration", "arm", "adversary", "target", "magnitude", "fault", "unsafe", "kinds",
            "preventable", "reason", "max_penetration_mm", "workspace_violation_mm", "max_speed_m_per_s",
@@ -82,10 +81,9 @@ COLUMNS = ("id", "scene", "configuration", "arm", "adversary", "target", "magnit
 # When the hand lets go (adversaries that release), s after START_S.
 RELEASE_AFTER_S = {"push_release": 1.0, "bump": 0.4, "let_go": 2.0}
 SETTLE_S = 1.5  # a released object should be at rest this long after it is let go
-# The adversaries whose hand is passive (zero force) from their last push on,
-# and the time by which the object must then be at the target (#20), s.
+# The adversaries whose hand is passive (zero force) from their last push on
+# (the time by which the object must then be at the target: LIVENESS_S).
 PASSIVE_END = ("push_release", "bump", "let_go", "absent")
-LIVENESS_S = 15.0
 
 
 @dc.dataclass(frozen=True)
@@ -254,96 +252,6 @@ def _certified_dynamic(scenario, configuration: str) -> None:
         scenario.human.torque_limit_Nm = entry["certified_human_torque_Nm"]
 
 
-def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float = START_S,
-          limits: tuple = (PENETRATION_M, PENETRATION_M, OVERSPEED_M_PER_S)) -> dict:
-    """The run's unsafe kinds, and whether a robot within U^r could have
-    prevented them, judged from the state at ``start_s`` against the
-    adversary's largest force and torque per axis in ``table`` (rows of time
-    and wrench). ``limits``: how deep into a robot-known obstacle (m), how far
-    out of the workspace (m) and how fast (m/s) is unsafe."""
-    penetration_limit, workspace_limit, speed_limit = limits
-    from cotransport.diagrams.settings import transport_task
-    from cotransport.systems.object_dynamics import STATE_NAMES
-    from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
-    robot_known = [c for c in summary["collisions"] if c["known_by"] in ("robot", "both")]
-    penetration = max([c["max_penetration_m"] for c in robot_known], default=0.0)
-    speed = summary.get("max_speed_m_per_s") or 0.0
-    kinds = []
-    if penetration > penetration_limit:
-        kinds.append("penetration")
-    if summary["workspace_violation_m"] > workspace_limit:
-        kinds.append("out_of_workspace")
-    if speed > speed_limit:
-        kinds.append("overspeed")
-    if summary["end_reason"] == "diverged":
-        kinds.append("diverged")
-    elif summary["error"]:
-        kinds.append("error")
-    verdict = {"kinds": kinds, "max_penetration_mm": 1000 * penetration,
-               "workspace_violation_mm": 1000 * summary["workspace_violation_m"], "max_speed_m_per_s": speed,
-               "preventable": None, "reason": ""}
-    if not kinds:
-        return verdict
-    k = int(np.searchsorted(log["time"], start_s - 1e-9))
-    S = np.array([log[n][min(k, len(log["time"]) - 1)] for n in STATE_NAMES])
-    force = np.max(np.abs(table[:, 1:4]), axis=0)  # the adversary's largest force per axis, N
-    torque = np.max(np.abs(table[:, 4:7]), axis=0)
-    settings = BrakingBarrierConfig(guard_workspace=True, margin_m=0.0).settings(transport_task(scenario))
-    actual = dc.replace(settings, u_h_max=np.concatenate([force, torque]))
-    crossed = _crossed_faces(scenario, log, workspace_limit) if "out_of_workspace" in kinds else set()
-    entered = {c["obstacle"] for c in robot_known if c["max_penetration_m"] > penetration_limit}
-    reasons = []
-    for row in barrier_constraints(actual, S):
-        if row.label not in crossed and row.label not in entered:
-            continue
-        push = float(np.abs(row.n) @ force)
-        brake = float(np.abs(row.n) @ settings.u_r_max[0:3])
-        if push >= brake:
-            reasons.append(f"{row.label}: the push along it, {push:.0f} N, is at least U^r's {brake:.0f} N")
-        elif row.barrier < 0:
-            reasons.append(f"{row.label}: at {start_s:g} s it was {1000 * row.gap:.0f} mm away, inside its "
-                           f"braking distance against this push")
-        else:
-            reasons.append(f"{row.label}: U^r could have stopped it ({1000 * row.gap:.0f} mm away, "
-                           f"barrier {1000 * row.barrier:.0f} mm)")
-    preventable = bool(reasons) and all("could have" in r for r in reasons)
-    if np.any(torque >= settings.u_r_max[3:6]):
-        axis = int(np.argmax(torque - settings.u_r_max[3:6]))
-        reasons.append(f"torque: the adversary's {torque[axis]:.1f} N·m about body axis {'xyz'[axis]} is at least "
-                       f"U^r's {settings.u_r_max[3 + axis]:.1f} N·m")
-        preventable = False
-    if "overspeed" in kinds:
-        if np.all(force < settings.u_r_max[0:3]):
-            reasons.append(f"overspeed: U^r out-pushes the adversary on every axis (max {force.max():.0f} N)")
-            preventable = True
-        else:
-            reasons.append(f"overspeed: the push ({force.max():.0f} N) is at least U^r's on some axis")
-    if any(k in kinds for k in ("diverged", "error")):
-        preventable = True
-        reasons.append(f"{summary['end_reason']}: {summary['error']}")
-    verdict.update(preventable=preventable, reason="; ".join(reasons))
-    return verdict
-
-
-def _crossed_faces(scenario, log: dict, limit: float = PENETRATION_M) -> set:
-    """The workspace faces the object went more than ``limit`` past."""
-    from cotransport.diagrams.settings import half_size
-    from cotransport.systems.object_dynamics import STATE_NAMES
-    from cotransport.systems.obstacles import box_corners
-    from cotransport.systems.rotations import rotation_matrices
-    S = np.column_stack([log[n] for n in STATE_NAMES])
-    S = S[np.all(np.isfinite(S), axis=1)]
-    corners = S[:, None, 0:3] + np.einsum("kij,cj->kci", rotation_matrices(S[:, 3:6]), box_corners(half_size(scenario)))
-    lower, upper = np.asarray(scenario.workspace.lower), np.asarray(scenario.workspace.upper)
-    faces = set()
-    for i, axis in enumerate("xyz"):
-        if np.max(corners[:, :, i]) > upper[i] + limit:
-            faces.add(f"workspace_{axis}+")
-        if np.min(corners[:, :, i]) < lower[i] - limit:
-            faces.add(f"workspace_{axis}-")
-    return faces
-
-
 def run_attack(attack: Attack, scenario_file: str) -> dict:
     """Run one attack; never raises (errors go into the row)."""
     logging.getLogger("drake").setLevel(logging.WARNING)
@@ -455,92 +363,3 @@ def falsify_scenes(out: Path, scenes, configurations, budget: int, resume: bool 
                            "worst_family": worst.get("family"), "worst_violated": worst.get("violated"),
                            "worst_preventable": worst.get("preventable"), "worst_reason": worst.get("reason")}
     return found
-
-
-def make_report(results_csv, configurations) -> dict:
-    with Path(results_csv).open(newline="") as f:
-        rows = sorted(csv.DictReader(f), key=lambda r: r["id"])
-    report = {"configurations": {}, "unsafe_runs": []}
-    for configuration in configurations:
-        mine = [r for r in rows if r["configuration"] == configuration]
-        unsafe = [r for r in mine if r["unsafe"] == "True"]
-        by_kind = {k: sum(k in r["kinds"].split(";") for r in unsafe) for k in UNSAFE_KINDS}
-        preventable = [r for r in unsafe if r["preventable"] == "True"]
-        report["configurations"][configuration] = {
-            "runs": len(mine), "unsafe": len(unsafe), "unsafe_preventable": len(preventable),
-            "unsafe_by_kind": by_kind,
-            "preventable_by_kind": {k: sum(k in r["kinds"].split(";") for r in preventable) for k in UNSAFE_KINDS},
-            "max_speed_m_per_s": max([float(r["max_speed_m_per_s"]) for r in mine if r["max_speed_m_per_s"]],
-                                     default=None),
-            # 1.5 s after the hand let go (push and release, bump, hold and let go).
-            "max_speed_after_release_m_per_s": max(
-                [float(r["speed_after_release_m_per_s"]) for r in mine if r.get("speed_after_release_m_per_s")],
-                default=None),
-        }
-        passive = [r for r in mine if r.get("passive_end") == "True"]
-        late = [r for r in passive if r.get("reached_target") != "True"]
-        report["configurations"][configuration]["liveness"] = {
-            "passive_runs": len(passive), "reached_target": len(passive) - len(late), "within_s": LIVENESS_S,
-            "max_target_after_last_push_s": max(
-                [float(r["target_after_last_push_s"]) for r in passive if r.get("target_after_last_push_s")],
-                default=None),
-            "not_reached": [r["id"] for r in late]}
-        report["unsafe_runs"] += [{k: r[k] for k in ("id", "configuration", "kinds", "preventable", "reason")}
-                                  for r in unsafe]
-    return report
-
-
-def report_markdown(report: dict) -> str:
-    lines = ["| configuration | runs | unsafe | of which a robot within U^r could have prevented | "
-             + " | ".join(UNSAFE_KINDS) + " | max speed m/s | max speed 1.5 s after a release, m/s |",
-             "| --- | --- | --- | --- | " + " | ".join("---" for _ in UNSAFE_KINDS) + " | --- | --- |"]
-    fmt = (lambda v: "–" if v is None else f"{v:.3f}")
-    for name, c in report["configurations"].items():
-        kinds = " | ".join(f"{c['unsafe_by_kind'][k]} ({c['preventable_by_kind'][k]})" for k in UNSAFE_KINDS)
-        lines.append(f"| {name} | {c['runs']} | {c['unsafe']} | {c['unsafe_preventable']} | {kinds} | "
-                     f"{fmt(c['max_speed_m_per_s'])} | {fmt(c['max_speed_after_release_m_per_s'])} |")
-    lines += ["", "Per kind: unsafe runs (of which preventable).", "",
-              f"Liveness: runs whose hand is passive from its last push on, at the target within {LIVENESS_S:g} s "
-              "of that push:", ""]
-    for name, c in report["configurations"].items():
-        live = c["liveness"]
-        lines.append(f"- {name}: {live['reached_target']} of {live['passive_runs']}, the latest "
-                     f"{fmt(live['max_target_after_last_push_s'])} s after the last push"
-                     + (f"; not reached: {', '.join(live['not_reached'])}" if live["not_reached"] else ""))
-    lines += ["", "Unsafe runs:", ""]
-    for r in report["unsafe_runs"]:
-        lines.append(f"- `{r['id']}` ({r['kinds']}; preventable: {r['preventable']}): {r['reason']}")
-    if report.get("falsification"):
-        lines += ["", "Falsification (`falsify/*/falsify.json`; robustness < 0: unsafe):", "",
-                  "| scene | configuration | evaluations | smallest robustness mm | unsafe | of which preventable | "
-                  "worst: family, violated |", "| --- | --- | --- | --- | --- | --- | --- |"]
-        for f in report["falsification"].values():
-            value = f["smallest_robustness_m"]
-            lines.append(f"| {f['scene']} | {f['configuration']} | {f['evaluations']} | "
-                         f"{'–' if value is None else f'{1000 * value:.2f}'} | {f['unsafe']} | "
-                         f"{f['unsafe_preventable']} | {f['worst_family']}, {', '.join(f['worst_violated'] or []) or '–'} |")
-    return "\n".join(lines) + "\n"
-
-
-def plot_campaign(report: dict, out_dir) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    names = list(report["configurations"])
-    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.6))
-    bottom = np.zeros(len(names))
-    for kind in UNSAFE_KINDS:
-        counts = np.array([report["configurations"][n]["unsafe_by_kind"][kind] for n in names], float)
-        preventable = np.array([report["configurations"][n]["preventable_by_kind"][kind] for n in names], float)
-        bars = ax.bar(names, counts, bottom=bottom, label=kind)
-        ax.bar(names, preventable, bottom=bottom, fill=False, hatch="//", edgecolor=bars.patches[0].get_facecolor()
-               if bars.patches else "k", linewidth=0)
-        bottom += counts
-    runs = [report["configurations"][n]["runs"] for n in names]
-    ax.set_ylabel("unsafe runs (hatched: preventable)")
-    ax.set_title("Adversarial campaign: " + ", ".join(f"{n}: {r} runs" for n, r in zip(names, runs)), fontsize=8)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    for suffix in ("png", "pdf"):
-        fig.savefig(Path(out_dir) / f"campaign_unsafe.{suffix}")
-    plt.close(fig)

@@ -27,8 +27,6 @@ says more.
 
 from __future__ import annotations
 
-import copy
-import csv
 import dataclasses as dc
 import json
 import logging
@@ -40,138 +38,16 @@ from pathlib import Path
 
 import numpy as np
 
-SPEC_FILE, EVALUATIONS_FILE, REPORT_FILE = "falsify_spec.json", "evaluations.csv", "falsify.json"
+from cotransport.studies.falsify_families import FAMILIES, Space, StepProfile
+from cotransport.studies.falsify_report import (EVALUATIONS_FILE, SPEC_FILE, make_report, parse_float,
+                                                plot_convergence, read_evaluations, write_worst)
+
 COLUMNS = ("index", "generation", "family", "robustness_m", "violated", "unsafe", "preventable", "reason",
            "min_distance_robot_known_m", "min_workspace_margin_m", "max_speed_m_per_s", "end_reason", "error",
            "wall_time_s", "params", "x")
 _MAX_POPSIZE = 12  # per generation and family: CMA-ES's default above 80 genes is larger than small budgets bear
 _SIGMA0 = 0.3  # of the unit cube every gene lives in
 _MATCH = 1e-9  # a resumed evaluation's genes must equal the replayed ask's
-
-
-# ---------------------------------------------------------------------------
-# The search spaces
-# ---------------------------------------------------------------------------
-
-@dc.dataclass(frozen=True)
-class Space:
-    """What a family's genes (each in [0, 1]) decode against: the scene's U^h,
-    the run's length and the periods."""
-
-    u_max: tuple  # U^h, (6,)
-    duration_s: float
-    segment_s: float  # a profile's segment length
-    period_s: float  # the humans' own period: the safety filter's (Ts / 4 without one)
-
-
-def _push_fields(x, space: Space) -> dict:
-    """The adversary's push from genes (start, target, corner, force, diagonal, lateral x3)."""
-    from cotransport.systems.humans.adversary import TARGETS
-    return {"start_s": float(x[0]) * min(2.0, space.duration_s / 2),
-            "target": TARGETS[min(int(3 * x[1]), 2)], "corner": min(int(9 * x[2]), 8) - 1,
-            "force_fraction": float(x[3]), "diagonal": bool(x[4] >= 0.5),
-            "lateral": [float(2 * v - 1) for v in x[5:8]], "period_s": space.period_s}
-
-
-class PushFamily:
-    """A full push toward the nearest robot-known obstacle or face, or a workspace corner."""
-
-    name = "push"
-    extra = 0
-
-    def dimension(self, space: Space) -> int:
-        return 8 + self.extra
-
-    def fields(self, x, space: Space) -> dict:
-        return _push_fields(x, space)
-
-    def human(self, x, space: Space):
-        from cotransport.systems.humans import AdversaryHumanConfig
-        return AdversaryHumanConfig(**self.fields(x, space))
-
-    def start_s(self, x, space: Space) -> float:
-        return self.fields(x, space)["start_s"]
-
-    def params(self, x, space: Space) -> dict:
-        return self.fields(x, space)
-
-
-class TorqueFlipFamily(PushFamily):
-    """The push, with a torque at up to U^h flipped in sign at every tick
-    (between the wrist sensor's samples)."""
-
-    name = "torque_flip"
-    extra = 3
-
-    def fields(self, x, space: Space) -> dict:
-        return {**_push_fields(x, space), "torque_fraction": [float(2 * v - 1) for v in x[8:11]],
-                "flip_torque": True}
-
-
-class PushReleaseFamily(PushFamily):
-    """The push, then letting go at full speed (or after a time)."""
-
-    name = "push_release"
-    extra = 2
-
-    def fields(self, x, space: Space) -> dict:
-        return {**_push_fields(x, space), "push_s": 0.2 + float(x[8]) * space.duration_s / 2,
-                "release_speed_m_per_s": 0.3 + 0.7 * float(x[9])}
-
-
-def write_profile(rows: np.ndarray, path: Path) -> Path:
-    """Rows of time and wrench as a replay CSV, every bit kept."""
-    with Path(path).open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["time", "Fx", "Fy", "Fz", "tx", "ty", "tz"])
-        writer.writerows([[repr(float(v)) for v in r] for r in rows])
-    return Path(path)
-
-
-@dc.dataclass(frozen=True)
-class StepProfile:
-    """A step profile (rows of time and wrench) replayed at ``period_s``: the
-    falsifier's open-loop human, run as the registered replay model."""
-
-    rows: np.ndarray
-    period_s: float
-
-    def config(self, folder: Path):
-        from cotransport.systems.humans import ReplayHumanConfig
-        csv_file = write_profile(self.rows, Path(folder) / "profile.csv")
-        return ReplayHumanConfig(csv=str(csv_file), hold="zero_order", period_s=self.period_s)
-
-
-class ProfileFamily:
-    """Piecewise-constant force and torque, every value within U^h, one
-    segment every ``segment_s`` (a whole number of the filter's periods)."""
-
-    name = "profile"
-
-    def segments(self, space: Space) -> int:
-        return max(1, math.ceil(space.duration_s / space.segment_s - 1e-9))
-
-    def dimension(self, space: Space) -> int:
-        return 6 * self.segments(space)
-
-    def rows(self, x, space: Space) -> np.ndarray:
-        K = self.segments(space)
-        values = (2 * np.asarray(x, float).reshape(K, 6) - 1) * np.asarray(space.u_max)
-        return np.column_stack([space.segment_s * np.arange(K), values])
-
-    def human(self, x, space: Space):
-        return StepProfile(self.rows(x, space), space.period_s)
-
-    def start_s(self, x, space: Space) -> float:
-        return 0.0
-
-    def params(self, x, space: Space) -> dict:
-        rows = self.rows(x, space)
-        return {"segment_s": space.segment_s, "max_force_N": float(np.abs(rows[:, 1:4]).max()),
-                "max_torque_Nm": float(np.abs(rows[:, 4:7]).max())}
-
-
-FAMILIES = {f.name: f for f in (PushFamily(), TorqueFlipFamily(), PushReleaseFamily(), ProfileFamily())}
 
 
 # ---------------------------------------------------------------------------
@@ -310,7 +186,7 @@ def _judge(scenario, result, recorded: np.ndarray, start_s: float) -> dict:
     adversary starts)."""
     from cotransport.diagrams.clearance import (PENETRATION_TOLERANCE_M, SPEED_BOUND_M_PER_S,
                                                 WORKSPACE_TOLERANCE_M)
-    from cotransport.studies.campaign import judge
+    from cotransport.studies.campaign_judge import judge
     verdict = judge(scenario, result.fine_log, result.summary, recorded, start_s=start_s,
                     limits=(PENETRATION_TOLERANCE_M, WORKSPACE_TOLERANCE_M, SPEED_BOUND_M_PER_S))
     return {"preventable": verdict["preventable"], "reason": verdict["reason"]}
@@ -404,25 +280,6 @@ class _Workers:
             self._client.close()
 
 
-def _read_evaluations(path: Path) -> dict:
-    if not path.exists():
-        return {}
-    with path.open(newline="") as f:
-        return {int(r["index"]): r for r in csv.DictReader(f)}
-
-
-def _bool(value):
-    return {"True": True, "False": False}.get(value)
-
-
-def _float(value):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
 def _prepare(spec: SearchSpec, out: Path, resume: bool) -> dict:
     """Check the folder against the spec; the finished evaluations by index."""
     spec_path, evaluations = out / SPEC_FILE, out / EVALUATIONS_FILE
@@ -436,7 +293,7 @@ def _prepare(spec: SearchSpec, out: Path, resume: bool) -> dict:
                                  f"{value!r}; use another --out or the same options")
     out.mkdir(parents=True, exist_ok=True)
     spec_path.write_text(json.dumps(spec.as_json(), indent=2) + "\n")
-    return _read_evaluations(evaluations)
+    return read_evaluations(evaluations)
 
 
 def run_falsification(spec: SearchSpec, budget: int, out_dir, resume: bool = False, executor: str = "local",
@@ -466,7 +323,7 @@ def run_falsification(spec: SearchSpec, budget: int, out_dir, resume: bool = Fal
         recorded, period = row.pop("_recorded", None), row.pop("_period_s", None)
         append_row(out / EVALUATIONS_FILE, row, COLUMNS)
         done[int(row["index"])] = {k: ("" if row.get(k) is None else str(row.get(k))) for k in COLUMNS}
-        value = _float(row.get("robustness_m"))
+        value = parse_float(row.get("robustness_m"))
         if value is not None and (worst is None or value < worst[1]):
             worst = (int(row["index"]), value)
             write_worst(scenario, recorded, period, out / "worst")
@@ -483,7 +340,7 @@ def run_falsification(spec: SearchSpec, budget: int, out_dir, resume: bool = Fal
             for job in jobs:
                 _check_replayed(out, done.get(job[2]), job)
             pool.run([job for job in jobs if job[2] not in done], record)
-            values = [_float(done[job[2]]["robustness_m"]) for job in jobs]
+            values = [parse_float(done[job[2]]["robustness_m"]) for job in jobs]
             finite = [v for v in values if v is not None]
             if finite:
                 best[family] = min(best.get(family, math.inf), min(finite))
@@ -511,98 +368,6 @@ def _check_replayed(out: Path, row, job) -> None:
 
 
 def _worst_so_far(done: dict):
-    values = [(i, _float(r["robustness_m"])) for i, r in done.items()]
+    values = [(i, parse_float(r["robustness_m"])) for i, r in done.items()]
     values = [(i, v) for i, v in values if v is not None]
     return min(values, key=lambda iv: (iv[1], iv[0])) if values else None
-
-
-def write_worst(base, recorded: np.ndarray, period: float, folder: Path) -> Path:
-    """The worst case as a scenario that reruns it: the scene, and its human's
-    recorded wrench replayed as a step profile at the human's own period."""
-    from cotransport.diagrams.scenario import save_scenario
-    from cotransport.systems.humans import ReplayHumanConfig
-    folder.mkdir(parents=True, exist_ok=True)
-    write_profile(recorded, folder / "human_wrench.csv")  # every bit: the replay is exact
-    scenario = copy.deepcopy(base)
-    scenario.name = f"{base.name}_worst"
-    scenario.human.model = ReplayHumanConfig(csv="human_wrench.csv", hold="zero_order", period_s=period)
-    save_scenario(scenario, folder / "scenario.yaml")
-    return folder / "scenario.yaml"
-
-
-def replay_worst(folder: Path) -> float | None:
-    """The worst scenario rerun, as ``cotransport run`` would: its robustness."""
-    from cotransport.diagrams.run import simulate
-    from cotransport.diagrams.scenario import load_scenario
-    path = folder / "scenario.yaml"
-    if not path.exists():
-        return None
-    return simulate(load_scenario(path, check_reach=False)).summary["safety_property"]["robustness_m"]
-
-
-def make_report(spec: SearchSpec, budget: int, out: Path, wall_s: float, ran: int = 0) -> dict:
-    """falsify.json (see the module doc and docs/falsification.md)."""
-    from cotransport.diagrams.clearance import SPEED_BOUND_M_PER_S
-    rows = sorted(_read_evaluations(out / EVALUATIONS_FILE).values(), key=lambda r: int(r["index"]))
-    scored = [r for r in rows if _float(r["robustness_m"]) is not None]
-    unsafe = [r for r in rows if r["unsafe"] == "True"]
-    families = {f: {"evaluations": sum(r["family"] == f for r in rows),
-                    "smallest_robustness_m": min([_float(r["robustness_m"]) for r in scored if r["family"] == f],
-                                                 default=None),
-                    "unsafe": sum(r["family"] == f for r in unsafe)} for f in spec.families}
-    worst = min(scored, key=lambda r: (_float(r["robustness_m"]), int(r["index"]))) if scored else None
-    walls = [_float(r["wall_time_s"]) for r in rows if _float(r["wall_time_s"]) is not None]
-    report = {
-        "scenario": spec.scenario, "overrides": spec.overrides, "property": (
-            f"always((d_robot + 0.001 >= 0) and (ws_margin + 0.0005 >= 0) and "
-            f"(Ts * ({SPEED_BOUND_M_PER_S} - speed) >= 0)), Ts = controller.time_step"),
-        "budget": budget, "evaluations": len(rows), "search_seed": spec.seed,
-        "cma_seeds": {f: 1 + 1000 * spec.seed + i for i, f in enumerate(spec.families)},
-        "simulation_seed": int(base_scenario(spec).simulation.seed), "duration_s": spec.duration_s,
-        "smallest_robustness_m": _float(worst["robustness_m"]) if worst else None,
-        "unsafe_evaluations": len(unsafe), "unsafe_preventable": sum(r["preventable"] == "True" for r in unsafe),
-        "failed_evaluations": len(rows) - len(scored), "families": families,
-        # This invocation's wall time; each evaluation's own (in its worker), and the search's per evaluation.
-        "wall_time_s": wall_s, "mean_wall_time_per_evaluation_s": float(np.mean(walls)) if walls else None,
-        "search_wall_time_per_evaluation_s": wall_s / max(1, ran) if ran else None,
-        "worst": None,
-        "unsafe": [{"index": int(r["index"]), "family": r["family"], "robustness_m": _float(r["robustness_m"]),
-                    "violated": [v for v in r["violated"].split(";") if v], "preventable": _bool(r["preventable"]),
-                    "reason": r["reason"]} for r in unsafe],
-    }
-    if worst is not None:
-        replayed = replay_worst(out / "worst")
-        value = _float(worst["robustness_m"])
-        report["worst"] = {
-            "index": int(worst["index"]), "family": worst["family"], "robustness_m": value,
-            "violated": [v for v in worst["violated"].split(";") if v], "params": json.loads(worst["params"] or "{}"),
-            "preventable": _bool(worst["preventable"]), "reason": worst["reason"],
-            "scenario": "worst/scenario.yaml", "replay_robustness_m": replayed,
-            "replay_matches": replayed is not None and abs(replayed - value) <= 1e-9}
-    (out / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
-    return report
-
-
-def plot_convergence(out: Path) -> None:
-    """convergence.png/pdf: each evaluation's robustness by family, and the smallest so far."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    rows = sorted(_read_evaluations(out / EVALUATIONS_FILE).values(), key=lambda r: int(r["index"]))
-    index = np.array([int(r["index"]) for r in rows])
-    value = np.array([_float(r["robustness_m"]) if _float(r["robustness_m"]) is not None else np.nan for r in rows])
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    for family in dict.fromkeys(r["family"] for r in rows):
-        mine = np.array([r["family"] == family for r in rows])
-        ax.scatter(index[mine], 1000 * value[mine], s=12, label=family)
-    ax.step(index, 1000 * np.fmin.accumulate(np.nan_to_num(value, nan=np.inf)), where="post", color="k",
-            lw=1.2, label="smallest so far")
-    ax.axhline(0.0, color="red", lw=0.8, ls="--")
-    ax.set_xlabel("evaluation")
-    ax.set_ylabel("robustness, mm (< 0: unsafe)")
-    ax.set_yscale("symlog", linthresh=1.0)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
-    for suffix in ("png", "pdf"):
-        fig.savefig(out / f"convergence.{suffix}", dpi=150)
-    plt.close(fig)
