@@ -309,8 +309,10 @@ def _sweep(args) -> int:
     print(f"{report['difference']} over {x.name} x {y.name}, {args.trials} trials a cell:")
     for cell in report["cells"]:
         d = cell["difference"]
+        number = (lambda v: "–" if v is None else f"{v:.3g}")  # no interval from too few trials
         print(f"  {x.short}={cell['x']:g} {y.short}={cell['y']:g}: "
-              + ", ".join(f"{k} {d[k]['mean']:.3g} [{d[k]['ci95'][0]:.3g}, {d[k]['ci95'][1]:.3g}]"
+              + ", ".join(f"{k} {number(d[k]['mean'])} [{number((d[k]['ci95'] or [None, None])[0])}, "
+                          f"{number((d[k]['ci95'] or [None, None])[1])}]"
                           + (" (contains 0)" if d[k]["contains_zero"] else "")
                           for k in ("success", "peak_human_force_N", "intervening_force_s")))
     print(f"wrote {args.out}/sweep.csv, sweep.json, sweep.png/pdf and cells/*/results.csv "
