@@ -227,6 +227,10 @@ def object_box_penetration(S, half, o: Obstacle) -> float:
     return float(object_box_penetrations(np.asarray(S, float)[None, :], half, o)[0])
 
 
+# Detours whose lengths differ by at most this are a tie, m (route_over_boxes).
+ROUTE_TIE_M = 1e-3
+
+
 def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: float = 0.05,
                      z_range=(0.1, np.inf), shrink_near_goal: bool = False) -> np.ndarray:
     """A route for the object's centre from start to goal over (or under) boxes.
@@ -280,7 +284,12 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
         candidates = [z for z in (over, under) if z_range[0] <= z <= z_range[1]]
         if not candidates:
             continue
-        z = min(candidates, key=lambda v: abs(v - start[2]) + abs(v - goal[2]))
+        # The shorter detour; within ROUTE_TIE_M of a tie the lower one, so that a
+        # state a few micrometres off (a measured start, rounding) picks the same.
+        cost = [abs(v - start[2]) + abs(v - goal[2]) for v in candidates]
+        z = candidates[int(np.argmin(cost))]
+        if len(candidates) == 2 and abs(cost[0] - cost[1]) <= ROUTE_TIE_M:
+            z = min(candidates)
         for t in (t_in, t_out):
             p = start + t * direction
             points.append(np.array([p[0], p[1], z]))

@@ -114,3 +114,24 @@ def test_a_goal_closer_to_a_box_than_the_margin_is_reached_straight_down_from_ab
         for t in np.linspace(0, 1, 50):
             p = a + t * (b - a)
             assert not np.all(np.abs(p - o.center) < o.half_size + half)
+
+
+def test_a_detour_within_a_millimetre_of_a_tie_is_the_lower_one_whatever_the_last_micrometres():
+    """Fig. 4's panel is as far above the path as below it: the choice fell to
+    rounding, and the UR5e as a plant (its measured start 19 um higher) took
+    the detour over the panel while its capability was certified under it,
+    and the filter held it at the certified region's ceiling for the rest of
+    the run. Within ROUTE_TIE_M the lower detour, on either side of the tie."""
+    from cotransport.systems.obstacles import ROUTE_TIE_M, route_over_boxes
+    scenario = Scenario()
+    scenario.obstacles = [ObstacleConfig(name="panel", kind="box", known_by="robot", center=[0.55, -0.2, 0.45],
+                                         size=[1.2, 0.02, 0.30])]
+    boxes = obstacle_set(scenario).all
+    half = np.array([0.3, 0.15, 0.05])
+    heights = set()
+    for dz in (-0.4 * ROUTE_TIE_M, -2e-5, 0.0, 2e-5, 0.4 * ROUTE_TIE_M):
+        route = route_over_boxes(np.array([0.55, 0.35, 0.45 + dz]), np.array([0.55, -0.55, 0.45]), boxes, half)
+        heights.add(round(float(route[1, 2]), 9))
+    assert heights == {0.2}  # under the panel (its bottom 0.30, less the half height and the 5 cm margin)
+    route = route_over_boxes(np.array([0.55, 0.35, 0.45 + 2 * ROUTE_TIE_M]), np.array([0.55, -0.55, 0.45]), boxes, half)
+    assert route[1, 2] > 0.6  # beyond the tie the shorter detour, over
