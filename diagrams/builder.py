@@ -85,7 +85,7 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, realtime: bool = F
     builder.Connect(arm.object_state, sampler.get_input_port())
     for port in arm.held_object_state:
         builder.Connect(sampler.get_output_port(), port)
-    mpc = _add_mpc(builder, scenario, task, arm.object_state, realtime)
+    mpc = _add_mpc(builder, scenario, arm.planning_task or task, arm.object_state, realtime)
     arbiter = _add_arbiter(builder, scenario, task, sampler, mpc)
     human = _add_human(builder, scenario, arm.object_state, mpc, meshcat)
     sensed = arm.sensed_human_wrench or human.GetOutputPort("human_wrench")

@@ -138,7 +138,8 @@ class DynamicArmConfig:
                         sensed_human_wrench=arm.GetOutputPort("human_wrench_estimate"),
                         joint_state=arm.GetOutputPort("arm_state"),
                         joint_positions=arm.GetOutputPort("joint_positions"),
-                        outputs={name: arm.GetOutputPort(name) for name in EXPORTED}, filter=embedded)
+                        outputs={name: arm.GetOutputPort(name) for name in EXPORTED}, filter=embedded,
+                        planning_task=None if settings is None else _within_filter_workspace(task, settings))
 
     def logged_outputs(self, task: TransportTask) -> tuple:
         return JOINT_COLUMNS + LOGGED
@@ -212,3 +213,14 @@ def _export_arm_outputs(builder, config: DynamicArmConfig, plant, arm, controlle
     positions = builder.AddNamedSystem("joint_positions", MatrixGain(np.hstack([np.eye(6), np.zeros((6, 6))])))
     builder.Connect(plant.get_state_output_port(arm), positions.get_input_port())
     builder.ExportOutput(positions.get_output_port(), "joint_positions")
+
+
+def _within_filter_workspace(task: TransportTask, settings) -> TransportTask:
+    """The task with its workspace narrowed to the embedded filter's (the
+    region where the arm's capability was certified, as the object's extent)."""
+    from cotransport.systems.obstacles import ObstacleSet
+    g = settings.geometry
+    if g.workspace_lower is None:
+        return task
+    obstacles = ObstacleSet(task.obstacles.all, g.workspace_lower, g.workspace_upper)
+    return dc.replace(task, obstacles=obstacles)

@@ -75,6 +75,11 @@ class ArmPorts:
     # dynamic arm, on its admittance's virtual object): its robot_wrench
     # inputs then take the policy's wrench, and this is the filtered one.
     filter: "FilterPorts | None" = None
+    # The task the planner plans in, when it must differ from the scenario's
+    # (the dynamic arm: the workspace narrowed to where its capability was
+    # certified, so that the plan's route stays where the filter lets the
+    # object go); None: the scenario's task.
+    planning_task: "TransportTask | None" = None
 
 
 class ArmVariant(typing.Protocol):
