@@ -414,6 +414,9 @@ def main(argv=None) -> int:
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of our output left (``| head``): not an error of the run
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

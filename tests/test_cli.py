@@ -33,3 +33,14 @@ def test_the_bench_answers_a_bad_output_file_the_same_way(out, tmp_path, capsys)
     assert main(["bench", "sim", "--out", out]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"--out {out}" in err, err
+
+
+def test_output_cut_short_by_its_reader_is_no_traceback():
+    """``cotransport check ... | true``: the reader leaves before anything is
+    written (as ``| head`` may); the command ends quietly (it was a
+    BrokenPipeError traceback, every time with ``| true``)."""
+    import subprocess
+    import sys
+    result = subprocess.run(f"{sys.executable} -m cotransport.cli check default | true", shell=True,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and "Traceback" not in result.stderr and "Error" not in result.stderr, result.stderr
