@@ -205,10 +205,7 @@ def _study(args) -> int:
         raise BadInput(str(e)) from None
     if args.trials < 1:
         raise BadInput(f"--trials: must be >= 1, got {args.trials}")
-    if args.executor not in ("local", "dask"):
-        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
-    if args.duration is not None and args.duration <= 0:
-        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    _check_execution(args)
     overrides = _parse_set(args.set)
     for key in ("controller.policy", "controller.safety_filter"):
         if key in overrides:
@@ -242,16 +239,21 @@ def _seeds(text: str, option: str) -> list:
     return seeds
 
 
+def _check_execution(args, duration: bool = True) -> None:
+    """Where the trials run (--executor) and, for studies, the cap on each (--duration)."""
+    if args.executor not in ("local", "dask"):
+        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    if duration and args.duration is not None and args.duration <= 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+
+
 def _calibrate(args) -> int:
     from cotransport.studies.calibrate import CalibrationSpec, run_calibration
     from cotransport.studies.population import PopulationError
     seeds = _seeds(args.seeds, "--seeds")
     predict = _seeds(args.predict_seeds, "--predict-seeds") if args.predict_seeds else []
     rungs = _seeds(args.rungs, "--rungs")
-    if args.executor not in ("local", "dask"):
-        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
-    if args.duration is not None and args.duration <= 0:
-        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    _check_execution(args)
     _population(args.population)  # a bad file fails here, with its own message
     spec = CalibrationSpec(population=args.population, seeds=tuple(seeds), rungs=tuple(rungs),
                            evaluations=args.evaluations, scenes=args.scenes, duration_s=args.duration,
@@ -291,10 +293,7 @@ def _sweep(args) -> int:
         raise BadInput(str(e)) from None
     if args.trials < 1:
         raise BadInput(f"--trials: must be >= 1, got {args.trials}")
-    if args.executor not in ("local", "dask"):
-        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
-    if args.duration is not None and args.duration <= 0:
-        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    _check_execution(args)
     overrides = _parse_set(args.set)
     population = _population(args.population)
     try:
@@ -364,8 +363,7 @@ def _check(args) -> int:
 def _falsify(args) -> int:
     from cotransport.diagrams.scenario import ScenarioError, shipped_scenario
     from cotransport.studies.falsify import SearchSpec, run_falsification
-    if args.executor not in ("local", "dask"):
-        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    _check_execution(args, duration=False)  # the search checks its own run length
     if args.workers is not None and args.workers < 1:
         raise BadInput(f"--workers: must be >= 1, got {args.workers}")
     path = Path(args.scenario) if args.scenario else shipped_scenario("default")

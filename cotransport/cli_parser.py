@@ -67,11 +67,7 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     calibrate.add_argument("--scenes", default="paper", help="the scene distribution (paper or default)")
     calibrate.add_argument("--name", default="paper_calibrated", help="the fitted population's name")
     calibrate.add_argument("--out", default="runs/calibrate")
-    calibrate.add_argument("--resume", action="store_true", help="finish the calibration in --out")
-    calibrate.add_argument("--executor", default="local", help="local (processes) or dask")
-    calibrate.add_argument("--scheduler", help="a dask.distributed scheduler address")
-    calibrate.add_argument("--workers", type=int, help="local processes (default: all cores)")
-    calibrate.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
+    _add_trial_execution(calibrate, "calibration")
     sweep = sub.add_parser("sweep", help="the paired difference of two configurations over a grid of two parameters")
     sweep.add_argument("--x", required=True, metavar="NAME=v1,v2,...",
                        help="population.FIELD.HYPER, scenes.OPTION or a scenario field, and its values")
@@ -84,11 +80,7 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     sweep.add_argument("--population", metavar="FILE", help="draw each trial's human from this population")
     sweep.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a field of every trial")
     sweep.add_argument("--out", default="runs/sweep")
-    sweep.add_argument("--resume", action="store_true", help="finish the sweep in --out")
-    sweep.add_argument("--executor", default="local", help="local (processes) or dask")
-    sweep.add_argument("--scheduler", help="a dask.distributed scheduler address")
-    sweep.add_argument("--workers", type=int, help="local processes (default: all cores)")
-    sweep.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
+    _add_trial_execution(sweep, "sweep")
     campaign = sub.add_parser("campaign", help="scripted adversarial humans against the controller")
     campaign.add_argument("--policies", default="trust_safe_stop+barrier,trust_safe_stop,mpc_only",
                           help="configurations, as for study")
@@ -129,3 +121,12 @@ def build_parser(description: str) -> argparse.ArgumentParser:
                          help="search spaces: push, torque_flip, push_release, profile")
     falsify.add_argument("--popsize", type=int, default=0, help="CMA-ES population (0: its default, at most 12)")
     return parser
+
+
+def _add_trial_execution(parser, what: str) -> None:
+    """--resume, --executor, --scheduler, --workers, --duration of a command that runs studies' trials."""
+    parser.add_argument("--resume", action="store_true", help=f"finish the {what} in --out")
+    parser.add_argument("--executor", default="local", help="local (processes) or dask")
+    parser.add_argument("--scheduler", help="a dask.distributed scheduler address")
+    parser.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    parser.add_argument("--duration", type=float, help="cap each trial at this many seconds (default: T)")
