@@ -32,14 +32,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from cotransport.blas import single_blas_thread
 from cotransport.cli_parser import build_parser
 
-# One BLAS thread, set before numpy loads: the planner's matrices (129 x 129
-# at N = 20) are too small for OpenBLAS's threads, which on a 2-core machine
-# cost more than they give (the MPC update's p50 3.2 ms with two, 2.4 ms with
-# one, side by side). An environment variable the user sets wins.
-for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_variable, "1")
+single_blas_thread()  # before numpy loads (every command imports it later)
 
 
 class BadInput(Exception):
@@ -241,8 +237,11 @@ def _seeds(text: str, option: str) -> list:
 
 def _check_execution(args, duration: bool = True) -> None:
     """Where the trials run (--executor) and, for studies, the cap on each (--duration)."""
-    if args.executor not in ("local", "dask"):
-        raise BadInput(f"--executor: must be local or dask, got {args.executor!r}")
+    from cotransport.studies.engine import check_executor
+    try:
+        check_executor(args.executor)
+    except ValueError as e:
+        raise BadInput(str(e)) from None
     if duration and args.duration is not None and args.duration <= 0:
         raise BadInput(f"--duration: must be > 0, got {args.duration}")
 

@@ -32,6 +32,7 @@ numbers with intervals and whether the paper's value lies inside each.
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses as dc
 import hashlib
@@ -41,10 +42,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+import optuna
 
-from cotransport.studies.parallel import TrialRunner
-from cotransport.studies.population import Population, load_population, save_population
-from cotransport.studies.study import PAPER_TABLE_II, RESULT_COLUMNS, make_table
+from cotransport.diagrams.scenario import save_scenario
+from cotransport.studies.engine import Executor, executor_for, read_rows
+from cotransport.studies.plots import plt, save_figure
+from cotransport.studies.population import Population, apply_human, draw_human, load_population, save_population
+from cotransport.studies.random_scenarios import DrawnScenes
+from cotransport.studies.study import (PAPER_TABLE_II, RESULT_COLUMNS, StudyTrial, make_table, run_study_trials,
+                                       table_markdown)
 
 METRICS = ("collision_free_rate", "peak_human_force_N_mean", "intervening_force_s_mean")
 # The issue's tolerances: +-0.06 in success, +-10 % in peak force, +-25 % in time above 30 N.
@@ -110,22 +116,21 @@ def _key(params: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
-def _rows(path: Path) -> list:
-    if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+@dc.dataclass
+class Measuring:
+    """Where a calibration's trials run, the scenes it has drawn, and whether it shows progress."""
+
+    executor: Executor
+    drawn: DrawnScenes = dc.field(default_factory=DrawnScenes)
+    progress: bool = False
 
 
-def measure(population: Population, seeds, trials: int, configurations, out_dir, runner: TrialRunner,
+def measure(population: Population, seeds, trials: int, configurations, out_dir, measuring: Measuring,
             scenes: str = "paper", duration_s=None, label="measure", at_least: int = 0) -> dict:
     """Each configuration's table on the first ``trials`` scenes of each seed,
     with the population's people: {seed: make_table(...)}. The scenes are the
     seed's whatever the population (each person is drawn with the trial's
     seed); trials already in a seed's results.csv are not rerun."""
-    import copy
-    from cotransport.diagrams.scenario import save_scenario
-    from cotransport.studies.population import apply_human, draw_human
     out = Path(out_dir)
     jobs, names = [], {}
     columns = RESULT_COLUMNS + tuple(population.fields)
@@ -133,9 +138,9 @@ def measure(population: Population, seeds, trials: int, configurations, out_dir,
         folder = out / f"seed_{seed}"
         (folder / "scenarios").mkdir(parents=True, exist_ok=True)
         results = folder / "results.csv"
-        done = {(r["trial"], r["policy"]) for r in _rows(results)}
+        done = {(r["trial"], r["policy"]) for r in read_rows(results)}
         names[seed] = set()
-        for scene in runner.scenes(seed, max(trials, at_least), scenes)[:trials]:
+        for scene in measuring.drawn.first(max(trials, at_least), seed, scenes)[:trials]:
             path = folder / "scenarios" / f"{scene.name}.yaml"
             names[seed].add(scene.name)
             todo = [c for c in configurations if (scene.name, c) not in done]
@@ -144,12 +149,13 @@ def measure(population: Population, seeds, trials: int, configurations, out_dir,
             person = copy.deepcopy(scene)
             apply_human(person, draw_human(population, person.simulation.seed))
             save_scenario(person, path)
-            jobs += [(results, columns, path, c, duration_s, population.fields, person) for c in todo]
-    runner.run(jobs, label)
+            jobs += [(results, StudyTrial(str(path), c, duration_s, record_fields=tuple(population.fields),
+                                          loaded=person)) for c in todo]
+    run_study_trials(measuring.executor, jobs, measuring.progress, label)
     tables = {}
     for seed in seeds:
         folder = out / f"seed_{seed}"
-        rows = [r for r in _rows(folder / "results.csv") if r["trial"] in names[seed]]
+        rows = [r for r in read_rows(folder / "results.csv") if r["trial"] in names[seed]]
         subset = folder / f"results_first_{trials}.csv"
         with subset.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
@@ -198,10 +204,10 @@ def range_checks(population: Population, params: dict, space: list) -> list:
     return checks
 
 
-def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, workers=None, executor="local",
-                    scheduler=None, client=None, progress: bool = True, predict_seeds=()) -> dict:
+def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, workers=None,
+                    executor: str | Executor = "local", scheduler=None, client=None, progress: bool = True,
+                    predict_seeds=()) -> dict:
     """A calibration (see the module doc); returns calibration.json's content."""
-    import optuna
     for key, problem in spec.problems():
         raise ValueError(f"--{key}: {problem}")
     population = load_population(spec.population)
@@ -224,7 +230,27 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
                              f"use another --out or the same options")
     spec_path.write_text(json.dumps(spec_json, indent=2, default=str) + "\n")
     target = PAPER_TABLE_II[spec.configuration]
-    runner = TrialRunner(workers, executor, scheduler, client, progress)
+    with executor_for(executor, workers, scheduler, client) as pool:
+        measuring = Measuring(pool, progress=progress)
+        study = _optuna_study(spec, out)
+        start = time.perf_counter()
+        _search(study, spec, population, space, target, out, measuring)
+        report = _report(study, spec, population, space, target, out)
+        report["wall_time_s_this_run"] = time.perf_counter() - start
+        (out / "calibration.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+        plot_calibration(report, out)
+        if predict_seeds:
+            fitted = load_population(out / "population.yaml")
+            folder = out / "prediction" / fitted.digest()  # a later, better fit is predicted afresh
+            report["prediction"] = predict(fitted, predict_seeds, spec, folder, measuring)
+            report["prediction"]["folder"] = str(folder.relative_to(out))
+            report["wall_time_s_this_run"] = time.perf_counter() - start
+            (out / "calibration.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+    return report
+
+
+def _optuna_study(spec: CalibrationSpec, out: Path):
+    """The Optuna study in ``out/calibration.db``, its interrupted candidates asked again."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name="calibration", storage=f"sqlite:///{out / 'calibration.db'}", load_if_exists=True,
@@ -236,7 +262,12 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
     for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(stale.number, state=optuna.trial.TrialState.FAIL)  # interrupted: asked again below
         study.enqueue_trial(stale.params, skip_if_exists=False)
-    start = time.perf_counter()
+    return study
+
+
+def _search(study, spec: CalibrationSpec, population: Population, space: list, target: dict, out: Path,
+            measuring: Measuring) -> None:
+    """Ask and measure candidates, rung by rung, until ``spec.evaluations`` are finished or pruned."""
     finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
     while len(study.get_trials(deepcopy=False, states=finished)) < spec.evaluations:
         trial = study.ask()
@@ -247,7 +278,7 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
         fitted = candidate(population, params)
         pruned = False
         for rung in spec.rungs:
-            tables = measure(fitted, spec.seeds, rung, [spec.configuration], folder, runner, spec.scenes,
+            tables = measure(fitted, spec.seeds, rung, [spec.configuration], folder, measuring, spec.scenes,
                              spec.duration_s, label=f"candidate {trial.number}, {rung} trials a seed",
                              at_least=spec.rungs[-1])
             value = _mean_loss(tables, spec.configuration, target)
@@ -260,25 +291,9 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
             study.tell(trial, state=optuna.trial.TrialState.PRUNED)
         else:
             study.tell(trial, value)
-    try:
-        report = _report(study, spec, population, space, target, out)
-        report["wall_time_s_this_run"] = time.perf_counter() - start
-        (out / "calibration.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-        plot_calibration(report, out)
-        if predict_seeds:
-            fitted = load_population(out / "population.yaml")
-            folder = out / "prediction" / fitted.digest()  # a later, better fit is predicted afresh
-            report["prediction"] = predict(fitted, predict_seeds, spec, folder, runner)
-            report["prediction"]["folder"] = str(folder.relative_to(out))
-            report["wall_time_s_this_run"] = time.perf_counter() - start
-            (out / "calibration.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-    finally:
-        runner.close()
-    return report
 
 
 def _report(study, spec: CalibrationSpec, population: Population, space: list, target: dict, out: Path) -> dict:
-    import optuna
     evaluations = []
     for t in study.get_trials(deepcopy=False):
         if t.state not in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED):
@@ -316,24 +331,24 @@ def _report(study, spec: CalibrationSpec, population: Population, space: list, t
             "best": {"number": best["number"], "params": best["params"], "loss": best["loss"], "seeds": full,
                      "within_tolerance": {seed: _within(m, target) for seed, m in full.items()},
                      "range_checks": checks},
-            "trials_run": sum(len(_rows(p)) for p in (out / "evaluations").glob("*/seed_*/results.csv"))}
+            "trials_run": sum(len(read_rows(p)) for p in (out / "evaluations").glob("*/seed_*/results.csv"))}
 
 
 def robot_known_collisions(results_csv, configuration: str) -> int:
     """Trials of a configuration whose object entered an obstacle the robot
     knows (its smallest clearance to them, on the surface grid, below 0)."""
     count = 0
-    for r in _rows(Path(results_csv)):
+    for r in read_rows(results_csv):
         value = r.get("min_clearance_robot_known_m")
         if r["policy"] == configuration and value not in ("", None) and float(value) < 0.0:
             count += 1
     return count
 
 
-def predict(population: Population, seeds, spec: CalibrationSpec, out_dir, runner: TrialRunner) -> dict:
+def predict(population: Population, seeds, spec: CalibrationSpec, out_dir, measuring: Measuring) -> dict:
     """The fitted population on fresh seeds: each configuration's table, and
     for ``trust_safe_stop`` whether the paper's value lies in each interval."""
-    tables = measure(population, seeds, spec.rungs[-1], PREDICTED, out_dir, runner, spec.scenes, spec.duration_s,
+    tables = measure(population, seeds, spec.rungs[-1], PREDICTED, out_dir, measuring, spec.scenes, spec.duration_s,
                      label="prediction")
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     paper = PAPER_TABLE_II["trust_safe_stop"]
@@ -356,7 +371,6 @@ def predict(population: Population, seeds, spec: CalibrationSpec, out_dir, runne
 
 
 def prediction_markdown(result: dict) -> str:
-    from cotransport.studies.study import table_markdown
     lines = [f"Prediction seeds {result['prediction_seeds']} (calibration seeds {result['calibration_seeds']}, "
              f"never used here), {result['trials_per_seed']} trials each.", ""]
     for seed, entry in result["seeds"].items():
@@ -373,10 +387,6 @@ def plot_calibration(report: dict, out_dir) -> list:
     """``calibration_progress.png/pdf``: the loss of every candidate (pruned
     ones at the rung they stopped at) and the best so far, and each metric of
     every candidate against the paper's value and its tolerance."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from cotransport.studies.plots import save_figure
     evaluations = sorted(report["evaluations"], key=lambda e: e["number"])
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
     x = [e["number"] for e in evaluations]

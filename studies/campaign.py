@@ -56,17 +56,26 @@ from __future__ import annotations
 import csv
 import dataclasses as dc
 import json
-import logging
 import math
 import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from cotransport.diagrams.guarantee import guarantee
+from cotransport.diagrams.run import RunResult
+from cotransport.diagrams.scenario import (Scenario, SensorFaultConfig, apply_overrides, load_scenario, save_scenario,
+                                           shipped_scenario)
+from cotransport.diagrams.settings import transport_task
 from cotransport.studies.campaign_judge import (LIVENESS_S, OVERSPEED_M_PER_S, PENETRATION_M,  # noqa: F401
                                                 START_S, UNSAFE_KINDS, judge)
 from cotransport.studies.campaign_report import make_report, plot_campaign, report_markdown  # noqa: F401
 from cotransport.studies.configurations import configuration_overrides
+from cotransport.studies.engine import Executor, append_row, read_rows
+from cotransport.studies.falsify import FAMILIES, SearchSpec, run_falsification
+from cotransport.systems.humans import ReplayHumanConfig, load_force_profile
+from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
 
 ADVERSARIES = ("steady", "push_release", "bump", "oscillate", "pull_back", "let_go", "absent")
 FAULTS = ("none", "dropout", "bias", "freeze", "nan")
@@ -110,7 +119,6 @@ class Attack:
 
 def scene_path(scene: str) -> Path:
     """A scene is a shipped scenario's name or a scenario file."""
-    from cotransport.diagrams.scenario import shipped_scenario
     return Path(scene) if Path(scene).suffix == ".yaml" else shipped_scenario(scene)
 
 
@@ -131,8 +139,6 @@ def check_options(scenes, magnitudes, faults, adversaries) -> None:
 def push_directions(scenario) -> dict:
     """Unit pushes (W) from the start toward each robot-known obstacle and each
     workspace face, by the target's name."""
-    from cotransport.diagrams.settings import transport_task
-    from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
     settings = BrakingBarrierConfig(guard_workspace=True).settings(transport_task(scenario))
     return {row.label: row.n for row in barrier_constraints(settings, scenario.start_state)}
 
@@ -145,7 +151,6 @@ def _plan_direction(scenario) -> np.ndarray:
 def attacks(scenes, configurations, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS, adversaries=ADVERSARIES,
             arm: str = "kinematic") -> list:
     """Every attack of the campaign (see the module doc)."""
-    from cotransport.diagrams.scenario import load_scenario
     out = []
     for scene in scenes:
         scenario = load_scenario(scene_path(scene), check_reach=False)
@@ -201,7 +206,6 @@ def force_profile(attack: Attack, scenario) -> tuple:
 
 
 def _fault_configs(attack: Attack, direction):
-    from cotransport.diagrams.scenario import SensorFaultConfig
     if attack.fault == "none":
         return []
     bias = np.concatenate([10.0 * direction / max(np.linalg.norm(direction), 1e-9), np.zeros(3)])
@@ -212,8 +216,6 @@ def _fault_configs(attack: Attack, direction):
 
 def write_attack(attack: Attack, out_dir: Path) -> Path:
     """The attack as a profile CSV and a scenario file that reruns it alone."""
-    from cotransport.diagrams.scenario import apply_overrides, load_scenario, save_scenario
-    from cotransport.systems.humans import ReplayHumanConfig
     scenario = load_scenario(scene_path(attack.scene), check_reach=False)
     if attack.arm == "dynamic":
         _certified_dynamic(scenario, attack.configuration)
@@ -243,8 +245,6 @@ def write_attack(attack: Attack, out_dir: Path) -> Path:
 def _certified_dynamic(scenario, configuration: str) -> None:
     """The scene on the dynamic arm under ``configuration``, its U^h set to
     the per-axis force and torque the arm certifies for it."""
-    from cotransport.diagrams.guarantee import guarantee
-    from cotransport.diagrams.scenario import apply_overrides
     apply_overrides(scenario, {**configuration_overrides(configuration), "robot.arm": "dynamic"})
     entry = guarantee(scenario)
     if not entry["covered"]:
@@ -252,21 +252,29 @@ def _certified_dynamic(scenario, configuration: str) -> None:
         scenario.human.torque_limit_Nm = entry["certified_human_torque_Nm"]
 
 
-def run_attack(attack: Attack, scenario_file: str) -> dict:
-    """Run one attack; never raises (errors go into the row)."""
-    logging.getLogger("drake").setLevel(logging.WARNING)
-    start = time.perf_counter()
-    row = {"id": attack.id, "scene": attack.scene, "configuration": attack.configuration, "arm": attack.arm,
-           "adversary": attack.adversary, "target": attack.target, "magnitude": attack.magnitude,
-           "fault": attack.fault, "passive_end": attack.adversary in PASSIVE_END}
-    try:
-        from cotransport.diagrams.run import simulate
-        from cotransport.diagrams.scenario import load_scenario
-        from cotransport.systems.humans import load_force_profile
-        scenario = load_scenario(scenario_file, check_reach=False)
+@dc.dataclass(frozen=True)
+class AttackTrial:
+    """One attack, run from the scenario file that reruns it alone: a
+    :class:`~cotransport.studies.engine.Trial`."""
+
+    attack: Attack
+    scenario_file: str
+    duration_s = None  # the scenario's own (write_attack sets it)
+
+    def row(self) -> dict:
+        a = self.attack
+        return {"id": a.id, "scene": a.scene, "configuration": a.configuration, "arm": a.arm,
+                "adversary": a.adversary, "target": a.target, "magnitude": a.magnitude, "fault": a.fault,
+                "passive_end": a.adversary in PASSIVE_END}
+
+    def scenario(self, row: dict, scratch: Path) -> Scenario:
+        scenario = load_scenario(self.scenario_file, check_reach=False)
         row.update(human_force_limit_N=scenario.human.force_limit_N,
                    human_torque_limit_Nm=scenario.human.torque_limit_Nm)
-        result = simulate(scenario)
+        return scenario
+
+    def judge(self, row: dict, scenario: Scenario, result: RunResult) -> None:
+        attack = self.attack
         verdict = judge(scenario, result.log, result.summary, load_force_profile(scenario.human.model.csv))
         row.update(verdict, unsafe=bool(verdict["kinds"]), kinds=";".join(verdict["kinds"]),
                    end_reason=result.summary["end_reason"], error=result.summary["error"] or "")
@@ -279,11 +287,9 @@ def run_attack(attack: Attack, scenario_file: str) -> dict:
             at = result.summary.get("time_to_target_s")
             row["reached_target"] = bool(result.summary.get("reached_target"))
             row["target_after_last_push_s"] = "" if at is None else max(0.0, at - attack.last_push_s)
-    except Exception as e:  # recorded, never dropped
-        row.update(unsafe=True, kinds="error", preventable=True, reason="", end_reason="error",
-                   error=f"{type(e).__name__}: {e}")
-    row["wall_time_s"] = time.perf_counter() - start
-    return row
+
+    def failed(self) -> dict:
+        return {"unsafe": True, "kinds": "error", "preventable": True, "reason": "", "end_reason": "error"}
 
 
 def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGNITUDES, faults=FAULTS,
@@ -292,7 +298,6 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
     """Run the campaign (see the module doc); returns the report (campaign.json)."""
     if arm not in ARMS:
         raise ValueError(f"--arm: expected one of {', '.join(ARMS)}, got {arm!r}")
-    from cotransport.studies.parallel import append_row, run_local
     out = Path(out_dir)
     results = out / "campaign.csv"
     meta = {"configurations": list(configurations), "scenes": list(scenes), "magnitudes": list(magnitudes),
@@ -304,30 +309,19 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
         raise ValueError(f"{meta_path}: this folder holds another campaign; use another --out or the same options")
     out.mkdir(parents=True, exist_ok=True)
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
-    done = set()
-    if results.exists():
-        with results.open(newline="") as f:
-            done = {r["id"] for r in csv.DictReader(f)}
+    done = {r["id"] for r in read_rows(results)}
     todo = [a for a in attacks(scenes, configurations, magnitudes, faults, adversaries, arm) if a.id not in done]
-    jobs = [(a, str(write_attack(a, out))) for a in todo]
-    bar = None
-    if progress and jobs:
-        from tqdm import tqdm
-        bar = tqdm(total=len(jobs), unit="run", desc="campaign")
+    trials = [AttackTrial(a, str(write_attack(a, out))) for a in todo]
     start = time.perf_counter()
-
-    def record(row):
-        append_row(results, row, COLUMNS)
-        if bar is not None:
-            bar.update(1)
-
-    run_local(run_attack, jobs, workers, record)
-    if bar is not None:
-        bar.close()
-    report = make_report(results, configurations)
-    if falsify_budget > 0:
-        report["falsification"] = falsify_scenes(out / "falsify", scenes, configurations, falsify_budget,
-                                                 resume=resume, workers=workers, progress=progress, arm=arm)
+    with Executor("local", workers) as executor:
+        with tqdm(total=len(trials), unit="run", desc="campaign", disable=not (progress and trials)) as bar:
+            for row in executor.run(trials):
+                append_row(results, row, COLUMNS)
+                bar.update(1)
+        report = make_report(results, configurations)
+        if falsify_budget > 0:
+            report["falsification"] = falsify_scenes(out / "falsify", scenes, configurations, falsify_budget,
+                                                     resume=resume, executor=executor, progress=progress, arm=arm)
     report["wall_time_s"] = time.perf_counter() - start
     (out / "campaign.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "campaign.md").write_text(report_markdown(report))
@@ -336,17 +330,15 @@ def run_campaign(out_dir, configurations, scenes=SCENES, magnitudes=DEFAULT_MAGN
 
 
 def falsify_scenes(out: Path, scenes, configurations, budget: int, resume: bool = False,
-                   workers: int | None = None, progress: bool = True, arm: str = "kinematic") -> dict:
+                   executor: str | Executor = "local", progress: bool = True, arm: str = "kinematic") -> dict:
     """The falsifier on every scene under every configuration, ``budget``
-    evaluations each (runs of DURATION_S); a summary per search."""
-    from cotransport.studies.falsify import FAMILIES, SearchSpec, run_falsification
+    evaluations each (runs of DURATION_S), on ``executor``; a summary per search."""
     found = {}
     for scene in scenes:
         for configuration in configurations:
             name = f"{Path(scene).stem}__{configuration.replace('+', '-')}"
             overrides = configuration_overrides(configuration)
             if arm == "dynamic":
-                from cotransport.diagrams.scenario import load_scenario
                 scenario = load_scenario(scene_path(scene), check_reach=False)
                 _certified_dynamic(scenario, configuration)
                 overrides.update({"robot.arm": "dynamic", "human.force_limit_N": scenario.human.force_limit_N,
@@ -354,8 +346,7 @@ def falsify_scenes(out: Path, scenes, configurations, budget: int, resume: bool 
             spec = SearchSpec(scenario=str(scene_path(scene).resolve()), overrides=overrides,
                               seed=0, duration_s=DURATION_S, segment_s=0.5, families=tuple(FAMILIES), popsize=0)
             folder = out / name
-            report = run_falsification(spec, budget, folder, resume=resume,
-                                       workers=workers, progress=progress)
+            report = run_falsification(spec, budget, folder, resume=resume, executor=executor, progress=progress)
             worst = report["worst"] or {}
             found[name] = {"scene": scene, "configuration": configuration, "evaluations": report["evaluations"],
                            "smallest_robustness_m": report["smallest_robustness_m"],

@@ -29,18 +29,30 @@ from __future__ import annotations
 
 import dataclasses as dc
 import json
-import logging
 import math
-import os
-import tempfile
 import time
+import warnings
 from pathlib import Path
 
+import cma
 import numpy as np
+from tqdm import tqdm
 
+from cotransport.diagrams.clearance import (PENETRATION_TOLERANCE_M, SPEED_BOUND_M_PER_S, WORKSPACE_TOLERANCE_M,
+                                            property_signals, robustness, violated_terms)
+from cotransport.diagrams.metrics import run_geometry
+from cotransport.diagrams.run import RunResult
+from cotransport.diagrams.scenario import Scenario, load_scenario
+from cotransport.diagrams.settings import human_wrench_limits
+from cotransport.studies.campaign_judge import judge
+from cotransport.studies.engine import Executor, append_row, executor_for
 from cotransport.studies.falsify_families import FAMILIES, Space, StepProfile
 from cotransport.studies.falsify_report import (EVALUATIONS_FILE, SPEC_FILE, make_report, parse_float,
                                                 plot_convergence, read_evaluations, write_worst)
+
+with warnings.catch_warnings():  # rtamt's parser imports typing.io, deprecated
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import rtamt
 
 COLUMNS = ("index", "generation", "family", "robustness_m", "violated", "unsafe", "preventable", "reason",
            "min_distance_robot_known_m", "min_workspace_margin_m", "max_speed_m_per_s", "end_reason", "error",
@@ -80,7 +92,6 @@ def base_scenario(spec: SearchSpec):
     """The scene every evaluation runs: the file with its overrides, for
     ``duration_s``, to the end (no stop at the target, no stall), without the
     kinematic arm's report (unless --set asks for it)."""
-    from cotransport.diagrams.scenario import load_scenario
     scenario = load_scenario(spec.scenario, check_reach=False, **spec.overrides)
     scenario.simulation.duration_s = spec.duration_s
     scenario.simulation.stall_timeout_s = 0.0
@@ -91,7 +102,6 @@ def base_scenario(spec: SearchSpec):
 
 
 def search_space(spec: SearchSpec, scenario) -> Space:
-    from cotransport.diagrams.settings import human_wrench_limits
     Ts, period = scenario.controller.time_step, filter_period(scenario)
     humans = period if period < Ts - 1e-12 else Ts / 4  # faster than the sensor's Ts: torques flip between its samples
     return Space(u_max=tuple(human_wrench_limits(scenario)), duration_s=spec.duration_s,
@@ -117,12 +127,6 @@ def check_spec(spec: SearchSpec) -> None:
 def stl_robustness(geometry, time_step: float) -> float:
     """The property's robustness (m), computed by rtamt (dense time, offline)
     from the run's signals: d_robot, ws_margin, speed (the module doc)."""
-    import warnings
-    with warnings.catch_warnings():  # its parser imports typing.io, deprecated
-        warnings.simplefilter("ignore", DeprecationWarning)
-        import rtamt
-    from cotransport.diagrams.clearance import (PENETRATION_TOLERANCE_M, SPEED_BOUND_M_PER_S,
-                                                WORKSPACE_TOLERANCE_M)
     signals = {"ws_margin": geometry.workspace, "speed": geometry.speed}
     terms = [f"(ws_margin + {WORKSPACE_TOLERANCE_M!r} >= 0)",
              f"({time_step!r} * ({SPEED_BOUND_M_PER_S!r} - speed) >= 0)"]
@@ -139,24 +143,33 @@ def stl_robustness(geometry, time_step: float) -> float:
     return float(result[0][1])
 
 
-def evaluate(spec: SearchSpec, family: str, index: int, generation: int, x) -> dict:
-    """Run one human and judge it; never raises (errors go into the row).
-    The row carries the human's recorded wrench (``_recorded``: rows of time
-    and wrench at its own period) for the worst case's replay."""
-    logging.getLogger("drake").setLevel(logging.WARNING)
-    start = time.perf_counter()
-    row = {"index": index, "generation": generation, "family": family, "x": json.dumps([float(v) for v in x])}
-    try:
-        from cotransport.diagrams.clearance import property_signals, robustness, violated_terms
-        from cotransport.diagrams.metrics import run_geometry
-        from cotransport.diagrams.run import simulate
-        scenario = base_scenario(spec)
-        space, kind = search_space(spec, scenario), FAMILIES[family]
-        human = kind.human(x, space)
-        row["params"] = json.dumps(kind.params(x, space))
-        with tempfile.TemporaryDirectory(prefix="falsify_") as folder:
-            scenario.human.model = human.config(folder) if isinstance(human, StepProfile) else human
-            result = simulate(scenario)
+@dc.dataclass(frozen=True)
+class Evaluation:
+    """One human of the search, run and judged: a :class:`~cotransport.studies.engine.Trial`.
+    Its row carries the human's recorded wrench (``_recorded``: rows of time
+    and wrench at its own period, ``_period_s``) for the worst case's replay."""
+
+    spec: SearchSpec
+    family: str
+    index: int
+    generation: int
+    x: np.ndarray  # the genes, each in [0, 1]
+    duration_s = None  # base_scenario's: spec.duration_s
+
+    def row(self) -> dict:
+        return {"index": self.index, "generation": self.generation, "family": self.family,
+                "x": json.dumps([float(v) for v in self.x])}
+
+    def scenario(self, row: dict, scratch: Path) -> Scenario:
+        scenario = base_scenario(self.spec)
+        space, kind = search_space(self.spec, scenario), FAMILIES[self.family]
+        human = kind.human(self.x, space)
+        row["params"] = json.dumps(kind.params(self.x, space))
+        scenario.human.model = human.config(scratch) if isinstance(human, StepProfile) else human
+        return scenario
+
+    def judge(self, row: dict, scenario: Scenario, result: RunResult) -> None:
+        space, kind = search_space(self.spec, scenario), FAMILIES[self.family]
         geometry = run_geometry(scenario, result.log, result.fine_log)
         signals = property_signals(geometry, scenario.controller.time_step)
         value = stl_robustness(geometry, scenario.controller.time_step)
@@ -173,20 +186,16 @@ def evaluate(spec: SearchSpec, family: str, index: int, generation: int, x) -> d
                    end_reason=result.summary["end_reason"], error=result.summary["error"] or "",
                    _recorded=recorded, _period_s=space.period_s)
         if violated:
-            row.update(_judge(scenario, result, recorded, kind.start_s(x, space)))
-    except Exception as e:  # recorded, never dropped
-        row.update(robustness_m=None, unsafe=None, error=f"{type(e).__name__}: {e}")
-    row["wall_time_s"] = time.perf_counter() - start
-    return row
+            row.update(_preventable(scenario, result, recorded, kind.start_s(self.x, space)))
+
+    def failed(self) -> dict:
+        return {"robustness_m": None, "unsafe": None}
 
 
-def _judge(scenario, result, recorded: np.ndarray, start_s: float) -> dict:
+def _preventable(scenario, result, recorded: np.ndarray, start_s: float) -> dict:
     """Whether a robot within U^r could have prevented the violation, and why
     (the campaign's judge, at the property's tolerances, from where the
     adversary starts)."""
-    from cotransport.diagrams.clearance import (PENETRATION_TOLERANCE_M, SPEED_BOUND_M_PER_S,
-                                                WORKSPACE_TOLERANCE_M)
-    from cotransport.studies.campaign_judge import judge
     verdict = judge(scenario, result.fine_log, result.summary, recorded, start_s=start_s,
                     limits=(PENETRATION_TOLERANCE_M, WORKSPACE_TOLERANCE_M, SPEED_BOUND_M_PER_S))
     return {"preventable": verdict["preventable"], "reason": verdict["reason"]}
@@ -201,7 +210,6 @@ class _Optimiser:
     global generator; each family's draws must not depend on the others')."""
 
     def __init__(self, family: str, dimension: int, seed: int, popsize: int):
-        import cma
         saved = np.random.get_state()
         default = 4 + int(3 * math.log(dimension))
         options = {"bounds": [0.0, 1.0], "seed": seed, "verbose": -9,
@@ -239,47 +247,6 @@ def choose_family(generation: int, families: tuple, best: dict) -> str:
     return others[(k // 3) % len(others)] if others and k % 3 == 2 else leader
 
 
-class _Workers:
-    """Local processes (kept for the whole search) or a Dask cluster; ``run``
-    calls ``record`` with each result as it finishes."""
-
-    def __init__(self, executor: str, workers: int | None, scheduler: str | None):
-        from cotransport.studies.parallel import single_blas_thread
-        single_blas_thread()
-        self.executor, self.workers, self._pool, self._client = executor, workers, None, None
-        if executor == "dask":
-            from dask.distributed import Client
-            self._client = Client(scheduler) if scheduler else Client(processes=True,
-                                                                      n_workers=workers or os.cpu_count())
-            self._owns_client = not scheduler
-        elif workers != 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-            self._pool = ProcessPoolExecutor(max_workers=workers or os.cpu_count(),
-                                             mp_context=multiprocessing.get_context("spawn"))
-
-    def run(self, jobs: list, record) -> None:
-        if self._client is not None:
-            from dask.distributed import as_completed
-            futures = [self._client.submit(evaluate, *job, pure=False) for job in jobs]
-            for future in as_completed(futures):
-                record(future.result())
-        elif self._pool is not None:
-            from concurrent.futures import as_completed
-            futures = [self._pool.submit(evaluate, *job) for job in jobs]
-            for future in as_completed(futures):
-                record(future.result())
-        else:
-            for job in jobs:
-                record(evaluate(*job))
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(cancel_futures=True)
-        if self._client is not None and self._owns_client:
-            self._client.close()
-
-
 def _prepare(spec: SearchSpec, out: Path, resume: bool) -> dict:
     """Check the folder against the spec; the finished evaluations by index."""
     spec_path, evaluations = out / SPEC_FILE, out / EVALUATIONS_FILE
@@ -296,10 +263,11 @@ def _prepare(spec: SearchSpec, out: Path, resume: bool) -> dict:
     return read_evaluations(evaluations)
 
 
-def run_falsification(spec: SearchSpec, budget: int, out_dir, resume: bool = False, executor: str = "local",
-                      scheduler: str | None = None, workers: int | None = None, progress: bool = True) -> dict:
-    """Search (see the module doc); returns the report (``falsify.json``)."""
-    from cotransport.studies.parallel import append_row
+def run_falsification(spec: SearchSpec, budget: int, out_dir, resume: bool = False,
+                      executor: str | Executor = "local", scheduler: str | None = None, workers: int | None = None,
+                      progress: bool = True) -> dict:
+    """Search (see the module doc) on ``executor`` (``local``, ``dask`` or an
+    :class:`~cotransport.studies.engine.Executor`); returns the report (``falsify.json``)."""
     if budget < 1:
         raise ValueError(f"--budget: must be >= 1 evaluation, got {budget}")
     check_spec(spec)
@@ -312,10 +280,6 @@ def run_falsification(spec: SearchSpec, budget: int, out_dir, resume: bool = Fal
     best = {}  # family -> lowest robustness so far
     worst = _worst_so_far(done)
     already = len(done)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=budget, initial=min(len(done), budget), unit="run", desc="falsify")
     start = time.perf_counter()
 
     def record(row):
@@ -327,44 +291,41 @@ def run_falsification(spec: SearchSpec, budget: int, out_dir, resume: bool = Fal
         if value is not None and (worst is None or value < worst[1]):
             worst = (int(row["index"]), value)
             write_worst(scenario, recorded, period, out / "worst")
-        if bar is not None:
-            bar.update(1)
 
-    pool = _Workers(executor, workers, scheduler)
-    try:
+    with executor_for(executor, workers, scheduler) as pool, \
+            tqdm(total=budget, initial=min(len(done), budget), unit="run", desc="falsify", disable=not progress) as bar:
         index, generation = 0, 0
         while index < budget:
             family = choose_family(generation, spec.families, best)
             X = optimisers[family].ask()
-            jobs = [(spec, family, index + i, generation, x) for i, x in enumerate(X[:budget - index])]
-            for job in jobs:
-                _check_replayed(out, done.get(job[2]), job)
-            pool.run([job for job in jobs if job[2] not in done], record)
-            values = [parse_float(done[job[2]]["robustness_m"]) for job in jobs]
+            evaluations = [Evaluation(spec, family, index + i, generation, x) for i, x in enumerate(X[:budget - index])]
+            for evaluation in evaluations:
+                _check_replayed(out, done.get(evaluation.index), evaluation)
+            for row in pool.run([e for e in evaluations if e.index not in done]):
+                record(row)
+                bar.update(1)
+            values = [parse_float(done[e.index]["robustness_m"]) for e in evaluations]
             finite = [v for v in values if v is not None]
             if finite:
                 best[family] = min(best.get(family, math.inf), min(finite))
-            if len(jobs) == len(X):
+            if len(evaluations) == len(X):
                 fallback = max(finite, default=1.0) + 1.0  # a failed run ranks last
                 optimisers[family].tell(X, [fallback if v is None else v for v in values])
-            index, generation = index + len(jobs), generation + 1
-    finally:
-        pool.close()
-        if bar is not None:
-            bar.close()
+            index, generation = index + len(evaluations), generation + 1
     report = make_report(spec, budget, out, time.perf_counter() - start, ran=len(done) - already)
     plot_convergence(out)
     return report
 
 
-def _check_replayed(out: Path, row, job) -> None:
+def _check_replayed(out: Path, row, evaluation: Evaluation) -> None:
     """A finished evaluation must be the one the replayed ask gives."""
     if row is None:
         return
     x = np.asarray(json.loads(row["x"]), float)
-    if row["family"] != job[1] or x.shape != job[4].shape or np.max(np.abs(x - job[4])) > _MATCH:
-        raise ValueError(f"{out / EVALUATIONS_FILE}: evaluation {job[2]} is not the one this search asks for "
-                         f"(another search's? use another --out)")
+    if row["family"] != evaluation.family or x.shape != evaluation.x.shape \
+            or np.max(np.abs(x - evaluation.x)) > _MATCH:
+        raise ValueError(f"{out / EVALUATIONS_FILE}: evaluation {evaluation.index} is not the one this search "
+                         f"asks for (another search's? use another --out)")
 
 
 def _worst_so_far(done: dict):

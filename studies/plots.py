@@ -13,10 +13,14 @@ and Fig. 4:
 ``plot_study(table, results_csv, out_dir)`` writes a study's
 ``study_metrics`` (success, peak force, time above 30 N per policy, with
 intervals and the paper's values) and ``peak_force_distribution``.
+
+Importing this module chooses matplotlib's Agg backend (files, no windows);
+``plt`` is pyplot on it, what every figure of the studies is drawn with.
 """
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import matplotlib
@@ -25,6 +29,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
+
+from cotransport.systems.ur5e import TORQUE_LIMITS_NM  # noqa: E402
 
 KNOWER_COLORS = {"human": "#9450d9", "robot": "#ff8c1a", "both": "#737373"}
 
@@ -102,7 +108,6 @@ def plot_run(result, out_dir) -> list:
     paths += save_figure(fig, out, "forces")
 
     if "tau1" in log:
-        from cotransport.systems.ur5e import TORQUE_LIMITS_NM
         fig, axes = plt.subplots(2, 3, figsize=(11, 5), sharex=True)
         model = summary.get("arm", {}).get("model", "kinematic")
         for i, ax in enumerate(axes.ravel()):
@@ -127,8 +132,6 @@ def plot_study(table: dict, results_csv, out_dir) -> list:
     above 30 N, each with its 95 % interval and the paper's Table II value
     where it has one; ``peak_force_distribution.png/pdf``, the distribution
     of the peak human force per policy."""
-    import csv
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     policies = list(table["policies"])

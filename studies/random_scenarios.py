@@ -46,6 +46,7 @@ import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, PoseConfig, Scenario, ScenarioError, save_scenario, validate
 from cotransport.diagrams.settings import half_size, obstacle_set
+from cotransport.studies.population import apply_human, draw_human
 from cotransport.systems.obstacles import object_box_penetrations
 
 KNOWER_PROBABILITIES = {"human": 1 / 3, "robot": 1 / 3, "both": 1 / 3}
@@ -195,7 +196,6 @@ def draw_scenarios(n: int, seed: int, out_dir=None, base: Scenario | None = None
             rejected[f"{crowded} within the human's bracing distance of an obstacle it sees"] += 1
             continue
         if population is not None:
-            from cotransport.studies.population import apply_human, draw_human
             apply_human(candidate, draw_human(population, candidate.simulation.seed))
         accepted.append(candidate)
         if out_dir is not None:
@@ -204,6 +204,22 @@ def draw_scenarios(n: int, seed: int, out_dir=None, base: Scenario | None = None
             save_scenario(candidate, path)
             paths.append(path)
     return accepted, dict(rejected), paths
+
+
+class DrawnScenes:
+    """Each seed's scenes drawn once, without their humans: a study of n
+    trials has the first n (the studies of a calibration or a sweep share them)."""
+
+    def __init__(self):
+        self._drawn = {}  # (seed, scenes, options) -> the scenes drawn so far
+
+    def first(self, trials: int, seed: int, scenes: str, options: dict | None = None) -> list:
+        key = (seed, scenes, tuple(sorted((options or {}).items())))
+        have = self._drawn.get(key, [])
+        if len(have) < trials:
+            have, _, _ = draw_scenarios(trials, seed, scenes=scenes, options=options)
+            self._drawn[key] = have
+        return have[:trials]
 
 
 def _within_bracing(scenario: Scenario) -> str | None:

@@ -29,18 +29,24 @@ of processes is started.
 from __future__ import annotations
 
 import collections
-import csv
+import copy
+import dataclasses as dc
 import json
-import logging
 import math
 import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from cotransport.diagrams.metrics import STALL_CAUSES
+from cotransport.diagrams.run import RunResult
+from cotransport.diagrams.scenario import Scenario, apply_overrides, load_scenario, validate
 from cotransport.studies.configurations import configuration_overrides
-from cotransport.studies.parallel import append_row, run_dask, run_local
+from cotransport.studies.engine import Executor, append_row, executor_for, read_rows
+from cotransport.studies.plots import plot_study
+from cotransport.studies.population import Population, field_value, load_population
+from cotransport.studies.random_scenarios import draw_scenarios
 
 PAPER_TABLE_II = {
     "mpc_only": {"collision_free_rate": 0.51, "peak_human_force_N_mean": 63.276, "intervening_force_s_mean": 5.934},
@@ -53,57 +59,78 @@ RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached
                   "end_reason", "stall_cause", "stall_free_way", "simulated_s", "wall_time_s", "error")
 
 
-def run_trial(scenario_file: str, policy: str, duration_s: float | None = None,
-              simulate_arm: bool = False, overrides: dict | None = None, record_fields=(),
-              scenario=None) -> dict:
-    """Run one (scenario, configuration) pair; never raises: errors go into the
-    row. ``policy`` is a configuration name (:mod:`cotransport.studies.configurations`);
+@dc.dataclass(frozen=True)
+class StudyTrial:
+    """One (scenario file, configuration) pair: a :class:`~cotransport.studies.engine.Trial`.
+
+    ``configuration`` is a name of :mod:`cotransport.studies.configurations`
+    (the row's ``policy``), ``overrides`` fields set on top of it (--set);
     ``record_fields`` (dotted scenario fields: the drawn human's) are read
-    from the scenario as run into the row. ``scenario``: the Scenario that
+    into the row from the scenario as run. ``loaded``: the Scenario that
     ``scenario_file`` holds, already in memory (it saves parsing the file,
     about half of a short trial's time; the file is what reruns the trial)."""
-    logging.getLogger("drake").setLevel(logging.WARNING)
-    start = time.perf_counter()
-    row = {"trial": Path(scenario_file).stem, "policy": policy, "scenario_file": str(scenario_file)}
-    try:
-        from cotransport.diagrams.run import simulate
-        from cotransport.diagrams.scenario import load_scenario
+
+    scenario_file: str
+    configuration: str
+    duration_s: float | None = None  # None: the scenario's simulation.duration_s
+    simulate_arm: bool = False
+    overrides: dict = dc.field(default_factory=dict)
+    record_fields: tuple = ()
+    loaded: Scenario | None = None
+
+    @property
+    def columns(self) -> tuple:
+        """Its row's columns in results.csv."""
+        return RESULT_COLUMNS + tuple(self.record_fields)
+
+    def row(self) -> dict:
+        return {"trial": Path(self.scenario_file).stem, "policy": self.configuration,
+                "scenario_file": str(self.scenario_file)}
+
+    def scenario(self, row: dict, scratch: Path) -> Scenario:
         # The configuration first, so that a user's field of its variant
         # (controller.safety_filter.margin_m, say) applies on top of it.
-        settings = {**configuration_overrides(policy), **(overrides or {})}
-        if scenario is None:
-            scenario = load_scenario(scenario_file, check_reach=False, **settings)
+        settings = {**configuration_overrides(self.configuration), **self.overrides}
+        if self.loaded is None:
+            scenario = load_scenario(self.scenario_file, check_reach=False, **settings)
         else:
-            import copy
-            from cotransport.diagrams.scenario import apply_overrides, validate
-            scenario = copy.deepcopy(scenario)
+            scenario = copy.deepcopy(self.loaded)
             apply_overrides(scenario, settings)
-            validate(scenario, scenario_file, check_reach=False)
-        scenario.robot.simulate_arm = simulate_arm
-        from cotransport.studies.population import field_value
-        row.update({field: field_value(scenario, field) for field in record_fields})
-        result = simulate(scenario, duration_s=duration_s)
+            validate(scenario, self.scenario_file, check_reach=False)
+        scenario.robot.simulate_arm = self.simulate_arm
+        row.update({field: field_value(scenario, field) for field in self.record_fields})
+        return scenario
+
+    def judge(self, row: dict, scenario: Scenario, result: RunResult) -> None:
         s = result.summary
         # "policy" stays the configuration's name (the summary's is the policy's alone).
         row.update({k: s.get(k) for k in RESULT_COLUMNS if k in s and k != "policy"})
         row["success"] = bool(s["collision_free"] and s["reached_target"] and not s["error"])
         row["error"] = s["error"] or ""
         row["summary"] = s
-    except Exception as e:  # recorded, never dropped
-        row.update({"collision_free": None, "reached_target": None, "success": None,
-                    "error": f"{type(e).__name__}: {e}"})
-    row["wall_time_s"] = time.perf_counter() - start
-    return row
+
+    def failed(self) -> dict:
+        return {"collision_free": None, "reached_target": None, "success": None}
 
 
-def _read_done(results_csv: Path) -> set:
-    if not results_csv.exists():
-        return set()
-    with results_csv.open(newline="") as f:
-        return {(r["trial"], r["policy"]) for r in csv.DictReader(f)}
+def run_study_trials(executor: Executor, jobs: list, progress: bool = False, label: str = "study",
+                     summaries: Path | None = None, leave: bool = False) -> None:
+    """Run ``(results_csv, StudyTrial)`` jobs, each row appended to its
+    results.csv as it finishes (and its summary written to ``summaries/`` as
+    TRIAL_POLICY.json, if given)."""
+    where = {(str(trial.scenario_file), trial.configuration): (results, trial.columns) for results, trial in jobs}
+    with tqdm(total=len(jobs), unit="trial", desc=label, leave=leave, disable=not (progress and jobs)) as bar:
+        for row in executor.run([trial for _, trial in jobs]):
+            summary = row.pop("summary", None)
+            if summaries is not None and summary is not None:
+                (summaries / f"{row['trial']}_{row['policy']}.json").write_text(
+                    json.dumps(summary, indent=2, default=str))
+            results, columns = where[(row["scenario_file"], row["policy"])]
+            append_row(results, row, columns)
+            bar.update(1)
 
 
-def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, executor: str = "local",
+def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, executor: str | Executor = "local",
               scheduler: str | None = None, workers: int | None = None, duration_s: float | None = None,
               simulate_arm: bool = False, progress: bool = True, overrides: dict | None = None,
               scenes: str = "default", scene_options: dict | None = None, population=None,
@@ -113,9 +140,8 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
     with ``scene_options``; ``population``: a population file or
     :class:`~cotransport.studies.population.Population` from which each
     trial's human is drawn (None: every trial has the base scenario's human);
-    ``client``: a running ``dask.distributed.Client`` to use."""
-    from cotransport.studies.population import Population, load_population
-    from cotransport.studies.random_scenarios import draw_scenarios
+    ``executor``: ``local``, ``dask`` or an :class:`~cotransport.studies.engine.Executor`
+    to use; ``client``: a running ``dask.distributed.Client`` to use."""
     out = Path(out_dir)
     scenario_dir = out / "scenarios"
     results_csv = out / "results.csv"
@@ -125,7 +151,6 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
     if population is not None and not isinstance(population, Population):
         population = load_population(population)
     fields = population.fields if population is not None else []
-    columns = RESULT_COLUMNS + tuple(fields)
     meta = {"trials": trials, "seed": seed, "policies": list(policies), "duration_s": duration_s,
             "overrides": overrides, "scenes": scenes, "scene_options": dict(scene_options or {}),
             "population": None if population is None else {
@@ -149,38 +174,20 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
                                         population=population)
     meta["rejected_draws"] = rejected
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
-    done = _read_done(results_csv)
-    pairs = [(str(p), policy) for p in paths for policy in policies if (p.stem, policy) not in done]
-    bar = None
-    if progress and pairs:
-        from tqdm import tqdm
-        bar = tqdm(total=len(pairs), unit="trial", desc="study")
+    done = {(r["trial"], r["policy"]) for r in read_rows(results_csv)}
+    jobs = [(results_csv, StudyTrial(str(p), policy, duration_s, simulate_arm, overrides, tuple(fields)))
+            for p in paths for policy in policies if (p.stem, policy) not in done]
     start = time.perf_counter()
-
-    def record(row):
-        summary = row.pop("summary", None)
-        if summary is not None:
-            (out / "trials" / f"{row['trial']}_{row['policy']}.json").write_text(json.dumps(summary, indent=2, default=str))
-        append_row(results_csv, row, columns)
-        if bar is not None:
-            bar.update(1)
-
-    jobs = [(f, p, duration_s, simulate_arm, overrides, tuple(fields)) for f, p in pairs]
-    if executor == "dask" or client is not None:
-        run_dask(run_trial, jobs, record, scheduler=scheduler, workers=workers, client=client)
-    else:
-        run_local(run_trial, jobs, workers, record)
-    if bar is not None:
-        bar.close()
+    with executor_for(executor, workers, scheduler, client) as pool:
+        run_study_trials(pool, jobs, progress, "study", summaries=out / "trials", leave=True)
     table = make_table(results_csv, policies)
     table["wall_time_s"] = time.perf_counter() - start
     # The trials this invocation ran (a resumed study: only those), per wall second.
-    table["trials_run"] = len(pairs)
-    table["throughput_trials_per_s"] = len(pairs) / table["wall_time_s"] if pairs else None
+    table["trials_run"] = len(jobs)
+    table["throughput_trials_per_s"] = len(jobs) / table["wall_time_s"] if jobs else None
     table["rejected_draws"] = rejected
     (out / "table.json").write_text(json.dumps(table, indent=2) + "\n")
     (out / "table.md").write_text(table_markdown(table))
-    from cotransport.studies.plots import plot_study
     plot_study(table, results_csv, out)
     return table
 
@@ -216,10 +223,9 @@ def _as_bool(value):
 
 
 def make_table(results_csv, policies) -> dict:
-    with Path(results_csv).open(newline="") as f:
-        # In trial order: workers append rows as they finish, and the
-        # bootstrap's resamples must not depend on which finished first.
-        rows = sorted(csv.DictReader(f), key=lambda r: (r["trial"], r["policy"]))
+    # In trial order: workers append rows as they finish, and the
+    # bootstrap's resamples must not depend on which finished first.
+    rows = sorted(read_rows(results_csv), key=lambda r: (r["trial"], r["policy"]))
     rng = np.random.default_rng(0)
     table = {"policies": {}, "paired": {}, "paper": PAPER_TABLE_II}
     by_policy = {p: {r["trial"]: r for r in rows if r["policy"] == p} for p in policies}

@@ -33,9 +33,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+from matplotlib.patches import Rectangle
 
-from cotransport.studies.parallel import TrialRunner
-from cotransport.studies.study import RESULT_COLUMNS, make_table, table_markdown
+from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides, save_scenario, validate
+from cotransport.studies.engine import Executor, executor_for, read_rows
+from cotransport.studies.plots import plt, save_figure
+from cotransport.studies.population import (Population, PopulationError, apply_human, check_parameter, draw_human,
+                                            load_population)
+from cotransport.studies.random_scenarios import DrawnScenes, scene_options
+from cotransport.studies.study import StudyTrial, make_table, run_study_trials, table_markdown
 
 DIFFERENCES = (("success", "collision-free success"), ("peak_human_force_N", "mean peak human force, N"),
                ("intervening_force_s", "mean time above 30 N, s"))
@@ -72,9 +78,6 @@ def parse_axis(text: str, option: str) -> Axis:
 
 def check_axis(axis: Axis, option: str, population, scenes: str) -> None:
     """ValueError naming the option if the axis cannot be set."""
-    from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides, validate
-    from cotransport.studies.population import PopulationError, check_parameter
-    from cotransport.studies.random_scenarios import scene_options
     for value in axis.values:
         try:
             if axis.kind == "population":
@@ -128,26 +131,16 @@ def _cells(x: Axis, y: Axis, out: Path, population, scene_options: dict, overrid
     return cells
 
 
-def _read(path: Path) -> list:
-    if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def _prepare(cell: Cell, configurations, trials: int, seed: int, scenes: str, runner: TrialRunner,
+def _prepare(cell: Cell, configurations, trials: int, seed: int, scenes: str, drawn: DrawnScenes,
              duration_s) -> list:
     """Write the cell's scenario files (its people drawn, its overrides in);
     the jobs it still lacks."""
-    from cotransport.diagrams.scenario import apply_overrides, save_scenario
-    from cotransport.studies.population import apply_human, draw_human
     fields = tuple(cell.population.fields) if cell.population is not None else ()
-    columns = RESULT_COLUMNS + fields
     results = cell.folder / "results.csv"
     (cell.folder / "scenarios").mkdir(parents=True, exist_ok=True)
-    done = {(r["trial"], r["policy"]) for r in _read(results)}
+    done = {(r["trial"], r["policy"]) for r in read_rows(results)}
     jobs = []
-    for scene in runner.scenes(seed, trials, scenes, cell.scene_options or None):
+    for scene in drawn.first(trials, seed, scenes, cell.scene_options or None):
         todo = [c for c in configurations if (scene.name, c) not in done]
         if not todo:
             continue
@@ -157,7 +150,8 @@ def _prepare(cell: Cell, configurations, trials: int, seed: int, scenes: str, ru
         apply_overrides(scenario, cell.overrides)
         path = cell.folder / "scenarios" / f"{scenario.name}.yaml"
         save_scenario(scenario, path)
-        jobs += [(results, columns, path, c, duration_s, fields, scenario) for c in todo]
+        jobs += [(results, StudyTrial(str(path), c, duration_s, record_fields=fields, loaded=scenario))
+                 for c in todo]
     return jobs
 
 
@@ -172,11 +166,10 @@ def _difference(table: dict, a: str, b: str) -> dict:
 
 
 def run_sweep(x: Axis, y: Axis, configurations, trials: int, seed: int, out_dir, scenes: str = "paper",
-              population=None, overrides: dict | None = None, resume: bool = False, executor: str = "local",
-              scheduler: str | None = None, workers: int | None = None, client=None, progress: bool = True,
-              duration_s: float | None = None) -> dict:
+              population=None, overrides: dict | None = None, resume: bool = False,
+              executor: str | Executor = "local", scheduler: str | None = None, workers: int | None = None,
+              client=None, progress: bool = True, duration_s: float | None = None) -> dict:
     """A sweep (see the module doc); returns sweep.json's content."""
-    from cotransport.studies.population import Population, load_population
     if len(configurations) != 2:
         raise ValueError(f"--configurations: give two (A,B: the map shows B - A), got {list(configurations)}")
     if x.name == y.name:
@@ -199,19 +192,16 @@ def run_sweep(x: Axis, y: Axis, configurations, trials: int, seed: int, out_dir,
             raise ValueError(f"{spec_path}: this folder holds another sweep; use another --out or the same options")
     spec_path.write_text(json.dumps(spec, indent=2) + "\n")
     cells = _cells(x, y, out, population, {}, dict(overrides or {}))
-    runner = TrialRunner(workers, executor, scheduler, client, progress)
     start = time.perf_counter()
-    try:
-        jobs = []
-        for cell in cells:
-            jobs += _prepare(cell, configurations, trials, seed, scenes, runner, duration_s)
-            (cell.folder / "study.json").write_text(json.dumps(
-                {"trials": trials, "seed": seed, "policies": list(configurations), "scenes": scenes,
-                 "scene_options": cell.scene_options, "overrides": {k: v for k, v in cell.overrides.items()},
-                 "x": {x.name: cell.x}, "y": {y.name: cell.y}}, indent=2) + "\n")
-        runner.run(jobs, "sweep")
-    finally:
-        runner.close()
+    jobs, drawn = [], DrawnScenes()
+    for cell in cells:
+        jobs += _prepare(cell, configurations, trials, seed, scenes, drawn, duration_s)
+        (cell.folder / "study.json").write_text(json.dumps(
+            {"trials": trials, "seed": seed, "policies": list(configurations), "scenes": scenes,
+             "scene_options": cell.scene_options, "overrides": {k: v for k, v in cell.overrides.items()},
+             "x": {x.name: cell.x}, "y": {y.name: cell.y}}, indent=2) + "\n")
+    with executor_for(executor, workers, scheduler, client) as pool:
+        run_study_trials(pool, jobs, progress, "sweep")
     a, b = configurations
     rows = []
     for cell in cells:
@@ -265,11 +255,6 @@ def plot_sweep(report: dict, out_dir=None, name: str = "sweep"):
     in each cell, a cell whose interval contains zero hatched. Written as
     ``name.png/pdf`` in ``out_dir`` if given; returns the figure's paths, or
     the figure without ``out_dir``."""
-    import matplotlib
-    if out_dir is not None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
     xs, ys = report["x"]["values"], report["y"]["values"]
     fig, axes = plt.subplots(1, len(DIFFERENCES), figsize=(5.2 * len(DIFFERENCES), 4.4))
     for ax, (key, label) in zip(np.atleast_1d(axes), DIFFERENCES):
@@ -300,5 +285,4 @@ def plot_sweep(report: dict, out_dir=None, name: str = "sweep"):
     fig.tight_layout()
     if out_dir is None:
         return fig
-    from cotransport.studies.plots import save_figure
     return save_figure(fig, Path(out_dir), name)

@@ -11,7 +11,8 @@ from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
 from cotransport.studies.configurations import configuration_overrides
 from cotransport.studies.random_scenarios import draw_scenarios
-from cotransport.studies.study import run_trial
+from cotransport.studies.engine import run_trial
+from cotransport.studies.study import StudyTrial
 
 TIMING_COLUMNS = {"mpc_solve_ms", "mpc_update_ms"}
 TIMING_KEYS = {"wall_time_s", "update_ms_p50", "update_ms_p99", "update_ms_max"}
@@ -48,7 +49,7 @@ def _strip(summary):
 def test_a_study_trial_rerun_alone_gives_the_studys_result(tmp_path):
     _, _, paths = draw_scenarios(1, seed=0, out_dir=tmp_path)
     for configuration in ("trust_safe_stop", "trust_safe_stop+barrier"):
-        row = run_trial(str(paths[0]), configuration, duration_s=5.0)
+        row = run_trial(StudyTrial(str(paths[0]), configuration, duration_s=5.0))
         scenario = load_scenario(paths[0], check_reach=False, **configuration_overrides(configuration))
         scenario.robot.simulate_arm = False
         alone = simulate(scenario, duration_s=5.0).summary
@@ -61,7 +62,8 @@ def test_a_trial_with_a_drawn_person_reruns_alone_from_its_scenario_file(tmp_pat
     from cotransport.studies.population import load_population
     population = load_population("default")
     _, _, paths = draw_scenarios(1, seed=2, out_dir=tmp_path, scenes="paper", population=population)
-    row = run_trial(str(paths[0]), "trust_safe_stop", duration_s=4.0, record_fields=population.fields)
+    row = run_trial(StudyTrial(str(paths[0]), "trust_safe_stop", duration_s=4.0,
+                                record_fields=tuple(population.fields)))
     scenario = load_scenario(paths[0], check_reach=False, **configuration_overrides("trust_safe_stop"))
     scenario.robot.simulate_arm = False
     alone = simulate(scenario, duration_s=4.0).summary
@@ -82,6 +84,6 @@ def test_a_trial_run_from_the_scenario_in_memory_is_the_trial_its_file_reruns(tm
     path = tmp_path / "trial.yaml"
     save_scenario(person, path)
     assert load_scenario(path, check_reach=False) == person
-    from_memory = run_trial(str(path), "trust_safe_stop", duration_s=3.0, scenario=person)
-    from_file = run_trial(str(path), "trust_safe_stop", duration_s=3.0)
+    from_memory = run_trial(StudyTrial(str(path), "trust_safe_stop", duration_s=3.0, loaded=person))
+    from_file = run_trial(StudyTrial(str(path), "trust_safe_stop", duration_s=3.0))
     assert _strip(from_memory["summary"]) == _strip(from_file["summary"])

@@ -233,11 +233,12 @@ def test_a_field_of_a_configuration_variant_set_by_the_user_applies_on_top_of_it
     refused, since the configuration's name would then lie."""
     from cotransport.cli import main as cli_main
     from cotransport.diagrams.scenario import shipped_scenario
-    from cotransport.studies.study import run_trial
-    scene = shipped_scenario("default")
-    capped = run_trial(scene, "trust_safe_stop+barrier", 4.0, False,
-                       {"controller.safety_filter.max_speed_m_per_s": 0.1})
-    free = run_trial(scene, "trust_safe_stop+barrier", 4.0, False, {})
+    from cotransport.studies.engine import run_trial
+    from cotransport.studies.study import StudyTrial
+    scene = str(shipped_scenario("default"))
+    capped = run_trial(StudyTrial(scene, "trust_safe_stop+barrier", 4.0,
+                                  overrides={"controller.safety_filter.max_speed_m_per_s": 0.1}))
+    free = run_trial(StudyTrial(scene, "trust_safe_stop+barrier", 4.0))
     assert capped["summary"]["max_speed_m_per_s"] <= 0.1 + 1e-6 < free["summary"]["max_speed_m_per_s"]
     assert cli_main(["study", "--trials", "1", "--out", str(tmp_path / "s"),
                      "--set", "controller.safety_filter=none"]) == 2
