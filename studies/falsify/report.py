@@ -11,14 +11,16 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from cotransport.studies.falsify_families import write_profile
-
-if TYPE_CHECKING:
-    from cotransport.studies.falsify import SearchSpec
+from cotransport.diagrams.clearance import SPEED_BOUND_M_PER_S
+from cotransport.diagrams.run import simulate
+from cotransport.diagrams.scenario import load_scenario, save_scenario
+from cotransport.studies.falsify.families import write_profile
+from cotransport.studies.falsify.spec import SearchSpec, base_scenario
+from cotransport.studies.plots import plt
+from cotransport.systems.humans import ReplayHumanConfig
 
 SPEC_FILE, EVALUATIONS_FILE, REPORT_FILE = "falsify_spec.json", "evaluations.csv", "falsify.json"
 
@@ -45,8 +47,6 @@ def parse_float(value):
 def write_worst(base, recorded: np.ndarray, period: float, folder: Path) -> Path:
     """The worst case as a scenario that reruns it: the scene, and its human's
     recorded wrench replayed as a step profile at the human's own period."""
-    from cotransport.diagrams.scenario import save_scenario
-    from cotransport.systems.humans import ReplayHumanConfig
     folder.mkdir(parents=True, exist_ok=True)
     write_profile(recorded, folder / "human_wrench.csv")  # every bit: the replay is exact
     scenario = copy.deepcopy(base)
@@ -58,8 +58,6 @@ def write_worst(base, recorded: np.ndarray, period: float, folder: Path) -> Path
 
 def replay_worst(folder: Path) -> float | None:
     """The worst scenario rerun, as ``cotransport run`` would: its robustness."""
-    from cotransport.diagrams.run import simulate
-    from cotransport.diagrams.scenario import load_scenario
     path = folder / "scenario.yaml"
     if not path.exists():
         return None
@@ -68,8 +66,6 @@ def replay_worst(folder: Path) -> float | None:
 
 def make_report(spec: SearchSpec, budget: int, out: Path, wall_s: float, ran: int = 0) -> dict:
     """falsify.json (see the module doc and docs/falsification.md)."""
-    from cotransport.studies.falsify import base_scenario
-    from cotransport.diagrams.clearance import SPEED_BOUND_M_PER_S
     rows = sorted(read_evaluations(out / EVALUATIONS_FILE).values(), key=lambda r: int(r["index"]))
     scored = [r for r in rows if parse_float(r["robustness_m"]) is not None]
     unsafe = [r for r in rows if r["unsafe"] == "True"]
@@ -112,9 +108,6 @@ def make_report(spec: SearchSpec, budget: int, out: Path, wall_s: float, ran: in
 
 def plot_convergence(out: Path) -> None:
     """convergence.png/pdf: each evaluation's robustness by family, and the smallest so far."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     rows = sorted(read_evaluations(out / EVALUATIONS_FILE).values(), key=lambda r: int(r["index"]))
     index = np.array([int(r["index"]) for r in rows])
     value = np.array([parse_float(r["robustness_m"]) if parse_float(r["robustness_m"]) is not None else np.nan for r in rows])

@@ -1,6 +1,7 @@
 """How a campaign (:mod:`cotransport.studies.campaign`) or the falsifier
-judges a run: which unsafe kinds it shows, and whether any robot within U^r
-could have prevented them (see the campaign's module doc).
+(:mod:`cotransport.studies.falsify`) judges a run: which unsafe kinds it
+shows, and whether any robot within U^r could have prevented them (see the
+campaign's package doc).
 """
 
 from __future__ import annotations
@@ -8,6 +9,12 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
+
+from cotransport.diagrams.settings import half_size, transport_task
+from cotransport.systems.object_dynamics import STATE_NAMES
+from cotransport.systems.obstacles import box_corners
+from cotransport.systems.rotations import rotation_matrices
+from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
 
 START_S = 0.5  # the adversary acts from here on, s
 PENETRATION_M = 0.001
@@ -25,9 +32,6 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float 
     and wrench). ``limits``: how deep into a robot-known obstacle (m), how far
     out of the workspace (m) and how fast (m/s) is unsafe."""
     penetration_limit, workspace_limit, speed_limit = limits
-    from cotransport.diagrams.settings import transport_task
-    from cotransport.systems.object_dynamics import STATE_NAMES
-    from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
     robot_known = [c for c in summary["collisions"] if c["known_by"] in ("robot", "both")]
     penetration = max([c["max_penetration_m"] for c in robot_known], default=0.0)
     speed = summary.get("max_speed_m_per_s") or 0.0
@@ -90,10 +94,6 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float 
 
 def _crossed_faces(scenario, log: dict, limit: float = PENETRATION_M) -> set:
     """The workspace faces the object went more than ``limit`` past."""
-    from cotransport.diagrams.settings import half_size
-    from cotransport.systems.object_dynamics import STATE_NAMES
-    from cotransport.systems.obstacles import box_corners
-    from cotransport.systems.rotations import rotation_matrices
     S = np.column_stack([log[n] for n in STATE_NAMES])
     S = S[np.all(np.isfinite(S), axis=1)]
     corners = S[:, None, 0:3] + np.einsum("kij,cj->kci", rotation_matrices(S[:, 3:6]), box_corners(half_size(scenario)))

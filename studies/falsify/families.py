@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cotransport.systems.humans import AdversaryHumanConfig, ReplayHumanConfig
+from cotransport.systems.humans.adversary import TARGETS
 
 
 @dc.dataclass(frozen=True)
@@ -30,7 +32,6 @@ class Space:
 
 def _push_fields(x, space: Space) -> dict:
     """The adversary's push from genes (start, target, corner, force, diagonal, lateral x3)."""
-    from cotransport.systems.humans.adversary import TARGETS
     return {"start_s": float(x[0]) * min(2.0, space.duration_s / 2),
             "target": TARGETS[min(int(3 * x[1]), 2)], "corner": min(int(9 * x[2]), 8) - 1,
             "force_fraction": float(x[3]), "diagonal": bool(x[4] >= 0.5),
@@ -50,7 +51,6 @@ class PushFamily:
         return _push_fields(x, space)
 
     def human(self, x, space: Space):
-        from cotransport.systems.humans import AdversaryHumanConfig
         return AdversaryHumanConfig(**self.fields(x, space))
 
     def start_s(self, x, space: Space) -> float:
@@ -101,7 +101,6 @@ class StepProfile:
     period_s: float
 
     def config(self, folder: Path):
-        from cotransport.systems.humans import ReplayHumanConfig
         csv_file = write_profile(self.rows, Path(folder) / "profile.csv")
         return ReplayHumanConfig(csv=str(csv_file), hold="zero_order", period_s=self.period_s)
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cotransport.studies.campaign_judge import LIVENESS_S, UNSAFE_KINDS
+from cotransport.studies.judge import LIVENESS_S, UNSAFE_KINDS
+from cotransport.studies.plots import plt
 
 
 def make_report(results_csv, configurations) -> dict:
@@ -79,9 +80,6 @@ def report_markdown(report: dict) -> str:
 
 
 def plot_campaign(report: dict, out_dir) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     names = list(report["configurations"])
     fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.6))
     bottom = np.zeros(len(names))
