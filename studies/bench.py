@@ -36,17 +36,23 @@ depend on its load.
 
 from __future__ import annotations
 
+import cProfile
 import dataclasses as dc
 import logging
+import pstats
 import time
 
 import numpy as np
 from pydrake.common import RandomGenerator
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
+from tqdm import tqdm
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
-from cotransport.diagrams.scenario import load_scenario, shipped_scenario
-from cotransport.diagrams.settings import mpc_settings
+from cotransport.diagrams.clearance import measure_run
+from cotransport.diagrams.run import make_meshcat, simulate
+from cotransport.diagrams.scenario import ObstacleConfig, load_scenario, shipped_scenario
+from cotransport.diagrams.settings import half_size, mpc_settings, obstacle_set
+from cotransport.studies.peers import CasadiPlanner
 from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, SparseMpc, plan_cost,
                                      plan_violation)
 from cotransport.systems.mpc.fast import FAST_UPDATE_PARTS
@@ -95,8 +101,6 @@ def _robot_known_clearance(scenario, states: np.ndarray) -> float:
     """The closed loop's smallest clearance, m, to what the robot knows and
     the workspace's faces (problem (2)'s obstacles), by the runs' one measure
     (:mod:`cotransport.diagrams.clearance`) on the planner's states, every Ts."""
-    from cotransport.diagrams.clearance import measure_run
-    from cotransport.diagrams.settings import half_size, obstacle_set
     obstacles = obstacle_set(scenario)
     times = scenario.controller.time_step * np.arange(len(states))
     geometry = measure_run(obstacles.known_to("robot").all, half_size(scenario), obstacles.workspace_lower,
@@ -118,7 +122,6 @@ def benchmark_peers(samples, picks, progress: bool = False) -> dict:
     the neutral guess: hold the state, no input), never from the fast plan.
     Returns the peers' timings, cost ratios (the fast plan's true cost over
     the peer's) and failures, and the fast planner's timing on these states."""
-    from cotransport.studies.peers import CasadiPlanner
     built, last, fast_ms = {}, {}, []
     results = {name: {"ms": [], "ratios": [], "failures": 0} for name in ("casadi_ipopt", "snopt_reference",
                                                                          "sparse_clarabel")}
@@ -138,7 +141,6 @@ def benchmark_peers(samples, picks, progress: bool = False) -> dict:
         fast_costs.append(plan_cost(settings, S, plan.u, _rollout(settings, S, plan.u), points, target))
     iterator = list(zip(picks, fast_costs))
     if progress:
-        from tqdm import tqdm
         iterator = tqdm(iterator, desc="bench peers", unit="state")
     for i, fast_cost in iterator:
         scenario, S, previous, points, target, u_previous = samples[i]
@@ -201,7 +203,6 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         plans, times = [], []
         iterator = picks
         if progress:
-            from tqdm import tqdm
             iterator = tqdm(picks, desc=description, unit="state")
         for i in iterator:
             scenario, S, previous, points, target, u_previous = samples[i]
@@ -222,7 +223,6 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
     reference_failures = 0
     iterator = zip(picks, fast_plans)
     if progress:
-        from tqdm import tqdm
         iterator = tqdm(list(iterator), desc="bench mpc: reference", unit="state")
     for i, plan in iterator:
         scenario, S, previous, points, target, u_previous = samples[i]
@@ -284,7 +284,6 @@ SCALING_BOXES = (0, 2, 4, 8)
 def scaling_scenario(boxes: int):
     """The default scenario with ``boxes`` robot-known boxes beside its path
     (within the planner's activation distance, out of the way)."""
-    from cotransport.diagrams.scenario import ObstacleConfig
     scenario = load_scenario(shipped_scenario("default"), check_reach=False)
     scenario.obstacles = [ObstacleConfig(name=f"box{i}", kind="box", known_by="robot",
                                          center=[0.55 + (0.32 if i % 2 else -0.32), 0.3 - 0.6 * i / max(boxes, 1), 0.45],
@@ -301,7 +300,6 @@ def benchmark_scaling(steps: int = 40, progress: bool = False) -> dict:
     grid = {}
     cases = [(N, b) for N in SCALING_HORIZONS for b in SCALING_BOXES]
     if progress:
-        from tqdm import tqdm
         cases = tqdm(cases, desc="bench scaling", unit="case")
     for N, boxes in cases:
         scenario = scaling_scenario(boxes)
@@ -346,9 +344,6 @@ def benchmark_sim(duration_s: float = 5.0, with_meshcat: bool = True) -> dict:
     of wall time per system (from a second, profiled run), and the same run
     with the dynamic arm (``dynamic_arm``: its wall time over the kinematic
     arm's, measured one after the other)."""
-    import cProfile
-    import pstats
-    from cotransport.diagrams.run import make_meshcat, simulate
     logging.getLogger("drake").setLevel(logging.WARNING)
     report = {}
     for name in ("default", "fig3_box_known_to_human", "fig4_wall_unknown_to_human"):

@@ -41,6 +41,11 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+import scipy.stats as st
+import yaml
+from pydrake.common.yaml import yaml_load_file
+
+from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides, validate
 
 POPULATION_DIR = Path(__file__).resolve().parent.parent / "populations"
 if not POPULATION_DIR.is_dir():  # installed (non-editable) layout
@@ -75,7 +80,6 @@ class Parameter:
     fit: dict = dc.field(default_factory=dict)  # hyper-parameter -> (low, high) for cotransport calibrate
 
     def _frozen(self):
-        import scipy.stats as st
         a = self.args
         if self.kind == "uniform":
             return st.uniform(loc=a["low"], scale=a["high"] - a["low"])
@@ -251,7 +255,6 @@ def _check_distribution(filename, p: Parameter) -> None:
 
 def _check_values(filename, p: Parameter) -> None:
     """Every value a draw can take must be a valid value of the field."""
-    from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides, validate
     if p.kind == "choice":
         values = p.args["values"]
     elif p.kind == "constant":
@@ -278,7 +281,6 @@ def check_parameter(filename, p: Parameter) -> None:
 
 def load_population(filename) -> Population:
     """Load and check a population file; PopulationError names the file, the parameter and the problem."""
-    from pydrake.common.yaml import yaml_load_file
     path = population_path(filename)
     if not path.is_file():
         raise PopulationError(filename, "", "no such file")
@@ -306,7 +308,6 @@ def load_population(filename) -> Population:
 def save_population(population: Population, filename) -> None:
     """Write a population file that load_population reads back (in the
     population's order)."""
-    import yaml
     data = {"name": population.name, "description": population.description,
             "parameters": {p.field: p.as_yaml() for p in population.parameters}}
     if population.calibration:
@@ -334,7 +335,6 @@ def draw_human(population: Population, seed: int) -> dict:
 
 def apply_human(scenario, human: dict) -> None:
     """Set the drawn fields on a scenario (through the same checks as ``--set``)."""
-    from cotransport.diagrams.scenario import apply_overrides
     apply_overrides(scenario, dict(human))
 
 
