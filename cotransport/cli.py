@@ -384,30 +384,19 @@ def _falsify(args) -> int:
     return 0
 
 
+COMMANDS = {"run": _run, "bench": _bench, "study": _study, "calibrate": _calibrate, "sweep": _sweep,
+            "campaign": _campaign, "check": _check, "falsify": _falsify}
+
+
 def main(argv=None) -> int:
-    parser = build_parser(__doc__)
-    args = parser.parse_args(argv)
+    args = build_parser(__doc__, COMMANDS).parse_args(argv)
     try:
         if args.command == "bench":
             if args.out:
                 output_file(args.out)
         elif args.command != "check":  # check writes nothing
             output_folder(args.out)
-        if args.command == "run":
-            return _run(args)
-        if args.command == "study":
-            return _study(args)
-        if args.command == "campaign":
-            return _campaign(args)
-        if args.command == "check":
-            return _check(args)
-        if args.command == "falsify":
-            return _falsify(args)
-        if args.command == "calibrate":
-            return _calibrate(args)
-        if args.command == "sweep":
-            return _sweep(args)
-        return _bench(args)
+        return args.func(args)
     except BadInput as e:
         print(f"cotransport: error: {e}", file=sys.stderr)
         return 2

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 
-def build_parser(description: str) -> argparse.ArgumentParser:
-    """Every command and its options (``cotransport COMMAND -h``)."""
+def build_parser(description: str, commands: dict[str, Callable]) -> argparse.ArgumentParser:
+    """Every command and its options (``cotransport COMMAND -h``); each
+    command's parsed arguments carry its handler, ``commands[name]``, as ``func``."""
     parser = argparse.ArgumentParser(prog="cotransport", description=description,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -120,6 +122,8 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     falsify.add_argument("--families", default="push,torque_flip,push_release,profile",
                          help="search spaces: push, torque_flip, push_release, profile")
     falsify.add_argument("--popsize", type=int, default=0, help="CMA-ES population (0: its default, at most 12)")
+    for name, command in sub.choices.items():
+        command.set_defaults(func=commands[name])
     return parser
 
 
