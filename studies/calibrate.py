@@ -46,7 +46,7 @@ import optuna
 
 from cotransport.diagrams.scenario import save_scenario
 from cotransport.studies.engine import Executor, executor_for, read_rows
-from cotransport.studies.plots import plt, save_figure
+from cotransport.studies.plots import pyplot, save_figure
 from cotransport.studies.population import Population, apply_human, draw_human, load_population, save_population
 from cotransport.studies.random_scenarios import DrawnScenes
 from cotransport.studies.study import (PAPER_TABLE_II, RESULT_COLUMNS, StudyTrial, make_table, run_study_trials,
@@ -387,6 +387,7 @@ def plot_calibration(report: dict, out_dir) -> list:
     """``calibration_progress.png/pdf``: the loss of every candidate (pruned
     ones at the rung they stopped at) and the best so far, and each metric of
     every candidate against the paper's value and its tolerance."""
+    plt = pyplot()
     evaluations = sorted(report["evaluations"], key=lambda e: e["number"])
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
     x = [e["number"] for e in evaluations]

@@ -1,4 +1,4 @@
-"""The engine under every study: one trial protocol, one executor, one results file.
+"""The engine under every study: one trial protocol, one executor, rows written as they finish.
 
 A trial (:class:`Trial`) is one simulation and its verdict, as a row: a
 :class:`Worker` runs it, scenario → simulate → judge → row, and never raises

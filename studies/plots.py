@@ -14,8 +14,7 @@ and Fig. 4:
 ``study_metrics`` (success, peak force, time above 30 N per policy, with
 intervals and the paper's values) and ``peak_force_distribution``.
 
-Importing this module chooses matplotlib's Agg backend (files, no windows);
-``plt`` is pyplot on it, what every figure of the studies is drawn with.
+Every figure of the studies is drawn with :func:`pyplot`.
 """
 
 from __future__ import annotations
@@ -23,16 +22,23 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-
-from cotransport.systems.ur5e import TORQUE_LIMITS_NM  # noqa: E402
+from cotransport.systems.ur5e import TORQUE_LIMITS_NM
 
 KNOWER_COLORS = {"human": "#9450d9", "robot": "#ff8c1a", "both": "#737373"}
+
+
+def pyplot(files: bool = True):
+    """matplotlib's pyplot, on the Agg backend (files, no windows) unless
+    ``files`` is False (a figure for a notebook keeps the notebook's)."""
+    # Imported here, not at the top: the processes that only run trials import
+    # this module's users and never draw; pyplot would cost each about a second.
+    import matplotlib
+    if files:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
 
 
 def save_figure(fig, out: Path, name: str) -> list:
@@ -42,7 +48,7 @@ def save_figure(fig, out: Path, name: str) -> list:
         path = out / f"{name}.{ext}"
         fig.savefig(path, dpi=150, bbox_inches="tight")
         paths.append(path)
-    plt.close(fig)
+    pyplot().close(fig)
     return paths
 
 
@@ -52,6 +58,7 @@ def _shade_safe_stop(ax, summary) -> None:
 
 
 def plot_run(result, out_dir) -> list:
+    plt = pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log, scenario, summary = result.log, result.scenario, result.summary
@@ -65,7 +72,7 @@ def plot_run(result, out_dir) -> list:
             color = KNOWER_COLORS[o.known_by]
             if o.kind == "box":
                 c, s = np.asarray(o.center), np.asarray(o.size)
-                ax.add_patch(Rectangle((c[i] - s[i] / 2, c[j] - s[j] / 2), s[i], s[j], color=color, alpha=0.5,
+                ax.add_patch(plt.Rectangle((c[i] - s[i] / 2, c[j] - s[j] / 2), s[i], s[j], color=color, alpha=0.5,
                                        label=f"{o.name} (known by {o.known_by})"))
             else:
                 n, p = np.asarray(o.normal, float), np.asarray(o.point, float)
@@ -132,6 +139,7 @@ def plot_study(table: dict, results_csv, out_dir) -> list:
     above 30 N, each with its 95 % interval and the paper's Table II value
     where it has one; ``peak_force_distribution.png/pdf``, the distribution
     of the peak human force per policy."""
+    plt = pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     policies = list(table["policies"])

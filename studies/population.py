@@ -41,7 +41,6 @@ import zlib
 from pathlib import Path
 
 import numpy as np
-import scipy.stats as st
 import yaml
 from pydrake.common.yaml import yaml_load_file
 
@@ -80,6 +79,9 @@ class Parameter:
     fit: dict = dc.field(default_factory=dict)  # hyper-parameter -> (low, high) for cotransport calibrate
 
     def _frozen(self):
+        # Imported here, not at the top: scipy.stats costs about a second, and
+        # the worker processes that import this module (a trial's drawn fields) draw no one.
+        import scipy.stats as st
         a = self.args
         if self.kind == "uniform":
             return st.uniform(loc=a["low"], scale=a["high"] - a["low"])

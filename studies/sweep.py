@@ -33,11 +33,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from matplotlib.patches import Rectangle
 
 from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides, save_scenario, validate
 from cotransport.studies.engine import Executor, executor_for, read_rows
-from cotransport.studies.plots import plt, save_figure
+from cotransport.studies.plots import pyplot, save_figure
 from cotransport.studies.population import (Population, PopulationError, apply_human, check_parameter, draw_human,
                                             load_population)
 from cotransport.studies.random_scenarios import DrawnScenes, scene_options
@@ -255,6 +254,7 @@ def plot_sweep(report: dict, out_dir=None, name: str = "sweep"):
     in each cell, a cell whose interval contains zero hatched. Written as
     ``name.png/pdf`` in ``out_dir`` if given; returns the figure's paths, or
     the figure without ``out_dir``."""
+    plt = pyplot(files=out_dir is not None)
     xs, ys = report["x"]["values"], report["y"]["values"]
     fig, axes = plt.subplots(1, len(DIFFERENCES), figsize=(5.2 * len(DIFFERENCES), 4.4))
     for ax, (key, label) in zip(np.atleast_1d(axes), DIFFERENCES):
@@ -273,7 +273,7 @@ def plot_sweep(report: dict, out_dir=None, name: str = "sweep"):
             ax.text(cell["i"], cell["j"], f"{d['mean']:.{digits}f}\n[{d['ci95'][0]:.{digits}f}, {d['ci95'][1]:.{digits}f}]",
                     ha="center", va="center", fontsize=7)
             if d["contains_zero"]:
-                ax.add_patch(Rectangle((cell["i"] - 0.5, cell["j"] - 0.5), 1, 1, fill=False, hatch="///",
+                ax.add_patch(plt.Rectangle((cell["i"] - 0.5, cell["j"] - 0.5), 1, 1, fill=False, hatch="///",
                                        edgecolor="grey", lw=0))
         ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
         ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])

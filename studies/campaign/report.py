@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from cotransport.studies.judge import LIVENESS_S, UNSAFE_KINDS
-from cotransport.studies.plots import plt
+from cotransport.studies.plots import pyplot
 
 
 def make_report(results_csv, configurations) -> dict:
@@ -80,6 +80,7 @@ def report_markdown(report: dict) -> str:
 
 
 def plot_campaign(report: dict, out_dir) -> None:
+    plt = pyplot()
     names = list(report["configurations"])
     fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.6))
     bottom = np.zeros(len(names))

@@ -19,7 +19,7 @@ from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, save_scenario
 from cotransport.studies.falsify.families import write_profile
 from cotransport.studies.falsify.spec import SearchSpec, base_scenario
-from cotransport.studies.plots import plt
+from cotransport.studies.plots import pyplot
 from cotransport.systems.humans import ReplayHumanConfig
 
 SPEC_FILE, EVALUATIONS_FILE, REPORT_FILE = "falsify_spec.json", "evaluations.csv", "falsify.json"
@@ -108,6 +108,7 @@ def make_report(spec: SearchSpec, budget: int, out: Path, wall_s: float, ran: in
 
 def plot_convergence(out: Path) -> None:
     """convergence.png/pdf: each evaluation's robustness by family, and the smallest so far."""
+    plt = pyplot()
     rows = sorted(read_evaluations(out / EVALUATIONS_FILE).values(), key=lambda r: int(r["index"]))
     index = np.array([int(r["index"]) for r in rows])
     value = np.array([parse_float(r["robustness_m"]) if parse_float(r["robustness_m"]) is not None else np.nan for r in rows])

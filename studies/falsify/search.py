@@ -12,7 +12,6 @@ import math
 import time
 from pathlib import Path
 
-import cma
 import numpy as np
 from tqdm import tqdm
 
@@ -33,6 +32,9 @@ class _Optimiser:
     global generator; each family's draws must not depend on the others')."""
 
     def __init__(self, family: str, dimension: int, seed: int, popsize: int):
+        # Imported here, not at the top: cma loads pyplot and scipy.stats (about
+        # 2 s), and the worker processes that import this package never optimise.
+        import cma
         saved = np.random.get_state()
         default = 4 + int(3 * math.log(dimension))
         options = {"bounds": [0.0, 1.0], "seed": seed, "verbose": -9,
