@@ -1,7 +1,8 @@
 """Randomized studies: every (scenario, policy) pair, in parallel, resumable.
 
 ``run_study(...)`` draws (or reuses) the trial scenarios in ``DIR/scenarios``,
-runs every pair not yet in ``DIR/results.csv`` on local processes (or a Dask
+runs every pair not yet in ``DIR/results.csv`` as a :class:`StudyTrial` on the
+engine (:mod:`cotransport.studies.engine`: local processes or a Dask
 cluster), appends each finished trial to ``results.csv`` at once and writes
 its summary to ``DIR/trials/``, so an interrupted study loses nothing and
 ``resume=True`` runs only what is missing. Failed trials (an exception, a
