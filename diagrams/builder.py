@@ -49,11 +49,11 @@ from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 
 from cotransport.diagrams.settings import human_task, transport_task
 from cotransport.diagrams.variants import require_registered
-from cotransport.systems.arbitration import TrustArbiter
+from cotransport.systems.arbiter import TrustArbiter
 from cotransport.systems.humans import INTENT_NAMES
 from cotransport.systems.interfaces import ArmPorts, FilterInputs, FilterPorts
+from cotransport.systems.model import SampleAndHold
 from cotransport.systems.mpc import MpcPlanner
-from cotransport.systems.sampler import SampleAndHold
 
 # The diagram's own exported outputs: (exported name, system, its port).
 _EXPORTED = (("object_state", "object", "object_state"), ("human_wrench", "human", "human_wrench"),
@@ -203,7 +203,7 @@ def _draw_arm(builder, scenario, joint_positions, meshcat) -> None:
     from pydrake.multibody.plant import MultibodyPlant
     from pydrake.systems.rendering import MultibodyPositionToGeometryPose
     from cotransport.diagrams.settings import ur5e_mount
-    from cotransport.systems.ur5e import add_ur5e
+    from cotransport.systems.arm import add_ur5e
     scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
     plant = MultibodyPlant(time_step=0.0)
     plant.RegisterAsSourceForSceneGraph(scene_graph)

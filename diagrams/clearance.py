@@ -1,7 +1,7 @@
 """One measure of clearance and penetration over a run, and the safety property on it.
 
 :func:`measure_run` evaluates the exact signed distance
-(:mod:`~cotransport.systems.signed_distance`) between the object and every
+(:mod:`~cotransport.systems.model.signed_distance`) between the object and every
 obstacle, and its margin to the workspace, at the run's samples (the fine
 state log, at the safety filter's rate or the human's if faster) and between
 them wherever the motion could hide a contact or a smaller minimum: a
@@ -27,9 +27,8 @@ import dataclasses as dc
 
 import numpy as np
 
-from cotransport.systems.obstacles import Obstacle, separating_axis_gaps
-from cotransport.systems.rotations import rotation_matrices
-from cotransport.systems.signed_distance import box_box_separation, wall_signed_distances
+from cotransport.systems.model import (Obstacle, box_box_separation, rotation_matrices, separating_axis_gaps,
+                                       wall_signed_distances)
 
 RESOLUTION_M = 1e-4  # between samples, no contact or minimum hides by more than half of this
 EXACT_BAND_M = 0.05  # boxes: exact within this of the smallest value, the SAT lower bound beyond
@@ -104,7 +103,7 @@ class _Measure:
     fast each can change."""
 
     def __init__(self, obstacles, half, lower, upper):
-        from cotransport.systems.obstacles import ObstacleSet
+        from cotransport.systems.model import ObstacleSet
         self.obstacles, self.half = obstacles, half
         self.faces = ObstacleSet([], lower, upper).workspace_walls()
         self.rho = float(np.linalg.norm(half))  # the half-diagonal: no point is farther from the centre

@@ -28,9 +28,9 @@ from pydrake.geometry import Box, Cylinder, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.arbitration import MODE_RELEASED, MODE_SAFE_STOP, STATUS_NAMES, ArbiterStatus
+from cotransport.systems.arbiter import MODE_RELEASED, MODE_SAFE_STOP, STATUS_NAMES, ArbiterStatus
+from cotransport.systems.arm import object_pose
 from cotransport.systems.humans import INTENT_NAMES, HumanIntent
-from cotransport.systems.ur5e import object_pose
 
 KNOWER_COLORS = {"human": Rgba(0.58, 0.30, 0.85, 0.55), "robot": Rgba(1.0, 0.55, 0.10, 0.55),
                  "both": Rgba(0.45, 0.45, 0.45, 0.55)}

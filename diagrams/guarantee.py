@@ -7,7 +7,7 @@ kinematic arm that is a property of the wrench boxes alone: the filter's
 ``certified_scale(task)``, the largest ``lam`` with ``lam U^h`` certified
 against U^r. The UR5e as a plant delivers
 only what its rated joint torques allow at each posture
-(:mod:`cotransport.systems.ur5e_capability`): the largest ``lam`` at which it
+(:mod:`cotransport.systems.arm.capability`): the largest ``lam`` at which it
 holds its brake against ``lam U^h`` at every posture checked along the way
 and in the region its filter keeps the object in. The certified U^h is
 ``lam U^h`` (rounded down); the scene is *covered* when ``lam >= 1``.
@@ -18,8 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from cotransport.diagrams.settings import transport_task
-from cotransport.systems.ur5e import TORQUE_LIMITS_NM
-from cotransport.systems.ur5e_capability import JOINT_NAMES, TORQUE_RESERVE, certify
+from cotransport.systems.arm import JOINT_NAMES, TORQUE_LIMITS_NM, TORQUE_RESERVE, certify
 
 
 def guarantee(scenario) -> dict:
@@ -79,9 +78,9 @@ def run_guarantee(scenario, log: dict) -> dict:
 
 def _run_scale(scenario, log: dict) -> float:
     """The least certified scale over the postures the run logged."""
-    from cotransport.systems.object_dynamics import STATE_NAMES
-    from cotransport.systems.ur5e_capability import certified_scale, torque_map
-    from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
+    from cotransport.systems.model import STATE_NAMES
+    from cotransport.systems.arm import certified_scale, torque_map
+    from cotransport.systems.arm import make_arm_plant, weight_shares
     task = transport_task(scenario)
     model, _, body = make_arm_plant(task.mount, task.params, 0.0)
     context = model.CreateDefaultContext()

@@ -16,10 +16,9 @@ import numpy as np
 from cotransport.diagrams.clearance import (COLLISION_M, RunGeometry, measure_run, property_signals, robustness,
                                             violated_terms)
 from cotransport.diagrams.settings import half_size, obstacle_set, transport_task
-from cotransport.systems.arbitration import MODE_RELEASED, MODE_SAFE_STOP
-from cotransport.systems.object_dynamics import STATE_NAMES
-from cotransport.systems.obstacles import route_over_boxes
+from cotransport.systems.arbiter import MODE_RELEASED, MODE_SAFE_STOP
 from cotransport.systems.interfaces import finite_or_none, intervals as _intervals
+from cotransport.systems.model import STATE_NAMES, route_over_boxes
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
 STALL_CAUSES = ("mutual hold before a robot-known obstacle", "bracing against a human-known obstacle",

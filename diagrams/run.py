@@ -33,11 +33,11 @@ from pydrake.systems.primitives import LogVectorOutput
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize, way_is_free
 from cotransport.diagrams.settings import transport_task
-from cotransport.systems.arbitration import STATUS_NAMES
+from cotransport.systems.arbiter import STATUS_NAMES
 from cotransport.systems.humans import INTENT_NAMES
 from cotransport.systems.interfaces import LoggedOutput
+from cotransport.systems.model import STATE_NAMES, WRENCH_NAMES
 from cotransport.systems.mpc import DIAGNOSTIC_NAMES
-from cotransport.systems.object_dynamics import STATE_NAMES, WRENCH_NAMES
 
 _PROGRESS_M = 0.02  # closer to the target by this counts as progress (simulation.stall_timeout_s)
 _DIVERGED_M = 1.0  # this far out of the workspace the run has diverged: it stops with an error

@@ -26,10 +26,9 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_dump, yaml_dump_typed, yaml_load_data, yaml_load_file, yaml_load_typed
 
-from cotransport.diagrams.schema import (KNOWERS, SCENARIO_DIR, ArbiterConfig, ControllerConfig, HumanConfig,
-                                         MpcConfig, ObjectConfig, ObstacleConfig, PoseConfig, RobotConfig, Scenario,
-                                         ScenarioError, SensorConfig, SensorFaultConfig, SimulationConfig,
-                                         WorkspaceConfig)
+from cotransport.diagrams.schema import (KNOWERS, SCENARIO_DIR, ArbiterConfig, ControllerConfig, HumanConfig, MpcConfig,
+                                         ObjectConfig, ObstacleConfig, PoseConfig, RobotConfig, Scenario, ScenarioError,
+                                         SensorConfig, SensorFaultConfig, SimulationConfig, WorkspaceConfig)
 from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, VariantError,
                                            require_registered, shorthand_names, union_members)
 
@@ -217,7 +216,7 @@ def _check_clearances(scenario: Scenario, filename) -> None:
     """The object at the start and the target: outside every obstacle, at least
     the planner's margin away (the planner could not reach it), in the workspace."""
     from cotransport.diagrams.settings import half_size, obstacle_set
-    from cotransport.systems.obstacles import object_box_penetration
+    from cotransport.systems.model import object_box_penetration
     obstacles, half = obstacle_set(scenario), half_size(scenario)
     margin = scenario.controller.mpc.safety_margin_m
     for name in ("start", "target"):
@@ -237,7 +236,7 @@ def _check_clearances(scenario: Scenario, filename) -> None:
 
 def _check_reach(scenario: Scenario, filename) -> None:
     from cotransport.diagrams.settings import ur5e_mount
-    from cotransport.systems.ur5e import check_reachable
+    from cotransport.systems.arm import check_reachable
     for name in ("start", "target"):
         reason = check_reachable(ur5e_mount(scenario), getattr(scenario, f"{name}_state"))
         _require(reason is None, filename, f"{name}.xyz", f"the UR5e cannot hold the object there: {reason}")

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from cotransport.diagrams.variants import ARMS, HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS
-from cotransport.systems.arbitration import ArbiterConfig
-from cotransport.systems.force_sensor import SensorConfig, SensorFaultConfig
+from cotransport.systems.arbiter import ArbiterConfig
+from cotransport.systems.arm import SensorConfig, SensorFaultConfig
 from cotransport.systems.mpc import MpcConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -129,7 +129,7 @@ class RobotConfig:
     # The arm (a variant): !KinematicArmConfig (kinematic, the default: the
     # robot's wrench acts on the object, the paper's idealisation) or
     # !DynamicArmConfig (dynamic: the UR5e and the object in a MultibodyPlant,
-    # admittance control through the joints; systems/dynamic_arm.py).
+    # admittance control through the joints; systems/arm/dynamic.py).
     arm: ARMS.union = dc.field(default_factory=ARMS.default)
 
     def problems(self):
@@ -204,7 +204,7 @@ class ControllerConfig:
     time_step: float = 0.05
     # p of Assumption 1: u_hat^h = p u*.
     p: float = 0.5
-    # The robot's policy (a variant, see systems/policies.py), a tag or a
+    # The robot's policy (a variant, see systems/arbiter/policies.py), a tag or a
     # shorthand: !TrustSafeStopConfig {} (trust_safe_stop, equation (7), the
     # paper's; {inferred_zone: true}: trust_safe_stop_io, with equation (6)),
     # !TrustConfig (trust: no safe stop), !MpcOnlyConfig (mpc_only: alpha =
@@ -218,11 +218,11 @@ class ControllerConfig:
     # (reference: the full nonlinear program, SNOPT).
     planner: PLANNERS.union = dc.field(default_factory=PLANNERS.default)
     # Trust, policy (7), safe stop (8), inferred zone (6) and the choices the
-    # paper leaves open (systems/arbitration.py); shorthand `paper`: the
+    # paper leaves open (systems/arbiter/arbitration.py); shorthand `paper`: the
     # paper's literal policy, for safety_filter: none.
     arbiter: ArbiterConfig = dc.field(default_factory=ArbiterConfig)
     # The safety layer on the robot's wrench, after the policy (a variant, see
-    # systems/safety.py): !BrakingBarrierConfig (barrier, the default: a
+    # systems/safety/filter.py): !BrakingBarrierConfig (barrier, the default: a
     # braking-distance barrier against any human force in U^h and a speed
     # bound) or !NoSafetyFilterConfig (none).
     safety_filter: SAFETY_FILTERS.union = dc.field(default_factory=SAFETY_FILTERS.default)

@@ -11,13 +11,12 @@ Each system's own settings come from its own config with this task
 
 import numpy as np
 
-from cotransport.systems.arbitration import ArbiterSettings
+from cotransport.systems.arbiter import ArbiterSettings
+from cotransport.systems.arm import Ur5eMount
 from cotransport.systems.humans import HumanTask
 from cotransport.systems.interfaces import TransportTask
+from cotransport.systems.model import Obstacle, ObstacleSet, RigidBodyParameters
 from cotransport.systems.mpc import MpcSettings
-from cotransport.systems.object_dynamics import RigidBodyParameters
-from cotransport.systems.obstacles import Obstacle, ObstacleSet
-from cotransport.systems.ur5e import Ur5eMount
 
 
 def wrench_box(force_limit: float, torque_limit: float) -> np.ndarray:

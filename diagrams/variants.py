@@ -20,12 +20,11 @@ from __future__ import annotations
 import dataclasses as dc
 import typing
 
-from cotransport.systems.dynamic_arm import DynamicArmConfig
-from cotransport.systems.humans import (AdversaryHumanConfig, BlendedHumanConfig, LiveHumanConfig,
-                                        OracleFollowerConfig, ReplayHumanConfig)
-from cotransport.systems.kinematic_arm import KinematicArmConfig
+from cotransport.systems.arbiter import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
+from cotransport.systems.arm import DynamicArmConfig, KinematicArmConfig
+from cotransport.systems.humans import (AdversaryHumanConfig, BlendedHumanConfig, LiveHumanConfig, OracleFollowerConfig,
+                                        ReplayHumanConfig)
 from cotransport.systems.mpc import FastMpcConfig, ReferencePlannerConfig, SparseMpcConfig
-from cotransport.systems.policies import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
 from cotransport.systems.safety import BrakingBarrierConfig, NoSafetyFilterConfig
 
 

@@ -50,7 +50,7 @@ from cotransport.diagrams.settings import mpc_settings
 from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, SparseMpc, plan_cost,
                                      plan_violation)
 from cotransport.systems.mpc.fast import FAST_UPDATE_PARTS
-from cotransport.systems.object_dynamics import discrete_step
+from cotransport.systems.model import discrete_step
 
 BENCH_RUNS = (("default", "trust_safe_stop", 6.0),
               ("fig3_box_known_to_human", "mpc_only", 6.0),
@@ -331,11 +331,11 @@ def benchmark_scaling(steps: int = 40, progress: bool = False) -> dict:
 # states, so little is counted twice).
 SIM_CALLBACKS = {
     "mpc": ("systems/mpc/system.py", "_update"),
-    "arbiter": ("systems/arbitration.py", "_calc_decision"),
-    "safety_filter": ("systems/safety.py", "filter"),
+    "arbiter": ("systems/arbiter/arbitration.py", "_calc_decision"),
+    "safety_filter": ("systems/safety/filter.py", "filter"),
     "human": ("systems/humans/blended.py", "_update"),
-    "arm": ("systems/ur5e.py", ("_follow", "_calc_torques")),
-    "object_dynamics": ("systems/object_dynamics.py", "DoCalcTimeDerivatives"),
+    "arm": ("systems/arm/ur5e.py", ("_follow", "_calc_torques")),
+    "object_dynamics": ("systems/model/object_dynamics.py", "DoCalcTimeDerivatives"),
     "drawing": ("diagrams/drawing.py", "_draw"),
 }
 

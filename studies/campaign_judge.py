@@ -26,7 +26,7 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float 
     out of the workspace (m) and how fast (m/s) is unsafe."""
     penetration_limit, workspace_limit, speed_limit = limits
     from cotransport.diagrams.settings import transport_task
-    from cotransport.systems.object_dynamics import STATE_NAMES
+    from cotransport.systems.model import STATE_NAMES
     from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
     robot_known = [c for c in summary["collisions"] if c["known_by"] in ("robot", "both")]
     penetration = max([c["max_penetration_m"] for c in robot_known], default=0.0)
@@ -91,9 +91,9 @@ def judge(scenario, log: dict, summary: dict, table: np.ndarray, start_s: float 
 def _crossed_faces(scenario, log: dict, limit: float = PENETRATION_M) -> set:
     """The workspace faces the object went more than ``limit`` past."""
     from cotransport.diagrams.settings import half_size
-    from cotransport.systems.object_dynamics import STATE_NAMES
-    from cotransport.systems.obstacles import box_corners
-    from cotransport.systems.rotations import rotation_matrices
+    from cotransport.systems.model import STATE_NAMES
+    from cotransport.systems.model import box_corners
+    from cotransport.systems.model import rotation_matrices
     S = np.column_stack([log[n] for n in STATE_NAMES])
     S = S[np.all(np.isfinite(S), axis=1)]
     corners = S[:, None, 0:3] + np.einsum("kij,cj->kci", rotation_matrices(S[:, 3:6]), box_corners(half_size(scenario)))

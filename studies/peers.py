@@ -20,7 +20,7 @@ import numpy as np
 
 from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
 from cotransport.systems.mpc.terms import first_input_bounds, shifted_guess
-from cotransport.systems.object_dynamics import discrete_step
+from cotransport.systems.model import discrete_step
 
 _SOFT_WEIGHT = 1e6  # the L1 penalty on the speed and tilt slacks (IPOPT's scaling dislikes 1e8)
 

@@ -102,7 +102,7 @@ def plot_run(result, out_dir) -> list:
     paths += save_figure(fig, out, "forces")
 
     if "tau1" in log:
-        from cotransport.systems.ur5e import TORQUE_LIMITS_NM
+        from cotransport.systems.arm import TORQUE_LIMITS_NM
         fig, axes = plt.subplots(2, 3, figsize=(11, 5), sharex=True)
         model = summary.get("arm", {}).get("model", "kinematic")
         for i, ax in enumerate(axes.ravel()):

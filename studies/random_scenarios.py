@@ -46,7 +46,7 @@ import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, PoseConfig, Scenario, ScenarioError, save_scenario, validate
 from cotransport.diagrams.settings import half_size, obstacle_set
-from cotransport.systems.obstacles import object_box_penetrations
+from cotransport.systems.model import object_box_penetrations
 
 KNOWER_PROBABILITIES = {"human": 1 / 3, "robot": 1 / 3, "both": 1 / 3}
 BOX_PROBABILITY = 0.75

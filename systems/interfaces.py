@@ -20,11 +20,10 @@ import typing
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder, InputPort, OutputPort
 
-from cotransport.systems.object_dynamics import RigidBodyParameters
-from cotransport.systems.obstacles import ObstacleSet
+from cotransport.systems.model import ObstacleSet, RigidBodyParameters
 
 if typing.TYPE_CHECKING:
-    from cotransport.systems.ur5e import Ur5eMount
+    from cotransport.systems.arm import Ur5eMount
 
 
 @dc.dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """The numpy reference of the certified safety filter's compiled kernel
-(systems/safety_kernels.py): the same arithmetic written with arrays, for
+(systems/safety/kernels.py): the same arithmetic written with arrays, for
 tests only (tests/test_certificate.py compares the two)."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import math
 
 import numpy as np
 
-from cotransport.systems.certificate import Axes, Certificate, Geometry
-from cotransport.systems.corridor import barriers, max_approach_acceleration
-from cotransport.systems.rotations import rotation_matrix_WB
-from cotransport.systems.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
-from cotransport.systems.safety_kernels import FREE_ROOM_M as _FREE_ROOM_M, WIDTH_PAD as _WIDTH_PAD
+from cotransport.systems.safety.certificate import Axes, Certificate, Geometry
+from cotransport.systems.safety.corridor import barriers, max_approach_acceleration
+from cotransport.systems.model.rotations import rotation_matrix_WB
+from cotransport.systems.safety.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
+from cotransport.systems.safety.kernels import FREE_ROOM_M as _FREE_ROOM_M, WIDTH_PAD as _WIDTH_PAD
 
 _LOOKAHEAD_S = 0.3
 _TOLERANCE = 1e-9

@@ -10,9 +10,9 @@ from pydrake.systems.analysis import Simulator
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
 from cotransport.diagrams.settings import arbiter_settings
-from cotransport.systems.arbitration import (MODE_NOMINAL, MODE_SAFE_STOP, TrustArbiter, decide,
+from cotransport.systems.arbiter.arbitration import (MODE_NOMINAL, MODE_SAFE_STOP, TrustArbiter, decide,
                                              inferred_points_for, project_box)
-from cotransport.systems.policies import (FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig,
+from cotransport.systems.arbiter.policies import (FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig,
                                           trust)
 from conftest import PAPER, literal_controller, wall
 
@@ -257,7 +257,7 @@ def test_trust_that_sees_persistence_gives_a_human_who_keeps_opposing_authority(
     """The deadlock of seed 0's trial 2: the plan expects 6.5 N of the human
     one way, the human pushes 3 N the other. (5) alone reads 0.68 for ever;
     with the memory of opposition alpha falls below 1/2 within 2 s and to 0."""
-    from cotransport.systems.arbitration import OppositionMemory
+    from cotransport.systems.arbiter import OppositionMemory
     scenario.obstacles = []
     literal = dc.replace(arbiter_settings(scenario), opposition=None)
     remembering = dc.replace(literal, opposition=OppositionMemory(window_s=2.0, impulse_Ns=6.0))

@@ -1,4 +1,4 @@
-"""The safety layer's one-axis problem (systems/corridor.py) against an
+"""The safety layer's one-axis problem (systems/safety/corridor.py) against an
 independent oracle: the exact motion of a double integrator under a held
 acceleration and a disturbance chosen by a search (random bang-bang profiles,
 and a local optimiser over switching times), on states drawn at random and
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from cotransport.systems.corridor import (barriers, corridor_interval, corridor_min_width, max_approach_acceleration,
+from cotransport.systems.safety.corridor import (barriers, corridor_interval, corridor_min_width, max_approach_acceleration,
                                           min_speed_bound)
 
 # (a_lo, a_hi, delta, T, c): the default translation axis at 2 and 12.5 ms,

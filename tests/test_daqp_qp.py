@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
-from cotransport.systems.daqp_qp import DaqpQpSolver
+from cotransport.systems.mpc.daqp_qp import DaqpQpSolver
 
 
 def _random_qp(seed, n=12, m=20):

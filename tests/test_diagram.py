@@ -12,7 +12,7 @@ from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import SCENARIO_DIR, load_scenario, shipped_scenario
 from cotransport.systems.humans import ReplayHumanConfig
-from cotransport.systems.policies import FollowerConfig
+from cotransport.systems.arbiter.policies import FollowerConfig
 from conftest import chromium_driver, literal_controller
 
 SHIPPED = sorted(SCENARIO_DIR.glob("*.yaml"))

@@ -19,8 +19,8 @@ from cotransport.diagrams.variants import ARMS, HUMAN_MODELS, PLANNERS, POLICIES
 from cotransport.systems.humans import HumanTask
 from cotransport.systems.interfaces import ArmPorts, FilterPorts, LoggedOutput
 from cotransport.systems.mpc import FastMpc
-from cotransport.systems.object_dynamics import ObjectDynamics
-from cotransport.systems.policies import trust
+from cotransport.systems.model.object_dynamics import ObjectDynamics
+from cotransport.systems.arbiter.policies import trust
 
 
 @dc.dataclass

@@ -10,7 +10,7 @@ from cotransport.cli import main as cli_main
 from cotransport.diagrams.clearance import measure_run, property_signals, robustness, violated_terms
 from cotransport.diagrams.scenario import shipped_scenario
 from cotransport.studies.falsify import SearchSpec, choose_family, run_falsification, stl_robustness
-from cotransport.systems.obstacles import Obstacle
+from cotransport.systems.model.obstacles import Obstacle
 
 
 def _rows(path):

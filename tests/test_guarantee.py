@@ -12,11 +12,11 @@ from cotransport.diagrams.guarantee import guarantee
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
 from cotransport.diagrams.settings import half_size, obstacle_set, rigid_body_parameters, transport_task, ur5e_mount
-from cotransport.systems.obstacles import object_box_penetrations
-from cotransport.systems.policies import FollowerConfig
-from cotransport.systems.ur5e import TORQUE_LIMITS_NM, initial_joint_positions
-from cotransport.systems.ur5e_capability import TORQUE_RESERVE, certified_scale, route_states, torque_map
-from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
+from cotransport.systems.model.obstacles import object_box_penetrations
+from cotransport.systems.arbiter.policies import FollowerConfig
+from cotransport.systems.arm.ur5e import TORQUE_LIMITS_NM, initial_joint_positions
+from cotransport.systems.arm.capability import TORQUE_RESERVE, certified_scale, route_states, torque_map
+from cotransport.systems.arm.plant import make_arm_plant, weight_shares
 
 from test_safety import _PushingHumanConfig, _pushing_human_registered  # noqa: F401 (the fixture)
 
@@ -49,7 +49,7 @@ def test_the_torque_map_is_the_arm_s_inverse_dynamics():
     # Independent: the whole arm-and-object plant's inverse dynamics with the object's
     # acceleration from u^r + u^h, less the human's wrench and weight share through the grasp.
     from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
-    from cotransport.systems.ur5e_dynamic import GRAVITY_W
+    from cotransport.systems.arm.plant import GRAVITY_W
     rng = np.random.default_rng(0)
     model.SetPositions(context, q)
     J = model.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, body.body_frame(), np.zeros(3),

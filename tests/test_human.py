@@ -7,7 +7,7 @@ from pydrake.systems.analysis import Simulator
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.run import simulate
-from cotransport.systems.force_sensor import ForceTorqueSensor
+from cotransport.systems.arm.force_sensor import ForceTorqueSensor
 from cotransport.diagrams.settings import human_task
 from cotransport.systems.humans import (BlendedHuman, HumanIntent, ReplayError, ReplayHuman, load_force_profile,
                                         plan_waypoints)

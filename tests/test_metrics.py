@@ -4,8 +4,8 @@ import numpy as np
 
 from cotransport.diagrams.metrics import summarize
 from cotransport.diagrams.settings import half_size, obstacle_set
-from cotransport.systems.object_dynamics import STATE_NAMES, WRENCH_NAMES
-from cotransport.systems.obstacles import ObstacleSet, object_box_penetrations, object_surface_points
+from cotransport.systems.model.object_dynamics import STATE_NAMES, WRENCH_NAMES
+from cotransport.systems.model.obstacles import ObstacleSet, object_box_penetrations, object_surface_points
 
 from conftest import box
 

@@ -11,8 +11,8 @@ from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, MpcPlanner, Refere
                                      plan_violation)
 from cotransport.systems.mpc.system import FALLBACK_BRAKE, FALLBACK_SHIFTED
 from cotransport.systems.mpc.terms import linearisation
-from cotransport.systems.object_dynamics import discrete_step
-from cotransport.systems.obstacles import object_box_penetrations, object_points_W, object_surface_points
+from cotransport.systems.model.object_dynamics import discrete_step
+from cotransport.systems.model.obstacles import object_box_penetrations, object_points_W, object_surface_points
 
 from conftest import box, wall
 
@@ -249,8 +249,8 @@ def test_a_passed_box_drops_out_of_the_route_and_the_plan_pulls_toward_the_targe
 
 
 def test_the_compiled_rk4_and_its_jacobians_are_the_numpy_reference():
-    from cotransport.systems.mpc.kernels import rk4_with_jacobians
-    from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
+    from cotransport.systems.model.kernels import rk4_with_jacobians
+    from cotransport.systems.model.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
     params = RigidBodyParameters(7.0, (0.05, 0.21, 0.3), (0.0, 0.1, -9.81))
     rng = np.random.default_rng(4)
     S, u = rng.normal(size=(30, 12)) * [1, 1, 1, 0.3, 0.3, 3, 1, 1, 1, 1, 1, 1], rng.normal(size=(30, 6)) * 20

@@ -11,10 +11,10 @@ from pydrake.common.value import Value
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from cotransport.systems.object_dynamics import (EulerSingularityError, ObjectDynamics,
+from cotransport.systems.model.object_dynamics import (EulerSingularityError, ObjectDynamics,
                                                  RigidBodyParameters, continuous_dynamics,
                                                  discrete_step, discrete_step_with_jacobians)
-from cotransport.systems.rotations import rotation_matrix_WB
+from cotransport.systems.model.rotations import rotation_matrix_WB
 
 PARAMS = RigidBodyParameters(mass=4.0, inertia_diagonal=(0.05, 0.11, 0.13))
 DT = 0.05

@@ -4,8 +4,8 @@ import numpy as np
 
 from cotransport.diagrams.scenario import ObstacleConfig, Scenario
 from cotransport.diagrams.settings import obstacle_set
-from cotransport.systems.obstacles import object_box_penetrations
-from cotransport.systems.rotations import rotation_matrix_WB
+from cotransport.systems.model.obstacles import object_box_penetrations
+from cotransport.systems.model.rotations import rotation_matrix_WB
 
 
 def _obstacles():
@@ -48,8 +48,8 @@ def test_overlap_agrees_with_a_dense_sampling_of_the_object():
 
 def test_box_separation_gradient_matches_finite_differences():
     """The row's gradient is that of the separation along the axis it holds."""
-    from cotransport.systems.rotations import rotation_matrices_and_partials
-    from cotransport.systems.obstacles import box_separation_and_gradient, separation_along
+    from cotransport.systems.model.rotations import rotation_matrices_and_partials
+    from cotransport.systems.model.obstacles import box_separation_and_gradient, separation_along
     half = np.array([0.3, 0.15, 0.05])
     crate = _obstacles()[0]
     S = _random_states(40, 3)
@@ -71,7 +71,7 @@ def test_box_separation_gradient_matches_finite_differences():
 
 
 def test_a_route_past_two_overlapping_boxes_is_one_detour_clear_of_both():
-    from cotransport.systems.obstacles import route_over_boxes
+    from cotransport.systems.model.obstacles import route_over_boxes
     scenario = Scenario()
     scenario.obstacles = [
         ObstacleConfig(name="low", kind="box", known_by="both", center=[0.5, 0.2, 0.45], size=[0.8, 0.02, 0.2]),
@@ -95,7 +95,7 @@ def test_a_goal_closer_to_a_box_than_the_margin_is_reached_straight_down_from_ab
     the route's 5 cm margin. From above the target the way down must be
     free (else every route planned on the way lifts the object back up), and
     from the far side the route still makes its detour, clear of the box."""
-    from cotransport.systems.obstacles import route_over_boxes
+    from cotransport.systems.model.obstacles import route_over_boxes
     scenario = Scenario()
     scenario.obstacles = [ObstacleConfig(name="post", kind="box", known_by="robot",
                                          center=[0.6, -0.1, 0.45], size=[0.1, 0.18, 0.25])]
@@ -122,7 +122,7 @@ def test_a_detour_within_a_millimetre_of_a_tie_is_the_lower_one_whatever_the_las
     the detour over the panel while its capability was certified under it,
     and the filter held it at the certified region's ceiling for the rest of
     the run. Within ROUTE_TIE_M the lower detour, on either side of the tie."""
-    from cotransport.systems.obstacles import ROUTE_TIE_M, route_over_boxes
+    from cotransport.systems.model.obstacles import ROUTE_TIE_M, route_over_boxes
     scenario = Scenario()
     scenario.obstacles = [ObstacleConfig(name="panel", kind="box", known_by="robot", center=[0.55, -0.2, 0.45],
                                          size=[1.2, 0.02, 0.30])]

@@ -4,8 +4,8 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, InitializeAutoDiff
 from pydrake.math import RollPitchYaw
 
-from cotransport.systems.object_dynamics import RigidBodyParameters, continuous_dynamics
-from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
+from cotransport.systems.model.object_dynamics import RigidBodyParameters, continuous_dynamics
+from cotransport.systems.model.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
 
 def _angles(n, seed=0):

@@ -22,11 +22,11 @@ from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import ScenarioError, validate
 from cotransport.diagrams.settings import arbiter_settings, half_size, obstacle_set, transport_task
 from cotransport.diagrams.variants import HUMAN_MODELS
-from cotransport.systems.arbitration import MODE_RELEASED, decide as arbiter_decide
+from cotransport.systems.arbiter.arbitration import MODE_RELEASED, decide as arbiter_decide
 from cotransport.systems.humans import ReplayHumanConfig
-from cotransport.systems.obstacles import object_box_penetrations
-from cotransport.systems.policies import FollowerConfig
-from cotransport.systems.safety import SafetyFilter, SafetyStatus, decide, filter_settings
+from cotransport.systems.model.obstacles import object_box_penetrations
+from cotransport.systems.arbiter.policies import FollowerConfig
+from cotransport.systems.safety.filter import SafetyFilter, SafetyStatus, decide, filter_settings
 
 from conftest import box, literal_controller, wall
 
@@ -391,7 +391,7 @@ def test_riding_the_speed_bound_while_turning_keeps_the_certificate(scenario):
 def test_a_lower_face_at_its_buffer_gives_a_finite_full_push_away():
     """The corridor's lower face within ROW_BUFFER while approaching it: the
     row is the full push away, not +inf (which dropped a holding certificate)."""
-    from cotransport.systems.certificate_kernels import ROW_BUFFER, axis_interval
+    from cotransport.systems.safety.certificate_kernels import ROW_BUFFER, axis_interval
     lo, hi, _, _ = axis_interval(0.3, 0.5 * ROW_BUFFER, -1e-4, -10.0, 10.0, 7.0, 0.002, 0.577)
     assert lo == hi == 10.0
 
@@ -401,7 +401,7 @@ def test_a_steady_pitch_torque_cannot_tip_the_object_past_the_tilt_bound(scenari
     _adversary(scenario, (0.0, 0.0, 0.0), (0.0, 10.0, 0.0))
     states, statuses = _closed_loop(scenario, 4.0)
     _assert_safe(scenario, states, statuses)
-    from cotransport.systems.rotations import rotation_matrices
+    from cotransport.systems.model.rotations import rotation_matrices
     tilt = np.arccos(np.clip(rotation_matrices(states[:, 3:6])[:, 2, 2], -1, 1))
     assert np.max(tilt) <= scenario.controller.safety_filter.max_tilt_rad + 1e-6
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from cotransport.diagrams.clearance import interpolate_states, measure_run
-from cotransport.systems.obstacles import Obstacle, object_box_penetrations
-from cotransport.systems.signed_distance import (box_signed_distances, segment_distances, wall_signed_distances,
+from cotransport.systems.model.obstacles import Obstacle, object_box_penetrations
+from cotransport.systems.model.signed_distance import (box_signed_distances, segment_distances, wall_signed_distances,
                                                  workspace_margins)
 
 HALF = np.array([0.3, 0.15, 0.05])
@@ -93,7 +93,7 @@ def test_separation_is_not_the_separating_axis_gap_between_edges_and_corners():
     surface = np.concatenate([np.insert(face, axis, side, axis=1) for axis in range(3) for side in (-1, 1)])
     strict = 0
     for s in S:
-        from cotransport.systems.rotations import rotation_matrix_WB
+        from cotransport.systems.model.rotations import rotation_matrix_WB
         points = s[0:3] + (surface * HALF) @ rotation_matrix_WB(s[3:6]).T
         outside = np.maximum(np.abs(points - CRATE.center) - CRATE.half_size, 0.0)
         sampled = np.linalg.norm(outside, axis=1).min()
@@ -147,7 +147,7 @@ def test_interpolation_is_exact_for_a_constant_world_force():
     S0, S1 = np.zeros(12), np.zeros(12)
     S0[3:6] = [0.1, -0.2, 0.3]
     S1[3:6] = S0[3:6]
-    from cotransport.systems.rotations import rotation_matrix_WB
+    from cotransport.systems.model.rotations import rotation_matrix_WB
     R = rotation_matrix_WB(S0[3:6])
     v0, acc, dt = np.array([0.2, -0.1, 0.4]), np.array([3.0, 1.0, -2.0]), 0.0125
     S0[0:3], S1[0:3] = [0.1, 0.2, 0.3], np.array([0.1, 0.2, 0.3]) + v0 * dt + 0.5 * acc * dt ** 2

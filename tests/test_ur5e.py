@@ -5,7 +5,7 @@ import pytest
 from pydrake.multibody.tree import MultibodyForces
 
 from cotransport.diagrams.settings import ur5e_mount
-from cotransport.systems.ur5e import (GRASP_FRAME, TORQUE_LIMITS_NM, Ur5eArm, initial_joint_positions,
+from cotransport.systems.arm.ur5e import (GRASP_FRAME, TORQUE_LIMITS_NM, Ur5eArm, initial_joint_positions,
                                       make_standalone_plant, object_pose)
 
 
@@ -96,7 +96,7 @@ def test_poses_the_arm_reaches_are_reached_exactly_as_constraints():
     0.1 mm per axis and 0.06 deg. A pose beyond the reach is still refused."""
     from cotransport.diagrams.scenario import load_scenario, shipped_scenario
     from cotransport.diagrams.settings import ur5e_mount
-    from cotransport.systems.ur5e import check_reachable, object_pose, solve_grasp_ik, plant_for
+    from cotransport.systems.arm.ur5e import check_reachable, object_pose, solve_grasp_ik, plant_for
     scenario = load_scenario(shipped_scenario("default"), check_reach=False)
     mount = ur5e_mount(scenario)
     for xyz, yaw_deg in (([0.586, 0.443, 0.59], 25.0), ([0.819, -0.349, 0.272], 8.4),

@@ -8,11 +8,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from cotransport.diagrams.settings import transport_task
-from cotransport.systems.dynamic_arm import MakeDynamicArmDiagram
+from cotransport.systems.arm.dynamic import MakeDynamicArmDiagram
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import ScenarioError, load_scenario, shipped_scenario
-from cotransport.systems.ur5e import TORQUE_LIMITS_NM
-from cotransport.systems.ur5e_dynamic import GRAVITY_W, weight_shares
+from cotransport.systems.arm.ur5e import TORQUE_LIMITS_NM
+from cotransport.systems.arm.plant import GRAVITY_W, weight_shares
 
 
 def _dynamic(name="default", **overrides):

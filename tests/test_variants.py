@@ -12,7 +12,7 @@ from cotransport.diagrams.settings import mpc_settings
 from cotransport.diagrams.variants import ARMS, HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS
 from cotransport.systems.humans import BlendedHumanConfig, ReplayHumanConfig
 from cotransport.systems.mpc import ReferencePlannerConfig, SparseMpcConfig
-from cotransport.systems.policies import MpcOnlyConfig, TrustSafeStopConfig
+from cotransport.systems.arbiter.policies import MpcOnlyConfig, TrustSafeStopConfig
 
 
 def _write(tmp_path, text, name="s.yaml"):

@@ -34,9 +34,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.humans.base import HumanTask
-from cotransport.systems.obstacles import ObstacleSet, separating_axis_gaps
-from cotransport.systems.rotations import rotation_matrices
-from cotransport.systems.signed_distance import signed_distances
+from cotransport.systems.model import ObstacleSet, rotation_matrices, separating_axis_gaps, signed_distances
 
 TARGETS = ("obstacle", "face", "corner")
 _MINOR_AXIS = 0.05  # a direction's component below this fraction of its largest is left to `lateral`

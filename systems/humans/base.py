@@ -22,7 +22,7 @@ import dataclasses as dc
 import numpy as np
 from pydrake.common.containers import namedview
 
-from cotransport.systems.obstacles import ObstacleSet
+from cotransport.systems.model import ObstacleSet
 
 INTENT_NAMES = ("leadership", "resolve", "resistance_s", "nearest_seen_obstacle_m", "route_changes", "effort_N")
 HumanIntent = namedview("HumanIntent", INTENT_NAMES)

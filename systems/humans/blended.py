@@ -28,9 +28,8 @@ from pydrake.systems.framework import LeafSystem
 from cotransport.systems.humans.base import HumanTask
 from cotransport.systems.humans.minimum_jerk import MinimumJerkPath
 from cotransport.systems.humans.route import (FELT_CAPACITY, LOOKAHEAD_M, felt_box, plan_waypoints, pursuit,
-                                             route_summary)
-from cotransport.systems.obstacles import Obstacle, object_surface_points
-from cotransport.systems.rotations import rotation_matrix_WB
+                                              route_summary)
+from cotransport.systems.model import Obstacle, object_surface_points, rotation_matrix_WB
 
 __all__ = ["BlendedHuman", "BlendedHumanConfig", "felt_box", "plan_waypoints", "step"]
 

@@ -8,8 +8,7 @@ push tells the human stopped it (``docs/human.md``, *Change of mind*).
 import numpy as np
 
 from cotransport.systems.humans.base import HumanTask
-from cotransport.systems.obstacles import Obstacle, route_over_boxes
-from cotransport.systems.rotations import rotation_matrix_WB
+from cotransport.systems.model import Obstacle, rotation_matrix_WB, route_over_boxes
 
 LOOKAHEAD_M = 0.15  # pure pursuit's carrot, ahead along the route
 ROUTE_CLEARANCE_M = 0.08  # the clearance a person keeps from what they see

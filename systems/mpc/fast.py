@@ -9,10 +9,10 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 from scipy.sparse import csc_matrix
 
-from cotransport.systems.daqp_qp import DaqpQpSolver
+from cotransport.systems.mpc import kernels
+from cotransport.systems.mpc.daqp_qp import DaqpQpSolver
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
-from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, require_finite, require_no_nan,
                                            solver_iterations_and_time, state_cost_terms)
 
@@ -107,7 +107,7 @@ class FastMpc:
     coefficients from its arguments, so it carries nothing from call to call
     (the warm start is the ``previous`` plan the caller keeps in its Context).
     ``qp_solver`` "daqp" (default) solves it with DAQP's dual active set
-    (:mod:`cotransport.systems.daqp_qp`), "clarabel" with Drake's Clarabel.
+    (:mod:`cotransport.systems.mpc.daqp_qp`), "clarabel" with Drake's Clarabel.
     """
 
     def __init__(self, settings: MpcSettings, qp_solver: str = "daqp"):

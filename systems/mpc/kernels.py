@@ -1,24 +1,20 @@
 """Compiled kernels of the MPC's hot path (numba, ``cache=True``).
 
-* :func:`rk4_with_jacobians`: the RK4 step f(S, u) of equation (3) and its
-  exact Jacobians for the N stages at once, the same arithmetic as
-  :func:`cotransport.systems.object_dynamics.discrete_step_with_jacobians`
-  (the numpy reference, itself checked against AutoDiffXd), written per
-  sample with explicit loops;
 * :func:`condense`: the predicted states as affine functions of the inputs,
-  and :func:`condensed_cost` (these three in ``kernels_dynamics.py``);
+  from the RK4 steps' Jacobians (the model's compiled step,
+  :func:`cotransport.systems.model.rk4_with_jacobians`), and
+  :func:`condensed_cost` (these two in ``kernels_dynamics.py``);
 * the QP's rows and their screening (``kernels_rows.py``).
 
 Tested against the numpy reference to 1e-12 (``tests/test_mpc.py``). The
 first call compiles (a few seconds, cached on disk for later processes).
 """
 
-from cotransport.systems.mpc.kernels_dynamics import (condense, condensed_cost, rk4_with_jacobians,
-                                                       rotation_and_partials)
+from cotransport.systems.mpc.kernels_dynamics import condense, condensed_cost
 from cotransport.systems.mpc.kernels_rows import (box_rows, obstacle_group, project_rows, rows_near_bounds,
-                                                  screened_csc, smallest_indices, speed_group, speed_rows,
-                                                  tilt_group, violated_rows, wall_rows)
+                                                  screened_csc, smallest_indices, speed_group, speed_rows, tilt_group,
+                                                  violated_rows, wall_rows)
 
-__all__ = ["box_rows", "condense", "condensed_cost", "obstacle_group", "project_rows", "rk4_with_jacobians",
-           "rotation_and_partials", "rows_near_bounds", "screened_csc", "smallest_indices", "speed_group",
-           "speed_rows", "tilt_group", "violated_rows", "wall_rows"]
+__all__ = ["box_rows", "condense", "condensed_cost", "obstacle_group", "project_rows", "rows_near_bounds",
+           "screened_csc", "smallest_indices", "speed_group", "speed_rows", "tilt_group", "violated_rows",
+           "wall_rows"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from cotransport.systems.mpc.kernels_dynamics import rotation_and_partials
+from cotransport.systems.model import rotation_and_partials
 
 
 @numba.njit(cache=True)
@@ -84,7 +84,7 @@ def wall_rows(x_bar, points_O, wall_points, wall_normals, rows, activation, marg
 def box_rows(x_bar, half, centers, half_sizes, activation, margin):
     """Box rows of :func:`cotransport.systems.mpc.terms.obstacle_rows`: per
     stage and box, the separation along the best of the 15 separating axes
-    (:func:`cotransport.systems.obstacles.box_separation_and_gradient`, same
+    (:func:`cotransport.systems.model.obstacles.box_separation_and_gradient`, same
     axis order and ties) >= margin, linearised with the axis held. Returns
     (a (N, boxes, 12), lb (N, boxes)); boxes farther than ``activation``:
     a = 0, lb = -inf."""

@@ -9,10 +9,9 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
+from cotransport.systems.model import discrete_step, discrete_step_with_jacobians, rotation_matrices_and_partials
 from cotransport.systems.mpc.settings import MpcSettings, Plan, plan_cost, points_W, wrapped_target
 from cotransport.systems.mpc.terms import add_tilt_limit, first_input_bounds, shifted_guess
-from cotransport.systems.object_dynamics import discrete_step, discrete_step_with_jacobians
-from cotransport.systems.rotations import rotation_matrices_and_partials
 
 
 @dc.dataclass

@@ -13,9 +13,8 @@ if typing.TYPE_CHECKING:
 
 import numpy as np
 
-from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
-from cotransport.systems.rotations import rotation_matrices_and_partials
+from cotransport.systems.model import (ObstacleSet, RigidBodyParameters, discrete_step_with_jacobians,
+                                       object_surface_points, rotation_matrices_and_partials, route_over_boxes)
 
 
 # The planned roll and pitch are bounded by this whatever max_tilt_rad says,

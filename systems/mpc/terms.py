@@ -2,18 +2,19 @@
 fast (condensed) and the sparse planner: the linearised dynamics, the
 obstacle, speed and tilt rows, the stage costs with the convexified I_O term,
 the bounds on the first input, and the braking fallback. The step and its
-Jacobians come from the compiled kernels (:mod:`cotransport.systems.mpc.kernels`)."""
+Jacobians come from the model's compiled RK4 step
+(:func:`cotransport.systems.model.rk4_with_jacobians`), the rows from the
+compiled kernels (:mod:`cotransport.systems.mpc.kernels`)."""
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
+from cotransport.systems.model import (box_separation_and_gradient, discrete_step_with_jacobians, rk4_with_jacobians,
+                                       rotation_matrices_and_partials)
 from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
-from cotransport.systems.object_dynamics import discrete_step_with_jacobians
-from cotransport.systems.obstacles import box_separation_and_gradient
-from cotransport.systems.rotations import rotation_matrices_and_partials
 
 
 def shifted_guess(previous: Plan | None, S: np.ndarray, horizon: int):
@@ -32,8 +33,8 @@ def step_with_jacobians(settings: MpcSettings, x: np.ndarray, u: np.ndarray):
     if not np.all(np.isfinite(x)) or np.any(np.abs(np.cos(x[:, 4])) < 0.05):
         return discrete_step_with_jacobians(x, u, settings.time_step, settings.params)
     p = settings.params
-    return kernels.rk4_with_jacobians(np.ascontiguousarray(x), np.ascontiguousarray(u), settings.time_step,
-                                      p.mass, np.asarray(p.inertia_diagonal, float), np.asarray(p.gravity_W, float))
+    return rk4_with_jacobians(np.ascontiguousarray(x), np.ascontiguousarray(u), settings.time_step, p.mass,
+                              np.asarray(p.inertia_diagonal, float), np.asarray(p.gravity_W, float))
 
 
 def linearisation(settings: MpcSettings, S: np.ndarray, previous: Plan | None):

@@ -18,7 +18,7 @@ def trust(u_hat_h: np.ndarray, u_h_measured: np.ndarray, delta_thr: float) -> fl
 
 
 class Policy(typing.Protocol):
-    """What :class:`~cotransport.systems.arbitration.TrustArbiter` asks a policy."""
+    """What :class:`~cotransport.systems.arbiter.arbitration.TrustArbiter` asks a policy."""
 
     @property
     def name(self) -> str:

@@ -24,22 +24,18 @@ loop: every input is a held value).
 import dataclasses as dc
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from pydrake.common.containers import namedview
-
-from cotransport.systems.rotations import rotation_matrix_WB
+from cotransport.systems.arbiter.config import ArbiterSettings, opposition
+from cotransport.systems.model import rotation_matrix_WB
 
 MODE_NOMINAL, MODE_SAFE_STOP, MODE_RELEASED = 0, 1, 2
 STATUS_NAMES = ("alpha", "mode", "R_x", "R_y", "R_z", "closest_obstacle", "clearance_robot_m",
                 "approach_speed_m_per_s", "io_condition", "inferred_points")
 ArbiterStatus = namedview("ArbiterStatus", STATUS_NAMES)
 """Named entries of the arbiter's ``status`` port (see :class:`TrustArbiter`)."""
-
-
-from cotransport.systems.arbiter_config import (ArbiterConfig, ArbiterSettings, OppositionMemory,  # noqa: F401
-                                                 ReleaseDetection, opposition)
 
 
 def project_box(u: np.ndarray, u_max: np.ndarray) -> np.ndarray:

@@ -1,9 +1,9 @@
 """Exact signed distances between the object and the obstacles, many poses at once.
 
 The object is the box of half-sizes ``half`` at pose S (position and Z-Y-X
-angles, :mod:`~cotransport.systems.object_dynamics`); an obstacle is an
+angles, :mod:`~cotransport.systems.model.object_dynamics`); an obstacle is an
 axis-aligned box, a half-space wall or the outside of the workspace
-(:mod:`~cotransport.systems.obstacles`). The signed distance is > 0 the
+(:mod:`~cotransport.systems.model.obstacles`). The signed distance is > 0 the
 distance between them when apart, < 0 minus the penetration depth (the
 shortest translation that separates them) when they overlap:
 
@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cotransport.systems.obstacles import Obstacle, separating_axis_gaps, box_corners
-from cotransport.systems.rotations import rotation_matrices
+from cotransport.systems.model.obstacles import Obstacle, box_corners, separating_axis_gaps
+from cotransport.systems.model.rotations import rotation_matrices
 
 _CHUNK = 2048  # poses per batch of the edge-edge pairs (12 x 12 x 3 floats each)
 

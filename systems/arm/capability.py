@@ -3,7 +3,7 @@ controller as an affine map of the robot's wrench command and the human's
 wrench, and the largest fraction of (U^r, U^h) it holds within its rated
 torques.
 
-Under :class:`~cotransport.systems.ur5e_dynamic.Ur5eAdmittanceController` the
+Under :class:`~cotransport.systems.arm.admittance.Ur5eAdmittanceController` the
 arm moves with the virtual object, whose acceleration is the free body's under
 ``u^h + u^r``; the joints then carry, at a posture q at rest,
 
@@ -29,9 +29,9 @@ import dataclasses as dc
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
-from cotransport.systems.rotations import rotation_matrix_WB
-from cotransport.systems.ur5e import TORQUE_LIMITS_NM
-from cotransport.systems.ur5e_dynamic import GRAVITY_W
+from cotransport.systems.arm.plant import GRAVITY_W
+from cotransport.systems.arm.ur5e import TORQUE_LIMITS_NM
+from cotransport.systems.model import rotation_matrix_WB
 
 # The share of the rated joint torques left for the terms the map at rest
 # leaves out (velocity products at the speeds the filter allows).
@@ -49,7 +49,7 @@ class TorqueMap:
 
 def torque_map(model, context, body, q, S, mass: float, inertia, human_grasp_O, human_share: float) -> TorqueMap:
     """The map at joints q holding the object at S (at rest), on the continuous
-    arm-and-object model of :func:`~cotransport.systems.ur5e_dynamic.make_arm_plant`."""
+    arm-and-object model of :func:`~cotransport.systems.arm.admittance.make_arm_plant`."""
     model.SetPositions(context, q)
     model.SetVelocities(context, np.zeros(6))
     R = rotation_matrix_WB(np.asarray(S[3:6], float))
@@ -133,7 +133,7 @@ def route_states(task, spacing: float = ROUTE_SPACING_M) -> np.ndarray:
     """Object states (at rest) along the straight way, the route over the
     boxes the robot knows and the route over those the human knows, start to
     target, every ``spacing`` m, the attitude interpolated."""
-    from cotransport.systems.obstacles import route_over_boxes
+    from cotransport.systems.model import route_over_boxes
     start, target = task.start, task.target
     half = task.half_size
     lower, upper = task.obstacles.workspace_lower, task.obstacles.workspace_upper
@@ -169,7 +169,7 @@ def certification_states(task, max_tilt: float) -> tuple:
     REGION_MARGINS_M whose corners the UR5e reaches, within the workspace),
     with its corners and centre at the start's and target's attitudes, each
     also tilted by ``max_tilt`` about the world x and y axes."""
-    from cotransport.systems.ur5e import check_reachable
+    from cotransport.systems.arm.ur5e import check_reachable
     route = route_states(task)
     reason = ""
     for margin in REGION_MARGINS_M:
@@ -211,8 +211,8 @@ def certify(task, brake_ratio: float, max_tilt: float) -> Capability:
 
 
 def _certify(task, brake_ratio: float, max_tilt: float) -> Capability:
-    from cotransport.systems.ur5e import plant_for, object_pose, solve_grasp_ik
-    from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
+    from cotransport.systems.arm.ur5e import plant_for, object_pose, solve_grasp_ik
+    from cotransport.systems.arm.plant import make_arm_plant, weight_shares
     states, region, reason = certification_states(task, max_tilt)
     model, _, body = make_arm_plant(task.mount, task.params, 0.0)
     context = model.CreateDefaultContext()

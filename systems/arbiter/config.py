@@ -9,9 +9,9 @@ import typing
 
 import numpy as np
 
+from cotransport.systems.arbiter.policies import Policy
 from cotransport.systems.interfaces import TransportTask
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points
-from cotransport.systems.policies import Policy
+from cotransport.systems.model import ObstacleSet, object_surface_points
 
 @dc.dataclass
 class ReleaseDetection:

@@ -8,17 +8,17 @@ its centre anywhere in Π and any attitude in Φ, keeps ``margin`` from every
 robot-known box and wall and stays inside the workspace (checked on one
 separating direction per box, :func:`certificate_slacks`). It *holds* the
 object when, on each of the six axes, the state is inside the corridor with
-both barriers >= 0 (:mod:`cotransport.systems.corridor`) and the corridor is
+both barriers >= 0 (:mod:`cotransport.systems.safety.corridor`) and the corridor is
 at least the minimum width wide. A free certificate that holds the object
 keeps holding it for ever against any human wrench in U^h if the robot
 applies, every period, an action inside the axes' intervals
 (:func:`action_box`); ``docs/safety.md`` states the assumptions and the proof.
 
-The filter (:mod:`cotransport.systems.safety`) keeps the certificate of the
+The filter (:mod:`cotransport.systems.safety.filter`) keeps the certificate of the
 last period and builds a fresh one around the object's reach each period;
 of those that are free and hold the object it enforces the one that changes
 the policy's wrench least. Its period is one compiled kernel
-(:mod:`cotransport.systems.safety_kernels`), tested against a numpy
+(:mod:`cotransport.systems.safety.kernels`), tested against a numpy
 reference in ``tests/safety_reference.py``.
 """
 
@@ -29,8 +29,8 @@ import math
 
 import numpy as np
 
-from cotransport.systems.corridor import corridor_min_width, min_speed_bound
-from cotransport.systems.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
+from cotransport.systems.safety.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
+from cotransport.systems.safety.corridor import corridor_min_width, min_speed_bound
 
 
 @dc.dataclass(frozen=True)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
+from cotransport.systems.model.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
 
 @dataclass(frozen=True)

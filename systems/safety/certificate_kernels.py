@@ -1,8 +1,8 @@
 """Compiled pieces of a certificate (numba, ``cache=True``): the one-axis
-interval of :mod:`cotransport.systems.corridor`, the rotations (Z-Y-X, log,
+interval of :mod:`cotransport.systems.safety.corridor`, the rotations (Z-Y-X, log,
 the inverse right Jacobian), the constraint rows, the slacks of a box of
 centres and attitudes, and whether a certificate holds the object
-(``docs/safety.md``, Steps 1-3). :mod:`cotransport.systems.safety_kernels`
+(``docs/safety.md``, Steps 1-3). :mod:`cotransport.systems.safety.kernels`
 builds the period's decision on them; the array layout is described there.
 """
 

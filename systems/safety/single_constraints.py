@@ -8,8 +8,8 @@ import dataclasses as dc
 
 import numpy as np
 
-from cotransport.systems.obstacles import box_corners, box_separation_and_gradient
-from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
+from cotransport.systems.model import (box_corners, box_separation_and_gradient, rotation_matrices_and_partials,
+                                       rotation_matrix_WB)
 
 
 @dc.dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The kinematic arm (``robot.arm: !KinematicArmConfig {}``, the default):
 the object as a free rigid body on which the robot's wrench acts directly
 (the paper's idealisation), and the UR5e following it by inverse kinematics
-(:class:`~cotransport.systems.ur5e.Ur5eArm`), reporting the joint torques the
+(:class:`~cotransport.systems.arm.ur5e.Ur5eArm`), reporting the joint torques the
 wrench would need. Systems: ``object`` (ObjectDynamics) and, unless
 ``robot.simulate_arm`` is false, ``ur5e`` (Ur5eArm, on S held at the ticks).
 """
@@ -12,10 +12,10 @@ import typing
 
 import numpy as np
 
+from cotransport.systems.arm.ur5e import (SPEED_LIMIT_RAD_PER_S, STATUS_NAMES, TORQUE_LIMITS_NM, Ur5eArm,
+                                          initial_joint_positions, make_standalone_plant)
 from cotransport.systems.interfaces import ArmPorts, LoggedOutput, TransportTask, finite_or_none, intervals
-from cotransport.systems.object_dynamics import ObjectDynamics
-from cotransport.systems.ur5e import (SPEED_LIMIT_RAD_PER_S, STATUS_NAMES, TORQUE_LIMITS_NM, Ur5eArm,
-                                      initial_joint_positions, make_standalone_plant)
+from cotransport.systems.model import ObjectDynamics
 
 
 TRACKING_COLUMNS = ("position_error_m", "angle_error_rad", "min_singular_value", "status")
@@ -28,11 +28,11 @@ JOINT_COLUMNS = (LoggedOutput("joint_positions", "q", tuple(str(i) for i in rang
 class KinematicArmConfig:
     """``robot.arm: !KinematicArmConfig {}`` (the default; shorthand
     ``kinematic``): the paper's idealised arm. The robot's wrench acts on the
-    object (:class:`~cotransport.systems.object_dynamics.ObjectDynamics`,
+    object (:class:`~cotransport.systems.model.object_dynamics.ObjectDynamics`,
     named ``object``) directly, and :class:`Ur5eArm` (``ur5e``, unless
     ``robot.simulate_arm`` is false) follows it by inverse kinematics and
     reports the torques it would need. For the arm as a plant see
-    :class:`cotransport.systems.dynamic_arm.DynamicArmConfig`."""
+    :class:`cotransport.systems.arm.dynamic.DynamicArmConfig`."""
 
     name: typing.ClassVar[str] = "kinematic"
 

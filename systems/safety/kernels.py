@@ -6,7 +6,7 @@ object), the action box of the one that changes the policy's wrench least,
 and the status. The same arithmetic as the numpy reference in
 ``tests/safety_reference.py`` (tested to 1e-9 on random states,
 ``tests/test_safety.py``); the formulas are those of
-:mod:`cotransport.systems.corridor` and ``docs/safety.md``.
+:mod:`cotransport.systems.safety.corridor` and ``docs/safety.md``.
 
 Array layout: axes (6,) in the order x, y, z of the centre (W) then the
 three body axes of the attitude; a certificate is ``box`` (2, 3) (lower and
@@ -21,14 +21,14 @@ import math
 import numba
 import numpy as np
 
-from cotransport.systems.certificate_kernels import (TOLERANCE, axis_interval, axis_state, constraint_rows, holds,
-                                                     rotation_matrix, slacks, stop_distance, tilt_reach)
+from cotransport.systems.safety.certificate_kernels import (TOLERANCE, axis_interval, axis_state, constraint_rows,
+                                                            holds, rotation_matrix, slacks, stop_distance, tilt_reach)
 
 # The fresh certificate is padded to this factor of the minimum corridor width.
 WIDTH_PAD = 1.05
 # Room a fresh certificate takes beyond the policy's motion where nothing bounds it, m.
 FREE_ROOM_M = 0.5
-# Status entries (SafetyStatus in systems/safety.py).
+# Status entries (SafetyStatus in systems/safety/filter.py).
 ACTIVE, MARGIN, BINDING, CERTIFIED, SPEED_CAPPED, CORRECTION, PREVENTABLE, FRESH = range(8)
 STATUS_SIZE = 8
 

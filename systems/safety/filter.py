@@ -7,11 +7,11 @@ workspace, whatever the human does within U^h (forces and torques).
 controller; :class:`BrakingBarrierConfig` (``barrier``, the default) is the
 certified filter. Every ``time_step_s`` (2 ms: a UR5e controller's 500 Hz,
 a whole fraction of the planner's Ts) it keeps a *certificate*
-(:mod:`cotransport.systems.certificate`): a box of the object's centre and a
+(:mod:`cotransport.systems.safety.certificate`): a box of the object's centre and a
 corridor of its attitude, free of every robot-known box and wall and of the
 workspace's outside, inside which the object provably stays against every
 wrench of U^h if the robot keeps each of six one-axis intervals
-(:mod:`cotransport.systems.corridor`). Of the previous certificate (which
+(:mod:`cotransport.systems.safety.corridor`). Of the previous certificate (which
 always still holds) and a fresh one built around the object's reach, it
 enforces the one that changes the policy's wrench least, by clipping each
 axis: the Euclidean projection onto the intervals. The argument, its
@@ -36,10 +36,9 @@ import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems import safety_kernels as kernels
-from cotransport.systems.certificate import Axes, Certificate, Geometry, make_axes, speed_requirement
 from cotransport.systems.interfaces import FilterInputs, FilterPorts, LoggedOutput, TransportTask, finite_or_none
-from cotransport.systems.single_constraints import Constraint, barrier_constraints  # noqa: F401 (re-exported)
+from cotransport.systems.safety import kernels
+from cotransport.systems.safety.certificate import Axes, Certificate, Geometry, make_axes, speed_requirement
 
 SAFETY_STATUS_NAMES = ("active", "min_barrier_m", "binding_constraint", "feasible", "speed_capped",
                        "correction_N", "preventable", "fresh")

@@ -1,14 +1,14 @@
 """The UR5e as a plant: the systems of ``robot.arm: !DynamicArmConfig {}``
-(:mod:`cotransport.systems.dynamic_arm` wires them).
+(:mod:`cotransport.systems.arm.dynamic` wires them).
 
-Where the kinematic arm (:mod:`cotransport.systems.ur5e`) lets the robot's
+Where the kinematic arm (:mod:`cotransport.systems.arm.ur5e`) lets the robot's
 wrench act on the object directly, here the object is a rigid body welded to
 the UR5e's flange in a discrete ``MultibodyPlant`` (SAP, Earth's gravity on
 the arm and the object), and the robot acts only through its joints, as a
 real UR5e under an admittance controller does. The plant, the human's wrench
 on it (and its share of the weight), the measured state and the wrist reading
-are in :mod:`cotransport.systems.ur5e_plant` (re-exported here); this module
-holds the controller:
+are in :mod:`cotransport.systems.arm.plant`; this module holds the
+controller:
 
 * :class:`Ur5eAdmittanceController`, every admittance period (4 ms; the
   joint servo in the plant runs at 2 ms): the human wrench estimated from the
@@ -43,13 +43,9 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.mpc import kernels
-from cotransport.systems.object_dynamics import RigidBodyParameters, cross3, discrete_step
-from cotransport.systems.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, Ur5eMount
-# The plant's side, re-exported: dynamic_arm.py, ur5e_capability.py, guarantee.py and the tests import it from here.
-from cotransport.systems.ur5e_plant import (GRAVITY_W, OBJECT_BODY, HumanWrenchOnObject,  # noqa: F401
-                                           ObjectStateFromPlant, WristForceTorque, make_arm_plant,
-                                           object_spatial_inertia, state_from_pose_and_velocity, weight_shares)
+from cotransport.systems.arm.plant import GRAVITY_W, make_arm_plant, state_from_pose_and_velocity
+from cotransport.systems.arm.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, Ur5eMount
+from cotransport.systems.model import RigidBodyParameters, cross3, discrete_step, rk4_with_jacobians
 
 
 # tracking (4): what the controller reports each admittance period.
@@ -79,7 +75,7 @@ class AdmittanceSettings:
     human_grasp_O: np.ndarray  # (3,) where the human holds the object (its share of the weight acts there), m
     period_s: float  # the admittance's
     # The certified safety filter, decided on the virtual object at every
-    # update (systems/safety.py, its period the admittance's), or None. Its
+    # update (systems/safety/filter.py, its period the admittance's), or None. Its
     # U^h also bounds the estimate the virtual object is driven by: beyond the
     # human the arm can certify, the admittance does not yield.
     safety: object = None
@@ -167,8 +163,8 @@ class Ur5eAdmittanceController(LeafSystem):
         p, S = self._settings.params, np.asarray(S, float)
         if not np.all(np.isfinite(S)) or abs(np.cos(S[4])) < 0.05:
             return discrete_step(S, wrench, self._settings.period_s, p)
-        return kernels.rk4_with_jacobians(S[None], np.asarray(wrench, float)[None], self._settings.period_s,
-                                          p.mass, self._inertia, self._gravity)[0][0]
+        return rk4_with_jacobians(S[None], np.asarray(wrench, float)[None], self._settings.period_s, p.mass,
+                                  self._inertia, self._gravity)[0][0]
 
     def _measured_state(self, yaw_near) -> np.ndarray:
         """S of the real object at the measured joints (after _set_measured).

@@ -17,7 +17,7 @@ Where this differs from the paper, and why:
 * Rotation. The printed matrix ``Q_{B/I}`` mixes up its angles (its (1,2)
   entry reads ``c phi s theta s phi - c phi s psi``). We use the standard
   Z-Y-X convention, ``R_WB = Rz(yaw) Ry(pitch) Rx(roll)``, Drake's
-  ``RollPitchYaw`` (:mod:`cotransport.systems.rotations`).
+  ``RollPitchYaw`` (:mod:`cotransport.systems.model.rotations`).
 * Euler rates. The printed ``W^{-1}`` is the Z-Y-X rate matrix for the angle
   order (yaw, pitch, roll), not for the state order (roll, pitch, yaw). We use
   ``roll' = w_x + sin(roll) tan(pitch) w_y + cos(roll) tan(pitch) w_z``,
@@ -50,7 +50,7 @@ from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
+from cotransport.systems.model.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
 STATE_SIZE = 12
 INPUT_SIZE = 6

@@ -1,6 +1,6 @@
 """The UR5e and the object in a discrete ``MultibodyPlant``, and what the
 plant measures: the plant side of ``robot.arm: !DynamicArmConfig {}``
-(:mod:`cotransport.systems.ur5e_dynamic` holds the controller and re-exports
+(:mod:`cotransport.systems.arm.admittance` holds the controller and re-exports
 these names).
 
 * :func:`make_arm_plant`: the UR5e of ``airo-models`` with the object (its
@@ -37,8 +37,8 @@ from pydrake.multibody.plant import (DiscreteContactApproximation, ExternallyApp
 from pydrake.multibody.tree import PdControllerGains, SpatialInertia, UnitInertia
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.object_dynamics import RigidBodyParameters, cross3
-from cotransport.systems.ur5e import GRASP_FRAME, Ur5eMount, add_ur5e
+from cotransport.systems.arm.ur5e import GRASP_FRAME, Ur5eMount, add_ur5e
+from cotransport.systems.model import RigidBodyParameters, cross3
 
 
 GRAVITY_W = np.array([0.0, 0.0, -9.81])

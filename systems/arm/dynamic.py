@@ -1,6 +1,6 @@
 """The dynamic arm (``robot.arm: !DynamicArmConfig {}``, shorthand
 ``dynamic``): the UR5e and the object in a MultibodyPlant under the
-admittance controller (:mod:`cotransport.systems.ur5e_dynamic`), one diagram
+admittance controller (:mod:`cotransport.systems.arm.admittance`), one diagram
 named ``object`` in the place of the kinematic arm's ObjectDynamics.
 
 Its ports: ``human_wrench`` and ``robot_wrench`` in (u^r, now a command to
@@ -21,13 +21,13 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
 
+from cotransport.systems.arm.admittance import ActuationMonitor, AdmittanceSettings, Ur5eAdmittanceController
+from cotransport.systems.arm.kinematic import JOINT_COLUMNS, arm_summary
+from cotransport.systems.arm.plant import (GRAVITY_W, HumanWrenchOnObject, ObjectStateFromPlant, WristForceTorque,
+                                           make_arm_plant, weight_shares)
+from cotransport.systems.arm.ur5e import initial_joint_positions
 from cotransport.systems.interfaces import ArmPorts, LoggedOutput, TransportTask, finite_or_none
-from cotransport.systems.kinematic_arm import JOINT_COLUMNS, arm_summary
-from cotransport.systems.object_dynamics import WRENCH_NAMES
-from cotransport.systems.ur5e import initial_joint_positions
-from cotransport.systems.ur5e_dynamic import (GRAVITY_W, ActuationMonitor, AdmittanceSettings, HumanWrenchOnObject,
-                                              ObjectStateFromPlant, Ur5eAdmittanceController, WristForceTorque,
-                                              make_arm_plant, weight_shares)
+from cotransport.systems.model import WRENCH_NAMES
 
 # The diagram's outputs the transport diagram exports, and those it logs
 # besides the joints (JOINT_COLUMNS).
@@ -41,7 +41,7 @@ LOGGED = (LoggedOutput("human_wrench_estimate", "uh_est_", WRENCH_NAMES),
 @dc.dataclass
 class DynamicArmConfig:
     """``robot.arm: !DynamicArmConfig {}`` (shorthand ``dynamic``): the UR5e as
-    a plant under admittance control (:mod:`cotransport.systems.ur5e_dynamic`),
+    a plant under admittance control (:mod:`cotransport.systems.arm.admittance`),
     the diagram :func:`MakeDynamicArmDiagram` builds."""
 
     # The joint servo's period, s: 2 ms, a UR e-Series controller's 500 Hz.
@@ -64,7 +64,7 @@ class DynamicArmConfig:
     # arm for a brake this many times the human's wrench on every axis (at
     # most U^r): the kinematic defaults' 100 N against 70 N. The human the
     # arm certifies is the largest against which its rated torques hold that
-    # brake along the way (systems/ur5e_capability.py).
+    # brake along the way (systems/arm/capability.py).
     brake_ratio: float = 1.43
     # The filter's bound on the attitude's rate with this arm, rad/s (for
     # controller.safety_filter.max_angular_speed_rad_per_s): the gyroscopic and
@@ -99,7 +99,7 @@ class DynamicArmConfig:
         the scene's, with the certified U^r and U^h (at most the scene's), the
         admittance's period, this arm's rate and tilt bounds, and the region
         where the arm's capability was certified as its workspace."""
-        from cotransport.systems.ur5e_capability import certify, filter_wrench_limits
+        from cotransport.systems.arm.capability import certify, filter_wrench_limits
         if safety_filter is None or safety_filter.embedded_settings(
                 task, task.u_r_max, task.u_h_max, self.admittance_period_s, self.filter_max_angular_speed_rad_per_s,
                 self.filter_max_tilt_rad) is None:
@@ -113,9 +113,9 @@ class DynamicArmConfig:
     def filter_scale(self, task: TransportTask, safety_filter) -> float:
         """The certified scale the filter runs with: at most 1, lowered in 5 %
         steps until the filter's rows are feasible with the resulting boxes."""
-        from cotransport.systems.certificate import make_axes
+        from cotransport.systems.safety import make_axes
         from cotransport.systems.safety import PHI_MAX_RAD, axes_feasible
-        from cotransport.systems.ur5e_capability import certify, filter_wrench_limits
+        from cotransport.systems.arm.capability import certify, filter_wrench_limits
         scale = min(1.0, certify(task, self.brake_ratio, self.filter_max_tilt_rad).scale)
         p = task.params
         while scale > 1e-3:
@@ -161,7 +161,7 @@ class DynamicArmConfig:
 def MakeDynamicArmDiagram(config: DynamicArmConfig, task: TransportTask, safety=None) -> Diagram:
     """The plant, its admittance controller and sensors, wired (see module
     doc); ``safety``, the filter the admittance runs on its virtual object
-    (systems/safety.py FilterSettings), or None."""
+    (systems/safety/filter.py FilterSettings), or None."""
     builder = DiagramBuilder()
     plant, arm, body = make_arm_plant(task.mount, task.params, config.servo_period_s,
                                       (config.position_gains, config.damping_gains))
@@ -218,7 +218,7 @@ def _export_arm_outputs(builder, config: DynamicArmConfig, plant, arm, controlle
 def _within_filter_workspace(task: TransportTask, settings) -> TransportTask:
     """The task with its workspace narrowed to the embedded filter's (the
     region where the arm's capability was certified, as the object's extent)."""
-    from cotransport.systems.obstacles import ObstacleSet
+    from cotransport.systems.model import ObstacleSet
     g = settings.geometry
     if g.workspace_lower is None:
         return task

@@ -40,7 +40,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import Solve
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.rotations import rotation_matrix_WB
+from cotransport.systems.model import rotation_matrix_WB
 
 TORQUE_LIMITS_NM = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
 SPEED_LIMIT_RAD_PER_S = np.pi  # 180 deg/s on every joint

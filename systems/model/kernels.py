@@ -1,0 +1,143 @@
+"""Compiled twins of the object's model (numba, ``cache=True``): the Z-Y-X
+rotation and its partials (:func:`rotation_and_partials`, the arithmetic of
+:func:`cotransport.systems.model.rotations.rotation_matrices_and_partials`)
+and the RK4 step f(S, u) of equation (3) with its exact Jacobians for n
+states at once (:func:`rk4_with_jacobians`, the arithmetic of
+:func:`cotransport.systems.model.object_dynamics.discrete_step_with_jacobians`,
+itself checked against AutoDiffXd), written per sample with explicit loops.
+The planner linearises with them, the dynamic arm's admittance steps its
+virtual object with them. Tested against the numpy reference
+(``tests/test_mpc.py``, ``tests/test_rotations.py``).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def rotation_and_partials(roll, pitch, yaw, R, dR):
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    R[0, 0], R[0, 1], R[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    R[1, 0], R[1, 1], R[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sr, cp * cr
+    dR[:] = 0.0
+    dR[0, 0, 1], dR[0, 0, 2] = cy * sp * cr + sy * sr, -cy * sp * sr + sy * cr
+    dR[0, 1, 1], dR[0, 1, 2] = sy * sp * cr - cy * sr, -sy * sp * sr - cy * cr
+    dR[0, 2, 1], dR[0, 2, 2] = cp * cr, -cp * sr
+    dR[1, 0, 0], dR[1, 0, 1], dR[1, 0, 2] = -cy * sp, cy * cp * sr, cy * cp * cr
+    dR[1, 1, 0], dR[1, 1, 1], dR[1, 1, 2] = -sy * sp, sy * cp * sr, sy * cp * cr
+    dR[1, 2, 0], dR[1, 2, 1], dR[1, 2, 2] = -cp, -sp * sr, -sp * cr
+    for j in range(3):
+        dR[2, 0, j] = -R[1, j]
+        dR[2, 1, j] = R[0, j]
+
+
+@numba.njit(cache=True)
+def _dynamics(x, u, mass, J, gravity, f, A, B, R, dR):
+    """f_c(x, u) and its Jacobians (A 12x12, B 12x6) into the given arrays."""
+    roll, pitch, yaw = x[3], x[4], x[5]
+    rotation_and_partials(roll, pitch, yaw, R, dR)
+    v0, v1, v2 = x[6], x[7], x[8]
+    wx, wy, wz = x[9], x[10], x[11]
+    a0, a1, a2 = u[0] / mass + gravity[0], u[1] / mass + gravity[1], u[2] / mass + gravity[2]
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    tp = sp / cp
+    s_w = sr * wy + cr * wz
+    c_w = cr * wy - sr * wz
+    Jx, Jy, Jz = J[0], J[1], J[2]
+    for i in range(3):
+        f[i] = R[i, 0] * v0 + R[i, 1] * v1 + R[i, 2] * v2
+    f[3] = wx + tp * s_w
+    f[4] = c_w
+    f[5] = s_w / cp
+    # v' = R^T a_W - w x v
+    f[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * v2 - wz * v1)
+    f[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * v0 - wx * v2)
+    f[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * v1 - wy * v0)
+    Jw0, Jw1, Jw2 = Jx * wx, Jy * wy, Jz * wz
+    f[9] = (u[3] - (wy * Jw2 - wz * Jw1)) / Jx
+    f[10] = (u[4] - (wz * Jw0 - wx * Jw2)) / Jy
+    f[11] = (u[5] - (wx * Jw1 - wy * Jw0)) / Jz
+    A[:] = 0.0
+    B[:] = 0.0
+    for a in range(3):
+        for i in range(3):
+            A[i, 3 + a] = dR[a, i, 0] * v0 + dR[a, i, 1] * v1 + dR[a, i, 2] * v2
+            A[6 + i, 3 + a] = dR[a, 0, i] * a0 + dR[a, 1, i] * a1 + dR[a, 2, i] * a2
+    for i in range(3):
+        for j in range(3):
+            A[i, 6 + j] = R[i, j]
+            B[6 + i, j] = R[j, i] / mass
+    A[3, 3] = tp * c_w
+    A[3, 4] = s_w / cp**2
+    A[3, 9] = 1.0
+    A[3, 10] = tp * sr
+    A[3, 11] = tp * cr
+    A[4, 3] = -s_w
+    A[4, 10] = cr
+    A[4, 11] = -sr
+    A[5, 3] = c_w / cp
+    A[5, 4] = s_w * sp / cp**2
+    A[5, 10] = sr / cp
+    A[5, 11] = cr / cp
+    # d/dv of -(w x v) = -[w]x ; d/dw of -(w x v) = [v]x
+    A[6, 7], A[6, 8] = wz, -wy
+    A[7, 6], A[7, 8] = -wz, wx
+    A[8, 6], A[8, 7] = wy, -wx
+    A[6, 10], A[6, 11] = -v2, v1
+    A[7, 9], A[7, 11] = v2, -v0
+    A[8, 9], A[8, 10] = -v1, v0
+    # d/dw of -(w x Jw) / J = (-[w]x J + [Jw]x) / J, row-wise
+    A[9, 10] = (wz * Jy - Jw2) / Jx
+    A[9, 11] = (-wy * Jz + Jw1) / Jx
+    A[10, 9] = (-wz * Jx + Jw2) / Jy
+    A[10, 11] = (wx * Jz - Jw0) / Jy
+    A[11, 9] = (wy * Jx - Jw1) / Jz
+    A[11, 10] = (-wx * Jy + Jw0) / Jz
+    B[9, 3], B[10, 4], B[11, 5] = 1.0 / Jx, 1.0 / Jy, 1.0 / Jz
+
+
+@numba.njit(cache=True)
+def rk4_with_jacobians(S, u, h, mass, J, gravity):
+    """RK4 over h with u held, for n states at once: (S_next (n,12),
+    dS_next/dS (n,12,12), dS_next/du (n,12,6))."""
+    n = S.shape[0]
+    out = np.empty((n, 12))
+    Ax = np.empty((n, 12, 12))
+    Bx = np.empty((n, 12, 6))
+    f = np.empty(12)
+    A = np.empty((12, 12))
+    Bc = np.empty((12, 6))
+    R = np.empty((3, 3))
+    dR = np.empty((3, 3, 3))
+    eye = np.eye(12)
+    k = np.empty((4, 12))
+    dkx = np.empty((4, 12, 12))
+    dku = np.empty((4, 12, 6))
+    xs = np.empty(12)
+    for m in range(n):
+        x = S[m]
+        for stage in range(4):
+            if stage == 0:
+                xs[:] = x
+            else:
+                scale = h if stage == 3 else 0.5 * h
+                xs[:] = x + scale * k[stage - 1]
+            _dynamics(xs, u[m], mass, J, gravity, f, A, Bc, R, dR)
+            k[stage] = f
+            if stage == 0:
+                dkx[0] = A
+                dku[0] = Bc
+            else:
+                scale = h if stage == 3 else 0.5 * h
+                dkx[stage] = A @ (eye + scale * dkx[stage - 1])
+                dku[stage] = A @ (scale * dku[stage - 1]) + Bc
+        out[m] = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
+        Ax[m] = eye + (h / 6.0) * (dkx[0] + 2.0 * dkx[1] + 2.0 * dkx[2] + dkx[3])
+        Bx[m] = (h / 6.0) * (dku[0] + 2.0 * dku[1] + 2.0 * dku[2] + dku[3])
+    return out, Ax, Bx
