@@ -9,14 +9,16 @@
                                mpc ──u*r, u_hat_h──► arbiter ──inferred points──► mpc
                arbiter ──u^r (policy)──► safety_filter ──u^r──► object, ur5e
 
-The arm (``robot.arm``) adds the object and the arm that holds it, the
-safety filter (``controller.safety_filter``) its own systems between the
-arbiter and the arm (:mod:`cotransport.systems.interfaces`); the rest is
-wired here. Systems (``diagram.GetSubsystemByName``): the arm's (``object``,
+The builder decides once (:mod:`cotransport.systems.interfaces`): the arm
+(``robot.arm``) says what it can deliver, the safety filter
+(``controller.safety_filter``) is made for the task and those limits, and
+the arm adds the object and itself with that filter (in its own loop, or its
+system between the arbiter and the arm); the planner plans within the
+filter's workspace. The rest is wired here. Systems (``diagram.GetSubsystemByName``): the arm's (``object``,
 and ``ur5e`` for the kinematic arm), ``object_sampler`` (SampleAndHold of S
 at every Ts), ``human``, ``sensor`` (ForceTorqueSensor), ``mpc``
-(MpcPlanner), ``arbiter`` (TrustArbiter), the filter's (``safety_filter``,
-``safety_sampler``), the random sources ``io_offsets``, ``human_noise``,
+(MpcPlanner), ``arbiter`` (TrustArbiter), the filter's (``safety_filter``
+when it runs after the policy), the random sources ``io_offsets``, ``human_noise``,
 ``sensor_noise``, ``sensor_dropout``, and with Meshcat ``scene_graph``,
 ``ur5e_to_pose``, ``meshcat_visualizer`` and ``drawing``.
 
@@ -47,11 +49,11 @@ from pydrake.common import RandomDistribution
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, RandomSource
 
-from cotransport.diagrams.settings import human_task, transport_task
+from cotransport.diagrams.settings import arm_limits, human_task, transport_task
 from cotransport.diagrams.variants import require_registered
 from cotransport.systems.arbiter import TrustArbiter
 from cotransport.systems.humans import INTENT_NAMES
-from cotransport.systems.interfaces import ArmPorts, FilterInputs, FilterPorts
+from cotransport.systems.interfaces import ArmPorts
 from cotransport.systems.model import SampleAndHold
 from cotransport.systems.mpc import MpcPlanner
 
@@ -79,29 +81,28 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, realtime: bool = F
     """
     require_registered(scenario)
     task = transport_task(scenario)
+    safety = scenario.controller.safety_filter.make(task, arm_limits(scenario, task))
     builder = DiagramBuilder()
-    arm = scenario.robot.arm.add_to(builder, task, scenario.controller.safety_filter)
+    arm = scenario.robot.arm.add_to(builder, task, safety)
     sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(task.time_step, task.start))
     builder.Connect(arm.object_state, sampler.get_input_port())
     for port in arm.held_object_state:
         builder.Connect(sampler.get_output_port(), port)
-    mpc = _add_mpc(builder, scenario, arm.planning_task or task, arm.object_state, realtime)
+    mpc = _add_mpc(builder, scenario, task.within(safety.workspace), arm.object_state, realtime)
     arbiter = _add_arbiter(builder, scenario, task, sampler, mpc)
     human = _add_human(builder, scenario, arm.object_state, mpc, meshcat)
     sensed = arm.sensed_human_wrench or human.GetOutputPort("human_wrench")
     sensor = _add_sensor(builder, scenario, sensed, arbiter)
     policy = arbiter.GetOutputPort("robot_wrench")
-    safety = arm.filter or scenario.controller.safety_filter.add_to(builder, task, FilterInputs(
-        object_state=arm.object_state, policy_wrench=policy,
-        measured_human_wrench=sensor.GetOutputPort("measured_wrench"), joint_state=arm.joint_state))
     builder.Connect(human.GetOutputPort("human_wrench"), arm.human_wrench)
     for port in arm.robot_wrench:
-        builder.Connect(policy if arm.filter else safety.robot_wrench, port)
+        builder.Connect(policy, port)
+    applied = arm.applied_robot_wrench or policy  # no filter: the policy's wrench acts
     systems = {"human": human, "mpc": mpc, "arbiter": arbiter, "sensor": sensor}
     intent = _intent_port(builder, human)
-    _export(builder, systems, arm, safety, intent)
+    _export(builder, systems, arm, applied, intent)
     if meshcat is not None:
-        _draw(builder, scenario, meshcat, systems, arm, safety, intent)
+        _draw(builder, scenario, meshcat, systems, arm, applied, intent)
     diagram = builder.Build()
     diagram.set_name("collaborative_transport")
     return diagram
@@ -167,18 +168,18 @@ def _intent_port(builder, human):
     return builder.AddNamedSystem("no_intent", ConstantVectorSource(np.zeros(len(INTENT_NAMES)))).get_output_port()
 
 
-def _export(builder, systems: dict, arm: ArmPorts, safety: FilterPorts, intent) -> None:
+def _export(builder, systems: dict, arm: ArmPorts, applied, intent) -> None:
     for name, system, port in _EXPORTED:
         builder.ExportOutput(arm.object_state if system == "object" else systems[system].GetOutputPort(port), name)
-    builder.ExportOutput(safety.robot_wrench, "robot_wrench")
+    builder.ExportOutput(applied, "robot_wrench")
     builder.ExportOutput(intent, "human_intent")
-    if safety.status is not None:
-        builder.ExportOutput(safety.status, "safety_status")
+    if arm.safety_status is not None:
+        builder.ExportOutput(arm.safety_status, "safety_status")
     for name, port in arm.outputs.items():
         builder.ExportOutput(port, name)
 
 
-def _draw(builder, scenario, meshcat, systems: dict, arm: ArmPorts, safety: FilterPorts, intent) -> None:
+def _draw(builder, scenario, meshcat, systems: dict, arm: ArmPorts, applied, intent) -> None:
     """The Meshcat drawing: the scene and its signals, and the arm's geometry."""
     from cotransport.diagrams.drawing import CotransportDrawing
     live = scenario.human.model.name == "live"  # a person plays: gauges in the page
@@ -187,7 +188,7 @@ def _draw(builder, scenario, meshcat, systems: dict, arm: ArmPorts, safety: Filt
     arbiter, mpc = systems["arbiter"], systems["mpc"]
     builder.Connect(arm.object_state, drawing.GetInputPort("object_state"))
     builder.Connect(systems["human"].GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))
-    builder.Connect(safety.robot_wrench, drawing.GetInputPort("robot_wrench"))
+    builder.Connect(applied, drawing.GetInputPort("robot_wrench"))
     builder.Connect(intent, drawing.GetInputPort("human_intent"))
     builder.Connect(arbiter.GetOutputPort("status"), drawing.GetInputPort("arbiter_status"))
     builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"), drawing.GetInputPort("inferred_obstacle_points"))

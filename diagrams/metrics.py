@@ -1,4 +1,5 @@
-"""What a run measured: the summary of its log (``summary.json``).
+"""What a run measured: the summary of its log (``summary.json``), every
+entry of it made here from the log's columns (``diagrams/run.py``).
 
 Every key is listed in the README. Collisions, clearances, the workspace
 and the speed come from one measure, the exact signed distance at the fine
@@ -15,15 +16,47 @@ import numpy as np
 
 from cotransport.diagrams.clearance import (COLLISION_M, RunGeometry, measure_run, property_signals, robustness,
                                             violated_terms)
-from cotransport.diagrams.settings import half_size, obstacle_set, transport_task
+from cotransport.diagrams.settings import half_size, obstacle_set
 from cotransport.systems.arbiter import MODE_RELEASED, MODE_SAFE_STOP
-from cotransport.systems.interfaces import finite_or_none, intervals as _intervals
+from cotransport.systems.arm import SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_STATUS
 from cotransport.systems.model import STATE_NAMES, route_over_boxes
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
+CANNOT_FOLLOW = (1, 2, 3, 4)  # the arm's tracking status codes that count as not following (TRACKING_STATUS)
 STALL_CAUSES = ("mutual hold before a robot-known obstacle", "bracing against a human-known obstacle",
                 "route waypoint", "other")
 _STALL_WINDOW_S = 1.0  # a stall is judged from the run's last second
+
+
+def finite_or_none(x):
+    """A float, or None for None, NaN and infinities (JSON has neither)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def intervals(times, mask, step) -> list:
+    """The [start, end] times (s, 3 decimals) of the runs of true ``mask``
+    rows, a row standing for the period ``step`` after its time."""
+    out, start = [], None
+    for t, m in zip(times, mask):
+        if m and start is None:
+            start = t
+        if not m and start is not None:
+            out.append([round(float(start), 3), round(float(t), 3)])
+            start = None
+    if start is not None:
+        out.append([round(float(start), 3), round(float(times[-1] + step), 3)])
+    return out
+
+
+def filter_active(log: dict) -> np.ndarray:
+    """Per log row, whether the safety filter changed the policy's wrench
+    (``safety_active``; never without the filter's status)."""
+    if "safety_active" not in log:
+        return np.zeros(len(log["time"]), bool)
+    return np.nan_to_num(log["safety_active"]) > 0.5
 
 
 def stall_cause(scenario, log: dict) -> str:
@@ -39,7 +72,7 @@ def stall_cause(scenario, log: dict) -> str:
     times = log["time"]
     last = times >= times[-1] - _STALL_WINDOW_S - 1e-9
     holding = (np.nan_to_num(log.get("mode", np.zeros(len(times)))[last]) == MODE_SAFE_STOP) | \
-        scenario.controller.safety_filter.active(log)[last]
+        filter_active(log)[last]
     near_known = np.nan_to_num(log.get("clearance_robot_m", np.full(len(times), np.inf))[last],
                                nan=np.inf, posinf=np.inf) <= scenario.controller.arbiter.d_thr
     if np.mean(holding & near_known) > 0.5:
@@ -143,7 +176,7 @@ def effort_summary(scenario, log: dict) -> dict:
         "peak_human_force_N": float(force_norm[valid].max()) if valid.any() else None,
         "intervening_force_s": float(Ts * np.count_nonzero(force_norm[valid] > INTERVENING_FORCE_N)),
         "safe_stop_s": float(Ts * np.count_nonzero(safe_stop)),
-        "safe_stop_intervals_s": _intervals(times, safe_stop, Ts),
+        "safe_stop_intervals_s": intervals(times, safe_stop, Ts),
         "released_s": float(Ts * np.count_nonzero(mode == MODE_RELEASED)),
         "mean_alpha": finite_or_none(np.nanmean(alpha)),
         "min_alpha": finite_or_none(np.nanmin(alpha)),
@@ -165,6 +198,66 @@ def mpc_summary(log: dict) -> dict:
     }
 
 
+def safety_summary(scenario, log: dict) -> dict | None:
+    """The ``safety`` entry, from the filter's status (None without it): time
+    active and speed-capped, periods without a certificate
+    (``infeasible_steps``, on the log's rows), the least physical margin
+    left after a worst-case stop, the largest correction."""
+    if "safety_feasible" not in log:
+        return None
+    Ts = scenario.controller.time_step
+    return {
+        "filter": scenario.controller.safety_filter.name,
+        "active_s": float(Ts * np.count_nonzero(filter_active(log))),
+        "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
+        "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
+        "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
+        "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
+    }
+
+
+def arm_summary(scenario, log: dict) -> dict | None:
+    """The ``arm`` entry, from the joints' columns (None without them): the
+    peak torque and joint speed per joint as fractions of the rated limits
+    (the torque: the plant's net actuation over every servo step where it
+    was measured, ``arm_peak_torque_fraction*``; else the torques the wrench
+    would need, at the ticks), the largest tracking error, every interval in
+    which the arm could not follow; with the arm's estimate of the human's
+    wrench (``uh_est_*``), the time at a torque limit, the tracking error and
+    the estimate's error."""
+    if "q1" not in log:
+        return None
+    Ts = scenario.controller.time_step
+    if "arm_peak_torque_fraction1" in log:
+        peak = np.array([log[f"arm_peak_torque_fraction{i}"][-1] for i in range(1, 7)])
+    else:
+        tau = np.column_stack([log[f"tau{i}"] for i in range(1, 7)])
+        peak = np.nanmax(np.abs(tau), axis=0) / TORQUE_LIMITS_NM
+    q = np.column_stack([log[f"q{i}"] for i in range(1, 7)])
+    speed = np.abs(np.diff(q, axis=0)) / Ts if len(q) > 1 else np.zeros((1, 6))
+    status = np.nan_to_num(log["arm_status"]).astype(int)
+    cannot = []
+    for code in CANNOT_FOLLOW:
+        for interval in intervals(log["time"], status == code, Ts):
+            cannot.append({"start_s": interval[0], "end_s": interval[1], "reason": TRACKING_STATUS[code]})
+    summary = {
+        "model": scenario.robot.arm.name,
+        "peak_torque_fraction": [finite_or_none(v) for v in peak],
+        "peak_speed_fraction": [finite_or_none(v) for v in np.nanmax(speed, axis=0) / SPEED_LIMIT_RAD_PER_S],
+        "max_position_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
+        "cannot_follow": sorted(cannot, key=lambda c: c["start_s"]),
+    }
+    if "uh_est_Fx" in log:
+        error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
+        # The estimate at a tick is the controller's last (one admittance period old).
+        summary.update({
+            "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
+            "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
+            "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),
+        })
+    return summary
+
+
 def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float | None = None,
               fine_log: dict | None = None) -> dict:
     """The per-run summary (summary.json); see the README for every key.
@@ -177,13 +270,12 @@ def summarize(scenario, log: dict, error: str | None = None, wall_time_s: float 
                **task_summary(scenario, log, S), **effort_summary(scenario, log),
                "simulated_s": float(log["time"][-1]), "steps": int(len(log["time"])),
                "wall_time_s": wall_time_s, "error": error}
-    task = transport_task(scenario)
-    safety = scenario.controller.safety_filter.summary(log, task)
+    safety = safety_summary(scenario, log)
     if safety is not None:
         summary["safety"] = safety
     if "mpc_update_ms" in log:
         summary["mpc"] = mpc_summary(log)
-    arm = scenario.robot.arm.summary(log, task)
+    arm = arm_summary(scenario, log)
     if arm is not None:
         summary["arm"] = arm
     return summary

@@ -8,7 +8,9 @@ Log rows: row k holds the time t_k = k Ts, the object state S(t_k), and every
 signal that acts over [t_k, t_k + Ts): the wrenches, the planner's outputs,
 the arbiter's alpha and mode, the human's intent, the arm's joints and
 torques. (Drake's loggers sample those held signals at t_{k+1}, before the
-tick's updates; we shift them back one row.)
+tick's updates; we shift them back one row.) The log's columns are this
+module's (:data:`LOGGED_OUTPUTS`): each output the diagram exports under its
+prefix, an entry per name of the output's namedview.
 
 The fine log (``RunResult.fine_log``, ``log_fine.csv``) holds the object's
 state and the two wrenches on it at the fastest period of the run's
@@ -22,6 +24,7 @@ import csv
 import dataclasses as dc
 import json
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -32,41 +35,59 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize, way_is_free
-from cotransport.diagrams.settings import transport_task
-from cotransport.systems.arbiter import STATUS_NAMES
-from cotransport.systems.humans import INTENT_NAMES
-from cotransport.systems.interfaces import LoggedOutput
-from cotransport.systems.model import STATE_NAMES, WRENCH_NAMES
-from cotransport.systems.mpc import DIAGNOSTIC_NAMES
+from cotransport.systems.arbiter import ArbiterStatus
+from cotransport.systems.arm import ArmActuation, ArmTracking, JointPositions, JointTorques
+from cotransport.systems.humans import HumanIntent
+from cotransport.systems.model import STATE_NAMES, Wrench
+from cotransport.systems.mpc import MpcDiagnostics
+from cotransport.systems.safety import SafetyStatus
 
 _PROGRESS_M = 0.02  # closer to the target by this counts as progress (simulation.stall_timeout_s)
 _DIVERGED_M = 1.0  # this far out of the workspace the run has diverged: it stops with an error
 
-# The diagram's own logged outputs; the arm's and the safety filter's come
-# from their configs (logged_outputs), the filter's after the policy's wrench.
-_LOGGED_BEFORE_FILTER = (
-    LoggedOutput("human_wrench", "uh_", WRENCH_NAMES),
-    LoggedOutput("robot_wrench", "ur_", WRENCH_NAMES),
-    LoggedOutput("policy_robot_wrench", "ur_policy_", WRENCH_NAMES),
-)
-_LOGGED_AFTER_FILTER = (
-    LoggedOutput("measured_human_wrench", "uh_meas_", WRENCH_NAMES),
-    LoggedOutput("u_star", "ustar_", WRENCH_NAMES),
-    LoggedOutput("u_hat_h", "uhat_h_", WRENCH_NAMES),
-    LoggedOutput("arbiter_status", "", STATUS_NAMES),
-    LoggedOutput("mpc_diagnostics", "mpc_", DIAGNOSTIC_NAMES),
-    LoggedOutput("human_intent", "human_", INTENT_NAMES),
-)
+class LoggedOutput(typing.NamedTuple):
+    """An exported output the run logs: its columns are ``prefix + name`` for
+    each name of ``view`` (the output's namedview)."""
+
+    port: str
+    prefix: str
+    view: type
+
+    @property
+    def columns(self) -> tuple:
+        return tuple(self.prefix + name for name in self.view.get_fields())
 
 
-def logged_outputs(scenario, task) -> tuple:
-    """Every output the run logs, in the log's column order."""
-    return (_LOGGED_BEFORE_FILTER + scenario.controller.safety_filter.logged_outputs(task) + _LOGGED_AFTER_FILTER
-            + scenario.robot.arm.logged_outputs(task))
+# The log's columns after the time and the state, in order: every one of
+# these outputs the diagram exports (the filter's status and the arm's
+# outputs only where there are). A variant that exports an output of its own
+# appends its LoggedOutput here to have it logged.
+LOGGED_OUTPUTS = [
+    LoggedOutput("human_wrench", "uh_", Wrench),
+    LoggedOutput("robot_wrench", "ur_", Wrench),
+    LoggedOutput("policy_robot_wrench", "ur_policy_", Wrench),
+    LoggedOutput("safety_status", "safety_", SafetyStatus),
+    LoggedOutput("measured_human_wrench", "uh_meas_", Wrench),
+    LoggedOutput("u_star", "ustar_", Wrench),
+    LoggedOutput("u_hat_h", "uhat_h_", Wrench),
+    LoggedOutput("arbiter_status", "", ArbiterStatus),
+    LoggedOutput("mpc_diagnostics", "mpc_", MpcDiagnostics),
+    LoggedOutput("human_intent", "human_", HumanIntent),
+    LoggedOutput("joint_positions", "", JointPositions),
+    LoggedOutput("joint_torques", "", JointTorques),
+    LoggedOutput("arm_tracking", "arm_", ArmTracking),
+    LoggedOutput("human_wrench_estimate", "uh_est_", Wrench),
+    LoggedOutput("arm_actuation", "arm_", ArmActuation),
+]
+
+
+def logged_outputs(diagram) -> tuple:
+    """The LOGGED_OUTPUTS ``diagram`` exports, in the log's column order."""
+    return tuple(logged for logged in LOGGED_OUTPUTS if diagram.HasOutputPort(logged.port))
 
 
 # The fine log (at the safety filter's period): the wrenches that move the object.
-_FINE_LOGGED = (LoggedOutput("human_wrench", "uh_", WRENCH_NAMES), LoggedOutput("robot_wrench", "ur_", WRENCH_NAMES))
+_FINE_LOGGED = (LoggedOutput("human_wrench", "uh_", Wrench), LoggedOutput("robot_wrench", "ur_", Wrench))
 
 
 @dc.dataclass
@@ -108,7 +129,7 @@ class PreparedRun:
         builder = DiagramBuilder()
         self.transport = builder.AddNamedSystem(
             "transport", MakeCollaborativeTransportDiagram(scenario, meshcat, realtime=realtime_rate > 0))
-        self.logged = logged_outputs(scenario, transport_task(scenario))
+        self.logged = logged_outputs(self.transport)
         self.loggers = {"object_state": LogVectorOutput(self.transport.GetOutputPort("object_state"), builder, Ts)}
         for logged in self.logged:
             self.loggers[logged.port] = LogVectorOutput(self.transport.GetOutputPort(logged.port), builder, Ts)
@@ -243,7 +264,7 @@ def finish_run(run: PreparedRun) -> RunResult:
     return RunResult(scenario=scenario, log=log, summary=summary, error=error, fine_log=fine_log)
 
 
-def _assemble_log(loggers, logged, context) -> dict:
+def _assemble_log(loggers, outputs, context) -> dict:
     state_log = loggers["object_state"].FindLog(context)
     times = state_log.sample_times()
     # Drop duplicate samples (the forced publish may repeat the last time).
@@ -252,10 +273,10 @@ def _assemble_log(loggers, logged, context) -> dict:
     log = {"time": times}
     for i, name in enumerate(STATE_NAMES):
         log[name] = states[i]
-    for port, prefix, names in logged:
-        if port not in loggers:
+    for logged in outputs:
+        if logged.port not in loggers:
             continue
-        data_log = loggers[port].FindLog(context)
+        data_log = loggers[logged.port].FindLog(context)
         t_in, data = data_log.sample_times(), data_log.data()
         keep_in = np.concatenate([[True], np.diff(t_in) > 1e-9])
         t_in, data = t_in[keep_in], data[:, keep_in]
@@ -268,8 +289,8 @@ def _assemble_log(loggers, logged, context) -> dict:
                 shifted[:, k] = data[:, j]
         if len(times) > 1:
             shifted[:, -1] = shifted[:, -2]
-        for i, name in enumerate(names):
-            log[prefix + name] = shifted[i]
+        for i, column in enumerate(logged.columns):
+            log[column] = shifted[i]
     return log
 
 

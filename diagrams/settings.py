@@ -6,15 +6,17 @@ builds part of the diagram is given (and the human's :class:`HumanTask`).
 
 Each system's own settings come from its own config with this task
 (``scenario.controller.mpc.settings(task)``, ...); :func:`mpc_settings` and
-:func:`arbiter_settings` are those, for a whole scenario.
+:func:`arbiter_settings` are those, for a whole scenario. What the arm can
+deliver (:func:`arm_limits`) is the arm's, with the one cache of what the
+UR5e's joints certify in this process (:data:`CAPABILITIES`).
 """
 
 import numpy as np
 
 from cotransport.systems.arbiter import ArbiterSettings
-from cotransport.systems.arm import Ur5eMount
+from cotransport.systems.arm import CapabilityCache, Ur5eMount
 from cotransport.systems.humans import HumanTask
-from cotransport.systems.interfaces import TransportTask
+from cotransport.systems.interfaces import ArmLimits, TransportTask
 from cotransport.systems.model import Obstacle, ObstacleSet, RigidBodyParameters
 from cotransport.systems.mpc import MpcSettings
 
@@ -71,6 +73,15 @@ def transport_task(scenario) -> TransportTask:
         u_r_max=robot_wrench_limits(scenario), u_h_max=human_wrench_limits(scenario),
         obstacles=obstacle_set(scenario), mount=ur5e_mount(scenario),
         human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float), simulate_arm=scenario.robot.simulate_arm)
+
+
+# What the UR5e's joints certified, per task: the builder's and the guarantee's.
+CAPABILITIES = CapabilityCache()
+
+
+def arm_limits(scenario, task: TransportTask | None = None) -> ArmLimits:
+    """What the scenario's arm can deliver for its task (``robot.arm.limits``)."""
+    return scenario.robot.arm.limits(transport_task(scenario) if task is None else task, CAPABILITIES)
 
 
 def human_task(scenario, meshcat=None) -> HumanTask:

@@ -151,13 +151,12 @@ PLANNERS = VariantKind("planner", ("name", "problems", "make"), [
     SparseMpcConfig,
     ReferencePlannerConfig,
 ])
-SAFETY_FILTERS = VariantKind("safety filter", ("name", "problems", "task_problems", "period_s", "add_to",
-                                               "embedded_settings", "certified_scale", "logged_outputs", "summary",
-                                               "active"), [
+SAFETY_FILTERS = VariantKind("safety filter", ("name", "problems", "task_problems", "period_s", "certified_scale",
+                                               "make"), [
     BrakingBarrierConfig,
     NoSafetyFilterConfig,
 ])
-ARMS = VariantKind("arm", ("name", "problems", "add_to", "logged_outputs", "summary"), [
+ARMS = VariantKind("arm", ("name", "problems", "limits", "add_to"), [
     KinematicArmConfig,
     DynamicArmConfig,
 ])

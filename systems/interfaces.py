@@ -1,20 +1,29 @@
-"""The interfaces of the two kinds of variant that build part of the diagram:
-the arm (:class:`ArmVariant`) and the safety filter (:class:`SafetyFilterVariant`),
-and what both are given (:class:`TransportTask`).
+"""What the two kinds of variant that build part of the diagram implement
+and hand each other: the arm (:class:`ArmVariant`) and the safety filter
+(:class:`SafetyFilterVariant`), both given the :class:`TransportTask`.
 
-A variant's ``add_to(builder, ...)`` adds its systems to the diagram's
-builder and returns the ports the rest of the wiring needs (hardware_sim's
-``ApplyDriverConfigs`` shape); ``logged_outputs(task)`` names the outputs the
-run logs (exported under those names), and ``summary(log, task)`` is
-the variant's entry of the run's summary, computed from those columns.
-Frames and units are the diagram's: forces in W (N), torques in the object
-frame O (N·m), at the centre of mass; S is the object's 12-state.
+The builder (``diagrams/builder.py``) decides once, in this order:
+
+1. the arm says what it can deliver: ``limits = arm.limits(task, capabilities)``
+   (:class:`ArmLimits`: nothing of its own for the idealised arm, or what its
+   joints certify and the loop it runs a filter in);
+2. the filter's settings are made from the task and those limits:
+   ``safety = safety_filter.make(task, limits)`` (a :class:`Filter`);
+3. the arm adds itself with the filter it is given:
+   ``ports = arm.add_to(builder, task, safety)`` (:class:`ArmPorts`), running
+   its :class:`FilterStep` in its own loop, or adding the filter's system
+   after its input (``Filter.add_to``).
+
+Each returns ports (hardware_sim's ``ApplyDriverConfigs`` shape); the run's
+log and summary are the diagram's (``diagrams/run.py``, ``diagrams/metrics.py``),
+read by the names of each output's namedview. Frames and units are the
+diagram's: forces in W (N), torques in the object frame O (N·m), at the
+centre of mass; S is the object's 12-state.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
-import math
 import typing
 
 import numpy as np
@@ -47,13 +56,63 @@ class TransportTask:
         known = self.obstacles.known_to("robot")
         return ObstacleSet(known.all + known.workspace_walls()) if with_workspace else known
 
+    def within(self, workspace) -> "TransportTask":
+        """The task with its workspace X narrowed to ``workspace`` ((lower,
+        upper) of the whole object, W m; None or X itself: this task)."""
+        ws = self.obstacles
+        if workspace is None or (ws.workspace_lower is not None and np.array_equal(workspace[0], ws.workspace_lower)
+                                 and np.array_equal(workspace[1], ws.workspace_upper)):
+            return self
+        return dc.replace(self, obstacles=ObstacleSet(ws.all, workspace[0], workspace[1]))
 
-class LoggedOutput(typing.NamedTuple):
-    """An exported output the run logs: its columns are ``prefix + name``."""
 
-    port: str
-    prefix: str
-    names: tuple
+# --------------------------------------------------------------------------
+# The arm: what it can deliver, and the ports it adds
+# --------------------------------------------------------------------------
+
+@dc.dataclass(frozen=True)
+class Capability:
+    """What an arm's joints certify for a task (``JointCapability.along_the_way``)."""
+
+    scale: float  # the least certified scale lam of U^h over the postures checked
+    joint: int  # the joint that sets it
+    where: np.ndarray  # (3,) the centre where it is set, m
+    poses: int  # postures checked
+    region: tuple  # (lower, upper) (3,) W m: where the object's centre may go (its filter keeps it there)
+    reason: str  # "" when every posture checked is held by the grasp's IK, else why not
+
+
+class JointCapability(typing.Protocol):
+    """What an arm's joints can brake: the largest lam such that, asked for a
+    brake of ``brake_ratio`` times lam U^h on every axis (at most U^r), they
+    hold it against every human in lam U^h within their rated torques."""
+
+    brake_ratio: float
+
+    def along_the_way(self) -> Capability:
+        """The least lam over the task's routes and the region around them."""
+
+    def at_postures(self, q: np.ndarray, S: np.ndarray) -> float:
+        """The least lam over the postures (q (n, 6), S (n, 12)) given."""
+
+
+@dc.dataclass(frozen=True)
+class ArmLimits:
+    """What an arm can deliver to a safety filter (``ArmVariant.limits``). The
+    defaults are the idealised arm's: the task's U^r wherever the object goes,
+    and no loop of its own (a filter runs after the policy, at its own period
+    and bounds)."""
+
+    joints: JointCapability | None = None  # what its joints certify (None: U^r everywhere)
+    loop_period_s: float | None = None  # the period of its own loop, which runs the filter it is given
+    max_angular_speed_rad_per_s: float | None = None  # its bound on the attitude's rate there (None: the filter's)
+    max_tilt_rad: float | None = None  # its bound on the tilt there (None: the filter's)
+
+    def wrench_limits(self, task: TransportTask, scale: float) -> tuple:
+        """(U^r, U^h) a filter certifies with at ``scale``: scale U^h, and the
+        joints' brake of ``brake_ratio`` times that (at most U^r)."""
+        u_h = scale * np.asarray(task.u_h_max, float)
+        return np.minimum(np.asarray(task.u_r_max, float), self.joints.brake_ratio * u_h), u_h
 
 
 @dc.dataclass(frozen=True)
@@ -62,23 +121,17 @@ class ArmPorts:
 
     object_state: OutputPort  # S (12) of the object, as measured
     human_wrench: InputPort  # u^h on the object
-    robot_wrench: tuple  # InputPorts that take u^r (after the safety filter)
+    robot_wrench: tuple  # InputPorts that take the policy's u^r (the filter's, when the arm was given one)
+    # u^r after the filter, as it acts (None: no filter, the policy's acts).
+    applied_robot_wrench: OutputPort | None = None
+    safety_status: OutputPort | None = None  # the filter's SafetyStatus (None: no status)
     held_object_state: tuple = ()  # InputPorts that take S held at the ticks
     # What the wrist sensor model reads: the arm's own estimate of u^h, or
     # None for the true u^h (an arm without a wrist reading).
     sensed_human_wrench: OutputPort | None = None
-    joint_state: OutputPort | None = None  # q (rad), v (rad/s) (12), for a filter that needs the posture
+    joint_state: OutputPort | None = None  # q (rad), v (rad/s) (12)
     joint_positions: OutputPort | None = None  # q (6, rad), for the drawing
     outputs: dict = dc.field(default_factory=dict)  # exported name -> OutputPort
-    # The safety filter's ports when the arm runs it in its own loop (the
-    # dynamic arm, on its admittance's virtual object): its robot_wrench
-    # inputs then take the policy's wrench, and this is the filtered one.
-    filter: "FilterPorts | None" = None
-    # The task the planner plans in, when it must differ from the scenario's
-    # (the dynamic arm: the workspace narrowed to where its capability was
-    # certified, so that the plan's route stays where the filter lets the
-    # object go); None: the scenario's task.
-    planning_task: "TransportTask | None" = None
 
 
 class ArmVariant(typing.Protocol):
@@ -89,33 +142,54 @@ class ArmVariant(typing.Protocol):
     def problems(self) -> typing.Iterable[tuple]:
         """(field, problem) for every bad value."""
 
-    def add_to(self, builder: DiagramBuilder, task: TransportTask, safety_filter: "SafetyFilterVariant") -> ArmPorts:
-        """Add the object and the arm (the system named ``object`` among them);
-        an arm that runs ``safety_filter`` in its own loop returns its ports
-        in ``ArmPorts.filter``."""
+    def limits(self, task: TransportTask, capabilities) -> ArmLimits:
+        """What the arm can deliver; ``capabilities`` caches what joints
+        certify (``cotransport.systems.arm.CapabilityCache``)."""
 
-    def logged_outputs(self, task: TransportTask) -> tuple:
-        """The LoggedOutputs among ``ArmPorts.outputs``."""
-
-    def summary(self, log: dict, task: TransportTask) -> dict | None:
-        """The summary's ``arm`` entry (None: none)."""
+    def add_to(self, builder: DiagramBuilder, task: TransportTask, safety: "Filter") -> ArmPorts:
+        """Add the object and the arm (the system named ``object`` among them)
+        with the filter ``safety``: its step in the arm's own loop, or its
+        system between ``ArmPorts.robot_wrench`` and the arm."""
 
 
-@dc.dataclass(frozen=True)
-class FilterInputs:
-    """What a safety filter's ``add_to`` is given."""
-
-    object_state: OutputPort  # S (12), not held: the filter samples it at its own period
-    policy_wrench: OutputPort  # u^r of the policy (the arbiter), held over Ts
-    measured_human_wrench: OutputPort  # the wrist sensor's u^h_{t-Ts}
-    joint_state: OutputPort | None = None  # the arm's q, v (12), if the arm has joints of its own
-
+# --------------------------------------------------------------------------
+# The safety filter: made for a task and an arm
+# --------------------------------------------------------------------------
 
 class FilterPorts(typing.NamedTuple):
-    """What a safety filter's ``add_to`` returns."""
+    """What ``Filter.add_to`` returns."""
 
-    robot_wrench: OutputPort  # u^r to the object and the arm
-    status: OutputPort | None  # exported as ``safety_status`` (None: no status)
+    nominal_robot_wrench: tuple  # InputPorts that take the policy's u^r
+    robot_wrench: OutputPort | None  # u^r after the filter (None: the policy's, unchanged)
+    status: OutputPort | None  # its SafetyStatus, exported as ``safety_status`` (None: no status)
+
+
+class FilterStep(typing.Protocol):
+    """A filter's decision for an arm that runs it in its own loop, at the
+    period it was made for (``ArmLimits.loop_period_s``)."""
+
+    u_h_max: np.ndarray  # (6,) the human wrench it certifies against: the arm drives its model with no more
+    status_size: int  # entries of its status (SafetyStatus)
+
+    def initial_memory(self) -> np.ndarray:
+        """What it keeps from period to period, before the first (a vector)."""
+
+    def decide(self, S, nominal, memory) -> tuple:
+        """(u^r (6,), status, memory) at state S for the policy's u^r ``nominal``."""
+
+
+class Filter(typing.Protocol):
+    """A safety filter made for a task and an arm (``SafetyFilterVariant.make``):
+    what the arm is given."""
+
+    # (lower, upper) of the whole object, W m, that it keeps the object in
+    # (the planner plans within it), or None.
+    workspace: tuple | None
+    step: FilterStep | None  # its decision for an arm's own loop (None: it runs only as a system)
+
+    def add_to(self, builder: DiagramBuilder, object_state: OutputPort, robot_wrench: tuple) -> FilterPorts:
+        """Add its systems on S (not held: it samples at its own period),
+        feeding the InputPorts ``robot_wrench`` (the object's and the arm's)."""
 
 
 class SafetyFilterVariant(typing.Protocol):
@@ -126,54 +200,16 @@ class SafetyFilterVariant(typing.Protocol):
     def problems(self) -> typing.Iterable[tuple]:
         """(field, problem) for every bad value."""
 
+    def task_problems(self, task: TransportTask) -> typing.Iterable[tuple]:
+        """(field, problem) for values that are bad for this task."""
+
     def period_s(self, time_step: float) -> float:
         """How often the filter acts, s (a whole fraction of Ts); the run is
         judged at these ticks."""
 
-    def add_to(self, builder: DiagramBuilder, task: TransportTask, inputs: FilterInputs) -> FilterPorts:
-        """Add the filter's systems."""
+    def certified_scale(self, task: TransportTask, limits: ArmLimits) -> float:
+        """The largest lam such that, with what the arm delivers, the filter
+        keeps the object safe against every human in lam U^h (0: none)."""
 
-    def task_problems(self, task: TransportTask) -> typing.Iterable[tuple]:
-        """(field, problem) for values that are bad for this task."""
-
-    def certified_scale(self, task: TransportTask) -> float:
-        """The largest lam such that, with the task's U^r acting on the object,
-        the filter keeps it safe against every human in lam U^h (0: none)."""
-
-    def embedded_settings(self, task: TransportTask, u_r_max, u_h_max, period_s: float, max_angular_speed: float,
-                          max_tilt: float, region=None):
-        """The filter's settings for an arm that runs it in its own loop, with
-        the arm's wrench boxes, period, rate and tilt bounds and certified
-        region ((lower, upper) of the centre, W m, or None); None without a filter."""
-
-    def logged_outputs(self, task: TransportTask) -> tuple:
-        """The LoggedOutputs (of ``safety_status``)."""
-
-    def summary(self, log: dict, task: TransportTask) -> dict | None:
-        """The summary's ``safety`` entry (None: none)."""
-
-    def active(self, log: dict) -> np.ndarray:
-        """Per log row, whether the filter changed the policy's wrench."""
-
-
-def finite_or_none(x):
-    """A float, or None for None, NaN and infinities (JSON has neither)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def intervals(times, mask, step) -> list:
-    """The [start, end] times (s, 3 decimals) of the runs of true ``mask``
-    rows, a row standing for the period ``step`` after its time."""
-    out, start = [], None
-    for t, m in zip(times, mask):
-        if m and start is None:
-            start = t
-        if not m and start is not None:
-            out.append([round(float(start), 3), round(float(t), 3)])
-            start = None
-    if start is not None:
-        out.append([round(float(start), 3), round(float(times[-1] + step), 3)])
-    return out
+    def make(self, task: TransportTask, limits: ArmLimits) -> Filter:
+        """The filter for this task and arm."""

@@ -1,7 +1,8 @@
 """The worked examples of docs/architecture.md: one variant of each of the five
 kinds (a human model, a policy, a planner, a safety filter, an arm), each
 written here, outside the package, registered with one line, loaded from a
-scenario file by its YAML tag and run in the real diagram."""
+scenario file by its YAML tag and run in the real diagram; the arm's own
+output is logged by the one line that names its columns."""
 
 import dataclasses as dc
 import textwrap
@@ -9,18 +10,20 @@ import typing
 
 import numpy as np
 import pytest
+from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
-from cotransport.diagrams.run import simulate
+from cotransport.diagrams.run import LOGGED_OUTPUTS, LoggedOutput, simulate
 from cotransport.diagrams.scenario import ScenarioError, load_scenario, validate
 from cotransport.diagrams.variants import ARMS, HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, VariantError
+from cotransport.systems.arbiter import trust
 from cotransport.systems.humans import HumanTask
-from cotransport.systems.interfaces import ArmPorts, FilterPorts, LoggedOutput
+from cotransport.systems.interfaces import ArmLimits, ArmPorts, FilterPorts
+from cotransport.systems.model import ObjectDynamics
 from cotransport.systems.mpc import FastMpc
-from cotransport.systems.model.object_dynamics import ObjectDynamics
-from cotransport.systems.arbiter.policies import trust
+from cotransport.systems.safety import SafetyStatus
 
 
 @dc.dataclass
@@ -85,8 +88,8 @@ class CountingPlannerConfig:
 
 class ForceCap(LeafSystem):
     """Clips each axis of the policy's force to +-cap_N (a new safety filter).
-    Input: nominal_robot_wrench (6). Outputs: robot_wrench (6), status (1:
-    capped 0/1)."""
+    Input: nominal_robot_wrench (6). Outputs: robot_wrench (6), status
+    (SafetyStatus: active when it capped, and the correction; no certificate)."""
 
     def __init__(self, cap_N: float):
         super().__init__()
@@ -94,8 +97,34 @@ class ForceCap(LeafSystem):
         self._nominal = self.DeclareVectorInputPort("nominal_robot_wrench", 6)
         self.DeclareVectorOutputPort("robot_wrench", 6, lambda c, o: o.SetFromVector(
             np.clip(self._nominal.Eval(c), -self._cap, self._cap)), prerequisites_of_calc={self._nominal.ticket()})
-        self.DeclareVectorOutputPort("status", 1, lambda c, o: o.SetFromVector(
-            [float(np.any(np.abs(self._nominal.Eval(c)) > self._cap))]), prerequisites_of_calc={self._nominal.ticket()})
+        self.DeclareVectorOutputPort("status", len(SafetyStatus.get_fields()), self._status,
+                                     prerequisites_of_calc={self._nominal.ticket()})
+
+    def _status(self, context, output):
+        nominal = self._nominal.Eval(context)
+        status = SafetyStatus(np.zeros(len(SafetyStatus.get_fields())))
+        status.active = float(np.any(np.abs(nominal) > self._cap))
+        status.correction_N = np.linalg.norm(nominal[0:3] - np.clip(nominal[0:3], -self._cap[0:3], self._cap[0:3]))
+        status.binding_constraint, status.min_barrier_m = -1, np.inf
+        output.SetFromVector(status[:])
+
+
+class ForceCapFilter:
+    """ForceCap made for a task (ForceCapConfig.make): a system after the
+    policy, never inside an arm's loop."""
+
+    workspace = None
+    step = None
+
+    def __init__(self, cap_N: float):
+        self._cap_N = cap_N
+
+    def add_to(self, builder, object_state, robot_wrench):
+        cap = builder.AddNamedSystem("safety_filter", ForceCap(self._cap_N))
+        for port in robot_wrench:
+            builder.Connect(cap.GetOutputPort("robot_wrench"), port)
+        return FilterPorts(nominal_robot_wrench=(cap.GetInputPort("nominal_robot_wrench"),),
+                           robot_wrench=cap.GetOutputPort("robot_wrench"), status=cap.GetOutputPort("status"))
 
 
 @dc.dataclass
@@ -111,37 +140,26 @@ class ForceCapConfig:
     def task_problems(self, task):
         return ()
 
-    def certified_scale(self, task):
+    def certified_scale(self, task, limits):
         return 0.0  # a cap guarantees nothing against U^h
 
     def period_s(self, time_step):
         return time_step  # memoryless on the policy's held wrench: at the ticks
 
-    def embedded_settings(self, task, u_r_max, u_h_max, period_s, max_angular_speed, max_tilt, region=None):
-        return None  # it runs in the diagram, never inside an arm
+    def make(self, task, limits):
+        return ForceCapFilter(self.force_cap_N)
 
-    def add_to(self, builder, task, inputs):
-        cap = builder.AddNamedSystem("safety_filter", ForceCap(self.force_cap_N))
-        builder.Connect(inputs.policy_wrench, cap.GetInputPort("nominal_robot_wrench"))
-        return FilterPorts(robot_wrench=cap.GetOutputPort("robot_wrench"), status=cap.GetOutputPort("status"))
 
-    def logged_outputs(self, task):
-        return (LoggedOutput("safety_status", "safety_", ("capped",)),)
-
-    def summary(self, log, task):
-        return {"filter": self.name, "capped_s": float(task.time_step * np.count_nonzero(self.active(log)))}
-
-    def active(self, log):
-        return np.nan_to_num(log["safety_capped"]) > 0.5
+ObjectSpeed = namedview("ObjectSpeed", ("speed_m_per_s",))
 
 
 class Speedometer(LeafSystem):
-    """|v| of the object, m/s. Input: object_state (12). Output: speed (1)."""
+    """|v| of the object, m/s. Input: object_state (12). Output: speed (1, ObjectSpeed)."""
 
     def __init__(self):
         super().__init__()
         state = self.DeclareVectorInputPort("object_state", 12)
-        self.DeclareVectorOutputPort("speed", BasicVector(1), lambda c, o: o.SetFromVector(
+        self.DeclareVectorOutputPort("speed", BasicVector(len(ObjectSpeed.get_fields())), lambda c, o: o.SetFromVector(
             [np.linalg.norm(state.Eval(c)[6:9])]), prerequisites_of_calc={state.ticket()})
 
 
@@ -154,18 +172,21 @@ class FreeObjectArmConfig:
     def problems(self):
         return ()
 
-    def add_to(self, builder, task, safety_filter):
+    def limits(self, task, capabilities):
+        return ArmLimits()  # the task's U^r wherever the object goes
+
+    def add_to(self, builder, task, safety):
         obj = builder.AddNamedSystem("object", ObjectDynamics(task.params, task.start))
         speed = builder.AddNamedSystem("speedometer", Speedometer())
         builder.Connect(obj.GetOutputPort("object_state"), speed.get_input_port())
+        placed = safety.add_to(builder, obj.GetOutputPort("object_state"), (obj.GetInputPort("robot_wrench"),))
         return ArmPorts(object_state=obj.GetOutputPort("object_state"), human_wrench=obj.GetInputPort("human_wrench"),
-                        robot_wrench=(obj.GetInputPort("robot_wrench"),), outputs={"object_speed": speed.get_output_port()})
+                        robot_wrench=placed.nominal_robot_wrench, applied_robot_wrench=placed.robot_wrench,
+                        safety_status=placed.status, outputs={"object_speed": speed.get_output_port()})
 
-    def logged_outputs(self, task):
-        return (LoggedOutput("object_speed", "arm_", ("speed_m_per_s",)),)
 
-    def summary(self, log, task):
-        return {"model": self.name, "peak_speed_m_per_s": float(np.nanmax(log["arm_speed_m_per_s"]))}
+# The one line that logs the arm's own output (its columns: arm_speed_m_per_s).
+SPEED_LOGGED = LoggedOutput("object_speed", "arm_", ObjectSpeed)
 
 
 EXTENSIONS = ((HUMAN_MODELS, SteadyPushConfig), (POLICIES, HalfTrustConfig), (PLANNERS, CountingPlannerConfig),
@@ -174,10 +195,13 @@ EXTENSIONS = ((HUMAN_MODELS, SteadyPushConfig), (POLICIES, HalfTrustConfig), (PL
 
 @pytest.fixture
 def registered():
-    """The five registered, as a user's package would (one line each), for this test only."""
+    """The five registered, as a user's package would (one line each), and the
+    arm's output logged, for this test only."""
     for kind, cls in EXTENSIONS:
         kind.register(cls)
+    LOGGED_OUTPUTS.append(SPEED_LOGGED)
     yield
+    LOGGED_OUTPUTS.remove(SPEED_LOGGED)
     for kind, cls in EXTENSIONS:
         kind.unregister(cls)
 
@@ -202,9 +226,11 @@ def test_the_five_new_variants_load_by_tag_and_run_in_the_real_diagram(registere
     np.testing.assert_allclose(result.log["uh_Fz"][:-1], 30.0)
     assert np.nanmax(result.log["alpha"]) <= 0.5
     assert np.nanmax(np.abs(result.log["ur_Fz"])) <= 20.0 + 1e-12  # the filter's cap on the wrench applied
-    assert s["safety"]["filter"] == "force_cap" and s["safety"]["capped_s"] > 0  # the policy's asked for more
-    assert s["arm"] == {"model": "free_object", "peak_speed_m_per_s": pytest.approx(np.nanmax(
-        np.linalg.norm(np.column_stack([result.log[n] for n in ("vx", "vy", "vz")]), axis=1)), abs=1e-9)}
+    assert s["safety"]["filter"] == "force_cap" and s["safety"]["active_s"] > 0  # the policy's asked for more
+    assert s["safety"]["infeasible_steps"] == s["steps"]  # a cap holds no certificate
+    speed = np.linalg.norm(np.column_stack([result.log[n] for n in ("vx", "vy", "vz")]), axis=1)
+    np.testing.assert_allclose(result.log["arm_speed_m_per_s"][:-1], speed[1:], atol=1e-12)  # held over each row
+    assert "arm" not in s  # the summary's arm entry is made from joints, and a free object has none
     assert result.log["z"][-1] > scenario.start.xyz[2]  # pushed up, the robot sharing authority
 
 
@@ -224,5 +250,5 @@ def test_an_unregistered_tag_in_a_file_names_the_known_ones(tmp_path):
 
 
 def test_a_class_that_lacks_its_kinds_interface_is_refused():
-    with pytest.raises(VariantError, match="HalfTrustConfig cannot be an arm: it lacks add_to, logged_outputs, summary"):
+    with pytest.raises(VariantError, match="HalfTrustConfig cannot be an arm: it lacks limits, add_to"):
         ARMS.register(HalfTrustConfig)

@@ -14,15 +14,16 @@ computes the reading from its reaction forces, and the model adds the
 sensor's delay, bias, noise and faults to whichever wrench the arm senses.
 """
 
-from cotransport.systems.arm.capability import JOINT_NAMES, TORQUE_RESERVE, certified_scale, certify, torque_map
-from cotransport.systems.arm.dynamic import DynamicArmConfig, MakeDynamicArmDiagram
+from cotransport.systems.arm.admittance import ArmActuation
+from cotransport.systems.arm.capability import JOINT_NAMES, TORQUE_RESERVE, CapabilityCache
+from cotransport.systems.arm.dynamic import DynamicArmConfig
 from cotransport.systems.arm.force_sensor import ForceTorqueSensor, SensorConfig, SensorFaultConfig
 from cotransport.systems.arm.kinematic import KinematicArmConfig
-from cotransport.systems.arm.plant import make_arm_plant, weight_shares
-from cotransport.systems.arm.ur5e import (SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, Ur5eArm, Ur5eMount, add_ur5e,
-                                          check_reachable, object_pose)
+from cotransport.systems.arm.ur5e import (SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_STATUS, ArmTracking,
+                                          JointPositions, JointTorques, Ur5eMount, add_ur5e, check_reachable,
+                                          object_pose)
 
-__all__ = ["JOINT_NAMES", "SPEED_LIMIT_RAD_PER_S", "TORQUE_LIMITS_NM", "TORQUE_RESERVE", "DynamicArmConfig",
-           "ForceTorqueSensor", "KinematicArmConfig", "MakeDynamicArmDiagram", "SensorConfig", "SensorFaultConfig",
-           "Ur5eArm", "Ur5eMount", "add_ur5e", "certified_scale", "certify", "check_reachable", "make_arm_plant",
-           "object_pose", "torque_map", "weight_shares"]
+__all__ = ["JOINT_NAMES", "SPEED_LIMIT_RAD_PER_S", "TORQUE_LIMITS_NM", "TORQUE_RESERVE", "TRACKING_STATUS",
+           "ArmActuation", "ArmTracking", "CapabilityCache", "DynamicArmConfig", "ForceTorqueSensor", "JointPositions",
+           "JointTorques", "KinematicArmConfig", "SensorConfig", "SensorFaultConfig", "Ur5eMount", "add_ur5e",
+           "check_reachable", "object_pose"]

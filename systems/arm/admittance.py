@@ -38,19 +38,22 @@ with the servo's PD in the driver); see ``docs/architecture.md``.
 import dataclasses as dc
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.arm.plant import GRAVITY_W, make_arm_plant, state_from_pose_and_velocity
-from cotransport.systems.arm.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, Ur5eMount
+from cotransport.systems.arm.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_NAMES, Ur5eMount
 from cotransport.systems.model import RigidBodyParameters, cross3, discrete_step, rk4_with_jacobians
 
 
-# tracking (4): what the controller reports each admittance period.
-TRACKING_NAMES = ("position_error_m", "angle_error_rad", "min_singular_value", "status")
+# tracking (4, ``ArmTracking``): what the controller reports each admittance period.
 STATUS_FOLLOWING, STATUS_SATURATED = 0, 4
+# actuation (7): ActuationMonitor's output.
+ArmActuation = namedview("ArmActuation", tuple(f"peak_torque_fraction{i}" for i in range(1, 7))
+                         + ("torque_saturated_s",))
 
 # The admittance's reference is kept within this of the real object (its
 # anti-windup): beyond the 5 mm tracking the servo keeps when not saturated.
@@ -74,8 +77,8 @@ class AdmittanceSettings:
     robot_weight_share: float  # of the object's weight, carried by the robot
     human_grasp_O: np.ndarray  # (3,) where the human holds the object (its share of the weight acts there), m
     period_s: float  # the admittance's
-    # The certified safety filter, decided on the virtual object at every
-    # update (systems/safety/filter.py, its period the admittance's), or None. Its
+    # The safety filter's step (``FilterStep``, made for the admittance's
+    # period), decided on the virtual object at every update, or None. Its
     # U^h also bounds the estimate the virtual object is driven by: beyond the
     # human the arm can certify, the admittance does not yield.
     safety: object = None
@@ -139,10 +142,8 @@ class Ur5eAdmittanceController(LeafSystem):
         self._tracking_index = self.DeclareDiscreteState(len(TRACKING_NAMES))
         self._update_time_index = self.DeclareDiscreteState(1)
         if s.safety is not None:
-            from cotransport.systems.safety import SAFETY_STATUS_NAMES, pack
-            self._boxes = len(s.safety.geometry.box_centres)
-            self._certificate_index = self.DeclareDiscreteState(pack(None, self._boxes))
-            self._safety_status_index = self.DeclareDiscreteState(len(SAFETY_STATUS_NAMES))
+            self._safety_memory_index = self.DeclareDiscreteState(s.safety.initial_memory())
+            self._safety_status_index = self.DeclareDiscreteState(s.safety.status_size)
             self._applied_index = self.DeclareDiscreteState(6)
             self.DeclareStateOutputPort("safety_status", self._safety_status_index)
             self.DeclareStateOutputPort("robot_wrench_applied", self._applied_index)
@@ -287,14 +288,12 @@ class Ur5eAdmittanceController(LeafSystem):
         S_ref = self._within_reach(S_ref, self._measured_state(yaw_near=S_ref[5]))
         driving = estimate
         if s.safety is not None:
-            from cotransport.systems.safety import decide, pack, unpack
             bound = s.safety.u_h_max
             driving = np.clip(estimate, -bound, bound)
-            decision = decide(s.safety, S_ref, u_r, unpack(
-                context.get_discrete_state(self._certificate_index).get_value(), self._boxes))
-            u_r = decision.wrench
-            state.set_value(self._certificate_index, pack(decision.certificate, self._boxes))
-            state.set_value(self._safety_status_index, decision.status)
+            u_r, status, memory = s.safety.decide(S_ref, u_r, context.get_discrete_state(
+                self._safety_memory_index).get_value())
+            state.set_value(self._safety_memory_index, memory)
+            state.set_value(self._safety_status_index, status)
             state.set_value(self._applied_index, u_r)
         total = driving + u_r
         S_next = self._virtual_step(S_ref, total)
@@ -349,14 +348,14 @@ class ActuationMonitor(LeafSystem):
     Input ports:
         joint_torques (6): the plant's net actuation, N·m.
     Output ports:
-        actuation (7): [peak fraction per joint (6), time saturated s].
+        actuation (7): ``ArmActuation``: [peak fraction per joint (6), time saturated s].
     """
 
     def __init__(self, period_s: float):
         super().__init__()
         self._period = period_s
         self._torque_port = self.DeclareVectorInputPort("joint_torques", 6)
-        self._index = self.DeclareDiscreteState(7)
+        self._index = self.DeclareDiscreteState(len(ArmActuation.get_fields()))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareStateOutputPort("actuation", self._index)
 

@@ -25,13 +25,15 @@ map at rest leaves out. ``docs/safety.md`` (*The UR5e as it is*).
 from __future__ import annotations
 
 import dataclasses as dc
+import hashlib
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
-from cotransport.systems.arm.plant import GRAVITY_W
-from cotransport.systems.arm.ur5e import TORQUE_LIMITS_NM
-from cotransport.systems.model import rotation_matrix_WB
+from cotransport.systems.arm.plant import GRAVITY_W, make_arm_plant, weight_shares
+from cotransport.systems.arm.ur5e import TORQUE_LIMITS_NM, check_reachable, object_pose, plant_for, solve_grasp_ik
+from cotransport.systems.interfaces import Capability
+from cotransport.systems.model import rotation_matrix_WB, route_over_boxes
 
 # The share of the rated joint torques left for the terms the map at rest
 # leaves out (velocity products at the speeds the filter allows).
@@ -117,23 +119,10 @@ REGION_MARGINS_M = (0.05, 0.02, 0.0)  # the certified region: the routes' box gr
 JOINT_NAMES = ("shoulder pan", "shoulder lift", "elbow", "wrist 1", "wrist 2", "wrist 3")
 
 
-@dc.dataclass(frozen=True)
-class Capability:
-    """What the UR5e certifies for a task (see :func:`certify`)."""
-
-    scale: float  # the least certified scale over the postures checked
-    joint: int  # the joint that sets it
-    where: np.ndarray  # (3,) the centre where it is set, m
-    poses: int  # postures checked
-    region: tuple  # (lower, upper) (3,) W m: where the filter keeps the object
-    reason: str  # "" when every posture checked is held by the grasp's IK, else why not
-
-
 def route_states(task, spacing: float = ROUTE_SPACING_M) -> np.ndarray:
     """Object states (at rest) along the straight way, the route over the
     boxes the robot knows and the route over those the human knows, start to
     target, every ``spacing`` m, the attitude interpolated."""
-    from cotransport.systems.model import route_over_boxes
     start, target = task.start, task.target
     half = task.half_size
     lower, upper = task.obstacles.workspace_lower, task.obstacles.workspace_upper
@@ -169,7 +158,6 @@ def certification_states(task, max_tilt: float) -> tuple:
     REGION_MARGINS_M whose corners the UR5e reaches, within the workspace),
     with its corners and centre at the start's and target's attitudes, each
     also tilted by ``max_tilt`` about the world x and y axes."""
-    from cotransport.systems.arm.ur5e import check_reachable
     route = route_states(task)
     reason = ""
     for margin in REGION_MARGINS_M:
@@ -192,27 +180,9 @@ def certification_states(task, max_tilt: float) -> tuple:
     return route, (route[:, 0:3].min(axis=0), route[:, 0:3].max(axis=0)), reason
 
 
-_CACHE: dict = {}
-
-
 def certify(task, brake_ratio: float, max_tilt: float) -> Capability:
     """The UR5e's least certified scale over :func:`certification_states`
-    (cached per task, ratio and tilt)."""
-    key = repr((task.start.tolist(), task.target.tolist(), task.half_size.tolist(), task.u_r_max.tolist(),
-                task.u_h_max.tolist(), task.params, task.mount, task.human_grasp_O.tolist(),
-                [(o.name, o.kind, o.known_by, o.center.tolist(), o.half_size.tolist(), o.point.tolist(),
-                  o.normal.tolist()) for o in task.obstacles.all],
-                None if task.obstacles.workspace_lower is None else task.obstacles.workspace_lower.tolist(),
-                None if task.obstacles.workspace_upper is None else task.obstacles.workspace_upper.tolist(),
-                brake_ratio, max_tilt))
-    if key not in _CACHE:
-        _CACHE[key] = _certify(task, brake_ratio, max_tilt)
-    return _CACHE[key]
-
-
-def _certify(task, brake_ratio: float, max_tilt: float) -> Capability:
-    from cotransport.systems.arm.ur5e import plant_for, object_pose, solve_grasp_ik
-    from cotransport.systems.arm.plant import make_arm_plant, weight_shares
+    (a few hundred inverse kinematics: :class:`CapabilityCache` keeps it)."""
     states, region, reason = certification_states(task, max_tilt)
     model, _, body = make_arm_plant(task.mount, task.params, 0.0)
     context = model.CreateDefaultContext()
@@ -231,8 +201,72 @@ def _certify(task, brake_ratio: float, max_tilt: float) -> Capability:
                       reason=reason)
 
 
-def filter_wrench_limits(task, brake_ratio: float, scale: float) -> tuple:
-    """(U^r, U^h) the arm's filter runs with at ``scale``: scale U^h, and a
-    brake of ``brake_ratio`` times that (at most U^r)."""
-    u_h = scale * np.asarray(task.u_h_max, float)
-    return np.minimum(np.asarray(task.u_r_max, float), brake_ratio * u_h), u_h
+def _content(value) -> bytes:
+    """The bytes of what a value holds (numbers as float64, text as UTF-8,
+    each tagged with its kind and size), for :meth:`CapabilityCache.key`."""
+    if value is None:
+        return b"N;"
+    if isinstance(value, str):
+        return b"s%d:" % len(value.encode()) + value.encode()
+    if dc.is_dataclass(value):
+        return b"d(" + b"".join(_content(getattr(value, f.name)) for f in dc.fields(value)) + b")"
+    if isinstance(value, (list, tuple)) and not all(isinstance(v, (int, float, np.number)) for v in value):
+        return b"l(" + b"".join(_content(v) for v in value) + b")"
+    array = np.asarray(value, float)
+    return b"a%s:" % str(array.shape).encode() + array.tobytes()
+
+
+class CapabilityCache:
+    """What the UR5e certified (:func:`certify`), kept by the content that
+    decides it (:meth:`key`): one per process (the builder's and the
+    guarantee's, ``diagrams/settings.py``). The key is a digest of that
+    content, so the same cache can keep its entries on disk."""
+
+    def __init__(self):
+        self._found: dict[str, Capability] = {}
+
+    @staticmethod
+    def key(task, brake_ratio: float, max_tilt: float) -> str:
+        """A digest of what decides the capability: the start, the target,
+        the object, the wrench boxes, the mount and the grasps, every
+        obstacle, the workspace, the brake ratio and the tilt."""
+        o = task.obstacles
+        parts = (task.start, task.target, task.half_size, task.u_r_max, task.u_h_max, task.params, task.mount,
+                 task.human_grasp_O, [(b.name, b.kind, b.known_by, b.center, b.half_size, b.point, b.normal)
+                                      for b in o.all], o.workspace_lower, o.workspace_upper, brake_ratio, max_tilt)
+        return hashlib.sha256(b"".join(_content(part) for part in parts)).hexdigest()
+
+    def certified(self, task, brake_ratio: float, max_tilt: float) -> Capability:
+        key = self.key(task, brake_ratio, max_tilt)
+        if key not in self._found:
+            self._found[key] = certify(task, brake_ratio, max_tilt)
+        return self._found[key]
+
+    def __len__(self) -> int:
+        return len(self._found)
+
+
+class Ur5eCapability:
+    """What the UR5e's joints can brake in a task (a ``JointCapability``):
+    along the way (:func:`certify`, through ``cache``) and at given postures."""
+
+    def __init__(self, task, brake_ratio: float, max_tilt: float, cache: CapabilityCache):
+        self.task, self.brake_ratio, self.max_tilt, self._cache = task, brake_ratio, max_tilt, cache
+
+    def along_the_way(self) -> Capability:
+        return self._cache.certified(self.task, self.brake_ratio, self.max_tilt)
+
+    def at_postures(self, q: np.ndarray, S: np.ndarray) -> float:
+        """The least certified scale over the postures (q (n, 6), S (n, 12);
+        rows with a NaN are skipped); inf for none."""
+        task = self.task
+        model, _, body = make_arm_plant(task.mount, task.params, 0.0)
+        context = model.CreateDefaultContext()
+        _, human_share = weight_shares(task.mount.grasp_offset_O, task.human_grasp_O)
+        least = np.inf
+        for qk, Sk in zip(q, S):
+            if np.all(np.isfinite(qk)) and np.all(np.isfinite(Sk)):
+                m = torque_map(model, context, body, qk, Sk, task.params.mass, task.params.inertia_diagonal,
+                               task.human_grasp_O, human_share)
+                least = min(least, certified_scale(m, task.u_r_max, task.u_h_max, self.brake_ratio))
+        return float(least)

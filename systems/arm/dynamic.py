@@ -11,6 +11,11 @@ reading, what the wrist sensor model reads), ``reference_object_state``,
 ``arm_actuation`` out. Its systems: ``plant``, ``admittance``,
 ``object_state``, ``wrist_sensor``, ``human_wrench_on_object``,
 ``actuation_monitor``, ``joint_positions``.
+
+What it delivers (``limits``): what its joints certify along the way
+(:class:`~cotransport.systems.arm.capability.Ur5eCapability`) and its
+admittance's loop, which runs the safety filter it is given on its virtual
+object (``robot_wrench_applied`` and ``safety_status`` out).
 """
 
 
@@ -22,20 +27,15 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
 
 from cotransport.systems.arm.admittance import ActuationMonitor, AdmittanceSettings, Ur5eAdmittanceController
-from cotransport.systems.arm.kinematic import JOINT_COLUMNS, arm_summary
+from cotransport.systems.arm.capability import Ur5eCapability
 from cotransport.systems.arm.plant import (GRAVITY_W, HumanWrenchOnObject, ObjectStateFromPlant, WristForceTorque,
                                            make_arm_plant, weight_shares)
 from cotransport.systems.arm.ur5e import initial_joint_positions
-from cotransport.systems.interfaces import ArmPorts, LoggedOutput, TransportTask, finite_or_none
-from cotransport.systems.model import WRENCH_NAMES
+from cotransport.systems.interfaces import ArmLimits, ArmPorts, TransportTask
 
-# The diagram's outputs the transport diagram exports, and those it logs
-# besides the joints (JOINT_COLUMNS).
+# The diagram's outputs the transport diagram exports.
 EXPORTED = ("joint_positions", "joint_torques", "arm_tracking", "human_wrench_estimate", "reference_object_state",
             "arm_actuation")
-LOGGED = (LoggedOutput("human_wrench_estimate", "uh_est_", WRENCH_NAMES),
-          LoggedOutput("arm_actuation", "arm_", tuple(f"peak_torque_fraction{i}" for i in range(1, 7))
-                       + ("torque_saturated_s",)))
 
 
 @dc.dataclass
@@ -94,74 +94,38 @@ class DynamicArmConfig:
         if not self.admittance_period_s >= self.servo_period_s:
             yield "admittance_period_s", f"must be >= servo_period_s ({self.servo_period_s}), got {self.admittance_period_s}"
 
-    def filter_settings(self, task: TransportTask, safety_filter):
-        """The settings of the filter the admittance runs (None without one):
-        the scene's, with the certified U^r and U^h (at most the scene's), the
-        admittance's period, this arm's rate and tilt bounds, and the region
-        where the arm's capability was certified as its workspace."""
-        from cotransport.systems.arm.capability import certify, filter_wrench_limits
-        if safety_filter is None or safety_filter.embedded_settings(
-                task, task.u_r_max, task.u_h_max, self.admittance_period_s, self.filter_max_angular_speed_rad_per_s,
-                self.filter_max_tilt_rad) is None:
-            return None  # no filter (the paper's literal controller): nothing to embed
-        capability = certify(task, self.brake_ratio, self.filter_max_tilt_rad)
-        u_r, u_h = filter_wrench_limits(task, self.brake_ratio, self.filter_scale(task, safety_filter))
-        return safety_filter.embedded_settings(task, u_r, u_h, self.admittance_period_s,
-                                               self.filter_max_angular_speed_rad_per_s, self.filter_max_tilt_rad,
-                                               capability.region)
+    def limits(self, task: TransportTask, capabilities) -> ArmLimits:
+        """What its joints certify (through ``capabilities``, a
+        ``CapabilityCache``), and its admittance's loop with its rate and tilt
+        bounds for the filter there."""
+        return ArmLimits(joints=Ur5eCapability(task, self.brake_ratio, self.filter_max_tilt_rad, capabilities),
+                         loop_period_s=self.admittance_period_s,
+                         max_angular_speed_rad_per_s=self.filter_max_angular_speed_rad_per_s,
+                         max_tilt_rad=self.filter_max_tilt_rad)
 
-    def filter_scale(self, task: TransportTask, safety_filter) -> float:
-        """The certified scale the filter runs with: at most 1, lowered in 5 %
-        steps until the filter's rows are feasible with the resulting boxes."""
-        from cotransport.systems.safety import make_axes
-        from cotransport.systems.safety import PHI_MAX_RAD, axes_feasible
-        from cotransport.systems.arm.capability import certify, filter_wrench_limits
-        scale = min(1.0, certify(task, self.brake_ratio, self.filter_max_tilt_rad).scale)
-        p = task.params
-        while scale > 1e-3:
-            u_r, u_h = filter_wrench_limits(task, self.brake_ratio, scale)
-            axes = make_axes(p.mass, p.inertia_diagonal, p.gravity_W, u_r, u_h, self.admittance_period_s,
-                             safety_filter.max_speed_m_per_s, self.filter_max_angular_speed_rad_per_s, PHI_MAX_RAD)
-            if axes_feasible(axes):
-                return scale
-            scale *= 0.95
-        return 0.0
-
-    def add_to(self, builder, task: TransportTask, safety_filter=None) -> ArmPorts:
-        settings = self.filter_settings(task, safety_filter)
-        arm = builder.AddNamedSystem("object", MakeDynamicArmDiagram(self, task, settings))
-        from cotransport.systems.interfaces import FilterPorts
-        embedded = FilterPorts(robot_wrench=arm.GetOutputPort("robot_wrench_applied"),
-                               status=arm.GetOutputPort("safety_status")) if settings is not None else None
-        return ArmPorts(object_state=arm.GetOutputPort("object_state"), human_wrench=arm.GetInputPort("human_wrench"),
-                        robot_wrench=(arm.GetInputPort("robot_wrench"),),
-                        sensed_human_wrench=arm.GetOutputPort("human_wrench_estimate"),
-                        joint_state=arm.GetOutputPort("arm_state"),
-                        joint_positions=arm.GetOutputPort("joint_positions"),
-                        outputs={name: arm.GetOutputPort(name) for name in EXPORTED}, filter=embedded,
-                        planning_task=None if settings is None else _within_filter_workspace(task, settings))
-
-    def logged_outputs(self, task: TransportTask) -> tuple:
-        return JOINT_COLUMNS + LOGGED
-
-    def summary(self, log: dict, task: TransportTask) -> dict | None:
-        # The plant's net actuation over every servo step.
-        peak = np.array([log[f"arm_peak_torque_fraction{i}"][-1] for i in range(1, 7)])
-        summary = arm_summary(log, task.time_step, "dynamic", peak)
-        error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
-        # The estimate at a tick is the controller's last (one admittance period old).
-        summary.update({
-            "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
-            "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
-            "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),
-        })
-        return summary
+    def add_to(self, builder, task: TransportTask, safety) -> ArmPorts:
+        """The arm with the filter ``safety``: its step in the admittance's
+        loop, or (a filter that runs only as a system) its system before the
+        admittance's ``robot_wrench`` input."""
+        arm = builder.AddNamedSystem("object", MakeDynamicArmDiagram(self, task, safety.step))
+        ports = ArmPorts(object_state=arm.GetOutputPort("object_state"), human_wrench=arm.GetInputPort("human_wrench"),
+                         robot_wrench=(arm.GetInputPort("robot_wrench"),),
+                         sensed_human_wrench=arm.GetOutputPort("human_wrench_estimate"),
+                         joint_state=arm.GetOutputPort("arm_state"),
+                         joint_positions=arm.GetOutputPort("joint_positions"),
+                         outputs={name: arm.GetOutputPort(name) for name in EXPORTED})
+        if safety.step is not None:
+            return dc.replace(ports, applied_robot_wrench=arm.GetOutputPort("robot_wrench_applied"),
+                              safety_status=arm.GetOutputPort("safety_status"))
+        placed = safety.add_to(builder, ports.object_state, ports.robot_wrench)
+        return dc.replace(ports, robot_wrench=placed.nominal_robot_wrench, applied_robot_wrench=placed.robot_wrench,
+                          safety_status=placed.status)
 
 
 def MakeDynamicArmDiagram(config: DynamicArmConfig, task: TransportTask, safety=None) -> Diagram:
     """The plant, its admittance controller and sensors, wired (see module
-    doc); ``safety``, the filter the admittance runs on its virtual object
-    (systems/safety/filter.py FilterSettings), or None."""
+    doc); ``safety``, the filter's step (``FilterStep``) the admittance runs
+    on its virtual object, or None."""
     builder = DiagramBuilder()
     plant, arm, body = make_arm_plant(task.mount, task.params, config.servo_period_s,
                                       (config.position_gains, config.damping_gains))
@@ -213,14 +177,3 @@ def _export_arm_outputs(builder, config: DynamicArmConfig, plant, arm, controlle
     positions = builder.AddNamedSystem("joint_positions", MatrixGain(np.hstack([np.eye(6), np.zeros((6, 6))])))
     builder.Connect(plant.get_state_output_port(arm), positions.get_input_port())
     builder.ExportOutput(positions.get_output_port(), "joint_positions")
-
-
-def _within_filter_workspace(task: TransportTask, settings) -> TransportTask:
-    """The task with its workspace narrowed to the embedded filter's (the
-    region where the arm's capability was certified, as the object's extent)."""
-    from cotransport.systems.model import ObstacleSet
-    g = settings.geometry
-    if g.workspace_lower is None:
-        return task
-    obstacles = ObstacleSet(task.obstacles.all, g.workspace_lower, g.workspace_upper)
-    return dc.replace(task, obstacles=obstacles)

@@ -32,6 +32,7 @@ import dataclasses as dc
 import functools
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import Parser
@@ -46,7 +47,13 @@ TORQUE_LIMITS_NM = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
 SPEED_LIMIT_RAD_PER_S = np.pi  # 180 deg/s on every joint
 GRASP_FRAME = "tool0"
 REACH_M = 0.85  # UR5e's rated reach from the shoulder
-STATUS_NAMES = {0: "following", 1: "out_of_reach", 2: "joint_limit", 3: "singular", 4: "torque_saturated"}
+# The named entries of the arm's vector outputs (both arms'): joint_positions
+# (rad), joint_torques (N·m), tracking, whose status is one of TRACKING_STATUS.
+JointPositions = namedview("JointPositions", tuple(f"q{i}" for i in range(1, 7)))
+JointTorques = namedview("JointTorques", tuple(f"tau{i}" for i in range(1, 7)))
+TRACKING_NAMES = ("position_error_m", "angle_error_rad", "min_singular_value", "status")
+ArmTracking = namedview("ArmTracking", TRACKING_NAMES)
+TRACKING_STATUS = {0: "following", 1: "out_of_reach", 2: "joint_limit", 3: "singular", 4: "torque_saturated"}
 
 # Tracking tolerances beyond which the arm "cannot follow" the object.
 _POSITION_TOLERANCE_M = 0.005
@@ -206,7 +213,8 @@ class Ur5eArm(LeafSystem):
     Output ports:
         joint_positions (6): q, rad (state; updated every Ts).
         joint_torques (6): N·m, see module doc.
-        tracking (4): [position error m, angle error rad, min singular value, status].
+        tracking (4): ``ArmTracking``: [position error m, angle error rad, min singular value, status
+            (``TRACKING_STATUS``)].
     """
 
     def __init__(self, plant: MultibodyPlant, mount: Ur5eMount, time_step: float, q0):
@@ -223,7 +231,7 @@ class Ur5eArm(LeafSystem):
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._wrench_port = self.DeclareVectorInputPort("robot_wrench", 6)
         self._q_index = self.DeclareDiscreteState(np.asarray(q0, float))
-        self._tracking_index = self.DeclareDiscreteState(np.zeros(4))
+        self._tracking_index = self.DeclareDiscreteState(np.zeros(len(TRACKING_NAMES)))
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._follow)
         self.DeclareStateOutputPort("joint_positions", self._q_index)
         self.DeclareStateOutputPort("tracking", self._tracking_index)

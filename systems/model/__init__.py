@@ -11,8 +11,9 @@ boxes and half-space walls, the workspace a world-axis box.
 """
 
 from cotransport.systems.model.kernels import rk4_with_jacobians, rotation_and_partials
-from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES, ObjectDynamics, RigidBodyParameters,
-                                                       cross3, discrete_step, discrete_step_with_jacobians)
+from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES, ObjectDynamics, ObjectState,
+                                                       RigidBodyParameters, Wrench, cross3, discrete_step,
+                                                       discrete_step_with_jacobians)
 from cotransport.systems.model.obstacles import (Obstacle, ObstacleSet, box_corners, box_separation_and_gradient,
                                                  object_box_penetration, object_box_penetrations, object_surface_points,
                                                  route_over_boxes, separating_axis_gaps)
@@ -20,9 +21,9 @@ from cotransport.systems.model.rotations import rotation_matrices, rotation_matr
 from cotransport.systems.model.sampler import SampleAndHold
 from cotransport.systems.model.signed_distance import box_box_separation, signed_distances, wall_signed_distances
 
-__all__ = ["STATE_NAMES", "WRENCH_NAMES", "ObjectDynamics", "Obstacle", "ObstacleSet", "RigidBodyParameters",
-           "SampleAndHold", "box_box_separation", "box_corners", "box_separation_and_gradient", "cross3",
-           "discrete_step", "discrete_step_with_jacobians", "object_box_penetration", "object_box_penetrations",
-           "object_surface_points", "rk4_with_jacobians", "rotation_and_partials", "rotation_matrices",
-           "rotation_matrices_and_partials", "rotation_matrix_WB", "route_over_boxes", "separating_axis_gaps",
-           "signed_distances", "wall_signed_distances"]
+__all__ = ["STATE_NAMES", "WRENCH_NAMES", "ObjectDynamics", "ObjectState", "Obstacle", "ObstacleSet",
+           "RigidBodyParameters", "SampleAndHold", "Wrench", "box_box_separation", "box_corners",
+           "box_separation_and_gradient", "cross3", "discrete_step", "discrete_step_with_jacobians",
+           "object_box_penetration", "object_box_penetrations", "object_surface_points", "rk4_with_jacobians",
+           "rotation_and_partials", "rotation_matrices", "rotation_matrices_and_partials", "rotation_matrix_WB",
+           "route_over_boxes", "separating_axis_gaps", "signed_distances", "wall_signed_distances"]

@@ -46,6 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
+from pydrake.common.containers import namedview
 from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
@@ -57,6 +58,9 @@ INPUT_SIZE = 6
 STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw",
                "vx", "vy", "vz", "wx", "wy", "wz")
 WRENCH_NAMES = ("Fx", "Fy", "Fz", "tx", "ty", "tz")
+# The named entries of a state port (S) and of a wrench port (u: force W, torque O).
+ObjectState = namedview("ObjectState", STATE_NAMES)
+Wrench = namedview("Wrench", WRENCH_NAMES)
 
 # Within ~0.5 degree of pitch = ±90 degrees the Euler rates blow up.
 _MIN_COS_PITCH = 1e-2

@@ -3,8 +3,7 @@ fast (condensed) and the sparse planner: the linearised dynamics, the
 obstacle, speed and tilt rows, the stage costs with the convexified I_O term,
 the bounds on the first input, and the braking fallback. The step and its
 Jacobians come from the model's compiled RK4 step
-(:func:`cotransport.systems.model.rk4_with_jacobians`), the rows from the
-compiled kernels (:mod:`cotransport.systems.mpc.kernels`)."""
+(:func:`cotransport.systems.model.rk4_with_jacobians`)."""
 
 from __future__ import annotations
 
@@ -13,7 +12,6 @@ from pydrake.solvers import MathematicalProgram
 
 from cotransport.systems.model import (box_separation_and_gradient, discrete_step_with_jacobians, rk4_with_jacobians,
                                        rotation_matrices_and_partials)
-from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
 
 

@@ -11,12 +11,9 @@ alone, for the campaign's judge: ``single_constraints.py``. The argument and
 its assumptions: ``docs/safety.md``.
 """
 
-from cotransport.systems.safety.certificate import make_axes
-from cotransport.systems.safety.filter import (PHI_MAX_RAD, SAFETY_STATUS_NAMES, BrakingBarrierConfig,
-                                               NoSafetyFilterConfig, SafetyFilter, SafetyStatus, axes_feasible, decide,
-                                               pack, unpack)
+from cotransport.systems.safety.filter import (SAFETY_STATUS_NAMES, BrakingBarrierConfig, NoSafetyFilterConfig,
+                                               SafetyFilter, SafetyStatus)
 from cotransport.systems.safety.single_constraints import Constraint, barrier_constraints
 
-__all__ = ["PHI_MAX_RAD", "SAFETY_STATUS_NAMES", "BrakingBarrierConfig", "Constraint", "NoSafetyFilterConfig",
-           "SafetyFilter", "SafetyStatus", "axes_feasible", "barrier_constraints", "decide", "make_axes", "pack",
-           "unpack"]
+__all__ = ["SAFETY_STATUS_NAMES", "BrakingBarrierConfig", "Constraint", "NoSafetyFilterConfig", "SafetyFilter",
+           "SafetyStatus", "barrier_constraints"]

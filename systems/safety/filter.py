@@ -24,11 +24,18 @@ noise, delay, dropout, freeze, NaN) changes what it allows.
 Ports of :class:`SafetyFilter`: ``object_state`` (12, read at its ticks),
 ``nominal_robot_wrench`` (6, the policy's u^r: force W N, torque O N·m) in;
 ``robot_wrench`` (6, in U^r, finite) and ``status`` (``SafetyStatus``) out.
-With the UR5e as a plant the filter runs inside the arm's admittance
-controller instead, on its virtual object (``docs/safety.md``).
+
+The filter is made for a task and an arm (``BrakingBarrierConfig.make(task,
+limits)``, :class:`CertifiedFilter`): with the idealised arm it runs as
+:class:`SafetyFilter` after the policy; with an arm whose joints certify less
+than U^r (the UR5e as a plant) its settings are the arm's certified wrench
+boxes, its loop period and bounds, and the region its capability holds in,
+and the arm runs its decision (:class:`CertifiedStep`) in its own loop, on
+its admittance's virtual object (``docs/safety.md``).
 """
 
 import dataclasses as dc
+import functools
 import math
 import typing
 
@@ -36,7 +43,7 @@ import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import LeafSystem
 
-from cotransport.systems.interfaces import FilterInputs, FilterPorts, LoggedOutput, TransportTask, finite_or_none
+from cotransport.systems.interfaces import ArmLimits, FilterPorts, TransportTask
 from cotransport.systems.safety import kernels
 from cotransport.systems.safety.certificate import Axes, Certificate, Geometry, make_axes, speed_requirement
 
@@ -80,27 +87,25 @@ class NoSafetyFilterConfig:
     def period_s(self, time_step: float) -> float:
         return time_step
 
-    def add_to(self, builder, task: TransportTask, inputs: FilterInputs) -> FilterPorts:
-        return FilterPorts(robot_wrench=inputs.policy_wrench, status=None)
-
-    def embedded_settings(self, task: TransportTask, u_r_max, u_h_max, period_s: float,
-                          max_angular_speed: float, max_tilt: float, region=None) -> None:
-        return None
-
     def task_problems(self, task: TransportTask):
         return ()
 
-    def certified_scale(self, task: TransportTask) -> float:
+    def certified_scale(self, task: TransportTask, limits: ArmLimits) -> float:
         return 0.0  # the paper's literal controller guarantees nothing against U^h
 
-    def logged_outputs(self, task: TransportTask) -> tuple:
-        return ()
+    def make(self, task: TransportTask, limits: ArmLimits) -> "Unfiltered":
+        return Unfiltered()
 
-    def summary(self, log: dict, task: TransportTask) -> dict | None:
-        return None
 
-    def active(self, log: dict) -> np.ndarray:
-        return np.zeros(len(log["time"]), bool)
+class Unfiltered:
+    """No filter (``NoSafetyFilterConfig.make``): the policy's wrench goes to
+    the object and the arm."""
+
+    workspace = None
+    step = None
+
+    def add_to(self, builder, object_state, robot_wrench: tuple) -> FilterPorts:
+        return FilterPorts(nominal_robot_wrench=tuple(robot_wrench), robot_wrench=None, status=None)
 
 
 @dc.dataclass
@@ -150,13 +155,18 @@ class BrakingBarrierConfig:
     def period_s(self, time_step: float) -> float:
         return self.time_step_s
 
-    def settings(self, task: TransportTask) -> "BarrierSettings":
-        """The filter's settings for a task: C_r's walls and boxes, and the
-        workspace's faces if ``guard_workspace``."""
+    def settings(self, task: TransportTask, limits: ArmLimits = ArmLimits()) -> "BarrierSettings":
+        """The filter's settings for a task and an arm: C_r's walls and boxes,
+        and the workspace's faces if ``guard_workspace``; the arm's loop
+        period, rate and tilt bounds where it gives them (``limits``). With an
+        arm whose joints certify less than U^r (``limits.joints``), the wrench
+        boxes at :meth:`joint_scale` and the workspace narrowed to the region
+        where the joints' capability holds (its bounds are the centre's; the
+        filter's bound the whole object)."""
         known = task.obstacles.known_to("robot")
         guard = self.guard_workspace
-        return BarrierSettings(
-            time_step=self.time_step_s, mass=task.params.mass,
+        s = BarrierSettings(
+            time_step=_given(limits.loop_period_s, self.time_step_s), mass=task.params.mass,
             inertia_diagonal=np.asarray(task.params.inertia_diagonal, float),
             gravity_W=np.asarray(task.params.gravity_W, float), u_r_max=task.u_r_max, u_h_max=task.u_h_max,
             half_size=task.half_size, walls=tuple(o for o in known.all if o.kind == "wall"),
@@ -164,13 +174,38 @@ class BrakingBarrierConfig:
             workspace_lower=task.obstacles.workspace_lower if guard else None,
             workspace_upper=task.obstacles.workspace_upper if guard else None,
             margin=self.margin_m, max_speed=self.max_speed_m_per_s,
-            max_angular_speed=self.max_angular_speed_rad_per_s, max_tilt=self.max_tilt_rad)
+            max_angular_speed=_given(limits.max_angular_speed_rad_per_s, self.max_angular_speed_rad_per_s),
+            max_tilt=_given(limits.max_tilt_rad, self.max_tilt_rad))
+        if limits.joints is None:
+            return s
+        u_r, u_h = limits.wrench_limits(task, self.joint_scale(task, limits))
+        region = limits.joints.along_the_way().region
+        lower = np.asarray(region[0], float) - task.half_size
+        upper = np.asarray(region[1], float) + task.half_size
+        if s.workspace_lower is not None:
+            lower, upper = np.maximum(lower, s.workspace_lower), np.minimum(upper, s.workspace_upper)
+        return dc.replace(s, u_r_max=np.asarray(u_r, float), u_h_max=np.asarray(u_h, float), workspace_lower=lower,
+                          workspace_upper=upper)
 
-    def add_to(self, builder, task: TransportTask, inputs: FilterInputs) -> FilterPorts:
-        safety = builder.AddNamedSystem("safety_filter", SafetyFilter(self.settings(task)))
-        builder.Connect(inputs.object_state, safety.GetInputPort("object_state"))
-        builder.Connect(inputs.policy_wrench, safety.GetInputPort("nominal_robot_wrench"))
-        return FilterPorts(robot_wrench=safety.GetOutputPort("robot_wrench"), status=safety.GetOutputPort("status"))
+    def joint_scale(self, task: TransportTask, limits: ArmLimits) -> float:
+        """The scale of U^h the filter runs with on an arm whose joints certify
+        less than U^r: their capability (at most 1), lowered in 5 % steps until
+        the rows are feasible with the resulting boxes (at the arm's period and
+        rate bound); 0 if none is above 1e-3."""
+        scale = min(1.0, limits.joints.along_the_way().scale)
+        p = task.params
+        period = _given(limits.loop_period_s, self.time_step_s)
+        rate = _given(limits.max_angular_speed_rad_per_s, self.max_angular_speed_rad_per_s)
+        while scale > 1e-3:
+            u_r, u_h = limits.wrench_limits(task, scale)
+            if axes_feasible(make_axes(p.mass, p.inertia_diagonal, p.gravity_W, u_r, u_h, period,
+                                       self.max_speed_m_per_s, rate, PHI_MAX_RAD)):
+                return scale
+            scale *= 0.95
+        return 0.0
+
+    def make(self, task: TransportTask, limits: ArmLimits) -> "CertifiedFilter":
+        return CertifiedFilter(self.settings(task, limits))
 
     def task_problems(self, task: TransportTask):
         """(field, problem) for settings under which the rows cannot keep
@@ -192,13 +227,18 @@ class BrakingBarrierConfig:
                          f"margin_m")]
         return []
 
-    def certified_scale(self, task: TransportTask) -> float:
-        """The largest lam such that U^r out-brakes lam U^h with the rows
-        feasible (kinematic arm; bisection to 0.03 %); 0 when the workspace is
-        not guarded (nothing then keeps the object inside it)."""
+    def certified_scale(self, task: TransportTask, limits: ArmLimits) -> float:
+        """The largest lam such that the arm out-brakes lam U^h with the rows
+        feasible; 0 when the workspace is not guarded (nothing then keeps the
+        object inside it). The idealised arm: U^r against lam U^h (bisection to
+        0.03 %). An arm whose joints certify less: :meth:`joint_scale`, or
+        their capability when both reach 1."""
         if not self.guard_workspace:
             return 0.0
-        s = self.settings(task)
+        if limits.joints is not None:
+            scale, capability = self.joint_scale(task, limits), limits.joints.along_the_way().scale
+            return capability if capability >= 1.0 and scale >= 1.0 else scale
+        s = self.settings(task, limits)
 
         def ok(lam):
             return axes_feasible(make_axes(s.mass, s.inertia_diagonal, s.gravity_W, s.u_r_max, s.u_h_max * lam,
@@ -213,46 +253,10 @@ class BrakingBarrierConfig:
             low, high = (middle, high) if ok(middle) else (low, middle)
         return low
 
-    def embedded_settings(self, task: TransportTask, u_r_max, u_h_max, period_s: float,
-                          max_angular_speed: float, max_tilt: float, region=None) -> "FilterSettings":
-        """The filter for an arm that runs it in its own loop (the dynamic arm):
-        this config's, with the arm's certified U^r and U^h, its period, rate
-        and tilt bounds, and the workspace narrowed to ``region`` ((lower,
-        upper) of the centre, W m: where the arm's capability was certified)."""
-        s = dc.replace(self.settings(task), u_r_max=np.asarray(u_r_max, float), u_h_max=np.asarray(u_h_max, float),
-                       time_step=period_s, max_angular_speed=max_angular_speed, max_tilt=max_tilt)
-        if region is not None:
-            # The region bounds the centre; the filter's workspace bounds the whole object.
-            lower = np.asarray(region[0], float) - task.half_size
-            upper = np.asarray(region[1], float) + task.half_size
-            if s.workspace_lower is not None:
-                lower, upper = np.maximum(lower, s.workspace_lower), np.minimum(upper, s.workspace_upper)
-            s = dc.replace(s, workspace_lower=lower, workspace_upper=upper)
-        return filter_settings(s)
 
-    def logged_outputs(self, task: TransportTask) -> tuple:
-        return (LoggedOutput("safety_status", "safety_", SAFETY_STATUS_NAMES),)
-
-    def summary(self, log: dict, task: TransportTask) -> dict | None:
-        """The ``safety`` entry: time active and speed-capped, periods without a
-        certificate (``infeasible_steps``, on the log's rows), the least
-        physical margin left after a worst-case stop, the largest correction."""
-        if "safety_feasible" not in log:
-            return None  # a log without the filter's outputs (e.g. built by hand)
-        Ts = task.time_step
-        return {
-            "filter": self.name,
-            "active_s": float(Ts * np.count_nonzero(self.active(log))),
-            "speed_capped_s": float(Ts * np.count_nonzero(np.nan_to_num(log["safety_speed_capped"]) > 0.5)),
-            "infeasible_steps": int(np.count_nonzero(np.nan_to_num(log["safety_feasible"], nan=1) < 0.5)),
-            "min_barrier_m": finite_or_none(np.nanmin(log["safety_min_barrier_m"])),
-            "max_correction_N": finite_or_none(np.nanmax(log["safety_correction_N"])),
-        }
-
-    def active(self, log: dict) -> np.ndarray:
-        if "safety_active" not in log:
-            return np.zeros(len(log["time"]), bool)
-        return np.nan_to_num(log["safety_active"]) > 0.5
+def _given(value, default):
+    """An arm's bound where it gives one (``ArmLimits``), else the filter's."""
+    return default if value is None else value
 
 
 @dc.dataclass(frozen=True)
@@ -294,6 +298,50 @@ class FilterSettings:
     phi_max: float  # rad
     time_step: float  # s
     max_tilt: float = 1.0  # rad: the body z axis from the vertical, at most
+
+    @functools.cached_property
+    def decide_arguments(self) -> "DecideArguments":
+        """What the compiled :func:`kernels.decide` takes after the state,
+        the policy's wrench and the previous certificate, in its order."""
+        a, g = self.axes, self.geometry
+        guard = g.workspace_lower is not None
+        return DecideArguments(
+            a.lo, a.hi, a.delta, a.speed, a.min_width, a.time_step, self.phi_max, self.mass, self.inertia,
+            self.gravity_W, self.u_r_max, self.u_h_max, g.workspace_lower if guard else np.zeros(3),
+            g.workspace_upper if guard else np.zeros(3), guard, g.wall_points, g.wall_normals, g.box_centres,
+            g.box_halves, g.margin, g.half_size, g.corner_radii, LOOKAHEAD_S, self.max_tilt,
+            bool(np.all(a.certified())))
+
+
+class DecideArguments(typing.NamedTuple):
+    """The compiled decision's settings, named as :func:`kernels.decide`'s
+    parameters after ``has_previous`` (one place that knows its order)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    delta: np.ndarray
+    speed: np.ndarray
+    min_width: np.ndarray
+    T: float
+    phi_max: float
+    mass: float
+    inertia: np.ndarray
+    gravity: np.ndarray
+    u_r_max: np.ndarray
+    u_h_max: np.ndarray
+    ws_lower: np.ndarray
+    ws_upper: np.ndarray
+    guard_workspace: bool
+    wall_points: np.ndarray
+    wall_normals: np.ndarray
+    box_centres: np.ndarray
+    box_halves: np.ndarray
+    margin: float
+    half: np.ndarray
+    radii: np.ndarray
+    lookahead: float
+    max_tilt: float
+    axes_certified: bool
 
 
 def filter_settings(s: BarrierSettings) -> FilterSettings:
@@ -347,20 +395,14 @@ class Decision:
 def decide(settings: FilterSettings, S, nominal, previous: Certificate | None) -> Decision:
     """One period of the filter at state S for the policy's wrench ``nominal``
     (see the module doc), given the certificate of the last period."""
-    a, g = settings.axes, settings.geometry
-    k = len(g.box_centres)
+    k = len(settings.geometry.box_centres)
     if previous is None:
         prev = (np.zeros((2, 3)), np.eye(3), np.zeros((2, 3)), np.zeros((k, 3)), False)
     else:
         prev = (np.array([previous.lower, previous.upper]), previous.R_ref,
                 np.array([previous.phi_lower, previous.phi_upper]), previous.separations, True)
-    guard = g.workspace_lower is not None
     wrench, status, box, R_ref, phi, sep, held = kernels.decide(
-        np.asarray(S, float), np.asarray(nominal, float), *prev, a.lo, a.hi, a.delta, a.speed, a.min_width,
-        a.time_step, settings.phi_max, settings.mass, settings.inertia, settings.gravity_W, settings.u_r_max,
-        settings.u_h_max, g.workspace_lower if guard else np.zeros(3), g.workspace_upper if guard else np.zeros(3),
-        guard, g.wall_points, g.wall_normals, g.box_centres, g.box_halves, g.margin, g.half_size, g.corner_radii,
-        LOOKAHEAD_S, settings.max_tilt, bool(np.all(a.certified())))
+        np.asarray(S, float), np.asarray(nominal, float), *prev, *settings.decide_arguments)
     certificate = Certificate(box[0].copy(), box[1].copy(), R_ref.copy(), phi[0].copy(), phi[1].copy(),
                               sep.copy()) if held else None
     return Decision(wrench, status, certificate)
@@ -384,6 +426,49 @@ def unpack(x: np.ndarray, boxes: int) -> Certificate | None:
                        x[19:22].copy(), x[22:22 + 3 * boxes].reshape(boxes, 3).copy())
 
 
+class CertifiedStep:
+    """One period of the certified filter with its certificate as a vector
+    (:func:`pack`): the decision an arm runs in its own loop (``FilterStep``),
+    and :class:`SafetyFilter`'s update."""
+
+    status_size = len(SAFETY_STATUS_NAMES)
+
+    def __init__(self, settings: FilterSettings):
+        self.settings = settings
+        self.u_h_max = settings.u_h_max
+        self._boxes = len(settings.geometry.box_centres)
+
+    def initial_memory(self) -> np.ndarray:
+        return pack(None, self._boxes)
+
+    def decide(self, S, nominal, memory) -> tuple:
+        d = decide(self.settings, S, nominal, unpack(memory, self._boxes))
+        return d.wrench, d.status, pack(d.certificate, self._boxes)
+
+
+class CertifiedFilter:
+    """The certified filter made for a task and an arm
+    (``BrakingBarrierConfig.make``): :class:`SafetyFilter` after an arm's
+    input, or its :class:`CertifiedStep` in an arm's own loop."""
+
+    def __init__(self, settings: BarrierSettings):
+        self.settings = settings
+        guarded = settings.workspace_lower is not None
+        self.workspace = (settings.workspace_lower, settings.workspace_upper) if guarded else None
+
+    @functools.cached_property
+    def step(self) -> CertifiedStep:
+        return CertifiedStep(filter_settings(self.settings))
+
+    def add_to(self, builder, object_state, robot_wrench: tuple) -> FilterPorts:
+        safety = builder.AddNamedSystem("safety_filter", SafetyFilter(self.settings))
+        builder.Connect(object_state, safety.GetInputPort("object_state"))
+        for port in robot_wrench:
+            builder.Connect(safety.GetOutputPort("robot_wrench"), port)
+        return FilterPorts(nominal_robot_wrench=(safety.GetInputPort("nominal_robot_wrench"),),
+                           robot_wrench=safety.GetOutputPort("robot_wrench"), status=safety.GetOutputPort("status"))
+
+
 class SafetyFilter(LeafSystem):
     """The certified safety layer (see the module doc).
 
@@ -403,14 +488,14 @@ class SafetyFilter(LeafSystem):
     def __init__(self, settings: BarrierSettings):
         super().__init__()
         self._barrier = settings
-        self._settings = filter_settings(settings)
+        self._step = CertifiedStep(filter_settings(settings))
+        self._settings = self._step.settings
         self._boxes = len(self._settings.geometry.box_centres)
         self._state_port = self.DeclareVectorInputPort("object_state", 12)
         self._nominal_port = self.DeclareVectorInputPort("nominal_robot_wrench", 6)
-        status = np.zeros(len(SAFETY_STATUS_NAMES))
         self._wrench_index = self.DeclareDiscreteState(6)
-        self._status_index = self.DeclareDiscreteState(status)
-        self._memory = self.DeclareDiscreteState(pack(None, self._boxes))
+        self._status_index = self.DeclareDiscreteState(CertifiedStep.status_size)
+        self._memory = self.DeclareDiscreteState(self._step.initial_memory())
         self.DeclareStateOutputPort("robot_wrench", self._wrench_index)
         self.DeclareStateOutputPort("status", self._status_index)
         self.DeclarePeriodicDiscreteUpdateEvent(self._settings.time_step, 0.0, self._update)
@@ -434,8 +519,9 @@ class SafetyFilter(LeafSystem):
                       self.certificate(context))
 
     def _update(self, context, discrete_state):
-        d = self.decision(context)
-        discrete_state.set_value(self._wrench_index, d.wrench)
-        discrete_state.set_value(self._status_index, d.status)
-        discrete_state.set_value(self._memory, pack(d.certificate, self._boxes))
+        wrench, status, memory = self._step.decide(self._state_port.Eval(context), self._nominal_port.Eval(context),
+                                                   context.get_discrete_state(self._memory).get_value())
+        discrete_state.set_value(self._wrench_index, wrench)
+        discrete_state.set_value(self._status_index, status)
+        discrete_state.set_value(self._memory, memory)
 
