@@ -54,3 +54,19 @@ def test_the_euler_rates_are_drakes_within_rounding():
         np.testing.assert_allclose(rates, drake, rtol=1e-12, atol=1e-12)
     gradient = ExtractGradient(continuous_dynamics(InitializeAutoDiff(S).ravel(), np.zeros(6), params))
     assert gradient.shape == (12, 12) and np.all(np.isfinite(gradient))
+
+
+def test_the_one_compiled_rotation_is_the_python_face_bit_for_bit():
+    """The compiled rotation every jitted caller uses (the planner's rows, the
+    safety filter's decision: systems/model/kernels.py) is the numpy face's,
+    partials included, to the last bit."""
+    from cotransport.systems.model.kernels import rotation_and_partials, rotation_matrix
+    rpy = np.vstack([_angles(2000, seed=4), np.random.default_rng(5).uniform(-1e3, 1e3, (200, 3))])
+    R_batched, dR_batched = rotation_matrices_and_partials(rpy)
+    R, dR = np.empty((3, 3)), np.empty((3, 3, 3))
+    for k in range(len(rpy)):
+        rotation_and_partials(rpy[k, 0], rpy[k, 1], rpy[k, 2], R, dR)
+        np.testing.assert_array_equal(R, R_batched[k])
+        for a in range(3):
+            np.testing.assert_array_equal(dR[a], dR_batched[a][k])
+        np.testing.assert_array_equal(rotation_matrix(rpy[k, 0], rpy[k, 1], rpy[k, 2]), R_batched[k])

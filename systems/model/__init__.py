@@ -8,9 +8,15 @@ Frames and units: S = [position in W (m), Z-Y-X roll, pitch, yaw (rad),
 velocity in O (m/s), angular velocity in O (rad/s)]; a wrench is [force in W
 (N), torque in O about the centre of mass (N·m)]; obstacles are world-axis
 boxes and half-space walls, the workspace a world-axis box.
+
+The Z-Y-X rotation has one Python face (``rotations.py``: Drake's
+``RollPitchYaw`` for one state of any scalar type, numpy for many at once)
+and one compiled implementation for jitted callers (``kernels.py``:
+:func:`rotation_and_partials`, :func:`rotation_matrix`); they agree bit for
+bit (``tests/test_rotations.py``).
 """
 
-from cotransport.systems.model.kernels import rk4_with_jacobians, rotation_and_partials
+from cotransport.systems.model.kernels import rk4_with_jacobians, rotation_and_partials, rotation_matrix
 from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES, ObjectDynamics, ObjectState,
                                                        RigidBodyParameters, Wrench, cross3, discrete_step,
                                                        discrete_step_with_jacobians)
@@ -25,5 +31,6 @@ __all__ = ["STATE_NAMES", "WRENCH_NAMES", "ObjectDynamics", "ObjectState", "Obst
            "RigidBodyParameters", "SampleAndHold", "Wrench", "box_box_separation", "box_corners",
            "box_separation_and_gradient", "cross3", "discrete_step", "discrete_step_with_jacobians",
            "object_box_penetration", "object_box_penetrations", "object_surface_points", "rk4_with_jacobians",
-           "rotation_and_partials", "rotation_matrices", "rotation_matrices_and_partials", "rotation_matrix_WB",
-           "route_over_boxes", "separating_axis_gaps", "signed_distances", "wall_signed_distances"]
+           "rotation_and_partials", "rotation_matrices", "rotation_matrices_and_partials", "rotation_matrix",
+           "rotation_matrix_WB", "route_over_boxes", "separating_axis_gaps", "signed_distances",
+           "wall_signed_distances"]

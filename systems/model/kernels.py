@@ -1,13 +1,15 @@
 """Compiled twins of the object's model (numba, ``cache=True``): the Z-Y-X
 rotation and its partials (:func:`rotation_and_partials`, the arithmetic of
-:func:`cotransport.systems.model.rotations.rotation_matrices_and_partials`)
+:func:`cotransport.systems.model.rotations.rotation_matrices_and_partials`;
+:func:`rotation_matrix`, the rotation alone), the one compiled rotation
+every jitted caller uses (the planner's rows, the safety filter's decision),
 and the RK4 step f(S, u) of equation (3) with its exact Jacobians for n
 states at once (:func:`rk4_with_jacobians`, the arithmetic of
 :func:`cotransport.systems.model.object_dynamics.discrete_step_with_jacobians`,
 itself checked against AutoDiffXd), written per sample with explicit loops.
 The planner linearises with them, the dynamic arm's admittance steps its
 virtual object with them. Tested against the numpy reference
-(``tests/test_mpc.py``, ``tests/test_rotations.py``).
+(``tests/test_mpc.py``; the rotations bit for bit, ``tests/test_rotations.py``).
 """
 
 from __future__ import annotations
@@ -34,6 +36,15 @@ def rotation_and_partials(roll, pitch, yaw, R, dR):
     for j in range(3):
         dR[2, 0, j] = -R[1, j]
         dR[2, 1, j] = R[0, j]
+
+
+@numba.njit(cache=True)
+def rotation_matrix(roll, pitch, yaw):
+    """R_WB alone, as a new (3, 3) array (:func:`rotation_and_partials`'s R)."""
+    R = np.empty((3, 3))
+    dR = np.empty((3, 3, 3))
+    rotation_and_partials(roll, pitch, yaw, R, dR)
+    return R
 
 
 @numba.njit(cache=True)

@@ -1,6 +1,7 @@
 """Compiled pieces of a certificate (numba, ``cache=True``): the one-axis
-interval of :mod:`cotransport.systems.safety.corridor`, the rotations (Z-Y-X, log,
-the inverse right Jacobian), the constraint rows, the slacks of a box of
+interval of :mod:`cotransport.systems.safety.corridor`, the rotation's log and
+its inverse right Jacobian (the Z-Y-X rotation itself is the model's,
+:func:`cotransport.systems.model.rotation_matrix`), the constraint rows, the slacks of a box of
 centres and attitudes, and whether a certificate holds the object
 (``docs/safety.md``, Steps 1-3). :mod:`cotransport.systems.safety.kernels`
 builds the period's decision on them; the array layout is described there.
@@ -75,18 +76,6 @@ def axis_interval(G_U, G_L, v, lo, hi, delta, T, c):
     h_L = G_L - stop_distance(-v, b_L)
     a = face_lo if h_L < h_U else face_hi
     return a, a, speed_hi, speed_lo
-
-
-@numba.njit(cache=True)
-def rotation_matrix(roll, pitch, yaw):
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    R[1, 0], R[1, 1], R[1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    R[2, 0], R[2, 1], R[2, 2] = -sp, cp * sr, cp * cr
-    return R
 
 
 @numba.njit(cache=True)

@@ -21,8 +21,9 @@ import math
 import numba
 import numpy as np
 
+from cotransport.systems.model import rotation_matrix
 from cotransport.systems.safety.certificate_kernels import (TOLERANCE, axis_interval, axis_state, constraint_rows,
-                                                            holds, rotation_matrix, slacks, stop_distance, tilt_reach)
+                                                            holds, slacks, stop_distance, tilt_reach)
 
 # The fresh certificate is padded to this factor of the minimum corridor width.
 WIDTH_PAD = 1.05
