@@ -24,13 +24,13 @@ import math
 import typing
 from pathlib import Path
 
-from pydrake.common.yaml import yaml_dump, yaml_dump_typed, yaml_load_data, yaml_load_file, yaml_load_typed
+from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_file, yaml_load_typed
 
 from cotransport.diagrams.schema import (KNOWERS, SCENARIO_DIR, ArbiterConfig, ControllerConfig, HumanConfig, MpcConfig,
                                          ObjectConfig, ObstacleConfig, PoseConfig, RobotConfig, Scenario, ScenarioError,
                                          SensorConfig, SensorFaultConfig, SimulationConfig, WorkspaceConfig)
 from cotransport.diagrams.variants import (HUMAN_MODELS, PLANNERS, POLICIES, SAFETY_FILTERS, VariantError,
-                                           require_registered, shorthand_names, union_members)
+                                           VariantKind, require_registered, shorthand_names, variant_classes)
 
 POLICY_NAMES = tuple(POLICIES.shorthands())
 PLANNER_NAMES = tuple(PLANNERS.shorthands())
@@ -58,7 +58,7 @@ def _join(path: str, key) -> str:
 # --------------------------------------------------------------------------
 
 def _tagged_member(raw: dict, members: tuple, path: str, filename):
-    """The Union member a raw mapping's YAML tag names (the first, untagged)."""
+    """The variant class a raw mapping's YAML tag names (the kind's first, untagged)."""
     tag = raw.get("_tag")
     if tag is None:
         return members[0]
@@ -72,7 +72,7 @@ def _tagged_member(raw: dict, members: tuple, path: str, filename):
 def _presets(schema) -> dict:
     """Name -> raw mapping, for a variant field (its classes' shorthands, as
     tagged mappings) or a config class that names presets (``shorthands``)."""
-    members = union_members(schema)
+    members = variant_classes(schema)
     if members:
         return {name: {"_tag": "!" + cls.__name__, **fields}
                 for cls in members for name, fields in shorthand_names(cls).items()}
@@ -107,7 +107,7 @@ def typed_raw(raw, schema, path: str, filename):
     """The raw YAML value ``raw`` checked against ``schema`` (naming the bad
     field), with every shorthand or preset name replaced by the mapping it
     stands for: what ``yaml_load_typed`` then reads."""
-    members = union_members(schema)
+    members = variant_classes(schema)
     if isinstance(raw, str) and _presets(schema):
         raw = _preset(raw, schema, path, filename)
     if members:
@@ -137,9 +137,42 @@ def typed_raw(raw, schema, path: str, filename):
     return _checked_number(raw, schema, path, filename)
 
 
-def _load(schema, raw: dict):
-    """A fresh config of ``schema`` (a dataclass) from a checked raw mapping."""
-    return yaml_load_typed(schema=schema, data=yaml_dump(raw) if raw else "{}")
+def _holds_variants(schema) -> bool:
+    """Whether a field of this type is, or holds, a variant."""
+    return isinstance(schema, VariantKind) or (dc.is_dataclass(schema) and
+                                               any(_holds_variants(f.type) for f in dc.fields(schema)))
+
+
+def _load(schema, raw: dict, defaults=None, path: str = "", filename="<scenario>"):
+    """A config of ``schema`` (a dataclass; ``defaults`` or a fresh one) from a
+    checked raw mapping: Drake's ``yaml_load_typed`` for its fields, and for
+    a field that holds a variant, the class its tag names, loaded the same way."""
+    fields = _fields(schema)
+    plain = {key: value for key, value in raw.items() if not _holds_variants(fields[key])}
+    config = yaml_load_typed(schema=schema, data=yaml_dump(plain) if plain else "{}", defaults=defaults)
+    for key, value in raw.items():
+        if key in plain:
+            continue
+        members, dotted = variant_classes(fields[key]), _join(path, key)
+        if members:
+            cls = _tagged_member(value, members, dotted, filename)
+            setattr(config, key, _load(cls, {k: v for k, v in value.items() if k != "_tag"}, None, dotted, filename))
+        else:
+            setattr(config, key, _load(fields[key], value, getattr(config, key), dotted, filename))
+    return config
+
+
+def _plain(value, schema):
+    """A config tree as plain YAML data, each variant under its class's tag
+    (what :func:`typed_raw` reads back)."""
+    if variant_classes(schema):
+        return {"_tag": "!" + type(value).__name__, **_plain(value, type(value))}
+    if dc.is_dataclass(schema):
+        return {f.name: _plain(getattr(value, f.name), f.type) for f in dc.fields(schema)}
+    if typing.get_origin(schema) in (list, typing.List):
+        (item,) = typing.get_args(schema)
+        return [_plain(v, item) for v in value]
+    return schema(value)
 
 
 def _resolve_paths(config, folder: Path) -> None:
@@ -274,7 +307,9 @@ def load_scenario(filename, check_reach: bool = True, **overrides) -> Scenario:
         raise ScenarioError(filename, "<file>", f"not valid YAML: {e}") from None
     raw = typed_raw({} if raw is None else raw, Scenario, "", filename)
     try:
-        scenario = yaml_load_typed(schema=Scenario, data=yaml_dump(raw), defaults=Scenario())
+        scenario = _load(Scenario, raw, Scenario(), "", filename)
+    except ScenarioError:
+        raise
     except Exception as e:
         raise ScenarioError(filename, "<file>", str(e)) from None
     _resolve_paths(scenario, path.parent)
@@ -320,7 +355,7 @@ def apply_overrides(scenario: Scenario, overrides: dict) -> None:
     for dotted, value in overrides.items():
         target, leaf, schema = _field_at(scenario, dotted)
         raw = typed_raw(_parse_value(dotted, value, schema), schema, dotted, "--set")
-        members = union_members(schema)
+        members = variant_classes(schema)
         if members:
             cls = _tagged_member(raw, members, dotted, "--set")
             value = _load(cls, {k: v for k, v in raw.items() if k != "_tag"})
@@ -336,7 +371,7 @@ def apply_overrides(scenario: Scenario, overrides: dict) -> None:
 
 def save_scenario(scenario: Scenario, filename) -> None:
     """Write a scenario as YAML that load_scenario reads back identically."""
-    Path(filename).write_text(yaml_dump_typed(scenario))
+    Path(filename).write_text(yaml_dump(_plain(scenario, Scenario)))
 
 
 def shipped_scenario(name: str) -> Path:

@@ -1,7 +1,9 @@
 """The typed scenario schema: what a run simulates, as dataclasses.
 
 Every field is documented where it is declared; a scenario file overrides
-these defaults (Drake's ``yaml_load_typed``). The sections that configure one
+these defaults (Drake's ``yaml_load_typed``). A field that holds a variant
+is typed by its kind (``arm: ARMS``): its registered classes are the
+kind's when the file is read (:mod:`cotransport.diagrams.variants`). The sections that configure one
 system are that system's own config dataclass (``sensor``,
 ``controller.mpc``, ``controller.arbiter``, and the variants); the rest
 (the object, the poses, the robot's and the human's grasps and wrench limits,
@@ -130,7 +132,7 @@ class RobotConfig:
     # robot's wrench acts on the object, the paper's idealisation) or
     # !DynamicArmConfig (dynamic: the UR5e and the object in a MultibodyPlant,
     # admittance control through the joints; systems/arm/dynamic.py).
-    arm: ARMS.union = dc.field(default_factory=ARMS.default)
+    arm: ARMS = dc.field(default_factory=ARMS.default)
 
     def problems(self):
         yield from _vectors(self, 3, "grasp_offset_O", "grasp_rpy_deg")
@@ -143,7 +145,7 @@ class HumanConfig:
     # (the default leader/follower model, its gains inside), !ReplayHumanConfig
     # (a recorded force profile), !LiveHumanConfig (Meshcat sliders and
     # gamepad) or !OracleFollowerConfig (a test fixture reading u*).
-    model: HUMAN_MODELS.union = dc.field(default_factory=HUMAN_MODELS.default)
+    model: HUMAN_MODELS = dc.field(default_factory=HUMAN_MODELS.default)
     # The human's grasp point in the object frame O, m.
     grasp_offset_O: typing.List[float] = dc.field(default_factory=lambda: [-0.30, 0.0, 0.0])
     # U^h: the box of human wrenches, |F_i| <= force_limit_N, |tau_i| <= torque_limit_Nm.
@@ -209,14 +211,14 @@ class ControllerConfig:
     # paper's; {inferred_zone: true}: trust_safe_stop_io, with equation (6)),
     # !TrustConfig (trust: no safe stop), !MpcOnlyConfig (mpc_only: alpha =
     # 1), !FollowerConfig (follower: alpha = 0).
-    policy: POLICIES.union = dc.field(default_factory=POLICIES.default)
+    policy: POLICIES = dc.field(default_factory=POLICIES.default)
     # Problem (2): horizon, weights, limits, margin (systems/mpc/settings.py).
     mpc: MpcConfig = dc.field(default_factory=MpcConfig)
     # The planner that solves it (a variant, see systems/mpc): !FastMpcConfig
     # (fast: real-time iteration, condensed QP, DAQP), !SparseMpcConfig
     # (sparse: the same as a sparse QP for Clarabel), !ReferencePlannerConfig
     # (reference: the full nonlinear program, SNOPT).
-    planner: PLANNERS.union = dc.field(default_factory=PLANNERS.default)
+    planner: PLANNERS = dc.field(default_factory=PLANNERS.default)
     # Trust, policy (7), safe stop (8), inferred zone (6) and the choices the
     # paper leaves open (systems/arbiter/arbitration.py); shorthand `paper`: the
     # paper's literal policy, for safety_filter: none.
@@ -225,7 +227,7 @@ class ControllerConfig:
     # systems/safety/filter.py): !BrakingBarrierConfig (barrier, the default: a
     # braking-distance barrier against any human force in U^h and a speed
     # bound) or !NoSafetyFilterConfig (none).
-    safety_filter: SAFETY_FILTERS.union = dc.field(default_factory=SAFETY_FILTERS.default)
+    safety_filter: SAFETY_FILTERS = dc.field(default_factory=SAFETY_FILTERS.default)
 
     def problems(self):
         yield from _positive(self, "time_step")
@@ -302,11 +304,3 @@ class Scenario:
     @property
     def target_state(self) -> np.ndarray:
         return self.pose_state(self.target)
-
-
-
-HUMAN_MODELS.bind(HumanConfig, "model", "human.model")
-POLICIES.bind(ControllerConfig, "policy", "controller.policy")
-PLANNERS.bind(ControllerConfig, "planner", "controller.planner")
-SAFETY_FILTERS.bind(ControllerConfig, "safety_filter", "controller.safety_filter")
-ARMS.bind(RobotConfig, "arm", "robot.arm")

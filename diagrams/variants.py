@@ -13,12 +13,16 @@ elsewhere (a test, a user's package) is registered with
 ``SAFETY_FILTERS.register(MyFilterConfig)``, which makes its tag loadable
 from files and ``--set``. A config of no registered class is an error
 naming it (:class:`VariantError`), wherever it appears.
+
+A scenario field that holds a kind is typed by the kind itself
+(``arm: ARMS`` in ``diagrams/schema.py``): the loader asks the kind for its
+registered classes when it reads a value (:func:`variant_classes`,
+:func:`variant_fields`), so registering a class rewrites no annotation.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
-import typing
 
 from cotransport.systems.arbiter import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
 from cotransport.systems.arm import DynamicArmConfig, KinematicArmConfig
@@ -41,7 +45,6 @@ class VariantKind:
     def __init__(self, name: str, interface: tuple, classes: list):
         self.name, self.interface = name, tuple(interface)
         self._classes: list = []
-        self._fields: list = []  # (holder dataclass, field name, dotted path in the scenario)
         for cls in classes:
             self.register(cls)
 
@@ -53,15 +56,8 @@ class VariantKind:
     def default(self) -> type:
         return self._classes[0]
 
-    @property
-    def union(self):
-        """The type of a scenario field that holds this kind (a Union of the classes)."""
-        return typing.Union[self.classes]
-
-    @property
-    def paths(self) -> tuple:
-        """The dotted scenario fields that hold this kind."""
-        return tuple(path for _, _, path in self._fields)
+    def __repr__(self) -> str:
+        return f"VariantKind({self.name!r})"
 
     def __iter__(self):
         return iter(self._classes)
@@ -81,21 +77,11 @@ class VariantKind:
             raise VariantError(f"{cls.__name__}: the tag or shorthand {sorted(clash) or cls.__name__} "
                                f"is already a registered {self.name}")
         self._classes.append(cls)
-        for holder, field, _ in self._fields:
-            _set_field_type(holder, field, self.union)
         return cls
 
     def unregister(self, cls: type) -> None:
         """Remove a class registered with :meth:`register` (a test's cleanup)."""
         self._classes.remove(cls)
-        for holder, field, _ in self._fields:
-            _set_field_type(holder, field, self.union)
-
-    def bind(self, holder: type, field: str, path: str) -> None:
-        """Declare that ``holder.field`` (at ``path`` in the scenario) holds
-        this kind; its type follows the registrations."""
-        self._fields.append((holder, field, path))
-        _set_field_type(holder, field, self.union)
 
     def shorthands(self) -> dict:
         """Shorthand name -> (config class, its field values)."""
@@ -125,11 +111,6 @@ def _article(noun: str) -> str:
 def shorthand_names(cls) -> dict:
     """A config class's shorthands (its ``shorthands``, else its ``name``)."""
     return getattr(cls, "shorthands", None) or {cls.name: {}}
-
-
-def _set_field_type(holder: type, field: str, schema) -> None:
-    holder.__dataclass_fields__[field].type = schema
-    holder.__annotations__[field] = schema
 
 
 # The kinds and their registered classes: one line per variant.
@@ -163,24 +144,28 @@ ARMS = VariantKind("arm", ("name", "problems", "limits", "add_to"), [
 KINDS = (HUMAN_MODELS, POLICIES, PLANNERS, SAFETY_FILTERS, ARMS)
 
 
+def variant_classes(schema) -> tuple:
+    """The registered classes of a field typed by a kind (empty for any
+    other type), as they stand when asked."""
+    return schema.classes if isinstance(schema, VariantKind) else ()
+
+
+def variant_fields(schema: type, path: str = ""):
+    """(dotted path, kind) for every field of a config dataclass, and of the
+    configs inside it, that holds a kind of variant."""
+    for f in dc.fields(schema):
+        dotted = f"{path}.{f.name}" if path else f.name
+        if isinstance(f.type, VariantKind):
+            yield dotted, f.type
+        elif dc.is_dataclass(f.type):
+            yield from variant_fields(f.type, dotted)
+
+
 def require_registered(scenario) -> None:
     """Raise VariantError unless every variant of the scenario is of a
     registered class of its kind."""
-    for kind in KINDS:
-        for path in kind.paths:
-            value = scenario
-            for part in path.split("."):
-                value = getattr(value, part)
-            kind.require(value, path)
-
-
-def kind_at(path: str) -> VariantKind | None:
-    """The kind of variant the scenario field ``path`` holds, if any."""
-    return next((kind for kind in KINDS if path in kind.paths), None)
-
-
-def union_members(schema) -> tuple:
-    """The classes of a Union type (empty if it is none)."""
-    if typing.get_origin(schema) is typing.Union:
-        return typing.get_args(schema)
-    return ()
+    for path, kind in variant_fields(type(scenario)):
+        value = scenario
+        for part in path.split("."):
+            value = getattr(value, part)
+        kind.require(value, path)
