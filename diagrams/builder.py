@@ -84,7 +84,7 @@ def MakeCollaborativeTransportDiagram(scenario, meshcat=None, realtime: bool = F
     safety = scenario.controller.safety_filter.make(task, arm_limits(scenario, task))
     builder = DiagramBuilder()
     arm = scenario.robot.arm.add_to(builder, task, safety)
-    sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(task.time_step, task.start))
+    sampler = builder.AddNamedSystem("object_sampler", SampleAndHold(task.time_step_s, task.start))
     builder.Connect(arm.object_state, sampler.get_input_port())
     for port in arm.held_object_state:
         builder.Connect(sampler.get_output_port(), port)
@@ -112,7 +112,7 @@ def _add_mpc(builder, scenario, task, object_state, realtime: bool) -> MpcPlanne
     """The planner of problem (2), on S at the ticks."""
     c = scenario.controller
     planner = c.planner.make(c.mpc.settings(task))
-    mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner, c.p, task.time_step,
+    mpc = builder.AddNamedSystem("mpc", MpcPlanner(planner, c.p, task.time_step_s,
                                                    c.mpc.solve_time_budget_s if realtime else math.inf))
     builder.Connect(object_state, mpc.GetInputPort("object_state"))
     return mpc
@@ -128,7 +128,7 @@ def _add_arbiter(builder, scenario, task, sampler, mpc) -> TrustArbiter:
     builder.Connect(mpc.GetOutputPort("u_hat_h"), arbiter.GetInputPort("u_hat_h"))
     builder.Connect(arbiter.GetOutputPort("inferred_obstacle_points"), mpc.GetInputPort("inferred_obstacle_points"))
     offsets = builder.AddNamedSystem("io_offsets", RandomSource(
-        RandomDistribution.kUniform, arbiter.GetInputPort("random_offsets").size(), task.time_step))
+        RandomDistribution.kUniform, arbiter.GetInputPort("random_offsets").size(), task.time_step_s))
     builder.Connect(offsets.get_output_port(), arbiter.GetInputPort("random_offsets"))
     return arbiter
 

@@ -203,6 +203,9 @@ class WorkspaceConfig:
 @dc.dataclass
 class ControllerConfig:
     # Ts, the control period, s (Table I): every controller runs at its ticks.
+    # (The one period named without its unit's _s: files, --set and the
+    # studies say controller.time_step; the settings built from it say
+    # time_step_s.)
     time_step: float = 0.05
     # p of Assumption 1: u_hat^h = p u*.
     p: float = 0.5

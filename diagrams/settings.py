@@ -68,7 +68,7 @@ def ur5e_mount(scenario) -> Ur5eMount:
 def transport_task(scenario) -> TransportTask:
     """The task the arm, the safety filter, the arbiter and the MPC are built for."""
     return TransportTask(
-        time_step=scenario.controller.time_step, params=rigid_body_parameters(scenario),
+        time_step_s=scenario.controller.time_step, params=rigid_body_parameters(scenario),
         start=scenario.start_state, target=scenario.target_state, half_size=half_size(scenario),
         u_r_max=robot_wrench_limits(scenario), u_h_max=human_wrench_limits(scenario),
         obstacles=obstacle_set(scenario), mount=ur5e_mount(scenario),
@@ -87,7 +87,7 @@ def arm_limits(scenario, task: TransportTask | None = None) -> ArmLimits:
 def human_task(scenario, meshcat=None) -> HumanTask:
     h = scenario.human
     return HumanTask(
-        time_step=scenario.controller.time_step, mass=scenario.object.mass,
+        time_step_s=scenario.controller.time_step, mass=scenario.object.mass,
         inertia_diagonal=scenario.object.inertia_diagonal(), start=scenario.start_state,
         goal_xyz=np.asarray(h.goal_xyz if h.goal_xyz else scenario.target.xyz, float),
         goal_rpy=np.radians(scenario.target.rpy_deg), seen=obstacle_set(scenario).known_to("human"),

@@ -39,7 +39,7 @@ if typing.TYPE_CHECKING:
 class TransportTask:
     """The carrying task as the robot's systems know it: SI units, world frame W."""
 
-    time_step: float  # Ts, the controllers' period, s
+    time_step_s: float  # Ts, the controllers' period, s
     params: RigidBodyParameters  # the object's mass, principal inertia, gravity
     start: np.ndarray  # S_0 (12)
     target: np.ndarray  # S_tar (12)

@@ -135,11 +135,11 @@ def action_box(axes: Axes, certificate: Certificate, position, rates) -> tuple:
     lower, upper = certificate.corridors()
     G_U, G_L = upper - position, position - lower
     b_U, b_L = axes.brake
-    upper_row = max_approach_acceleration(np.maximum(G_U - ROW_BUFFER, 0.0), rates, b_U, axes.time_step) - axes.delta
+    upper_row = max_approach_acceleration(np.maximum(G_U - ROW_BUFFER, 0.0), rates, b_U, axes.time_step_s) - axes.delta
     lower_row = axes.delta - max_approach_acceleration(np.maximum(G_L - ROW_BUFFER, 0.0), -rates, b_L,
-                                                       axes.time_step)
-    speed_hi = (axes.speed - SPEED_BUFFER - rates) / axes.time_step - axes.delta
-    speed_lo = (-axes.speed + SPEED_BUFFER - rates) / axes.time_step + axes.delta
+                                                       axes.time_step_s)
+    speed_hi = (axes.speed - SPEED_BUFFER - rates) / axes.time_step_s - axes.delta
+    speed_lo = (-axes.speed + SPEED_BUFFER - rates) / axes.time_step_s + axes.delta
     face_hi = np.clip(np.minimum(axes.hi, upper_row), axes.lo, axes.hi)
     face_lo = np.clip(np.maximum(axes.lo, lower_row), axes.lo, axes.hi)
     hi = np.clip(np.minimum(face_hi, speed_hi), axes.lo, axes.hi)
@@ -354,8 +354,8 @@ def decide(settings, S, nominal, previous: Certificate | None) -> Decision:
     a, _, lo, hi, position, rates = best
     wrench = np.clip(_to_wrench(settings, a), -settings.u_r_max, settings.u_r_max)
     change = np.abs(a - a_nominal)
-    speed_bound_hi = (settings.axes.speed - SPEED_BUFFER - rates) / settings.time_step - settings.axes.delta
-    speed_bound_lo = (-settings.axes.speed + SPEED_BUFFER - rates) / settings.time_step + settings.axes.delta
+    speed_bound_hi = (settings.axes.speed - SPEED_BUFFER - rates) / settings.time_step_s - settings.axes.delta
+    speed_bound_lo = (-settings.axes.speed + SPEED_BUFFER - rates) / settings.time_step_s + settings.axes.delta
     speed_capped = bool(np.any(((hi[0:3] == speed_bound_hi[0:3]) & (a_nominal[0:3] > hi[0:3]))
                                | ((lo[0:3] == speed_bound_lo[0:3]) & (a_nominal[0:3] < lo[0:3]))))
     status = np.array([float(np.any(change > 1e-9)), _physical_margin(settings, chosen, position, rates),

@@ -61,7 +61,7 @@ def test_safe_stop_fires_when_all_three_conditions_hold(settings, scenario):
     assert d.alpha < 0.5 and d.clearance <= settings.d_thr and d.approach_speed > settings.v_thr
     assert d.mode == MODE_SAFE_STOP
     # The brake: -K2 Rdot / Ts, minus the measured human force, projected on U^r.
-    expected = np.clip(-settings.K2 * np.array([0, -0.2, 0]) / settings.time_step - [0, -50, 0], -100, 100)
+    expected = np.clip(-settings.K2 * np.array([0, -0.2, 0]) / settings.time_step_s - [0, -50, 0], -100, 100)
     np.testing.assert_allclose(d.u_r[0:3], expected)
     np.testing.assert_allclose(d.u_r[3:6], 0)
 
@@ -73,7 +73,7 @@ def test_safe_stop_also_brakes_the_rotation_and_cancels_the_human_torque(setting
     d = _safe_stop_case(settings, scenario, S=S, measured=measured)
     assert d.mode == MODE_SAFE_STOP
     J = settings.inertia_diagonal
-    expected = -settings.K2 / settings.mass * J * S[9:12] / settings.time_step - measured[3:6]
+    expected = -settings.K2 / settings.mass * J * S[9:12] / settings.time_step_s - measured[3:6]
     np.testing.assert_allclose(d.u_r[3:6], np.clip(expected, -settings.u_r_max[3:6], settings.u_r_max[3:6]))
     # The torque stops the spin in about one period (it opposes every axis).
     assert np.all(np.sign(d.u_r[3:6] + measured[3:6]) == -np.sign(S[9:12]))
@@ -152,7 +152,7 @@ def _arbiter_points(settings, scenario, seed):
     builder = DiagramBuilder()
     s = dc.replace(settings, policy=TrustSafeStopConfig(inferred_zone=True))
     arbiter = builder.AddSystem(TrustArbiter(s))
-    source = builder.AddSystem(RandomSource(RandomDistribution.kUniform, 3 * s.n_inferred, s.time_step))
+    source = builder.AddSystem(RandomSource(RandomDistribution.kUniform, 3 * s.n_inferred, s.time_step_s))
     builder.Connect(source.get_output_port(), arbiter.GetInputPort("random_offsets"))
     for name in ("object_state", "u_star_r", "u_hat_h", "measured_human_wrench"):
         builder.ExportInput(arbiter.GetInputPort(name), name)
@@ -165,7 +165,7 @@ def _arbiter_points(settings, scenario, seed):
     diagram.GetInputPort("u_star_r").FixValue(context, np.zeros(6))
     diagram.GetInputPort("u_hat_h").FixValue(context, np.array([0, -10.0, 0, 0, 0, 0]))
     diagram.GetInputPort("measured_human_wrench").FixValue(context, np.array([0, 60.0, 0, 0, 0, 0]))
-    simulator.AdvanceTo(2.5 * s.time_step)
+    simulator.AdvanceTo(2.5 * s.time_step_s)
     return diagram.GetOutputPort("points").Eval(context).copy()
 
 
@@ -247,8 +247,8 @@ def _run_arbiter(settings, S, u_hat_h, measured, seconds):
                         ("random_offsets", np.zeros(3 * max(settings.n_inferred, 1)))):
         arbiter.GetInputPort(name).FixValue(context, value)
     alphas = []
-    for k in range(1, int(round(seconds / settings.time_step)) + 1):
-        simulator.AdvanceTo(k * settings.time_step)
+    for k in range(1, int(round(seconds / settings.time_step_s)) + 1):
+        simulator.AdvanceTo(k * settings.time_step_s)
         alphas.append(arbiter.GetOutputPort("status").Eval(context)[0])
     return np.array(alphas)
 

@@ -30,7 +30,7 @@ def _closed_loop(settings, steps, S0):
         assert plan.success, plan.status
         previous = plan
         inputs.append(plan.u[0])
-        S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
+        S = discrete_step(S, plan.u[0], settings.time_step_s, settings.params)
         history.append(S)
     return np.array(history), np.array(inputs)
 
@@ -89,7 +89,7 @@ def test_plan_keeps_roll_and_pitch_within_the_tilt_bound(scenario):
         assert plan.success, plan.status
         largest = max(largest, float(np.max(np.abs(plan.x[:, 3:5]))))
         previous = plan
-        S = discrete_step(S, plan.u[0], settings.time_step, settings.params)
+        S = discrete_step(S, plan.u[0], settings.time_step_s, settings.params)
     bound = scenario.controller.mpc.max_tilt_rad
     assert bound - 0.05 < largest <= bound + 1e-6  # it leans against the bound, not past it
 
@@ -100,7 +100,7 @@ def test_linearisation_matches_finite_differences(scenario):
     S = scenario.start_state + np.array([0, 0, 0, 0.1, -0.05, 0.2, 0.1, 0.0, -0.1, 0.2, 0.1, -0.3])
     x_bar, u_bar, A, B, c = linearisation(settings, S, None)  # a cold start: every stage at (S, u = 0)
     h = 1e-6
-    step = lambda x, u: discrete_step(x, u, settings.time_step, settings.params)  # noqa: E731
+    step = lambda x, u: discrete_step(x, u, settings.time_step_s, settings.params)  # noqa: E731
     fd_x, fd_u = np.empty((12, 12)), np.empty((12, 6))
     for i in range(12):
         e = np.zeros(12)
@@ -130,7 +130,7 @@ def test_condensed_daqp_and_sparse_clarabel_plans_agree(scenario):
         assert costs[0] == pytest.approx(costs[1], rel=1e-3) and costs[0] == pytest.approx(costs[2], rel=1e-3)
         np.testing.assert_allclose(plans[0].u, plans[1].u, atol=0.05)  # N, of inputs up to ~100 N
         previous = plans[0]
-        S = discrete_step(S, plans[0].u[0], settings.time_step, settings.params)
+        S = discrete_step(S, plans[0].u[0], settings.time_step_s, settings.params)
 
 
 def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
@@ -157,7 +157,7 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
 
     from pydrake.systems.analysis import Simulator
     # No wall-clock budget: the fallbacks come from the injected failures, not the machine's load.
-    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step, solve_time_budget_s=np.inf)
+    system = MpcPlanner(FailingAfter(3), p=0.5, time_step=settings.time_step_s, solve_time_budget_s=np.inf)
     simulator = Simulator(system)
     context = simulator.get_mutable_context()
     S = scenario.start_state.copy()
@@ -166,7 +166,7 @@ def test_failed_solve_falls_back_to_the_shifted_plan_then_brakes(scenario):
     system.GetInputPort("inferred_obstacle_points").FixValue(context, np.zeros((0, 3)))
     fallbacks = []
     for k in range(settings.horizon + 4):
-        simulator.AdvanceTo(k * settings.time_step + 1e-6)  # the update at k Ts has run
+        simulator.AdvanceTo(k * settings.time_step_s + 1e-6)  # the update at k Ts has run
         u = system.GetOutputPort("u_star").Eval(context)
         diagnostics = MpcDiagnostics(system.GetOutputPort("diagnostics").Eval(context))
         assert np.all(np.isfinite(u)) and np.all(np.isfinite(diagnostics[:5]))
@@ -197,7 +197,7 @@ def test_reference_planner_agrees_with_the_fast_plan(scenario, planner_class):
 def _planner_tick(system, simulator, S, k):
     context = simulator.get_mutable_context()
     system.GetInputPort("object_state").FixValue(context, S)
-    simulator.AdvanceTo(k * system.settings.time_step + 1e-6)
+    simulator.AdvanceTo(k * system.settings.time_step_s + 1e-6)
     return context.get_abstract_state(0).get_value()
 
 
@@ -205,7 +205,7 @@ def _route_scene(scenario):
     from pydrake.systems.analysis import Simulator
     scenario.obstacles = [box("panel", [0.55, 0.0, 0.40], [1.2, 0.02, 0.3], known_by="robot")]
     settings = mpc_settings(scenario)
-    system = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step, solve_time_budget_s=np.inf)
+    system = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step_s, solve_time_budget_s=np.inf)
     simulator = Simulator(system)
     system.GetInputPort("inferred_obstacle_points").FixValue(simulator.get_mutable_context(), np.zeros((0, 3)))
     return settings, system, simulator
@@ -366,7 +366,7 @@ def test_a_warm_start_whose_linearisation_overflows_is_refused_not_handed_to_dra
                success=True)
     with pytest.raises(FloatingPointError, match="not finite"):
         FastMpc(settings).solve(S, far)
-    planner = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step, solve_time_budget_s=np.inf)
+    planner = MpcPlanner(FastMpc(settings), p=0.5, time_step=settings.time_step_s, solve_time_budget_s=np.inf)
     context = planner.CreateDefaultContext()
     planner.GetInputPort("object_state").FixValue(context, S)
     planner.GetInputPort("inferred_obstacle_points").FixValue(context, np.zeros((0, 3)))

@@ -132,5 +132,5 @@ def test_the_documented_defaults_are_the_ones_in_force():
     assert arbiter.safe_stop_latch is c.arbiter.safe_stop_latch is False
     assert arbiter.release == c.arbiter.release and arbiter.opposition == c.arbiter.opposition
     safety = diagram.GetSubsystemByName("safety_filter").settings
-    assert safety.time_step == c.safety_filter.time_step_s and safety.margin == c.safety_filter.margin_m
+    assert safety.time_step_s == c.safety_filter.time_step_s and safety.margin == c.safety_filter.margin_m
     assert mpc_settings(scenario).horizon == mpc.horizon == c.mpc.horizon

@@ -120,7 +120,7 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
     r = settings.release
     felt = r is not None and bool(np.linalg.norm(u_h_measured[0:3]) >= r.force_N)
     starts = r is not None and is_quiet(settings, S, u_hat_h, u_h_measured) \
-        and quiet_s + settings.time_step >= r.after_s - 1e-9
+        and quiet_s + settings.time_step_s >= r.after_s - 1e-9
     if r is not None and not felt and (starts or released_s > 0.0 or served):
         R, _, j, dist, _, approach, _ = closest_point_to_obstacles(settings, S)
         if not served and released_s < r.hold_s - 1e-9:
@@ -143,10 +143,10 @@ def decide(settings: ArbiterSettings, S, u_star_r, u_hat_h, u_h_measured, latche
     u_max = settings.u_r_max
     if safe_stop:
         brake = np.zeros(6)
-        brake[0:3] = -settings.K2 * Rdot / settings.time_step
+        brake[0:3] = -settings.K2 * Rdot / settings.time_step_s
         # The same one-period stop for the rotation: K2 is a mass (kg), K2/M
         # scales the inertia alike.
-        brake[3:6] = -settings.K2 / settings.mass * settings.inertia_diagonal * S[9:12] / settings.time_step
+        brake[3:6] = -settings.K2 / settings.mass * settings.inertia_diagonal * S[9:12] / settings.time_step_s
         if settings.safe_stop_cancels_human:
             brake -= u_h_measured
         u_r = project_box(brake, u_max)
@@ -217,7 +217,7 @@ class TrustArbiter(LeafSystem):
         self._decision = self.DeclareCacheEntry(
             "decision", ValueProducer(allocate=Value(_NO_DECISION).Clone, calc=self._calc_decision),
             {self.all_input_ports_ticket(), self.abstract_state_ticket(self._memory_index)})
-        self.DeclarePeriodicUnrestrictedUpdateEvent(settings.time_step, 0.0, self._remember)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(settings.time_step_s, 0.0, self._remember)
         # Computed from the decision alone (not from time or a continuous
         # state): without these prerequisites Drake recomputes them, and
         # everything downstream, at every integrator stage between ticks.
@@ -266,12 +266,12 @@ class TrustArbiter(LeafSystem):
         quiet = is_quiet(self._settings, S, u_hat_h, measured)
         opposition_Ns = 0.0
         if self._settings.opposition is not None:
-            Ts = self._settings.time_step
+            Ts = self._settings.time_step_s
             opposition_Ns = min(self._settings.opposition.impulse_Ns,
                                 memory.opposition_Ns * np.exp(-Ts / self._settings.opposition.window_s)
                                 + Ts * opposition(u_hat_h, measured, rotation_matrix_WB(S[3:6]) @ S[6:9],
                                                   self._settings.opposition.moving_speed_m_per_s))
-        Ts, release = self._settings.time_step, self._settings.release
+        Ts, release = self._settings.time_step_s, self._settings.release
         released = decision.mode == MODE_RELEASED
         released_s = memory.released_s + Ts if released else 0.0
         felt = release is not None and bool(np.linalg.norm(measured[0:3]) >= release.force_N)

@@ -72,7 +72,7 @@ class ArbiterSettings:
     """Everything the arbiter needs, in SI units (:meth:`ArbiterConfig.settings`)."""
 
     policy: Policy
-    time_step: float  # Ts, s
+    time_step_s: float  # Ts, the arbiter's period, s
     delta_thr: float  # equation (5), N (and N·m)
     K1: float
     K2: float  # kg: the safe stop's gain, equation (7)
@@ -154,7 +154,7 @@ class ArbiterConfig:
         """The arbiter's settings for a policy and a task."""
         damping = np.repeat([self.follower_damping_Ns_per_m, self.follower_rot_damping_Nms_per_rad], 3)
         return ArbiterSettings(
-            policy=policy, time_step=task.time_step, delta_thr=self.delta_thr, K1=self.K1, K2=self.K2,
+            policy=policy, time_step_s=task.time_step_s, delta_thr=self.delta_thr, K1=self.K1, K2=self.K2,
             K3=self.K3, d_thr=self.d_thr, v_thr=self.v_thr, nu_thr=self.nu_thr, u_r_max=task.u_r_max,
             mass=task.params.mass, inertia_diagonal=np.asarray(task.params.inertia_diagonal, float),
             obstacles=task.robot_known(with_workspace=self.safe_stop_guards_workspace),

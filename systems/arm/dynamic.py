@@ -138,7 +138,7 @@ def MakeDynamicArmDiagram(config: DynamicArmConfig, task: TransportTask, safety=
                                   robot_weight_share=robot_share, human_grasp_O=np.asarray(task.human_grasp_O, float),
                                   period_s=config.admittance_period_s, safety=safety)
     controller = builder.AddNamedSystem("admittance", Ur5eAdmittanceController(settings, task.start, q0))
-    state = builder.AddNamedSystem("object_state", ObjectStateFromPlant(plant, task.time_step, task.start))
+    state = builder.AddNamedSystem("object_state", ObjectStateFromPlant(plant, task.time_step_s, task.start))
     wrist = builder.AddNamedSystem("wrist_sensor", WristForceTorque(plant))
     human = builder.AddNamedSystem("human_wrench_on_object", HumanWrenchOnObject(
         body.index(), task.human_grasp_O, -human_share * task.params.mass * GRAVITY_W[2]))

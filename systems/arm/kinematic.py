@@ -44,7 +44,7 @@ class KinematicArmConfig:
         if task.simulate_arm:
             q0 = initial_joint_positions(task.mount, task.start)
             arm = builder.AddNamedSystem("ur5e", Ur5eArm(make_standalone_plant(task.mount), task.mount,
-                                                         task.time_step, q0))
+                                                         task.time_step_s, q0))
             robot_wrench += (arm.GetInputPort("robot_wrench"),)
             outputs = {"joint_positions": arm.GetOutputPort("joint_positions"),
                        "joint_torques": arm.GetOutputPort("joint_torques"),

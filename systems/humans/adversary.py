@@ -84,7 +84,7 @@ class AdversaryHumanConfig:
 
     def make(self, task: HumanTask) -> "AdversaryHuman":
         known = task.robot_known if task.robot_known is not None else ObstacleSet([])
-        return AdversaryHuman(self, known, task.half_size, task.u_max, self.period_s or task.time_step)
+        return AdversaryHuman(self, known, task.half_size, task.u_max, self.period_s or task.time_step_s)
 
 
 class AdversaryHuman(LeafSystem):

@@ -36,7 +36,7 @@ its route again after yielding, and the effort it adds while it disagrees (N).""
 class HumanTask:
     """The task as the human knows it, in SI units and the world frame W."""
 
-    time_step: float  # Ts, s: the human's output is held over each period
+    time_step_s: float  # Ts, s: the human's output is held over each period
     mass: float  # of the object, kg
     inertia_diagonal: tuple  # of the object about its centre of mass, kg·m²
     start: np.ndarray  # S_0 (12)

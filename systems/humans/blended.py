@@ -326,7 +326,7 @@ class BlendedHuman(LeafSystem):
     def __init__(self, config: "BlendedHumanConfig", task: HumanTask):
         super().__init__()
         self._config, self._task = c, t = config, task
-        self._delay_steps = int(round(c.reaction_delay_s / t.time_step))
+        self._delay_steps = int(round(c.reaction_delay_s / t.time_step_s))
         self._path = MinimumJerkPath(plan_waypoints(t), c.plan_speed_m_per_s)
         # Room for every route over the seen and felt boxes: two via points a box.
         self._route_capacity = 2 + 2 * (sum(o.kind == "box" for o in t.seen.all) + FELT_CAPACITY)
@@ -343,7 +343,7 @@ class BlendedHuman(LeafSystem):
         self._effort_index = self.DeclareDiscreteState(3)
         self._near_index = self.DeclareDiscreteState(1)
         self._history_index = self.DeclareDiscreteState(np.tile(t.start, self._delay_steps + 2))
-        self.DeclarePeriodicDiscreteUpdateEvent(t.time_step, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(t.time_step_s, 0.0, self._update)
         self.DeclareStateOutputPort("human_wrench", self._wrench_index)
         self.DeclareStateOutputPort("intent", self._intent_index)
 
@@ -411,7 +411,7 @@ def step(c: BlendedHumanConfig, task: HumanTask, path: MinimumJerkPath, points_O
          memory: HumanMemory, t: float, noise_sample: np.ndarray):
     """One tick of the human: (u^h (6), its memory after the tick). Pure:
     ``memory`` (with the newest state first in its history) is not changed."""
-    Ts = task.time_step
+    Ts = task.time_step_s
     seen = perceive(memory.history, delay_steps)
     u_follow = follower_wrench(c, task, seen, memory.follow, Ts)
     leadership, resolve, resistance, _, changes, _ = memory.intent

@@ -46,7 +46,7 @@ class LiveHumanConfig:
     def make(self, task: HumanTask) -> "LiveHuman":
         if task.meshcat is None:
             raise ValueError("human.model 'live' needs a Meshcat (run with --live)")
-        return LiveHuman(task.meshcat, task.time_step, task.u_max, self)
+        return LiveHuman(task.meshcat, task.time_step_s, task.u_max, self)
 
 
 class LiveHuman(LeafSystem):

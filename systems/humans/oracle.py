@@ -21,7 +21,7 @@ class OracleFollowerConfig:
         return ()
 
     def make(self, task: HumanTask) -> "OracleFollowerFixture":
-        return OracleFollowerFixture(task.p, task.time_step, task.u_max)
+        return OracleFollowerFixture(task.p, task.time_step_s, task.u_max)
 
 
 class OracleFollowerFixture(LeafSystem):

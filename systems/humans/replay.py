@@ -70,7 +70,7 @@ class ReplayHumanConfig:
 
     def make(self, task: HumanTask) -> "ReplayHuman":
         profile = clip_to_box(load_force_profile(self.csv), task.u_max, self.csv)
-        return ReplayHuman(profile, self.period_s or task.time_step, hold=self.hold)
+        return ReplayHuman(profile, self.period_s or task.time_step_s, hold=self.hold)
 
 
 def clip_to_box(profile: np.ndarray, u_max: np.ndarray, source="the profile") -> np.ndarray:

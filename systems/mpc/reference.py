@@ -52,7 +52,7 @@ class ReferencePlanner:
         else:
             x0, u0 = shifted_guess(previous, S, N)
             for k in range(N):
-                x0[k + 1] = discrete_step(x0[k], u0[k], s.time_step, s.params)
+                x0[k + 1] = discrete_step(x0[k], u0[k], s.time_step_s, s.params)
         active = self._active_pairs(x0[1:])
         start = time.perf_counter()
         for _ in range(self._max_outer):
@@ -101,7 +101,7 @@ class ReferencePlanner:
             for k in range(N):
                 prog.AddConstraint(lambda z: self._speed_excess(z, limits), np.full(12, -np.inf),
                                    np.zeros(12), np.concatenate([X[k], speed_slack]))
-        params, h = s.params, s.time_step
+        params, h = s.params, s.time_step_s
 
         def dynamics_residual(z):
             """x_{k+1} - f(x_k, u_k) for k = 0..N-1 at once (x_0 = S); z = [U, X] row-major."""

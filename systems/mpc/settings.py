@@ -96,10 +96,10 @@ class MpcConfig:
     def settings(self, task: "TransportTask") -> "MpcSettings":
         """Problem (2) for a task, in SI units, with its terminal cost and the
         route from the start."""
-        Ts, half = task.time_step, task.half_size
+        Ts, half = task.time_step_s, task.half_size
         lower, upper = task.obstacles.workspace_lower, task.obstacles.workspace_upper
         settings = MpcSettings(
-            params=task.params, time_step=Ts, horizon=self.horizon,
+            params=task.params, time_step_s=Ts, horizon=self.horizon,
             Q_s=np.asarray(self.Q_s, float) / np.repeat(
                 [self.Q_s_position_unit_m ** 2, np.radians(self.Q_s_angle_unit_deg) ** 2], 3),
             Q_i=np.asarray(self.Q_i, float), target=task.target, u_max=task.u_r_max + task.u_h_max,
@@ -121,7 +121,7 @@ class MpcSettings:
     """Everything problem (2) needs, in SI units."""
 
     params: RigidBodyParameters
-    time_step: float
+    time_step_s: float  # Ts, the planner's period and the plan's step, s
     horizon: int
     Q_s: np.ndarray  # (6,) on x, y, z (per m²), roll, pitch, yaw (per rad²)
     Q_i: np.ndarray  # (6,) on F (per N²), tau (per (N·m)²)
@@ -144,6 +144,12 @@ class MpcSettings:
     route: np.ndarray | None = None  # (k, 3) waypoints over robot-known boxes, ending at the target
     route_margin: float = 0.05  # the route's clearance from the boxes, m
     route_z_range: tuple = (-np.inf, np.inf)  # heights the route's detours may use, m
+
+    @property
+    def time_step(self) -> float:
+        """``time_step_s`` by its former name, which studies/bench.py and
+        studies/peers.py still read (to go when they read ``time_step_s``)."""
+        return self.time_step_s
 
     def route_from(self, position) -> np.ndarray | None:
         """Waypoints from ``position`` over (or under) the boxes of C_r to the
@@ -228,7 +234,7 @@ def lqr_terminal_cost(settings: MpcSettings) -> np.ndarray:
     """
     from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
     _, A, B = discrete_step_with_jacobians(settings.target[None], np.zeros((1, 6)),
-                                           settings.time_step, settings.params)
+                                           settings.time_step_s, settings.params)
     _, P = DiscreteTimeLinearQuadraticRegulator(A[0], B[0], settings.Qs_full, np.diag(settings.Q_i))
     return 0.5 * (P + P.T)
 

@@ -29,9 +29,9 @@ def step_with_jacobians(settings: MpcSettings, x: np.ndarray, u: np.ndarray):
     kernel, or near the Euler singularity (and for non-finite states) the
     numpy reference, which raises EulerSingularityError there."""
     if not np.all(np.isfinite(x)) or np.any(np.abs(np.cos(x[:, 4])) < 0.05):
-        return discrete_step_with_jacobians(x, u, settings.time_step, settings.params)
+        return discrete_step_with_jacobians(x, u, settings.time_step_s, settings.params)
     p = settings.params
-    return rk4_with_jacobians(np.ascontiguousarray(x), np.ascontiguousarray(u), settings.time_step, p.mass,
+    return rk4_with_jacobians(np.ascontiguousarray(x), np.ascontiguousarray(u), settings.time_step_s, p.mass,
                               np.asarray(p.inertia_diagonal, float), np.asarray(p.gravity_W, float))
 
 

@@ -44,7 +44,7 @@ class Axes:
     delta: np.ndarray  # (6,)
     speed: np.ndarray  # (6,) m/s, rad/s
     min_width: np.ndarray  # (6,) m, rad
-    time_step: float
+    time_step_s: float  # the filter's period, s
 
     @property
     def brake(self) -> tuple:
@@ -147,5 +147,5 @@ def make_axes(mass, inertia, gravity_W, u_r_max, u_h_max, time_step, max_speed, 
 def speed_requirement(axes: Axes) -> np.ndarray:
     """Per axis, the smallest speed bound the rows can keep (corridor.min_speed_bound,
     plus the rows' SPEED_BUFFER on both sides)."""
-    return np.array([min_speed_bound(axes.lo[i], axes.hi[i], axes.delta[i], axes.time_step) + 2 * SPEED_BUFFER
+    return np.array([min_speed_bound(axes.lo[i], axes.hi[i], axes.delta[i], axes.time_step_s) + 2 * SPEED_BUFFER
                      for i in range(6)])

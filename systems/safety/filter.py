@@ -166,7 +166,7 @@ class BrakingBarrierConfig:
         known = task.obstacles.known_to("robot")
         guard = self.guard_workspace
         s = BarrierSettings(
-            time_step=_given(limits.loop_period_s, self.time_step_s), mass=task.params.mass,
+            time_step_s=_given(limits.loop_period_s, self.time_step_s), mass=task.params.mass,
             inertia_diagonal=np.asarray(task.params.inertia_diagonal, float),
             gravity_W=np.asarray(task.params.gravity_W, float), u_r_max=task.u_r_max, u_h_max=task.u_h_max,
             half_size=task.half_size, walls=tuple(o for o in known.all if o.kind == "wall"),
@@ -242,7 +242,7 @@ class BrakingBarrierConfig:
 
         def ok(lam):
             return axes_feasible(make_axes(s.mass, s.inertia_diagonal, s.gravity_W, s.u_r_max, s.u_h_max * lam,
-                                           s.time_step, s.max_speed, s.max_angular_speed, PHI_MAX_RAD))
+                                           s.time_step_s, s.max_speed, s.max_angular_speed, PHI_MAX_RAD))
         if not ok(1e-6):
             return 0.0
         low, high = 1e-6, 1.0
@@ -263,7 +263,7 @@ def _given(value, default):
 class BarrierSettings:
     """What the filter needs, SI units, world frame W."""
 
-    time_step: float  # Ts, s
+    time_step_s: float  # the filter's period (2 ms by default; not the controllers' Ts), s
     mass: float  # kg
     inertia_diagonal: np.ndarray  # (3,) kg·m²
     gravity_W: np.ndarray  # (3,) m/s²
@@ -296,7 +296,7 @@ class FilterSettings:
     u_r_max: np.ndarray  # (6,)
     u_h_max: np.ndarray  # (6,)
     phi_max: float  # rad
-    time_step: float  # s
+    time_step_s: float  # the filter's period, s
     max_tilt: float = 1.0  # rad: the body z axis from the vertical, at most
 
     @functools.cached_property
@@ -306,7 +306,7 @@ class FilterSettings:
         a, g = self.axes, self.geometry
         guard = g.workspace_lower is not None
         return DecideArguments(
-            a.lo, a.hi, a.delta, a.speed, a.min_width, a.time_step, self.phi_max, self.mass, self.inertia,
+            a.lo, a.hi, a.delta, a.speed, a.min_width, a.time_step_s, self.phi_max, self.mass, self.inertia,
             self.gravity_W, self.u_r_max, self.u_h_max, g.workspace_lower if guard else np.zeros(3),
             g.workspace_upper if guard else np.zeros(3), guard, g.wall_points, g.wall_normals, g.box_centres,
             g.box_halves, g.margin, g.half_size, g.corner_radii, LOOKAHEAD_S, self.max_tilt,
@@ -353,11 +353,11 @@ def filter_settings(s: BarrierSettings) -> FilterSettings:
         workspace_lower=None if s.workspace_lower is None else np.asarray(s.workspace_lower, float),
         workspace_upper=None if s.workspace_upper is None else np.asarray(s.workspace_upper, float),
         margin=float(s.margin), half_size=np.asarray(s.half_size, float))
-    axes = make_axes(s.mass, s.inertia_diagonal, s.gravity_W, s.u_r_max, s.u_h_max, s.time_step, s.max_speed,
+    axes = make_axes(s.mass, s.inertia_diagonal, s.gravity_W, s.u_r_max, s.u_h_max, s.time_step_s, s.max_speed,
                      s.max_angular_speed, PHI_MAX_RAD)
     return FilterSettings(axes, geometry, float(s.mass), np.asarray(s.inertia_diagonal, float),
                           np.asarray(s.gravity_W, float), np.asarray(s.u_r_max, float), np.asarray(s.u_h_max, float),
-                          PHI_MAX_RAD, float(s.time_step), float(s.max_tilt))
+                          PHI_MAX_RAD, float(s.time_step_s), float(s.max_tilt))
 
 
 def axes_feasible(axes: Axes) -> bool:
@@ -377,11 +377,11 @@ def settings_problems(settings: FilterSettings):
         if not needed[i] <= settings.axes.speed[i]:
             if i < 3:
                 yield ("max_speed_m_per_s", f"must be >= {math.sqrt(3) * needed[i]:.3f} m/s at time_step_s "
-                       f"{settings.time_step} s: in one period the worst push changes the {names[i]} speed by that "
+                       f"{settings.time_step_s} s: in one period the worst push changes the {names[i]} speed by that "
                        f"much over sqrt(3)")
             else:
                 yield ("max_angular_speed_rad_per_s", f"must be >= {needed[i]:.2f} rad/s at time_step_s "
-                       f"{settings.time_step} s: in one period U^h's torque changes the {names[i]} rate by that much")
+                       f"{settings.time_step_s} s: in one period U^h's torque changes the {names[i]} rate by that much")
             return
 
 
@@ -498,7 +498,7 @@ class SafetyFilter(LeafSystem):
         self._memory = self.DeclareDiscreteState(self._step.initial_memory())
         self.DeclareStateOutputPort("robot_wrench", self._wrench_index)
         self.DeclareStateOutputPort("status", self._status_index)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._settings.time_step, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._settings.time_step_s, 0.0, self._update)
 
     @property
     def settings(self) -> BarrierSettings:
