@@ -33,6 +33,22 @@ def test_the_paper_s_literal_controller_certifies_nothing():
     assert not entry["covered"] and entry["certified_human_force_N"] == 0
 
 
+def test_the_capability_cache_keys_by_what_decides_the_capability():
+    """The same task gives the same key; what certify reads changes it (an
+    obstacle, the brake ratio); what it does not read (Ts, simulating the
+    kinematic arm) does not."""
+    import dataclasses as dc
+    from cotransport.systems.arm import CapabilityCache
+    scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
+    task = transport_task(scenario)
+    key = CapabilityCache.key(task, 1.43, 0.2)
+    assert key == CapabilityCache.key(transport_task(scenario), 1.43, 0.2)
+    assert key == CapabilityCache.key(dc.replace(task, time_step_s=0.1, simulate_arm=False), 1.43, 0.2)
+    assert key != CapabilityCache.key(task, 1.5, 0.2)
+    scenario.obstacles[0].center = [c + 1e-9 for c in scenario.obstacles[0].center]  # the panel, a nanometre away
+    assert key != CapabilityCache.key(transport_task(scenario), 1.43, 0.2)
+
+
 def test_the_torque_map_is_the_arm_s_inverse_dynamics():
     """At a posture of Fig. 4's start, the affine map's torque for random
     commands and human wrenches equals the computed-torque feed-forward

@@ -129,6 +129,20 @@ def test_the_kernel_is_the_numpy_reference(scenario):
     assert certified > 300  # the comparison covers certified states, not only the fallback
 
 
+def test_the_decisions_named_settings_are_the_kernels_parameters_in_order(scenario):
+    """DecideArguments, built once per filter, is splatted positionally into the
+    compiled decision: its names are the kernel's parameters after the
+    previous certificate, in order, and the margin it carries is the config's."""
+    import inspect
+    from cotransport.systems.safety import kernels
+    from cotransport.systems.safety.filter import DecideArguments
+    parameters = list(inspect.signature(kernels.decide.py_func).parameters)
+    assert list(DecideArguments._fields) == parameters[parameters.index("has_previous") + 1:]
+    settings = filter_settings(barrier_settings(scenario))
+    assert settings.decide_arguments.margin == scenario.controller.safety_filter.margin_m
+    assert settings.decide_arguments is settings.decide_arguments  # built once
+
+
 def test_loading_refuses_a_rate_bound_the_rows_cannot_keep(scenario):
     scenario.controller.safety_filter.time_step_s = 0.01
     with pytest.raises(ScenarioError, match="max_angular_speed_rad_per_s.*must be >= "):
