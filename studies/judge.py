@@ -11,9 +11,7 @@ import dataclasses as dc
 import numpy as np
 
 from cotransport.diagrams.settings import half_size, transport_task
-from cotransport.systems.object_dynamics import STATE_NAMES
-from cotransport.systems.obstacles import box_corners
-from cotransport.systems.rotations import rotation_matrices
+from cotransport.systems.model import STATE_NAMES, box_corners, rotation_matrices
 from cotransport.systems.safety import BrakingBarrierConfig, barrier_constraints
 
 START_S = 0.5  # the adversary acts from here on, s

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cotransport.systems.ur5e import TORQUE_LIMITS_NM
+from cotransport.systems.arm import TORQUE_LIMITS_NM
 
 KNOWER_COLORS = {"human": "#9450d9", "robot": "#ff8c1a", "both": "#737373"}
 

@@ -1,5 +1,5 @@
 """The numpy reference of the certified safety filter's compiled kernel
-(systems/safety_kernels.py): the same arithmetic written with arrays, for
+(systems/safety/kernels.py): the same arithmetic written with arrays, for
 tests only (tests/test_certificate.py compares the two)."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import math
 
 import numpy as np
 
-from cotransport.systems.certificate import Axes, Certificate, Geometry
-from cotransport.systems.corridor import barriers, max_approach_acceleration
-from cotransport.systems.rotations import rotation_matrix_WB
-from cotransport.systems.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
-from cotransport.systems.safety_kernels import FREE_ROOM_M as _FREE_ROOM_M, WIDTH_PAD as _WIDTH_PAD
+from cotransport.systems.safety.certificate import Axes, Certificate, Geometry
+from cotransport.systems.safety.corridor import barriers, max_approach_acceleration
+from cotransport.systems.model.rotations import rotation_matrix_WB
+from cotransport.systems.safety.certificate_kernels import ROW_BUFFER, SPEED_BUFFER
+from cotransport.systems.safety.kernels import FREE_ROOM_M as _FREE_ROOM_M, WIDTH_PAD as _WIDTH_PAD
 
 _LOOKAHEAD_S = 0.3
 _TOLERANCE = 1e-9
@@ -135,11 +135,11 @@ def action_box(axes: Axes, certificate: Certificate, position, rates) -> tuple:
     lower, upper = certificate.corridors()
     G_U, G_L = upper - position, position - lower
     b_U, b_L = axes.brake
-    upper_row = max_approach_acceleration(np.maximum(G_U - ROW_BUFFER, 0.0), rates, b_U, axes.time_step) - axes.delta
+    upper_row = max_approach_acceleration(np.maximum(G_U - ROW_BUFFER, 0.0), rates, b_U, axes.time_step_s) - axes.delta
     lower_row = axes.delta - max_approach_acceleration(np.maximum(G_L - ROW_BUFFER, 0.0), -rates, b_L,
-                                                       axes.time_step)
-    speed_hi = (axes.speed - SPEED_BUFFER - rates) / axes.time_step - axes.delta
-    speed_lo = (-axes.speed + SPEED_BUFFER - rates) / axes.time_step + axes.delta
+                                                       axes.time_step_s)
+    speed_hi = (axes.speed - SPEED_BUFFER - rates) / axes.time_step_s - axes.delta
+    speed_lo = (-axes.speed + SPEED_BUFFER - rates) / axes.time_step_s + axes.delta
     face_hi = np.clip(np.minimum(axes.hi, upper_row), axes.lo, axes.hi)
     face_lo = np.clip(np.maximum(axes.lo, lower_row), axes.lo, axes.hi)
     hi = np.clip(np.minimum(face_hi, speed_hi), axes.lo, axes.hi)
@@ -354,8 +354,8 @@ def decide(settings, S, nominal, previous: Certificate | None) -> Decision:
     a, _, lo, hi, position, rates = best
     wrench = np.clip(_to_wrench(settings, a), -settings.u_r_max, settings.u_r_max)
     change = np.abs(a - a_nominal)
-    speed_bound_hi = (settings.axes.speed - SPEED_BUFFER - rates) / settings.time_step - settings.axes.delta
-    speed_bound_lo = (-settings.axes.speed + SPEED_BUFFER - rates) / settings.time_step + settings.axes.delta
+    speed_bound_hi = (settings.axes.speed - SPEED_BUFFER - rates) / settings.time_step_s - settings.axes.delta
+    speed_bound_lo = (-settings.axes.speed + SPEED_BUFFER - rates) / settings.time_step_s + settings.axes.delta
     speed_capped = bool(np.any(((hi[0:3] == speed_bound_hi[0:3]) & (a_nominal[0:3] > hi[0:3]))
                                | ((lo[0:3] == speed_bound_lo[0:3]) & (a_nominal[0:3] < lo[0:3]))))
     status = np.array([float(np.any(change > 1e-9)), _physical_margin(settings, chosen, position, rates),

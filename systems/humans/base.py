@@ -22,7 +22,7 @@ import dataclasses as dc
 import numpy as np
 from pydrake.common.containers import namedview
 
-from cotransport.systems.obstacles import ObstacleSet
+from cotransport.systems.model import ObstacleSet
 
 INTENT_NAMES = ("leadership", "resolve", "resistance_s", "nearest_seen_obstacle_m", "route_changes", "effort_N")
 HumanIntent = namedview("HumanIntent", INTENT_NAMES)
@@ -36,7 +36,7 @@ its route again after yielding, and the effort it adds while it disagrees (N).""
 class HumanTask:
     """The task as the human knows it, in SI units and the world frame W."""
 
-    time_step: float  # Ts, s: the human's output is held over each period
+    time_step_s: float  # Ts, s: the human's output is held over each period
     mass: float  # of the object, kg
     inertia_diagonal: tuple  # of the object about its centre of mass, kg·m²
     start: np.ndarray  # S_0 (12)

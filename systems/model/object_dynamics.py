@@ -17,7 +17,7 @@ Where this differs from the paper, and why:
 * Rotation. The printed matrix ``Q_{B/I}`` mixes up its angles (its (1,2)
   entry reads ``c phi s theta s phi - c phi s psi``). We use the standard
   Z-Y-X convention, ``R_WB = Rz(yaw) Ry(pitch) Rx(roll)``, Drake's
-  ``RollPitchYaw`` (:mod:`cotransport.systems.rotations`).
+  ``RollPitchYaw`` (:mod:`cotransport.systems.model.rotations`).
 * Euler rates. The printed ``W^{-1}`` is the Z-Y-X rate matrix for the angle
   order (yaw, pitch, roll), not for the state order (roll, pitch, yaw). We use
   ``roll' = w_x + sin(roll) tan(pitch) w_y + cos(roll) tan(pitch) w_z``,
@@ -46,17 +46,21 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
+from pydrake.common.containers import namedview
 from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from cotransport.systems.rotations import rotation_matrices_and_partials, rotation_matrix_WB
+from cotransport.systems.model.rotations import rotation_matrices_and_partials, rotation_matrix_WB
 
 STATE_SIZE = 12
 INPUT_SIZE = 6
 STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw",
                "vx", "vy", "vz", "wx", "wy", "wz")
 WRENCH_NAMES = ("Fx", "Fy", "Fz", "tx", "ty", "tz")
+# The named entries of a state port (S) and of a wrench port (u: force W, torque O).
+ObjectState = namedview("ObjectState", STATE_NAMES)
+Wrench = namedview("Wrench", WRENCH_NAMES)
 
 # Within ~0.5 degree of pitch = ±90 degrees the Euler rates blow up.
 _MIN_COS_PITCH = 1e-2
