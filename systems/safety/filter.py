@@ -410,9 +410,10 @@ def decide(settings: FilterSettings, S, nominal, previous: Certificate | None) -
 
 def pack(certificate: Certificate | None, boxes: int) -> np.ndarray:
     """A certificate as the filter's discrete state: [held, lower (3), upper
-    (3), R_ref (9, row-major), phi_lower (3), phi_upper (3), separations (3 k)]."""
+    (3), R_ref (9, row-major), phi_lower (3), phi_upper (3), separations (3 k)]
+    (``kernels.decide_packed`` reads and writes the same)."""
     if certificate is None:
-        out = np.zeros(22 + 3 * boxes)
+        out = np.zeros(kernels.MEMORY_HEAD + 3 * boxes)
         out[7:16] = np.eye(3).ravel()
         return out
     return np.concatenate([[1.0], certificate.lower, certificate.upper, certificate.R_ref.ravel(),
@@ -422,8 +423,9 @@ def pack(certificate: Certificate | None, boxes: int) -> np.ndarray:
 def unpack(x: np.ndarray, boxes: int) -> Certificate | None:
     if x[0] < 0.5:
         return None
+    head = kernels.MEMORY_HEAD
     return Certificate(x[1:4].copy(), x[4:7].copy(), x[7:16].reshape(3, 3).copy(), x[16:19].copy(),
-                       x[19:22].copy(), x[22:22 + 3 * boxes].reshape(boxes, 3).copy())
+                       x[19:22].copy(), x[head:head + 3 * boxes].reshape(boxes, 3).copy())
 
 
 class CertifiedStep:
@@ -436,14 +438,16 @@ class CertifiedStep:
     def __init__(self, settings: FilterSettings):
         self.settings = settings
         self.u_h_max = settings.u_h_max
+        self.period_s = settings.time_step_s
         self._boxes = len(settings.geometry.box_centres)
 
     def initial_memory(self) -> np.ndarray:
         return pack(None, self._boxes)
 
     def decide(self, S, nominal, memory) -> tuple:
-        d = decide(self.settings, S, nominal, unpack(memory, self._boxes))
-        return d.wrench, d.status, pack(d.certificate, self._boxes)
+        """(u^r, status, memory): :func:`decide`, its certificate packed, in one compiled call."""
+        return kernels.decide_packed(np.asarray(S, float), np.asarray(nominal, float), np.asarray(memory, float),
+                                     *self.settings.decide_arguments)
 
 
 class CertifiedFilter:

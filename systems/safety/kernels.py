@@ -319,3 +319,47 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
     if chosen == 1:
         return wrench, status, f_box, R, f_phi, f_sep, True
     return wrench, status, prev_box, prev_R, prev_phi, prev_sep, has_previous
+
+
+# The memory of a period (filter.pack): held, lower (3), upper (3), R_ref (9, row-major),
+# phi_lower (3), phi_upper (3), separations (3 k).
+MEMORY_HEAD = 22
+
+
+@numba.njit(cache=True)
+def decide_packed(S, nominal, memory, lo, hi, delta, speed, min_width, T, phi_max, mass, inertia, gravity, u_r_max,
+                  u_h_max, ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres, box_halves,
+                  margin, half, radii, lookahead, max_tilt, axes_certified):
+    """:func:`decide` with the certificate kept as the vector of
+    ``filter.pack`` (what a period stores): (wrench (6,), status (8,), memory)."""
+    k = box_centres.shape[0]
+    box = np.empty((2, 3))
+    phi = np.empty((2, 3))
+    R_ref = np.empty((3, 3))
+    sep = np.empty((k, 3))
+    for i in range(3):
+        box[0, i], box[1, i] = memory[1 + i], memory[4 + i]
+        phi[0, i], phi[1, i] = memory[16 + i], memory[19 + i]
+        for j in range(3):
+            R_ref[i, j] = memory[7 + 3 * i + j]
+    for b in range(k):
+        for i in range(3):
+            sep[b, i] = memory[MEMORY_HEAD + 3 * b + i]
+    wrench, status, box, R_ref, phi, sep, held = decide(
+        S, nominal, box, R_ref, phi, sep, memory[0] > 0.5, lo, hi, delta, speed, min_width, T, phi_max, mass,
+        inertia, gravity, u_r_max, u_h_max, ws_lower, ws_upper, guard_workspace, wall_points, wall_normals,
+        box_centres, box_halves, margin, half, radii, lookahead, max_tilt, axes_certified)
+    out = np.zeros(MEMORY_HEAD + 3 * k)
+    if not held:
+        out[7], out[11], out[15] = 1.0, 1.0, 1.0  # R_ref = I, as pack(None)
+        return wrench, status, out
+    out[0] = 1.0
+    for i in range(3):
+        out[1 + i], out[4 + i] = box[0, i], box[1, i]
+        out[16 + i], out[19 + i] = phi[0, i], phi[1, i]
+        for j in range(3):
+            out[7 + 3 * i + j] = R_ref[i, j]
+    for b in range(k):
+        for i in range(3):
+            out[MEMORY_HEAD + 3 * b + i] = sep[b, i]
+    return wrench, status, out
