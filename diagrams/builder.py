@@ -31,13 +31,12 @@ wrench on the object: the safety filter's output), ``policy_robot_wrench``
 (``joint_positions``, ``joint_torques``, ``arm_tracking``, ...).
 
 Timing: every controller runs at the ticks t = k Ts but the safety filter,
-which acts at its own period (a whole fraction of Ts) on the state sampled
-at it. The object is continuous (the kinematic arm) or a body of a discrete
-plant (the dynamic arm); the human, sensor, MPC and arm latch their outputs
-at each tick (zero-order holds), the arbiter's policy output is computed
-from held values and so is held too. The simulator integrates a continuous
-object between ticks with the held wrenches (fixed-step Runge-Kutta 3 in
-``simulation.integration_substeps`` steps per tick).
+which acts at its own period (a whole fraction of Ts) on the state there.
+The human, sensor, MPC and arm latch their outputs at each tick (zero-order
+holds), the arbiter's policy output is computed from held values and so is
+held too. The object is stepped with its wrenches held at the fastest
+period (the kinematic arm's DiscreteObjectDynamics) or is a body of a
+discrete plant (the dynamic arm); docs/architecture.md, *Timing*.
 """
 
 from __future__ import annotations

@@ -99,10 +99,22 @@ def way_is_free(scenario, position) -> bool:
 
 
 def at_target(scenario, S) -> bool:
-    sim = scenario.simulation
-    position_error = np.linalg.norm(S[0:3] - np.asarray(scenario.target.xyz))
-    speed = np.linalg.norm(S[6:9])
-    return position_error <= sim.target_tolerance_m and speed <= sim.target_speed_tolerance_m_per_s
+    """Whether S (12) is at the target and at rest (``simulation.target_*``)."""
+    x, y, z, _, _, _, vx, vy, vz = np.asarray(S, float).tolist()[0:9]
+    return arrived(scenario.simulation, target_distance(scenario.target.xyz, x, y, z), vx, vy, vz)
+
+
+def target_distance(target, x, y, z) -> float:
+    """How far the centre (x, y, z) is from the target's, m (floats: the run's judge calls it every tick)."""
+    gx, gy, gz = target
+    return math.sqrt((x - gx) ** 2 + (y - gy) ** 2 + (z - gz) ** 2)
+
+
+def arrived(simulation, distance: float, vx: float, vy: float, vz: float) -> bool:
+    """At the target (within ``target_tolerance_m``) and at rest (the centre's
+    speed within ``target_speed_tolerance_m_per_s``)."""
+    return distance <= simulation.target_tolerance_m and \
+        math.sqrt(vx * vx + vy * vy + vz * vz) <= simulation.target_speed_tolerance_m_per_s
 
 
 def run_geometry(scenario, log: dict, fine_log: dict | None = None) -> RunGeometry:

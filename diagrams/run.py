@@ -21,6 +21,7 @@ faster), shifted the same way; the summary's clearances are measured on it.
 from __future__ import annotations
 
 import csv
+import math
 import dataclasses as dc
 import json
 import time
@@ -34,7 +35,9 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
-from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize, way_is_free
+from cotransport.diagrams.metrics import (arrived, finite_or_none, stall_cause, summarize, target_distance,
+                                         way_is_free)
+from cotransport.diagrams.settings import fine_period
 from cotransport.systems.arbiter import ArbiterStatus
 from cotransport.systems.arm import ArmActuation, ArmTracking, JointPositions, JointTorques
 from cotransport.systems.humans import HumanIntent
@@ -99,14 +102,6 @@ class RunResult:
     fine_log: dict | None = None  # the same, at fine_period(scenario): time, state, wrenches
 
 
-def fine_period(scenario) -> float:
-    """The fine log's period, s: the safety filter's (Ts without one). A
-    human faster than it is covered by the clearance's refinement between
-    samples (diagrams/clearance.py)."""
-    Ts = scenario.controller.time_step
-    return min(Ts, scenario.controller.safety_filter.period_s(Ts))
-
-
 def simulator_config(scenario, realtime_rate: float = 0.0) -> SimulatorConfig:
     """Fixed-step Runge-Kutta 3, ``simulation.integration_substeps`` steps per Ts."""
     substeps = max(1, int(scenario.simulation.integration_substeps))
@@ -147,33 +142,36 @@ class PreparedRun:
         self._transport_context = self.transport.GetMyContextFromRoot(self.context)
         self._state_port = self.transport.GetOutputPort("object_state")
         self._progress = {"best_m": np.inf, "best_at_s": 0.0}  # run bookkeeping, not a system's state
-        self._lower = np.asarray(scenario.workspace.lower, float)
-        self._upper = np.asarray(scenario.workspace.upper, float)
-        self._goal = np.asarray(scenario.target.xyz, float)
+        self._lower = tuple(float(v) for v in scenario.workspace.lower)
+        self._upper = tuple(float(v) for v in scenario.workspace.upper)
+        self._goal = tuple(float(v) for v in scenario.target.xyz)
+        self._stop_at_target, self._stall_s = scenario.simulation.stop_at_target, scenario.simulation.stall_timeout_s
         # The run is judged at every controller tick: the safety filter's, within Ts.
-        Ts = scenario.controller.time_step
-        self._monitor_period = min(Ts, scenario.controller.safety_filter.period_s(Ts))
+        self._monitor_period = fine_period(scenario)
         self.simulator.set_monitor(self._monitor)
 
     def _monitor(self, root_context):
         t = root_context.get_time()
         if abs(t / self._monitor_period - round(t / self._monitor_period)) > 1e-6:
             return EventStatus.DidNothing()  # between the controllers' ticks (the dynamic arm's servo steps)
-        scenario, S = self.scenario, self._state_port.Eval(self._transport_context)
-        if not np.all(np.isfinite(S)) or max(np.max(self._lower - S[0:3]), np.max(S[0:3] - self._upper)) > _DIVERGED_M:
+        # Floats, not numpy: this runs at every tick, on 12 numbers.
+        S = self._state_port.Eval(self._transport_context).tolist()
+        x, y, z, vx, vy, vz = S[0], S[1], S[2], S[6], S[7], S[8]
+        (lx, ly, lz), (ux, uy, uz) = self._lower, self._upper
+        out = max(lx - x, ly - y, lz - z, x - ux, y - uy, z - uz)
+        if not math.isfinite(sum(S)) or not out <= _DIVERGED_M:
             self.end_reason = "diverged"
             return EventStatus.ReachedTermination(
                 self.diagram, f"the object left the workspace by more than {_DIVERGED_M} m")
-        if scenario.simulation.stop_at_target and t > 0 and at_target(scenario, S):
+        distance = target_distance(self._goal, x, y, z)
+        if self._stop_at_target and t > 0 and arrived(self.scenario.simulation, distance, vx, vy, vz):
             self.end_reason = "at_target"
             return EventStatus.ReachedTermination(self.diagram, "object at the target, at rest")
-        distance = float(np.linalg.norm(S[0:3] - self._goal))
         if distance < self._progress["best_m"] - _PROGRESS_M:
             self._progress.update(best_m=distance, best_at_s=t)
-        stall_s = scenario.simulation.stall_timeout_s
-        if stall_s > 0 and t - self._progress["best_at_s"] > stall_s:
+        if self._stall_s > 0 and t - self._progress["best_at_s"] > self._stall_s:
             self.end_reason = "stalled"
-            return EventStatus.ReachedTermination(self.diagram, f"no progress toward the target for {stall_s} s")
+            return EventStatus.ReachedTermination(self.diagram, f"no progress toward the target for {self._stall_s} s")
         return EventStatus.DidNothing()
 
     def start(self) -> bool:

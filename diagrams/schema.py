@@ -254,8 +254,9 @@ class SimulationConfig:
     target_speed_tolerance_m_per_s: float = 0.02
     # Gravity on the object, m/s² (the paper's model has none: both carry it).
     gravity: typing.List[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    # The simulator integrates the object between ticks with fixed-step
-    # Runge-Kutta 3 in this many steps per Ts.
+    # The object's step (RK4, its wrenches held) takes steps of at most 2 ms
+    # divided by this (a continuous object of another arm: Runge-Kutta 3 in
+    # this many steps per Ts).
     integration_substeps: int = 1
     # Seed of every random source in the run.
     seed: int = 0

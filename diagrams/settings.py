@@ -17,7 +17,7 @@ from cotransport.systems.arbiter import ArbiterSettings
 from cotransport.systems.arm import CapabilityCache, Ur5eMount
 from cotransport.systems.humans import HumanTask
 from cotransport.systems.interfaces import ArmLimits, TransportTask
-from cotransport.systems.model import Obstacle, ObstacleSet, RigidBodyParameters
+from cotransport.systems.model import MAX_STEP_S, Obstacle, ObstacleSet, RigidBodyParameters
 from cotransport.systems.mpc import MpcSettings
 
 
@@ -65,6 +65,12 @@ def ur5e_mount(scenario) -> Ur5eMount:
     return Ur5eMount(tuple(r.base.xyz), tuple(r.base.rpy_deg), tuple(r.grasp_offset_O), tuple(r.grasp_rpy_deg))
 
 
+def fine_period(scenario) -> float:
+    """The fastest controller's period, s: the safety filter's (Ts without one)."""
+    Ts = scenario.controller.time_step
+    return min(Ts, scenario.controller.safety_filter.period_s(Ts))
+
+
 def transport_task(scenario) -> TransportTask:
     """The task the arm, the safety filter, the arbiter and the MPC are built for."""
     return TransportTask(
@@ -72,7 +78,8 @@ def transport_task(scenario) -> TransportTask:
         start=scenario.start_state, target=scenario.target_state, half_size=half_size(scenario),
         u_r_max=robot_wrench_limits(scenario), u_h_max=human_wrench_limits(scenario),
         obstacles=obstacle_set(scenario), mount=ur5e_mount(scenario),
-        human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float), simulate_arm=scenario.robot.simulate_arm)
+        human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float), simulate_arm=scenario.robot.simulate_arm,
+        fine_period_s=fine_period(scenario), max_step_s=MAX_STEP_S / max(1, int(scenario.simulation.integration_substeps)))
 
 
 # What the UR5e's joints certified, per task: the builder's and the guarantee's.

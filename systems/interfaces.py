@@ -50,6 +50,15 @@ class TransportTask:
     mount: "Ur5eMount"  # where the UR5e stands and how it holds the object
     human_grasp_O: np.ndarray  # (3,) the human's grasp point in O, m
     simulate_arm: bool = True  # run the kinematic arm (the dynamic arm always runs)
+    # The fastest controller's period, s (a whole fraction of Ts; None: Ts):
+    # the wrenches on the object are held over it, and the object steps at it.
+    fine_period_s: float | None = None
+    max_step_s: float = 0.002  # the object's integration steps, s, at most (its step's accuracy: docs/architecture.md)
+
+    @property
+    def step_period_s(self) -> float:
+        """How often the object's inputs may change, s (``fine_period_s``, else Ts)."""
+        return self.time_step_s if self.fine_period_s is None else self.fine_period_s
 
     def robot_known(self, with_workspace: bool) -> ObstacleSet:
         """C_r, and the faces of the workspace X as walls if ``with_workspace``."""
@@ -170,6 +179,7 @@ class FilterStep(typing.Protocol):
 
     u_h_max: np.ndarray  # (6,) the human wrench it certifies against: the arm drives its model with no more
     status_size: int  # entries of its status (SafetyStatus)
+    period_s: float  # the period it decides at, s
 
     def initial_memory(self) -> np.ndarray:
         """What it keeps from period to period, before the first (a vector)."""

@@ -131,6 +131,6 @@ def test_the_documented_defaults_are_the_ones_in_force():
     # The latch's default is the one in force with the safety layer (no field overrides it).
     assert arbiter.safe_stop_latch is c.arbiter.safe_stop_latch is False
     assert arbiter.release == c.arbiter.release and arbiter.opposition == c.arbiter.opposition
-    safety = diagram.GetSubsystemByName("safety_filter").settings
-    assert safety.time_step_s == c.safety_filter.time_step_s and safety.margin == c.safety_filter.margin_m
+    safety = diagram.GetSubsystemByName("object").decision  # the filter's step, run in the object's update
+    assert safety.period_s == c.safety_filter.time_step_s and safety.settings.geometry.margin == c.safety_filter.margin_m
     assert mpc_settings(scenario).horizon == mpc.horizon == c.mpc.horizon

@@ -1,5 +1,6 @@
 """The carried object and the world it moves in: the paper's 12-state rigid
-body (:class:`ObjectDynamics`, equation (1)), its Z-Y-X rotations, the
+body (:class:`ObjectDynamics`, equation (1), and :class:`DiscreteObjectDynamics`,
+the simulated object: its zero-order-hold step), its Z-Y-X rotations, the
 obstacles and the workspace, the exact signed distance of the object to them,
 the sample-and-hold of S at the ticks, and the compiled twins of the
 rotation and of the RK4 step (``kernels.py``).
@@ -16,6 +17,7 @@ and one compiled implementation for jitted callers (``kernels.py``:
 bit (``tests/test_rotations.py``).
 """
 
+from cotransport.systems.model.discrete_object import MAX_STEP_S, DiscreteObjectDynamics, ObjectModel, object_model
 from cotransport.systems.model.kernels import rk4_with_jacobians, rotation_and_partials, rotation_matrix
 from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES, ObjectDynamics, ObjectState,
                                                        RigidBodyParameters, Wrench, cross3, discrete_step,
@@ -27,7 +29,8 @@ from cotransport.systems.model.rotations import rotation_matrices, rotation_matr
 from cotransport.systems.model.sampler import SampleAndHold
 from cotransport.systems.model.signed_distance import box_box_separation, signed_distances, wall_signed_distances
 
-__all__ = ["STATE_NAMES", "WRENCH_NAMES", "ObjectDynamics", "ObjectState", "Obstacle", "ObstacleSet",
+__all__ = ["MAX_STEP_S", "STATE_NAMES", "WRENCH_NAMES", "DiscreteObjectDynamics", "ObjectDynamics", "ObjectModel", "ObjectState",
+           "Obstacle", "ObstacleSet", "object_model",
            "RigidBodyParameters", "SampleAndHold", "Wrench", "box_box_separation", "box_corners",
            "box_separation_and_gradient", "cross3", "discrete_step", "discrete_step_with_jacobians",
            "object_box_penetration", "object_box_penetrations", "object_surface_points", "rk4_with_jacobians",

@@ -10,6 +10,14 @@ itself checked against AutoDiffXd), written per sample with explicit loops.
 The planner linearises with them, the dynamic arm's admittance steps its
 virtual object with them. Tested against the numpy reference
 (``tests/test_mpc.py``; the rotations bit for bit, ``tests/test_rotations.py``).
+
+:func:`object_step` is the simulated object's zero-order-hold step: RK4 with
+both wrenches held, on the model vector ``ObjectModel``
+(:mod:`cotransport.systems.model.discrete_object`: mass, inertia, gravity, and
+an admittance's virtual mass and inertia, damping and wrist low-pass; with
+those zero, equation (1) as :func:`cotransport.systems.model.object_dynamics.continuous_dynamics`
+computes it) and a state of 12 entries, or 18 with the admittance's low-passed
+wrist wrench (docs/architecture.md, *Timing*).
 """
 
 from __future__ import annotations
@@ -152,3 +160,100 @@ def rk4_with_jacobians(S, u, h, mass, J, gravity):
         Ax[m] = eye + (h / 6.0) * (dkx[0] + 2.0 * dkx[1] + 2.0 * dkx[2] + dkx[3])
         Bx[m] = (h / 6.0) * (dku[0] + 2.0 * dku[1] + 2.0 * dku[2] + dku[3])
     return out, Ax, Bx
+
+
+# The entries of the object's model vector (discrete_object.ObjectModel), in order.
+MODEL_MASS, MODEL_INERTIA, MODEL_GRAVITY = 0, 1, 4
+MODEL_VIRTUAL_MASS, MODEL_VIRTUAL_INERTIA, MODEL_DAMPING, MODEL_ROTATIONAL_DAMPING, MODEL_LOWPASS = 7, 8, 11, 12, 13
+MODEL_SIZE = 14
+# object_dynamics' bound: within ~0.5 degree of pitch = +-90 degrees the Euler rates blow up.
+MIN_COS_PITCH = 1e-2
+STEP_OK, STEP_SINGULAR, STEP_NOT_FINITE = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def _object_derivative(x, u_h, u_r, model, R, dR, f):
+    """dx/dt of the object (equation (1), with the admittance's terms of the
+    model vector) into f; returns STEP_OK, or why the Euler rates are not
+    defined at x."""
+    roll, pitch, yaw = x[3], x[4], x[5]
+    if not np.isfinite(pitch):
+        return STEP_NOT_FINITE
+    cp = np.cos(pitch)
+    if abs(cp) < MIN_COS_PITCH:
+        return STEP_SINGULAR
+    rotation_and_partials(roll, pitch, yaw, R, dR)
+    m = model[MODEL_MASS]
+    total = m + model[MODEL_VIRTUAL_MASS]
+    share = m / total  # 1 without a virtual mass: equation (1)'s F / m + g exactly
+    admittance = x.shape[0] == 18
+    v0, v1, v2 = x[6], x[7], x[8]
+    wx, wy, wz = x[9], x[10], x[11]
+    # The force (W) and torque (B) that drive the object: the human's, or the
+    # wrist's low-passed reading under an admittance.
+    d = x[12:18] if admittance else u_h
+    a0 = (d[0] + u_r[0]) / total + model[MODEL_GRAVITY] * share
+    a1 = (d[1] + u_r[1]) / total + model[MODEL_GRAVITY + 1] * share
+    a2 = (d[2] + u_r[2]) / total + model[MODEL_GRAVITY + 2] * share
+    cr, sr = np.cos(roll), np.sin(roll)
+    tp = np.sin(pitch) / cp
+    for i in range(3):
+        f[i] = R[i, 0] * v0 + R[i, 1] * v1 + R[i, 2] * v2
+    f[3] = wx + tp * (sr * wy + cr * wz)
+    f[4] = cr * wy - sr * wz
+    f[5] = (sr * wy + cr * wz) / cp
+    damping = model[MODEL_DAMPING] / total  # -D v_W / M in body axes: -D v_B / M
+    f[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * v2 - wz * v1) - damping * v0
+    f[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * v0 - wx * v2) - damping * v1
+    f[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * v1 - wy * v0) - damping * v2
+    Jx, Jy, Jz = model[MODEL_INERTIA], model[MODEL_INERTIA + 1], model[MODEL_INERTIA + 2]
+    Jw0, Jw1, Jw2 = Jx * wx, Jy * wy, Jz * wz
+    Dr = model[MODEL_ROTATIONAL_DAMPING]
+    f[9] = (d[3] + u_r[3] - Dr * wx - (wy * Jw2 - wz * Jw1)) / (Jx + model[MODEL_VIRTUAL_INERTIA])
+    f[10] = (d[4] + u_r[4] - Dr * wy - (wz * Jw0 - wx * Jw2)) / (Jy + model[MODEL_VIRTUAL_INERTIA + 1])
+    f[11] = (d[5] + u_r[5] - Dr * wz - (wx * Jw1 - wy * Jw0)) / (Jz + model[MODEL_VIRTUAL_INERTIA + 2])
+    if admittance:
+        # The wrist reads u^h - m a_W (force, W) and tau^h - J w' (torque, B);
+        # its low-pass has the time constant tau.
+        tau = model[MODEL_LOWPASS]
+        a_W = np.empty(3)
+        for i in range(3):  # a_W = R (v' + w x v)
+            a_W[i] = R[i, 0] * (f[6] + (wy * v2 - wz * v1)) + R[i, 1] * (f[7] + (wz * v0 - wx * v2)) \
+                + R[i, 2] * (f[8] + (wx * v1 - wy * v0))
+        for i in range(3):
+            f[12 + i] = (u_h[i] - m * a_W[i] - x[12 + i]) / tau
+        f[15] = (u_h[3] - Jx * f[9] - x[15]) / tau
+        f[16] = (u_h[4] - Jy * f[10] - x[16]) / tau
+        f[17] = (u_h[5] - Jz * f[11] - x[17]) / tau
+    return STEP_OK
+
+
+@numba.njit(cache=True)
+def object_step(stored, u_h, u_r, h, steps, model):
+    """The object h s after its last tick, with u^h and u^r held (zero-order
+    hold): RK4 in ``steps`` equal steps. ``stored`` is [x (n), t]: the state
+    at the tick, then its time. Returns ([x_next, t + h], status, pitch):
+    STEP_OK, or the status and the pitch of the stage where the Euler rates
+    are not defined (x_next is then x)."""
+    n = stored.shape[0] - 1
+    R = np.empty((3, 3))
+    dR = np.empty((3, 3, 3))
+    k = np.empty((4, n))
+    stage = np.empty(n)
+    y = stored.copy()
+    dt = h / steps
+    for _ in range(steps):
+        for s in range(4):
+            if s == 0:
+                stage[:] = y[:n]
+            else:
+                scale = dt if s == 3 else 0.5 * dt
+                for i in range(n):
+                    stage[i] = y[i] + scale * k[s - 1, i]
+            status = _object_derivative(stage, u_h, u_r, model, R, dR, k[s])
+            if status != STEP_OK:
+                return stored.copy(), status, stage[4]
+        for i in range(n):
+            y[i] = y[i] + (dt / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+    y[n] = stored[n] + h
+    return y, STEP_OK, y[4]
