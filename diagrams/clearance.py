@@ -27,8 +27,8 @@ import dataclasses as dc
 
 import numpy as np
 
-from cotransport.systems.model import (Obstacle, box_box_separation, rotation_matrices, separating_axis_gaps,
-                                       wall_signed_distances)
+from cotransport.systems.model import (Obstacle, ObstacleSet, box_separations, pose_rotations, rotation_matrices,
+                                       sat_gaps, wall_distances)
 
 RESOLUTION_M = 1e-4  # between samples, no contact or minimum hides by more than half of this
 EXACT_BAND_M = 0.05  # boxes: exact within this of the smallest value, the SAT lower bound beyond
@@ -103,7 +103,6 @@ class _Measure:
     fast each can change."""
 
     def __init__(self, obstacles, half, lower, upper):
-        from cotransport.systems.model import ObstacleSet
         self.obstacles, self.half = obstacles, half
         self.faces = ObstacleSet([], lower, upper).workspace_walls()
         self.rho = float(np.linalg.norm(half))  # the half-diagonal: no point is farther from the centre
@@ -111,43 +110,44 @@ class _Measure:
     def __call__(self, S: np.ndarray, smallest) -> np.ndarray:
         """(n, k + 6) for poses S (n, 12); ``smallest``: per column, the value the
         exact band of a box is measured from (None: from S's own)."""
+        S = np.ascontiguousarray(S, float)
+        R = pose_rotations(S)
         out = np.empty((len(S), len(self.obstacles) + len(self.faces)))
         for j, o in enumerate(self.obstacles):
-            out[:, j] = (_box_values(S, self.half, o, None if smallest is None else smallest[j])
-                         if o.kind == "box" else wall_signed_distances(S, self.half, o))
+            out[:, j] = (_box_values(S, R, self.half, o, None if smallest is None else smallest[j])
+                         if o.kind == "box" else wall_distances(S, R, self.half, o.point, o.normal))
         for j, face in enumerate(self.faces):
-            out[:, len(self.obstacles) + j] = wall_signed_distances(S, self.half, face)
+            out[:, len(self.obstacles) + j] = wall_distances(S, R, self.half, face.point, face.normal)
         return out
 
     def rates(self, S: np.ndarray) -> np.ndarray:
         """(n, k + 6) bounds on each column's rate of change at S: the fastest
         point of the object, |v| + rho |w|, or for a plane of normal n its
         speed along n, |n·v| + rho |w|."""
-        v_W = np.einsum("nij,nj->ni", rotation_matrices(S[:, 3:6]), S[:, 6:9])
+        v_W = np.einsum("nij,nj->ni", pose_rotations(np.ascontiguousarray(S, float)), S[:, 6:9])
         spin = self.rho * np.linalg.norm(S[:, 9:12], axis=1)
         columns = [np.linalg.norm(v_W, axis=1) + spin if o.kind == "box" else np.abs(v_W @ o.normal) + spin
                    for o in list(self.obstacles) + self.faces]
         return np.column_stack(columns) if columns else np.zeros((len(S), 0))
 
 
-def _box_values(S: np.ndarray, half, o: Obstacle, smallest) -> np.ndarray:
-    """Signed distances to box o: exact wherever the separating-axis lower
-    bound is within EXACT_BAND_M of the smallest value (given, or that of the
-    pose with the smallest bound), the bound elsewhere."""
+def _box_values(S: np.ndarray, R: np.ndarray, half, o: Obstacle, smallest) -> np.ndarray:
+    """Signed distances to box o at poses S (rotations R): exact wherever the
+    separating-axis lower bound is within EXACT_BAND_M of the smallest value
+    (given, or that of the pose with the smallest bound), the bound elsewhere."""
     if not len(S):
         return np.zeros(0)
-    R = rotation_matrices(S[:, 3:6])
-    gap = separating_axis_gaps(S, R, half, o)[0]
+    gap = sat_gaps(S, R, half, o.center, o.half_size)
     value = gap.copy()
     apart = gap > 0.0
     if smallest is None:
         first = int(np.argmin(gap))
         if apart[first]:
-            value[first] = box_box_separation(S[first:first + 1, 0:3], R[first:first + 1], half, o)[0]
+            value[first] = box_separations(S[[first], 0:3], R[[first]], half, o.center, o.half_size)[0]
         smallest = value[first]
     exact = apart & (gap <= smallest + EXACT_BAND_M)
     if np.any(exact):
-        value[exact] = box_box_separation(S[exact, 0:3], R[exact], half, o)
+        value[exact] = box_separations(S[exact, 0:3], R[exact], half, o.center, o.half_size)
     return value
 
 

@@ -155,3 +155,24 @@ def test_interpolation_is_exact_for_a_constant_world_force():
     s = np.linspace(0, 1, 7)
     expected = S0[0:3] + np.outer(s * dt, v0) + 0.5 * np.outer((s * dt) ** 2, acc)
     np.testing.assert_allclose(interpolate_states(S0, S1, dt, s)[:, 0:3], expected, atol=1e-14)
+
+
+def test_the_compiled_distances_are_the_numpy_ones():
+    """distance_kernels (the run's clearance measures with them) against the
+    numpy forms, on poses apart from, touching and inside the crate."""
+    from cotransport.systems.model import box_separations, pose_rotations, sat_gaps, wall_distances
+    from cotransport.systems.model.obstacles import separating_axis_gaps
+    from cotransport.systems.model.rotations import rotation_matrices
+    from cotransport.systems.model.signed_distance import box_box_separation
+    S = _random_poses(3000, 7, CRATE.center, spread=0.4)
+    R = pose_rotations(S)
+    np.testing.assert_array_equal(R, rotation_matrices(S[:, 3:6]))
+    gap = sat_gaps(S, R, HALF, CRATE.center, CRATE.half_size)
+    np.testing.assert_allclose(gap, separating_axis_gaps(S, R, HALF, CRATE)[0], rtol=0, atol=1e-12)
+    apart = gap > 0
+    assert 300 < apart.sum() < 2900  # both sides of contact
+    np.testing.assert_allclose(box_separations(S[apart, 0:3], R[apart], HALF, CRATE.center, CRATE.half_size),
+                               box_box_separation(S[apart, 0:3], R[apart], HALF, CRATE), rtol=0, atol=1e-12)
+    wall = Obstacle("wall", "wall", "robot", point=np.array([0.0, -0.2, 0.0]), normal=np.array([0.6, -0.8, 0.0]))
+    np.testing.assert_allclose(wall_distances(S, R, HALF, wall.point, wall.normal),
+                               wall_signed_distances(S, HALF, wall), rtol=0, atol=1e-12)
