@@ -280,11 +280,10 @@ def _assemble_log(loggers, outputs, context) -> dict:
         t_in, data = t_in[keep_in], data[:, keep_in]
         shifted = np.full((data.shape[0], len(times)), np.nan)
         # The held signal sampled at t_{k+1} is the one that acted over [t_k, t_{k+1}).
-        index = {round(t, 9): k for k, t in enumerate(t_in)}
-        for k, t in enumerate(times[:-1]):
-            j = index.get(round(times[k + 1], 9))
-            if j is not None:
-                shifted[:, k] = data[:, j]
+        keys, wanted = np.round(t_in, 9), np.round(times[1:], 9)
+        j = np.minimum(np.searchsorted(keys, wanted), max(len(keys) - 1, 0))
+        found = np.flatnonzero(keys[j] == wanted) if len(keys) else np.zeros(0, int)
+        shifted[:, found] = data[:, j[found]]
         if len(times) > 1:
             shifted[:, -1] = shifted[:, -2]
         for i, column in enumerate(logged.columns):
@@ -296,10 +295,10 @@ def write_log(log: dict, path) -> None:
     """A log (column name -> array) as CSV, 9 significant digits."""
     columns = list(log)
     with Path(path).open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        for row in zip(*(log[c] for c in columns)):
-            writer.writerow([f"{v:.9g}" for v in row])
+        csv.writer(f).writerow(columns)
+        if len(log[columns[0]]):
+            np.savetxt(f, np.column_stack([np.asarray(log[c], float) for c in columns]), fmt="%.9g", delimiter=",",
+                       newline="\r\n")  # csv.writer's line ends
 
 
 def write_run(result: RunResult, out_dir, meshcat=None) -> dict:
