@@ -20,7 +20,8 @@ bit (``tests/test_rotations.py``).
 from cotransport.systems.model.distance_kernels import box_separations, pose_rotations, sat_gaps, wall_distances
 from cotransport.systems.model.discrete_object import MAX_STEP_S, DiscreteObjectDynamics, ObjectModel, object_model
 from cotransport.systems.model.kernels import rk4_with_jacobians, rotation_and_partials, rotation_matrix
-from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES, ObjectDynamics, ObjectState,
+from cotransport.systems.model import object_dynamics
+from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES, ObjectState,
                                                        RigidBodyParameters, Wrench, cross3, discrete_step,
                                                        discrete_step_with_jacobians)
 from cotransport.systems.model.obstacles import (Obstacle, ObstacleSet, box_corners, box_separation_and_gradient,
@@ -38,3 +39,10 @@ __all__ = ["MAX_STEP_S", "STATE_NAMES", "WRENCH_NAMES", "DiscreteObjectDynamics"
            "rk4_with_jacobians", "rotation_and_partials", "rotation_matrices",
            "rotation_matrices_and_partials", "rotation_matrix", "rotation_matrix_WB", "route_over_boxes",
            "sat_gaps", "separating_axis_gaps", "signed_distances", "wall_distances", "wall_signed_distances"]
+
+
+def __getattr__(name: str):
+    """ObjectDynamics on first use (object_dynamics' ``__getattr__`` says why)."""
+    if name == "ObjectDynamics":
+        return object_dynamics.ObjectDynamics
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

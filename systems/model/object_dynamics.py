@@ -42,6 +42,7 @@ planner uses this very function (and its exact Jacobian,
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -262,7 +263,8 @@ def discrete_step_with_jacobians(S: np.ndarray, u: np.ndarray, time_step: float,
     return x, Ax, Bx
 
 
-@TemplateSystem.define("ObjectDynamics_", T_list=[float, AutoDiffXd, Expression])
+# scope: this module (else pydrake looks it up with inspect.stack()).
+@TemplateSystem.define("ObjectDynamics_", T_list=[float, AutoDiffXd, Expression], scope=sys.modules[__name__])
 def ObjectDynamics_(T):
 
     class Impl(LeafSystem_[T]):
@@ -310,4 +312,11 @@ def ObjectDynamics_(T):
     return Impl
 
 
-ObjectDynamics = ObjectDynamics_[None]
+def __getattr__(name: str):
+    """``ObjectDynamics``, the float instantiation, made on first use (PEP 562):
+    instantiating a TemplateSystem has pydrake look its module up with
+    inspect.stack(), a sixth of a second at import, which a run of the
+    discrete object (DiscreteObjectDynamics) need not pay."""
+    if name == "ObjectDynamics":
+        return ObjectDynamics_[None]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
