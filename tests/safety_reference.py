@@ -367,3 +367,39 @@ def decide(settings, S, nominal, previous: Certificate | None) -> Decision:
 def planned_motion(rates, nominal_acceleration, lookahead: float = _LOOKAHEAD_S) -> np.ndarray:
     """Where the policy's wrench would take the centre within the lookahead, m."""
     return rates[0:3] * lookahead + 0.5 * nominal_acceleration[0:3] * lookahead ** 2
+
+
+def width_suffices(W, a_lo, a_hi, delta, T, speeds) -> bool:
+    """The corridor's width test in numpy (certificate_kernels.width_suffices is its compiled form)."""
+    b_U, b_L = -a_lo - delta, a_hi - delta
+    for bu, bl in ((b_U, b_L), (b_L, b_U)):
+        s = speeds[speeds ** 2 / (2 * bu) <= W]
+        stop = s ** 2 / (2 * bu)
+        fu = max_approach_acceleration(np.maximum(stop, 0.0), s, bu, T)
+        fl = max_approach_acceleration(W - stop, -s, bl, T)
+        if np.any(fu + fl < 2 * delta - 1e-9):
+            return False
+        fu = max_approach_acceleration(np.full_like(s, W), s, bu, T)
+        fl = max_approach_acceleration(np.zeros_like(s), -s, bl, T)
+        if np.any(fu + fl < 2 * delta - 1e-9):
+            return False
+    return True
+
+
+def corridor_min_width(a_lo, a_hi, delta, T, c) -> float:
+    """corridor.corridor_min_width by the numpy width test."""
+    if not (-a_lo - delta > 0 and a_hi - delta > 0):
+        return np.inf
+    speeds = np.linspace(0.0, c if np.isfinite(c) else 10.0, 2001)
+    low, high = 0.0, 1e-3
+    while not width_suffices(high, a_lo, a_hi, delta, T, speeds):
+        low, high = high, 2 * high
+        if high > 1e3:
+            return np.inf
+    for _ in range(44):
+        middle = 0.5 * (low + high)
+        if width_suffices(middle, a_lo, a_hi, delta, T, speeds):
+            high = middle
+        else:
+            low = middle
+    return 1.02 * high

@@ -160,3 +160,19 @@ def test_the_closed_form_approach_limit_is_the_largest_that_keeps_the_barrier():
 
 def test_a_human_stronger_than_the_robot_has_no_corridor():
     assert corridor_min_width(-10.0, 10.0, 10.0, 0.002, 0.577) == np.inf
+
+
+def test_the_compiled_minimum_width_is_the_numpy_one():
+    """corridor_min_width's compiled bisection gives the numpy test's widths
+    bit for bit: the default box's six axes, and drawn ones."""
+    from safety_reference import corridor_min_width as numpy_min_width
+    from cotransport.systems.safety.certificate import make_axes
+    axes = make_axes(10.0, (0.083, 0.308, 0.375), (0.0, 0.0, 0.0), np.array([100.0] * 3 + [15.0] * 3),
+                     np.array([70.0] * 3 + [10.0] * 3), 0.002, 1.0, 1.0, 0.015)
+    cases = [(float(axes.lo[i]), float(axes.hi[i]), float(axes.delta[i]), 0.002, float(axes.speed[i])) for i in range(6)]
+    rng = np.random.default_rng(5)
+    for _ in range(12):
+        a, delta = rng.uniform(5, 200), rng.uniform(1, 150)
+        cases.append((-a, a * rng.uniform(0.8, 1.2), delta, float(rng.choice([0.002, 0.005])), rng.uniform(0.2, 2)))
+    for case in cases:
+        assert corridor_min_width.__wrapped__(*case) == numpy_min_width(*case), case

@@ -196,3 +196,40 @@ def holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi
         if not max(abs(phi[0, j]), abs(phi[1, j])) <= phi_max + TOLERANCE:
             return False
     return tilt_reach(R_ref, phi) <= max_tilt + TOLERANCE
+
+
+@numba.njit(cache=True)
+def width_suffices(W, a_lo, a_hi, delta, T, speeds):
+    """corridor's test of a corridor W wide (the extreme gap splits at each
+    speed of the grid, approaching either face), compiled: whether every
+    state with both barriers >= 0 has a non-empty interval."""
+    b_U, b_L = -a_lo - delta, a_hi - delta
+    for side in range(2):
+        bu, bl = (b_U, b_L) if side == 0 else (b_L, b_U)
+        for s in speeds:
+            stop = s * s / (2 * bu)
+            if not stop <= W:
+                continue
+            if max_approach(max(stop, 0.0), s, bu, T) + max_approach(W - stop, -s, bl, T) < 2 * delta - 1e-9:
+                return False
+            if max_approach(W, s, bu, T) + max_approach(0.0, -s, bl, T) < 2 * delta - 1e-9:
+                return False
+    return True
+
+
+@numba.njit(cache=True)
+def min_width_bracket(a_lo, a_hi, delta, T, speeds):
+    """The bisection of corridor.corridor_min_width (before its safety
+    factor): the narrowest W on the speeds' grid, inf above 1 km."""
+    low, high = 0.0, 1e-3
+    while not width_suffices(high, a_lo, a_hi, delta, T, speeds):
+        low, high = high, 2 * high
+        if high > 1e3:
+            return np.inf
+    for _ in range(44):  # to 1e-13 of the bracket
+        middle = 0.5 * (low + high)
+        if width_suffices(middle, a_lo, a_hi, delta, T, speeds):
+            high = middle
+        else:
+            low = middle
+    return high

@@ -29,6 +29,8 @@ import functools
 
 import numpy as np
 
+from cotransport.systems.safety.certificate_kernels import min_width_bracket
+
 # Relative safety factor on the computed minimum width (the bisection's
 # resolution and the grid over speeds are far finer: see corridor_min_width).
 _WIDTH_FACTOR = 1.02
@@ -85,26 +87,6 @@ def min_speed_bound(a_lo, a_hi, delta, T) -> float:
     return float((delta + max(-a_lo, a_hi)) * T)
 
 
-def _width_suffices(W, a_lo, a_hi, delta, T, c, speeds) -> bool:
-    """Whether every state of a corridor W wide with both barriers >= 0 and
-    |v| <= c has a non-empty interval (the two extreme gap splits at each
-    speed, which suffice: the interval's width is concave in the split)."""
-    b_U, b_L = -a_lo - delta, a_hi - delta
-    for sign, bu, bl in ((1.0, b_U, b_L), (-1.0, b_L, b_U)):
-        # Approaching one face (call it U) at s >= 0: both faces' extremes.
-        s = speeds[speeds ** 2 / (2 * bu) <= W]
-        stop = s ** 2 / (2 * bu)
-        fu = max_approach_acceleration(np.maximum(stop, 0.0), s, bu, T)
-        fl = max_approach_acceleration(W - stop, -s, bl, T)
-        if np.any(fu + fl < 2 * delta - 1e-9):
-            return False
-        fu = max_approach_acceleration(np.full_like(s, W), s, bu, T)
-        fl = max_approach_acceleration(np.zeros_like(s), -s, bl, T)
-        if np.any(fu + fl < 2 * delta - 1e-9):
-            return False
-    return True
-
-
 @functools.lru_cache(maxsize=4096)
 def corridor_min_width(a_lo: float, a_hi: float, delta: float, T: float, c: float) -> float:
     """The narrowest corridor in which the faces' rows are never in conflict
@@ -112,16 +94,8 @@ def corridor_min_width(a_lo: float, a_hi: float, delta: float, T: float, c: floa
     2 % safety factor; inf when the robot cannot out-brake the disturbance."""
     if not (-a_lo - delta > 0 and a_hi - delta > 0):
         return np.inf
+    # The states checked: both faces' extreme gap splits at each speed of the
+    # grid, approaching either face (which suffice: the interval's width is
+    # concave in the split), by bisection (compiled: certificate_kernels).
     speeds = np.linspace(0.0, c if np.isfinite(c) else 10.0, 2001)
-    low, high = 0.0, 1e-3
-    while not _width_suffices(high, a_lo, a_hi, delta, T, c, speeds):
-        low, high = high, 2 * high
-        if high > 1e3:
-            return np.inf
-    for _ in range(44):  # to 1e-13 of the bracket
-        middle = 0.5 * (low + high)
-        if _width_suffices(middle, a_lo, a_hi, delta, T, c, speeds):
-            high = middle
-        else:
-            low = middle
-    return _WIDTH_FACTOR * high
+    return _WIDTH_FACTOR * min_width_bracket(float(a_lo), float(a_hi), float(delta), float(T), speeds)
