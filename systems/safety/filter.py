@@ -395,17 +395,12 @@ class Decision:
 def decide(settings: FilterSettings, S, nominal, previous: Certificate | None) -> Decision:
     """One period of the filter at state S for the policy's wrench ``nominal``
     (see the module doc), given the certificate of the last period."""
-    k = len(settings.geometry.box_centres)
-    if previous is None:
-        prev = (np.zeros((2, 3)), np.eye(3), np.zeros((2, 3)), np.zeros((k, 3)), False)
-    else:
-        prev = (np.array([previous.lower, previous.upper]), previous.R_ref,
-                np.array([previous.phi_lower, previous.phi_upper]), previous.separations, True)
-    wrench, status, box, R_ref, phi, sep, held = kernels.decide(
-        np.asarray(S, float), np.asarray(nominal, float), *prev, *settings.decide_arguments)
-    certificate = Certificate(box[0].copy(), box[1].copy(), R_ref.copy(), phi[0].copy(), phi[1].copy(),
-                              sep.copy()) if held else None
-    return Decision(wrench, status, certificate)
+    boxes = len(settings.geometry.box_centres)
+    memory = pack(previous, boxes)
+    memory.flags.writeable = False  # as a Context's state: one compiled signature to load, not two
+    wrench, status, memory = kernels.decide_packed(np.asarray(S, float), np.asarray(nominal, float), memory,
+                                                   *settings.decide_arguments)
+    return Decision(wrench, status, unpack(memory, boxes))
 
 
 def pack(certificate: Certificate | None, boxes: int) -> np.ndarray:
