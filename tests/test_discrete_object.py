@@ -7,8 +7,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from scipy.integrate import solve_ivp
 
-from cotransport.systems.model import DiscreteObjectDynamics, ObjectModel, object_model
-from cotransport.systems.model.kernels import STEP_OK, object_step
+from cotransport.systems.model import (DiscreteObjectDynamics, ObjectModel, admittance_model, model_problems,
+                                      object_model)
+from cotransport.systems.model.kernels import STEP_BAD_MODEL, STEP_OK, object_step
 from cotransport.systems.model.object_dynamics import (EulerSingularityError, RigidBodyParameters,
                                                        continuous_dynamics, discrete_step)
 
@@ -79,36 +80,134 @@ def test_equation_one_model_is_the_planners_rk4():
                                    discrete_step(S, u_h + u_r, 0.05, params, substeps=3), rtol=0, atol=1e-13)
 
 
-def _admittance_rhs(x, u_h, u_r, m, J, Mv, Jv, D, Dr, tau):
-    """The admittance of issue #28, written out independently: (M_v + m) a_W
-    = F_lp + F_r - D v_W, (J + J_v) w' = tau_lp + tau_r - D_r w - w x J w, and
-    the low-pass of the wrist's reading u^h - m a_W (tau^h - J w')."""
+def _admittance_rhs(x, u_h, u_r, m, J, Mv, Jv, D, Dr, tau, c):
+    """The arm's admittance holding the object, written out independently: the
+    wrist reads the object's push on the flange less the driver's share c of
+    its inertial terms, r = [u^h - (1 - c) m a_W, tau^h - (1 - c)(J w' + w x J w)],
+    low-passed to z; the arm's virtual body moves as M_v a_W = z_F + u^r - D v_W,
+    J_v w' + w x J_v w = z_tau + tau^r - D_r w."""
     from cotransport.systems.model.rotations import rotation_matrix_WB
     rpy, v, w, F_lp, T_lp = x[3:6], x[6:9], x[9:12], x[12:15], x[15:18]
     R = rotation_matrix_WB(rpy)
-    a_W = (F_lp + u_r[0:3] - D * (R @ v)) / (m + Mv)
-    w_dot = (T_lp + u_r[3:6] - Dr * w - np.cross(w, J * w)) / (J + Jv)
+    a_W = (F_lp + u_r[0:3] - D * (R @ v)) / Mv
+    w_dot = (T_lp + u_r[3:6] - Dr * w - np.cross(w, Jv * w)) / Jv
     S_dot = continuous_dynamics(x[0:12], np.zeros(6), PARAMS)  # the kinematics
     S_dot[6:9] = R.T @ a_W - np.cross(w, v)
     S_dot[9:12] = w_dot
-    return np.concatenate([S_dot, (u_h[0:3] - m * a_W - F_lp) / tau, (u_h[3:6] - J * w_dot - T_lp) / tau])
+    reading = np.concatenate([u_h[0:3] - (1 - c) * m * a_W, u_h[3:6] - (1 - c) * (J * w_dot + np.cross(w, J * w))])
+    return np.concatenate([S_dot, (reading - x[12:18]) / tau])
+
+
+def _admittance(Mv=15.0, Jv=(0.3, 0.4, 0.5), D=40.0, Dr=2.0, tau=0.0, c=0.0):
+    model = ObjectModel(object_model(PARAMS).copy())
+    model.virtual_mass, model.damping, model.rotational_damping = Mv, D, Dr
+    model.lowpass_time_constant_s, model.inertial_compensation = tau, c
+    model[8:11] = Jv
+    return model[:]
 
 
 def test_the_admittance_is_a_parameter_change_and_six_states():
     m, J = PARAMS.mass, np.asarray(PARAMS.inertia_diagonal)
-    Mv, Jv, D, Dr, tau = 15.0, np.array([0.3, 0.4, 0.5]), 40.0, 2.0, 0.01
-    model = ObjectModel(object_model(PARAMS).copy())
-    model.virtual_mass, model.damping, model.rotational_damping, model.lowpass_time_constant_s = Mv, D, Dr, tau
-    model[8:11] = Jv
+    Mv, Jv, D, Dr, tau, c = 15.0, np.array([0.3, 0.4, 0.5]), 40.0, 2.0, 0.01, 0.3
+    model = _admittance(Mv, Jv, D, Dr, tau, c)
+    np.testing.assert_array_equal(model, admittance_model(PARAMS, Mv, Jv, D, Dr, tau, c))
     rng = np.random.default_rng(3)
     x0 = np.concatenate([rng.uniform(-0.3, 0.3, 12), rng.normal(size=6) * [5, 5, 5, 0.5, 0.5, 0.5]])
     u_h, u_r = rng.normal(size=6) * [20, 20, 20, 2, 2, 2], rng.normal(size=6) * [20, 20, 20, 2, 2, 2]
     # Fine steps: this checks the model; at 2 ms the 10 ms low-pass's RK4 error is ~1e-5 N.
-    y, status, _ = object_step(np.append(x0, 0.0), u_h, u_r, 0.05, 250, model[:])
-    exact = solve_ivp(lambda t, x: _admittance_rhs(x, u_h, u_r, m, J, Mv, Jv, D, Dr, tau), (0, 0.05), x0,
+    y, status, _ = object_step(np.append(x0, 0.0), u_h, u_r, 0.05, 250, model)
+    exact = solve_ivp(lambda t, x: _admittance_rhs(x, u_h, u_r, m, J, Mv, Jv, D, Dr, tau, c), (0, 0.05), x0,
                       rtol=1e-12, atol=1e-14, method="DOP853").y[:, -1]
     assert status == STEP_OK and np.linalg.norm(y[12:18] - x0[12:18]) > 1.0  # the low-pass moved
     np.testing.assert_allclose(y[:-1], exact, rtol=0, atol=1e-8)
+
+
+def _rigid_body(S0, u, h, mass, inertia, D, Dr):
+    """A free rigid body of this mass and inertia under the held wrench u less
+    the damping -D v_W, -D_r w (equation (1)'s numpy right-hand side), DOP853."""
+    from cotransport.systems.model.rotations import rotation_matrix_WB
+    params = RigidBodyParameters(mass, tuple(inertia))
+
+    def rhs(t, S):
+        damping = np.concatenate([D * (rotation_matrix_WB(S[3:6]) @ S[6:9]), Dr * S[9:12]])
+        return continuous_dynamics(S, u - damping, params)
+
+    return solve_ivp(rhs, (0.0, h), S0, rtol=1e-13, atol=1e-15, method="DOP853").y[:, -1]
+
+
+def _start_and_wrenches(seed):
+    rng = np.random.default_rng(seed)
+    S0 = np.concatenate([rng.uniform(-0.3, 0.3, 6), rng.uniform(-0.5, 0.5, 3), rng.uniform(-1, 1, 3)])
+    return S0, rng.normal(size=6) * [30, 30, 30, 2, 2, 2], rng.normal(size=6) * [30, 30, 30, 2, 2, 2]
+
+
+def test_the_admittance_without_low_pass_or_compensation_is_a_body_of_both_masses():
+    """Reading the object's push unfiltered and uncompensated, M_v a = u^h -
+    m a + u^r - D v: the arm and the object move as one rigid body of mass
+    M_v + m and inertia J_v + J under u^h + u^r - D v (the object's inertia
+    counted once)."""
+    Mv, Jv, D, Dr = 15.0, np.array([0.3, 0.4, 0.5]), 40.0, 2.0
+    J = np.asarray(PARAMS.inertia_diagonal)
+    for seed in range(5):
+        S0, u_h, u_r = _start_and_wrenches(seed)
+        y, status, _ = object_step(np.append(S0, 0.0), u_h, u_r, 0.2, 100, _admittance(Mv, Jv, D, Dr))
+        exact = _rigid_body(S0, u_h + u_r, 0.2, Mv + PARAMS.mass, Jv + J, D, Dr)
+        assert status == STEP_OK and np.linalg.norm(y[6:9] - S0[6:9]) > 0.05  # it accelerated
+        np.testing.assert_allclose(y[:-1], exact, rtol=0, atol=1e-9)
+
+
+def test_the_low_pass_with_a_vanishing_time_constant_is_the_body_of_both_masses():
+    """The wrist's low-pass (18 states) as its cutoff grows, started at its
+    input: it tends to the same body of mass M_v + m, its gap shrinking with
+    the time constant (as tau: 9e-4 at 1 ms, 9e-5 at 0.1 ms). Counting the
+    object's inertia in the virtual body as well would leave a body of
+    M_v + 2 m and J_v + 2 J, 0.1 m/s and 0.2 rad/s off here."""
+    Mv, Jv, D, Dr = 15.0, np.array([0.3, 0.4, 0.5]), 40.0, 2.0
+    m, J = PARAMS.mass, np.asarray(PARAMS.inertia_diagonal)
+    S0, u_h, u_r = _start_and_wrenches(7)
+    exact = _rigid_body(S0, u_h + u_r, 0.2, Mv + m, Jv + J, D, Dr)
+    # The reading at S0 when the low-pass is its input: the body of both masses' accelerations.
+    from cotransport.systems.model.rotations import rotation_matrix_WB
+    R = rotation_matrix_WB(S0[3:6])
+    w = S0[9:12]
+    a_W = (u_h[0:3] + u_r[0:3] - D * (R @ S0[6:9])) / (Mv + m)
+    w_dot = (u_h[3:6] + u_r[3:6] - Dr * w - np.cross(w, (Jv + J) * w)) / (Jv + J)
+    z0 = np.concatenate([u_h[0:3] - m * a_W, u_h[3:6] - (J * w_dot + np.cross(w, J * w))])
+    gaps = []
+    for tau in (1e-3, 1e-4):
+        y, status, _ = object_step(np.concatenate([S0, z0, [0.0]]), u_h, u_r, 0.2, int(0.2 / (tau / 10)),
+                                   _admittance(Mv, Jv, D, Dr, tau=tau))
+        assert status == STEP_OK
+        gaps.append(np.abs(y[0:12] - exact).max())
+    assert gaps[1] < 2e-4 and 5 < gaps[0] / gaps[1] < 20, gaps
+
+
+def test_a_model_that_is_none_of_the_three_objects_is_refused():
+    admittance = _admittance()
+    lowpass = _admittance(tau=0.01)
+    assert not list(model_problems(object_model(PARAMS), 12))
+    assert not list(model_problems(admittance, 12)) and not list(model_problems(lowpass, 18))
+    bad = {"low-pass without its states": (lowpass, 12), "low-pass states without a time constant": (admittance, 18),
+           "low-pass states without an admittance": (object_model(PARAMS), 18)}
+    for fields, value in ((("inertial_compensation",), 1.5), (("virtual_Jy",), 0.0), (("mass",), -1.0),
+                          (("damping",), -1.0), (("virtual_mass",), -2.0)):
+        model = ObjectModel(admittance.copy())
+        setattr(model, fields[0], value)
+        bad[f"{fields[0]} = {value}"] = (model[:], 12)
+    for name, (model, states) in bad.items():
+        assert list(model_problems(model, states)), name
+        with pytest.raises(ValueError):
+            DiscreteObjectDynamics(model, H, np.zeros(states))
+        assert object_step(np.zeros(states + 1), np.zeros(6), np.zeros(6), H, 1, model)[1] == STEP_BAD_MODEL, name
+    # Set in a Context after the build: the step refuses it with the same reasons.
+    obj = DiscreteObjectDynamics(object_model(PARAMS), H, np.zeros(12))
+    context = obj.CreateDefaultContext()
+    obj.GetInputPort("human_wrench").FixValue(context, np.zeros(6))
+    obj.GetInputPort("robot_wrench").FixValue(context, np.zeros(6))
+    obj.model(context).inertial_compensation = 0.5
+    context.SetTime(H)
+    with pytest.raises(ValueError, match="inertial_compensation"):
+        obj.GetOutputPort("object_state").Eval(context)
 
 
 class _Schedule(LeafSystem):

@@ -18,7 +18,8 @@ bit (``tests/test_rotations.py``).
 """
 
 from cotransport.systems.model.distance_kernels import box_separations, pose_rotations, sat_gaps, wall_distances
-from cotransport.systems.model.discrete_object import MAX_STEP_S, DiscreteObjectDynamics, ObjectModel, object_model
+from cotransport.systems.model.discrete_object import (MAX_STEP_S, DiscreteObjectDynamics, ObjectModel, admittance_model,
+                                                       model_problems, object_model)
 from cotransport.systems.model.kernels import rk4_with_jacobians, rotation_and_partials, rotation_matrix
 from cotransport.systems.model import object_dynamics
 from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES, ObjectState,
@@ -31,14 +32,14 @@ from cotransport.systems.model.rotations import rotation_matrices, rotation_matr
 from cotransport.systems.model.sampler import SampleAndHold
 from cotransport.systems.model.signed_distance import box_box_separation, signed_distances, wall_signed_distances
 
-__all__ = ["MAX_STEP_S", "STATE_NAMES", "WRENCH_NAMES", "DiscreteObjectDynamics", "ObjectDynamics",
-           "ObjectModel", "ObjectState", "Obstacle", "ObstacleSet", "RigidBodyParameters", "SampleAndHold",
-           "Wrench", "box_box_separation", "box_corners", "box_separation_and_gradient", "box_separations",
-           "cross3", "discrete_step", "discrete_step_with_jacobians", "object_box_penetration",
-           "object_box_penetrations", "object_model", "object_surface_points", "pose_rotations",
-           "rk4_with_jacobians", "rotation_and_partials", "rotation_matrices",
-           "rotation_matrices_and_partials", "rotation_matrix", "rotation_matrix_WB", "route_over_boxes",
-           "sat_gaps", "separating_axis_gaps", "signed_distances", "wall_distances", "wall_signed_distances"]
+__all__ = ["DiscreteObjectDynamics", "MAX_STEP_S", "ObjectDynamics", "ObjectModel", "ObjectState", "Obstacle",
+           "ObstacleSet", "RigidBodyParameters", "STATE_NAMES", "SampleAndHold", "WRENCH_NAMES", "Wrench",
+           "admittance_model", "box_box_separation", "box_corners", "box_separation_and_gradient", "box_separations",
+           "cross3", "discrete_step", "discrete_step_with_jacobians", "model_problems", "object_box_penetration",
+           "object_box_penetrations", "object_model", "object_surface_points", "pose_rotations", "rk4_with_jacobians",
+           "rotation_and_partials", "rotation_matrices", "rotation_matrices_and_partials", "rotation_matrix",
+           "rotation_matrix_WB", "route_over_boxes", "sat_gaps", "separating_axis_gaps", "signed_distances",
+           "wall_distances", "wall_signed_distances"]
 
 
 def __getattr__(name: str):

@@ -14,8 +14,11 @@ Ports of :class:`DiscreteObjectDynamics`: ``human_wrench`` (6) and
 forward by the step with the inputs as they stand) out. Given a decision of
 the robot's wrench (a filter's ``FilterStep``), ``robot_wrench`` is the
 policy's, decided on S at every tick and held, and ``applied_robot_wrench``
-(6) and ``status`` (the decision's) are out. The order of a tick, the model
-vector and why the step lives here: ``docs/architecture.md``, *Timing*.
+(6) and ``status`` (the decision's) are out. The model vector
+(:data:`ObjectModel`) also describes the object held by the arm's admittance
+(with the wrist's low-pass, 18 states; ``object_state`` is then x[0:12]),
+which no arm uses yet. The order of a tick, the model vector and why the
+step lives here: ``docs/architecture.md``, *Timing*.
 """
 
 from __future__ import annotations
@@ -28,16 +31,37 @@ from cotransport.systems.model import kernels
 from cotransport.systems.model.object_dynamics import STATE_SIZE, EulerSingularityError, RigidBodyParameters
 
 MODEL_NAMES = ("mass", "Jx", "Jy", "Jz", "gx", "gy", "gz", "virtual_mass", "virtual_Jx", "virtual_Jy", "virtual_Jz",
-               "damping", "rotational_damping", "lowpass_time_constant_s")
+               "damping", "rotational_damping", "lowpass_time_constant_s", "inertial_compensation")
 ObjectModel = namedview("ObjectModel", MODEL_NAMES)
-"""The object's model vector, the step's one parameter (SI units): mass (kg),
-principal inertia (kg·m², body axes), gravity (m/s², W); an admittance's
-virtual mass and inertia added to the object's, its damping of the velocity
-(N·s/m, W) and of the rate (N·m·s/rad, body axes), and the time constant of
-its wrist low-pass (s; used with the 6 low-pass states). Zero virtual terms
-and damping: equation (1)."""
+"""The object's model vector, the step's one parameter (SI units throughout).
 
-ADMITTANCE_STATES = 6  # the low-passed wrist force (W) and torque (O), after S
+* ``mass`` m (kg), ``Jx, Jy, Jz`` J (kg·m², principal, body axes B), ``gx,
+  gy, gz`` g (m/s², world W): the object.
+* ``virtual_mass`` M_v (kg), ``virtual_Jx..Jz`` J_v (kg·m², B): the arm's
+  admittance, a virtual rigid body; ``damping`` D (N·s/m, on v in W),
+  ``rotational_damping`` D_r (N·m·s/rad, on w in B);
+  ``lowpass_time_constant_s`` tau (s) of the wrist reading's first-order
+  low-pass (1 / (2 pi f_c)); ``inertial_compensation`` c in [0, 1], the share
+  of the object's inertial reading the driver removes (0 none, 1 all).
+
+Inputs u^h, u^r: force in W (N), torque in B (N·m), at the centre of mass.
+Three objects, by M_v and the state's size (:func:`model_problems`):
+
+* M_v = 0, 12 states: the object alone, m a_W = u^h + u^r + m g - D v_W,
+  J w' + w x J w = tau^h + tau^r - D_r w (J_v, tau, c zero; with D = D_r = 0
+  equation (1), as :func:`object_model` makes it).
+* M_v > 0, 18 states: the object held rigidly by an arm under admittance
+  control, whose wrist sensor reads the object's push on the flange
+  r = [u^h - (1 - c) m a_W, tau^h - (1 - c)(J w' + w x J w)] (W, B; the
+  weight removed by the driver's payload setting, so g does not enter):
+  M_v a_W = z_F + u^r - D v_W, J_v w' + w x J_v w = z_tau + tau^r - D_r w,
+  z' = (r - z) / tau, z = x[12:18] the low-passed reading (N in W, N·m in B).
+* M_v > 0, 12 states: the same without the low-pass (z = r, tau = 0): a rigid
+  body of mass M_v + (1 - c) m and inertia J_v + (1 - c) J under u^h + u^r
+  less the damping (its D and D_r).
+"""
+
+ADMITTANCE_STATES = 6  # the low-passed wrist force (W) and torque (B), after S
 MAX_STEP_S = 0.002  # the RK4 steps' default largest length, s (tests/test_discrete_object.py bounds its error)
 _ON_TICK = 1e-9  # relative: an interval this close to the period is the period
 
@@ -51,7 +75,59 @@ def object_model(params: RigidBodyParameters) -> np.ndarray:
     return model[:]
 
 
-def _raise_for(status: int, pitch: float) -> None:
+def admittance_model(params: RigidBodyParameters, virtual_mass: float, virtual_inertia, damping: float,
+                     rotational_damping: float, lowpass_time_constant_s: float = 0.0,
+                     inertial_compensation: float = 0.0) -> np.ndarray:
+    """The model vector of the object held by the arm's admittance (see
+    :data:`ObjectModel`; a low-pass time constant > 0 needs 18 states)."""
+    model = ObjectModel(object_model(params))
+    model.virtual_mass = virtual_mass
+    model[8:11] = virtual_inertia
+    model.damping, model.rotational_damping = damping, rotational_damping
+    model.lowpass_time_constant_s, model.inertial_compensation = lowpass_time_constant_s, inertial_compensation
+    return model[:]
+
+
+def model_problems(model, states: int):
+    """Why ``model`` is none of :data:`ObjectModel`'s three objects for a
+    state of ``states`` entries: (field, message) pairs, none when it is."""
+    model = ObjectModel(np.asarray(model, float))
+    if len(model[:]) != len(MODEL_NAMES):
+        yield "model", f"{len(MODEL_NAMES)} entries ({', '.join(MODEL_NAMES)}), got {len(model[:])}"
+        return
+    if not np.all(np.isfinite(model[:])):
+        yield "model", "every entry must be finite"
+    if not (model.mass > 0 and np.all(model[1:4] > 0)):
+        yield "mass", "the mass and the principal inertia must be > 0"
+    if not 0 <= model.inertial_compensation <= 1:
+        yield "inertial_compensation", f"must be in [0, 1], got {model.inertial_compensation}"
+    if model.damping < 0 or model.rotational_damping < 0:
+        yield "damping", "the damping must be >= 0"
+    admittance = model.virtual_mass > 0
+    if model.virtual_mass < 0:
+        yield "virtual_mass", f"must be >= 0, got {model.virtual_mass}"
+    if admittance and not np.all(model[8:11] > 0):
+        yield "virtual_Jx", "an admittance (virtual_mass > 0) needs a virtual inertia > 0 about every axis"
+    if not admittance and np.any(model[8:11] != 0):
+        yield "virtual_Jx", "a virtual inertia without a virtual mass: set virtual_mass > 0, or the inertia to 0"
+    if states == STATE_SIZE + ADMITTANCE_STATES:
+        if not admittance:
+            yield "virtual_mass", "the wrist's low-pass states (18) belong to an admittance: virtual_mass > 0"
+        if not model.lowpass_time_constant_s > 0:
+            yield "lowpass_time_constant_s", "18 states low-pass the wrist reading: the time constant must be > 0"
+    elif states == STATE_SIZE:
+        if model.lowpass_time_constant_s != 0:
+            yield "lowpass_time_constant_s", "a low-pass needs its 6 states (18 in all); without one it is 0"
+        if not admittance and model.inertial_compensation != 0:
+            yield "inertial_compensation", "compensates a wrist reading: only under an admittance (virtual_mass > 0)"
+    else:
+        yield "initial_state", f"12 or 18 entries, got {states}"
+
+
+def _raise_for(status: int, pitch: float, model=None, states: int = 0) -> None:
+    if status == kernels.STEP_BAD_MODEL:
+        problems = "; ".join(f"{field}: {message}" for field, message in model_problems(model, states))
+        raise ValueError(f"the object's model: {problems or 'not valid'}")
     if status == kernels.STEP_NOT_FINITE:
         raise FloatingPointError("the object's pitch is not finite: the simulation diverged")
     raise EulerSingularityError(
@@ -83,8 +159,9 @@ class DiscreteObjectDynamics(LeafSystem):
     def __init__(self, model, period_s: float, initial_state, decision=None, max_step_s: float = MAX_STEP_S):
         super().__init__()
         x0 = np.asarray(initial_state, float)
-        if len(x0) not in (STATE_SIZE, STATE_SIZE + ADMITTANCE_STATES):
-            raise ValueError(f"initial_state: 12 or 18 entries, got {len(x0)}")
+        problems = "; ".join(f"{field}: {message}" for field, message in model_problems(model, len(x0)))
+        if problems:
+            raise ValueError(f"DiscreteObjectDynamics: {problems}")
         self._period = float(period_s)
         self._steps = max(1, int(np.ceil(self._period / max_step_s - _ON_TICK)))
         self._max_step = self._period / self._steps
@@ -122,7 +199,8 @@ class DiscreteObjectDynamics(LeafSystem):
         return self._decision
 
     def model(self, context) -> ObjectModel:
-        """The model vector in ``context`` (a view: set it to change the object)."""
+        """The model vector in ``context`` (a view: set it to change the object;
+        the step raises ValueError on a model :func:`model_problems` rejects)."""
         return ObjectModel(context.get_mutable_numeric_parameter(self._model_index).get_mutable_value())
 
     def _applied(self, context) -> np.ndarray:
@@ -146,7 +224,7 @@ class DiscreteObjectDynamics(LeafSystem):
         y, status, pitch = kernels.object_step(stored, self._human_port.Eval(context), self._applied(context), h,
                                                steps, context.get_numeric_parameter(self._model_index).get_value())
         if status != kernels.STEP_OK:
-            _raise_for(status, pitch)
+            _raise_for(status, pitch, context.get_numeric_parameter(self._model_index).get_value(), self._n)
         y[self._n] = t
         return y
 

@@ -14,10 +14,11 @@ virtual object with them. Tested against the numpy reference
 :func:`object_step` is the simulated object's zero-order-hold step: RK4 with
 both wrenches held, on the model vector ``ObjectModel``
 (:mod:`cotransport.systems.model.discrete_object`: mass, inertia, gravity, and
-an admittance's virtual mass and inertia, damping and wrist low-pass; with
-those zero, equation (1) as :func:`cotransport.systems.model.object_dynamics.continuous_dynamics`
+an admittance's virtual mass and inertia, damping, wrist low-pass and
+inertial compensation; with those zero, equation (1) as
+:func:`cotransport.systems.model.object_dynamics.continuous_dynamics`
 computes it) and a state of 12 entries, or 18 with the admittance's low-passed
-wrist wrench (docs/architecture.md, *Timing*).
+wrist wrench; the equations are ``ObjectModel``'s docstring.
 """
 
 from __future__ import annotations
@@ -165,17 +166,46 @@ def rk4_with_jacobians(S, u, h, mass, J, gravity):
 # The entries of the object's model vector (discrete_object.ObjectModel), in order.
 MODEL_MASS, MODEL_INERTIA, MODEL_GRAVITY = 0, 1, 4
 MODEL_VIRTUAL_MASS, MODEL_VIRTUAL_INERTIA, MODEL_DAMPING, MODEL_ROTATIONAL_DAMPING, MODEL_LOWPASS = 7, 8, 11, 12, 13
-MODEL_SIZE = 14
+MODEL_COMPENSATION = 14
+MODEL_SIZE = 15
 # object_dynamics' bound: within ~0.5 degree of pitch = +-90 degrees the Euler rates blow up.
 MIN_COS_PITCH = 1e-2
-STEP_OK, STEP_SINGULAR, STEP_NOT_FINITE = 0, 1, 2
+STEP_OK, STEP_SINGULAR, STEP_NOT_FINITE, STEP_BAD_MODEL = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def model_is_valid(model, n):
+    """Whether the model vector describes one of the step's three objects for
+    a state of n entries (discrete_object.model_problems says which is not)."""
+    if model.shape[0] != MODEL_SIZE or not (n == 12 or n == 18):
+        return False
+    for i in range(MODEL_SIZE):
+        if not np.isfinite(model[i]):
+            return False
+    if not model[MODEL_MASS] > 0.0:
+        return False
+    c = model[MODEL_COMPENSATION]
+    if not (0.0 <= c <= 1.0) or model[MODEL_DAMPING] < 0.0 or model[MODEL_ROTATIONAL_DAMPING] < 0.0:
+        return False
+    admittance = model[MODEL_VIRTUAL_MASS] > 0.0
+    for i in range(3):
+        if not model[MODEL_INERTIA + i] > 0.0:
+            return False
+        Jv = model[MODEL_VIRTUAL_INERTIA + i]
+        if (admittance and not Jv > 0.0) or (not admittance and Jv != 0.0):
+            return False
+    if model[MODEL_VIRTUAL_MASS] < 0.0:
+        return False
+    if n == 18:
+        return admittance and model[MODEL_LOWPASS] > 0.0
+    return model[MODEL_LOWPASS] == 0.0 and (admittance or c == 0.0)
 
 
 @numba.njit(cache=True)
 def _object_derivative(x, u_h, u_r, model, R, dR, f):
-    """dx/dt of the object (equation (1), with the admittance's terms of the
-    model vector) into f; returns STEP_OK, or why the Euler rates are not
-    defined at x."""
+    """dx/dt of the object into f (discrete_object's module doc: equation (1),
+    or the arm's admittance without or with the wrist's low-pass); returns
+    STEP_OK, or why the Euler rates are not defined at x."""
     roll, pitch, yaw = x[3], x[4], x[5]
     if not np.isfinite(pitch):
         return STEP_NOT_FINITE
@@ -183,18 +213,34 @@ def _object_derivative(x, u_h, u_r, model, R, dR, f):
     if abs(cp) < MIN_COS_PITCH:
         return STEP_SINGULAR
     rotation_and_partials(roll, pitch, yaw, R, dR)
-    m = model[MODEL_MASS]
-    total = m + model[MODEL_VIRTUAL_MASS]
-    share = m / total  # 1 without a virtual mass: equation (1)'s F / m + g exactly
-    admittance = x.shape[0] == 18
+    m, Mv = model[MODEL_MASS], model[MODEL_VIRTUAL_MASS]
+    c = model[MODEL_COMPENSATION]
+    lowpass = x.shape[0] == 18
+    Jx, Jy, Jz = model[MODEL_INERTIA], model[MODEL_INERTIA + 1], model[MODEL_INERTIA + 2]
+    # The inertia the torques drive (body axes), as the mass M below.
+    if Mv == 0.0:
+        Ex, Ey, Ez = Jx, Jy, Jz
+    elif lowpass:
+        Ex, Ey, Ez = model[MODEL_VIRTUAL_INERTIA], model[MODEL_VIRTUAL_INERTIA + 1], model[MODEL_VIRTUAL_INERTIA + 2]
+    else:
+        Ex = model[MODEL_VIRTUAL_INERTIA] + (1.0 - c) * Jx
+        Ey = model[MODEL_VIRTUAL_INERTIA + 1] + (1.0 - c) * Jy
+        Ez = model[MODEL_VIRTUAL_INERTIA + 2] + (1.0 - c) * Jz
+    # The mass the forces drive, and the force and torque that drive it: the
+    # object's own (equation (1), with gravity), the arm's virtual mass with
+    # the wrist's reading u^h - (1 - c) m a_W as it stands (no low-pass: the
+    # object's uncompensated inertia moves to the left side), or with its
+    # low-passed reading, the states x[12:18].
+    if Mv == 0.0:
+        M, g0, g1, g2 = m, model[MODEL_GRAVITY], model[MODEL_GRAVITY + 1], model[MODEL_GRAVITY + 2]
+    else:
+        M, g0, g1, g2 = (Mv if lowpass else Mv + (1.0 - c) * m), 0.0, 0.0, 0.0
+    d = x[12:18] if lowpass else u_h
+    a0 = (d[0] + u_r[0]) / M + g0
+    a1 = (d[1] + u_r[1]) / M + g1
+    a2 = (d[2] + u_r[2]) / M + g2
     v0, v1, v2 = x[6], x[7], x[8]
     wx, wy, wz = x[9], x[10], x[11]
-    # The force (W) and torque (B) that drive the object: the human's, or the
-    # wrist's low-passed reading under an admittance.
-    d = x[12:18] if admittance else u_h
-    a0 = (d[0] + u_r[0]) / total + model[MODEL_GRAVITY] * share
-    a1 = (d[1] + u_r[1]) / total + model[MODEL_GRAVITY + 1] * share
-    a2 = (d[2] + u_r[2]) / total + model[MODEL_GRAVITY + 2] * share
     cr, sr = np.cos(roll), np.sin(roll)
     tp = np.sin(pitch) / cp
     for i in range(3):
@@ -202,29 +248,28 @@ def _object_derivative(x, u_h, u_r, model, R, dR, f):
     f[3] = wx + tp * (sr * wy + cr * wz)
     f[4] = cr * wy - sr * wz
     f[5] = (sr * wy + cr * wz) / cp
-    damping = model[MODEL_DAMPING] / total  # -D v_W / M in body axes: -D v_B / M
+    damping = model[MODEL_DAMPING] / M  # -D v_W / M in body axes: -D v_B / M
     f[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * v2 - wz * v1) - damping * v0
     f[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * v0 - wx * v2) - damping * v1
     f[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * v1 - wy * v0) - damping * v2
-    Jx, Jy, Jz = model[MODEL_INERTIA], model[MODEL_INERTIA + 1], model[MODEL_INERTIA + 2]
-    Jw0, Jw1, Jw2 = Jx * wx, Jy * wy, Jz * wz
     Dr = model[MODEL_ROTATIONAL_DAMPING]
-    f[9] = (d[3] + u_r[3] - Dr * wx - (wy * Jw2 - wz * Jw1)) / (Jx + model[MODEL_VIRTUAL_INERTIA])
-    f[10] = (d[4] + u_r[4] - Dr * wy - (wz * Jw0 - wx * Jw2)) / (Jy + model[MODEL_VIRTUAL_INERTIA + 1])
-    f[11] = (d[5] + u_r[5] - Dr * wz - (wx * Jw1 - wy * Jw0)) / (Jz + model[MODEL_VIRTUAL_INERTIA + 2])
-    if admittance:
-        # The wrist reads u^h - m a_W (force, W) and tau^h - J w' (torque, B);
-        # its low-pass has the time constant tau.
-        tau = model[MODEL_LOWPASS]
-        a_W = np.empty(3)
+    Ew0, Ew1, Ew2 = Ex * wx, Ey * wy, Ez * wz
+    f[9] = (d[3] + u_r[3] - Dr * wx - (wy * Ew2 - wz * Ew1)) / Ex
+    f[10] = (d[4] + u_r[4] - Dr * wy - (wz * Ew0 - wx * Ew2)) / Ey
+    f[11] = (d[5] + u_r[5] - Dr * wz - (wx * Ew1 - wy * Ew0)) / Ez
+    if lowpass:
+        # The wrist reads the object's push on the flange, u^h - m a_W (W) and
+        # tau^h - (J w' + w x J w) (B), less the driver's share c of the
+        # inertial terms; its first-order low-pass has the time constant tau.
+        tau, keep = model[MODEL_LOWPASS], 1.0 - c
         for i in range(3):  # a_W = R (v' + w x v)
-            a_W[i] = R[i, 0] * (f[6] + (wy * v2 - wz * v1)) + R[i, 1] * (f[7] + (wz * v0 - wx * v2)) \
+            a_W = R[i, 0] * (f[6] + (wy * v2 - wz * v1)) + R[i, 1] * (f[7] + (wz * v0 - wx * v2)) \
                 + R[i, 2] * (f[8] + (wx * v1 - wy * v0))
-        for i in range(3):
-            f[12 + i] = (u_h[i] - m * a_W[i] - x[12 + i]) / tau
-        f[15] = (u_h[3] - Jx * f[9] - x[15]) / tau
-        f[16] = (u_h[4] - Jy * f[10] - x[16]) / tau
-        f[17] = (u_h[5] - Jz * f[11] - x[17]) / tau
+            f[12 + i] = (u_h[i] - keep * m * a_W - x[12 + i]) / tau
+        Jw0, Jw1, Jw2 = Jx * wx, Jy * wy, Jz * wz
+        f[15] = (u_h[3] - keep * (Jx * f[9] + (wy * Jw2 - wz * Jw1)) - x[15]) / tau
+        f[16] = (u_h[4] - keep * (Jy * f[10] + (wz * Jw0 - wx * Jw2)) - x[16]) / tau
+        f[17] = (u_h[5] - keep * (Jz * f[11] + (wx * Jw1 - wy * Jw0)) - x[17]) / tau
     return STEP_OK
 
 
@@ -234,8 +279,10 @@ def object_step(stored, u_h, u_r, h, steps, model):
     hold): RK4 in ``steps`` equal steps. ``stored`` is [x (n), t]: the state
     at the tick, then its time. Returns ([x_next, t + h], status, pitch):
     STEP_OK, or the status and the pitch of the stage where the Euler rates
-    are not defined (x_next is then x)."""
+    are not defined, or STEP_BAD_MODEL (x_next is then x)."""
     n = stored.shape[0] - 1
+    if not model_is_valid(model, n):
+        return stored.copy(), STEP_BAD_MODEL, stored[4]
     R = np.empty((3, 3))
     dR = np.empty((3, 3, 3))
     k = np.empty((4, n))
