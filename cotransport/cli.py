@@ -5,6 +5,9 @@
                     [--population FILE --seed S]
     cotransport bench mpc [--states N] [--scaling] [--out FILE]
     cotransport bench sim [--out FILE]
+    cotransport bench run [--scenes A,B] [--configurations default,literal] [--arms kinematic,dynamic]
+                          [--repeats N] [--study-trials N] [--command-line N] [--duration S] [--against FILE]
+                          [--out FILE]
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
                       [--set KEY=VALUE ...] [--scenes default|paper] [--population FILE]
@@ -170,8 +173,10 @@ def _run(args) -> int:
 
 
 def _bench(args) -> int:
-    if args.what not in ("mpc", "sim"):
-        raise BadInput(f"bench: unknown benchmark {args.what!r} (available: mpc, sim)")
+    if args.what not in ("mpc", "sim", "run"):
+        raise BadInput(f"bench: unknown benchmark {args.what!r} (available: mpc, sim, run)")
+    if args.what == "run":
+        return _bench_run(args)
     if args.what == "sim":
         from cotransport.studies.bench import benchmark_sim
         text = json.dumps(benchmark_sim(), indent=2)
@@ -185,6 +190,43 @@ def _bench(args) -> int:
     report = benchmark_mpc(n_states=args.states, progress=sys.stderr.isatty())
     if args.scaling:
         report["scaling"] = benchmark_scaling(progress=sys.stderr.isatty())
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def _bench_run(args) -> int:
+    """``bench run``: whole runs' CPU time per simulated second (studies/bench_run.py)."""
+    from cotransport.studies.bench_run import ARMS, CONFIGURATIONS, benchmark_run
+    scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    configurations = [c.strip() for c in args.configurations.split(",") if c.strip()]
+    arms = [a.strip() for a in args.arms.split(",") if a.strip()]
+    for option, values, known in (("--configurations", configurations, tuple(CONFIGURATIONS)),
+                                  ("--arms", arms, ARMS)):
+        unknown = [v for v in values if v not in known]
+        if unknown or not values:
+            raise BadInput(f"{option}: {', '.join(unknown) or 'none given'} (known: {', '.join(known)})")
+    for option, value, least in (("--repeats", args.repeats, 1), ("--study-trials", args.study_trials, 0),
+                                 ("--command-line", args.command_line, 0)):
+        if value < least:
+            raise BadInput(f"{option}: must be >= {least}, got {value}")
+    if args.duration is not None and not args.duration > 0:
+        raise BadInput(f"--duration: must be > 0, got {args.duration}")
+    from cotransport.diagrams.scenario import shipped_scenario
+    for name in scenes:
+        if not Path(shipped_scenario(name)).is_file():
+            raise BadInput(f"--scenes: no shipped scene {name!r}")
+    against = None
+    if args.against:
+        try:
+            against = json.loads(Path(args.against).read_text())
+        except (OSError, ValueError) as e:
+            raise BadInput(f"--against {args.against}: {e}") from None
+    report = benchmark_run(scenes, configurations, arms, repeats=args.repeats, study_trials=args.study_trials,
+                           command_line_repeats=args.command_line, duration_s=args.duration, against=against,
+                           progress=sys.stderr.isatty())
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:

@@ -31,12 +31,25 @@ def build_parser(description: str, commands: dict[str, Callable]) -> argparse.Ar
                      help="override a scenario field, e.g. human.model.obstacle_reaction=khatib (repeatable)")
     run.add_argument("--population", metavar="FILE",
                      help="draw the human from this population (a file or a shipped name) with --seed")
-    bench = sub.add_parser("bench", help="benchmarks (mpc, sim)")
-    bench.add_argument("what", help="mpc (the planner and its peers) or sim (the simulation per system)")
-    bench.add_argument("--states", type=int, default=200, help="states sampled along closed-loop runs")
+    bench = sub.add_parser("bench", help="benchmarks (mpc, sim, run)")
+    bench.add_argument("what", help="mpc (the planner and its peers), sim (the simulation per system) or run "
+                                    "(CPU time per simulated second of whole runs)")
+    bench.add_argument("--states", type=int, default=200, help="mpc: states sampled along closed-loop runs")
     bench.add_argument("--out", help="also write the JSON here")
     bench.add_argument("--scaling", action="store_true",
-                       help="also the update's time over horizons 10/20/40 and 0/2/4/8 robot-known boxes")
+                       help="mpc: also the update's time over horizons 10/20/40 and 0/2/4/8 robot-known boxes")
+    bench.add_argument("--scenes", default="default,fig3_box_known_to_human,fig4_wall_unknown_to_human",
+                       help="run: shipped scenes, comma-separated")
+    bench.add_argument("--configurations", default="default,literal",
+                       help="run: default (the safety layer) and/or literal (the paper's controller)")
+    bench.add_argument("--arms", default="kinematic,dynamic", help="run: kinematic and/or dynamic")
+    bench.add_argument("--repeats", type=int, default=3, help="run: timed runs per case (after one to warm)")
+    bench.add_argument("--study-trials", type=int, default=4,
+                       help="run: drawn scenes timed as study trials, per configuration (0: none)")
+    bench.add_argument("--command-line", type=int, default=3,
+                       help="run: fresh 'cotransport run' processes timed per scene, startup included (0: none)")
+    bench.add_argument("--duration", type=float, help="run: cap every run at this many simulated seconds")
+    bench.add_argument("--against", metavar="FILE", help="run: a previous report (JSON) to give ratios against")
     study = sub.add_parser("study", help="a randomized study of policies")
     study.add_argument("--trials", type=int, default=100)
     study.add_argument("--seed", type=int, default=0)
