@@ -49,8 +49,8 @@ from cotransport.studies.engine import Executor, executor_for, read_rows
 from cotransport.studies.plots import pyplot, save_figure
 from cotransport.studies.population import Population, apply_human, draw_human, load_population, save_population
 from cotransport.studies.random_scenarios import DrawnScenes
-from cotransport.studies.study import (PAPER_TABLE_II, RESULT_COLUMNS, StudyTrial, make_table, run_study_trials,
-                                       table_markdown)
+from cotransport.studies.study import RESULT_COLUMNS, StudyTrial, run_study_trials
+from cotransport.studies.table import PAPER_TABLE_II, make_table, table_markdown
 
 METRICS = ("collision_free_rate", "peak_human_force_N_mean", "intervening_force_s_mean")
 # The tolerances: +-0.06 in success, +-10 % in peak force, +-25 % in time above 30 N.

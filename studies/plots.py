@@ -12,7 +12,9 @@ and Fig. 4:
 
 ``plot_study(table, results_csv, out_dir)`` writes a study's
 ``study_metrics`` (success, peak force, time above 30 N per policy, with
-intervals and the paper's values) and ``peak_force_distribution``.
+intervals and the paper's values), ``paired_differences`` (B - A on the same
+trials, with intervals and the paper's), ``failures_by_kind`` and
+``peak_force_distribution``.
 
 Every figure of the studies is drawn with :func:`pyplot`.
 """
@@ -179,4 +181,56 @@ def plot_study(table: dict, results_csv, out_dir) -> list:
     ax.set_ylabel("trials")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return paths + save_figure(fig, out, "peak_force_distribution")
+    paths += save_figure(fig, out, "peak_force_distribution")
+    return paths + plot_paired(table, out) + plot_failures(table, out)
+
+
+def plot_paired(table: dict, out: Path) -> list:
+    """``paired_differences.png/pdf``: each pair's B - A in success (Newcombe's
+    interval), peak force and time above 30 N (paired bootstrap), and the
+    paper's difference where it has both columns."""
+    plt = pyplot()
+    pairs = list(table["paired"])
+    fig, axes = plt.subplots(1, 3, figsize=(11, 0.9 + 0.55 * max(len(pairs), 2)), sharey=True)
+    y = np.arange(len(pairs))
+    for ax, (key, ci_key, label) in zip(axes, (("success", "ci95_newcombe", "success"),
+                                               ("peak_human_force_N", "ci95", "peak human force, N"),
+                                               ("intervening_force_s", "ci95", "time above 30 N, s"))):
+        means = np.array([np.nan if table["paired"][p][key]["mean"] is None else table["paired"][p][key]["mean"]
+                          for p in pairs])
+        low_high = np.array([[np.nan if v is None else v for v in table["paired"][p][key][ci_key]] for p in pairs])
+        ax.errorbar(means, y, xerr=np.abs(np.vstack([means - low_high[:, 0], low_high[:, 1] - means])), fmt="o",
+                    color="#1f4e9c", capsize=4, label="this study (95 % CI)")
+        paper = [table["paired"][p].get("paper", {}).get(key, {}).get("mean") for p in pairs]
+        if any(v is not None for v in paper):
+            ax.scatter([np.nan if v is None else v for v in paper], y, marker="D", color="k", zorder=3,
+                       label="paper, Table II")
+        ax.axvline(0.0, color="grey", lw=0.8)
+        ax.set_title(f"{label}: B - A")
+    axes[0].set_yticks(y, pairs)
+    axes[0].invert_yaxis()
+    fig.legend(*axes[0].get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=2)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    return save_figure(fig, out, "paired_differences")
+
+
+def plot_failures(table: dict, out: Path) -> list:
+    """``failures_by_kind.png/pdf``: per configuration, the share of its
+    trials under each failure kind (a trial counts under each kind it shows)."""
+    from cotransport.studies.table import FAILURE_KINDS
+    plt = pyplot()
+    policies = list(table.get("failures", {}))
+    kinds = list(FAILURE_KINDS)
+    fig, ax = plt.subplots(figsize=(11, 3.8))
+    width = 0.8 / max(len(policies), 1)
+    x = np.arange(len(kinds))
+    for k, policy in enumerate(policies):
+        f = table["failures"][policy]
+        ax.bar(x + (k - (len(policies) - 1) / 2) * width, [f[kind] / max(f["trials"], 1) for kind in kinds], width,
+               label=f"{policy} ({f['failures']} of {f['trials']} not a success)")
+    ax.set_xticks(x, [FAILURE_KINDS[kind][0] for kind in kinds], rotation=20)
+    ax.set_ylabel("share of the trials")
+    ax.set_title("failures by kind (a trial counts under each kind it shows)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, out, "failures_by_kind")

@@ -3,14 +3,17 @@
 ``run_study(...)`` draws (or reuses) the trial scenarios in ``DIR/scenarios``,
 runs every pair not yet in ``DIR/results.csv`` as a :class:`StudyTrial` on the
 engine (:mod:`cotransport.studies.engine`: local processes or a Dask
-cluster), appends each finished trial to ``results.csv`` at once and writes
-its summary to ``DIR/trials/``, so an interrupted study loses nothing and
-``resume=True`` runs only what is missing. Failed trials (an exception, a
-diverged simulation) are recorded with their error, never dropped. At the end
-it writes ``DIR/table.md`` and ``DIR/table.json``.
+cluster), appends each finished trial to ``results.csv`` at once (the
+obstacles it entered to ``collisions.csv``) and writes its summary to
+``DIR/trials/``, so an interrupted study loses nothing and ``resume=True``
+runs only what is missing. Failed trials (an exception, a diverged
+simulation) are recorded with their error, never dropped. At the end it
+writes ``DIR/table.md`` and ``DIR/table.json`` (:mod:`cotransport.studies.table`:
+Table II's rows, the paired differences, the failures by kind).
 
 The scenes come from ``scenes`` (``default`` or ``paper``,
-:mod:`cotransport.studies.random_scenarios`); with a ``population``
+:mod:`cotransport.studies.random_scenarios`), drawn on a ``base`` scenario
+file (None: the scenario's defaults); with a ``population``
 (:mod:`cotransport.studies.population`) each trial's human is drawn with the
 trial's seed and written into its scenario file, and ``results.csv`` gains a
 column per drawn field.
@@ -29,18 +32,15 @@ of processes is started.
 
 from __future__ import annotations
 
-import collections
 import copy
 import dataclasses as dc
+import hashlib
 import json
-import math
 import time
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
-from cotransport.diagrams.metrics import STALL_CAUSES
 from cotransport.diagrams.run import RunResult
 from cotransport.diagrams.scenario import Scenario, apply_overrides, load_scenario, validate
 from cotransport.studies.configurations import configuration_overrides
@@ -48,12 +48,8 @@ from cotransport.studies.engine import Executor, append_row, executor_for, read_
 from cotransport.studies.plots import plot_study
 from cotransport.studies.population import Population, field_value, load_population
 from cotransport.studies.random_scenarios import draw_scenarios
+from cotransport.studies.table import append_collisions, make_table, table_markdown
 
-PAPER_TABLE_II = {
-    "mpc_only": {"collision_free_rate": 0.51, "peak_human_force_N_mean": 63.276, "intervening_force_s_mean": 5.934},
-    "trust_safe_stop": {"collision_free_rate": 0.88, "peak_human_force_N_mean": 53.835,
-                        "intervening_force_s_mean": 2.265},
-}
 RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached_target", "success",
                   "time_to_target_s", "peak_human_force_N", "intervening_force_s", "safe_stop_s",
                   "mean_alpha", "min_clearance_robot_known_m", "min_clearance_human_known_m",
@@ -117,7 +113,8 @@ class StudyTrial:
 def run_study_trials(executor: Executor, jobs: list, progress: bool = False, label: str = "study",
                      summaries: Path | None = None, leave: bool = False) -> None:
     """Run ``(results_csv, StudyTrial)`` jobs, each row appended to its
-    results.csv as it finishes (and its summary written to ``summaries/`` as
+    results.csv as it finishes, after the obstacles it entered to the
+    collisions.csv beside it (and its summary written to ``summaries/`` as
     TRIAL_POLICY.json, if given)."""
     where = {(str(trial.scenario_file), trial.configuration): (results, trial.columns) for results, trial in jobs}
     with tqdm(total=len(jobs), unit="trial", desc=label, leave=leave, disable=not (progress and jobs)) as bar:
@@ -127,6 +124,8 @@ def run_study_trials(executor: Executor, jobs: list, progress: bool = False, lab
                 (summaries / f"{row['trial']}_{row['policy']}.json").write_text(
                     json.dumps(summary, indent=2, default=str))
             results, columns = where[(row["scenario_file"], row["policy"])]
+            if summary is not None:
+                append_collisions(results, row, summary)
             append_row(results, row, columns)
             bar.update(1)
 
@@ -135,7 +134,7 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
               scheduler: str | None = None, workers: int | None = None, duration_s: float | None = None,
               simulate_arm: bool = False, progress: bool = True, overrides: dict | None = None,
               scenes: str = "default", scene_options: dict | None = None, population=None,
-              client=None) -> dict:
+              client=None, base: str | None = None) -> dict:
     """A study (see the module doc). ``scenes``: the scene distribution
     (``default`` or ``paper``, :mod:`cotransport.studies.random_scenarios`),
     with ``scene_options``; ``population``: a population file or
@@ -154,25 +153,29 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
     fields = population.fields if population is not None else []
     meta = {"trials": trials, "seed": seed, "policies": list(policies), "duration_s": duration_s,
             "overrides": overrides, "scenes": scenes, "scene_options": dict(scene_options or {}),
+            "base": None if base is None else {"file": str(base), "digest": hashlib.sha256(
+                Path(base).read_bytes()).hexdigest()[:12]},
             "population": None if population is None else {
                 "name": population.name, "file": str(population.path) if population.path else None,
                 "digest": population.digest(), "fields": fields}}
-    same = ("trials", "seed", "overrides", "scenes", "scene_options")
+    same = ("trials", "seed", "overrides", "scenes", "scene_options", "base")
     if meta_path.exists() and resume:
         old = json.loads(meta_path.read_text())
         old_population = (old.get("population") or {}).get("digest")
-        earlier = {"overrides": {}, "scenes": "default", "scene_options": {}}  # keys studies once lacked
+        earlier = {"overrides": {}, "scenes": "default", "scene_options": {}, "base": None}  # keys studies once lacked
         if any(old.get(k, earlier.get(k)) != meta[k] for k in same) \
                 or old_population != (meta["population"] or {}).get("digest"):
             raise ValueError(f"{meta_path}: this folder holds a study of {old['trials']} trials with seed "
                              f"{old['seed']}, scenes {old.get('scenes', 'default')}, overrides "
                              f"{old.get('overrides', {})} and population "
-                             f"{(old.get('population') or {}).get('name')}; use another --out or the same "
+                             f"{(old.get('population') or {}).get('name')}"
+                             + (f" on the base scenario {old['base']['file']}" if old.get("base") else "")
+                             + "; use another --out or the same "
                              f"--trials, --seed, --scenes, --population and --set")
     elif results_csv.exists() and not resume:
         raise ValueError(f"{results_csv} exists: pass --resume to finish that study, or choose another --out")
     _, rejected, paths = draw_scenarios(trials, seed, scenario_dir, scenes=scenes, options=scene_options,
-                                        population=population)
+                                        population=population, base=None if base is None else load_scenario(base))
     meta["rejected_draws"] = rejected
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     done = {(r["trial"], r["policy"]) for r in read_rows(results_csv)}
@@ -191,114 +194,3 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
     (out / "table.md").write_text(table_markdown(table))
     plot_study(table, results_csv, out)
     return table
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054):
-    """95 % Wilson score interval of a binomial proportion."""
-    if n == 0:
-        return [None, None]
-    p = successes / n
-    denominator = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denominator
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
-    return [max(0.0, centre - half), min(1.0, centre + half)]
-
-
-def _bootstrap_mean_ci(values, rng, resamples: int = 2000):
-    values = np.asarray(values, float)
-    if len(values) == 0:
-        return [None, None]
-    means = rng.choice(values, size=(resamples, len(values))).mean(axis=1)
-    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
-
-
-def _as_float(value):
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return None
-
-
-def _as_bool(value):
-    return {"True": True, "False": False}.get(value)
-
-
-def make_table(results_csv, policies) -> dict:
-    # In trial order: workers append rows as they finish, and the
-    # bootstrap's resamples must not depend on which finished first.
-    rows = sorted(read_rows(results_csv), key=lambda r: (r["trial"], r["policy"]))
-    rng = np.random.default_rng(0)
-    table = {"policies": {}, "paired": {}, "paper": PAPER_TABLE_II}
-    by_policy = {p: {r["trial"]: r for r in rows if r["policy"] == p} for p in policies}
-    for policy, trials in by_policy.items():
-        ok = [r for r in trials.values() if not r["error"]]
-        success = sum(_as_bool(r["success"]) is True for r in ok)
-        peak = [v for v in (_as_float(r["peak_human_force_N"]) for r in ok) if v is not None]
-        intervening = [v for v in (_as_float(r["intervening_force_s"]) for r in ok) if v is not None]
-        reach = [_as_bool(r["reached_target"]) is True for r in ok]
-        ttt = [v for v in (_as_float(r["time_to_target_s"]) for r in ok) if v is not None]
-        table["policies"][policy] = {
-            "trials": len(trials), "failed": len(trials) - len(ok),
-            "collision_free_rate": success / len(ok) if ok else None,
-            "collision_free_ci95": wilson_interval(success, len(ok)),
-            "reached_target_rate": float(np.mean(reach)) if reach else None,
-            "peak_human_force_N_mean": float(np.mean(peak)) if peak else None,
-            "peak_human_force_N_ci95": _bootstrap_mean_ci(peak, rng),
-            "intervening_force_s_mean": float(np.mean(intervening)) if intervening else None,
-            "intervening_force_s_ci95": _bootstrap_mean_ci(intervening, rng),
-            "time_to_target_s_mean": float(np.mean(ttt)) if ttt else None,
-            "stalls_by_cause": dict(collections.Counter(r.get("stall_cause") or "unrecorded"
-                                                        for r in ok if r["end_reason"] == "stalled")),
-            "stalls_with_free_way": sum(_as_bool(r.get("stall_free_way")) is True
-                                        for r in ok if r["end_reason"] == "stalled"),
-        }
-    for i, a in enumerate(policies):
-        for b in policies[i + 1:]:
-            common = [t for t in by_policy[a] if t in by_policy[b]
-                      and not by_policy[a][t]["error"] and not by_policy[b][t]["error"]]
-            diff = {}
-            for key, convert in (("success", lambda v: float(_as_bool(v) is True)),
-                                 ("peak_human_force_N", _as_float), ("intervening_force_s", _as_float)):
-                d = [convert(by_policy[b][t][key]) - convert(by_policy[a][t][key]) for t in common
-                     if convert(by_policy[a][t][key]) is not None and convert(by_policy[b][t][key]) is not None]
-                diff[key] = {"mean": float(np.mean(d)) if d else None, "ci95": _bootstrap_mean_ci(d, rng)}
-            table["paired"][f"{b} - {a}"] = {"trials": len(common), **diff}
-    return table
-
-
-def _fmt(value, digits=3):
-    if value is None:
-        return "–"
-    if isinstance(value, list):
-        return f"[{_fmt(value[0], digits)}, {_fmt(value[1], digits)}]"
-    return f"{value:.{digits}f}"
-
-
-def table_markdown(table: dict) -> str:
-    lines = ["| policy | trials | failed | collision-free success (95 % CI) | reached target | "
-             "peak human force N (95 % CI) | force > 30 N, s (95 % CI) | time to target s | paper: success, peak N, > 30 N s |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for policy, row in table["policies"].items():
-        paper = table["paper"].get(policy)
-        paper_text = (f"{paper['collision_free_rate']:.2f}, {paper['peak_human_force_N_mean']:.1f}, "
-                      f"{paper['intervening_force_s_mean']:.2f}") if paper else "–"
-        lines.append(f"| {policy} | {row['trials']} | {row['failed']} | {_fmt(row['collision_free_rate'], 2)} "
-                     f"{_fmt(row['collision_free_ci95'], 2)} | {_fmt(row['reached_target_rate'], 2)} | "
-                     f"{_fmt(row['peak_human_force_N_mean'], 1)} {_fmt(row['peak_human_force_N_ci95'], 1)} | "
-                     f"{_fmt(row['intervening_force_s_mean'], 2)} {_fmt(row['intervening_force_s_ci95'], 2)} | "
-                     f"{_fmt(row['time_to_target_s_mean'], 1)} | {paper_text} |")
-    lines += ["", "Stalls by cause (diagrams/metrics.py:stall_cause):", "",
-              "| policy | " + " | ".join(STALL_CAUSES) + " | of all these, with a free way to the target |",
-              "| --- |" + " --- |" * (len(STALL_CAUSES) + 1)]
-    for policy, row in table["policies"].items():
-        causes = row.get("stalls_by_cause", {})
-        lines.append(f"| {policy} | " + " | ".join(str(causes.get(c, 0)) for c in STALL_CAUSES)
-                     + f" | {row.get('stalls_with_free_way', '–')} |")
-    lines += ["", "Paired differences (same scenarios):", "",
-              "| difference | trials | success (95 % CI) | peak force N (95 % CI) | force > 30 N, s (95 % CI) |",
-              "| --- | --- | --- | --- | --- |"]
-    for name, d in table["paired"].items():
-        lines.append(f"| {name} | {d['trials']} | {_fmt(d['success']['mean'], 2)} {_fmt(d['success']['ci95'], 2)} | "
-                     f"{_fmt(d['peak_human_force_N']['mean'], 1)} {_fmt(d['peak_human_force_N']['ci95'], 1)} | "
-                     f"{_fmt(d['intervening_force_s']['mean'], 2)} {_fmt(d['intervening_force_s']['ci95'], 2)} |")
-    return "\n".join(lines) + "\n"

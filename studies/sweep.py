@@ -4,7 +4,7 @@
 for every cell of the grid, a study of both configurations on the same
 scenes and people, and measures the paired difference B - A in
 collision-free success, mean peak human force and mean time above 30 N,
-each with its 95 % bootstrap interval (:func:`cotransport.studies.study.make_table`).
+each with its 95 % bootstrap interval (:func:`cotransport.studies.table.make_table`).
 An axis is ``NAME=v1,v2,...`` with NAME one of
 
 * ``population.FIELD.HYPER``: a number of a population parameter's
@@ -15,7 +15,7 @@ An axis is ``NAME=v1,v2,...`` with NAME one of
   ``controller.arbiter.delta_thr`` or ``controller.p``.
 
 Every cell is a study folder of its own, ``DIR/cells/xI_yJ/`` (``scenarios/``,
-``results.csv``, ``table.json``, ``table.md``); all cells' trials run in one
+``results.csv``, ``collisions.csv``, ``table.json``, ``table.md``); all cells' trials run in one
 pool of local processes or on Dask, each appended to its cell's
 ``results.csv`` as it finishes, so ``resume=True`` runs only what is
 missing. The sweep writes ``sweep.csv`` (a row per cell), ``sweep.json`` (the
@@ -40,7 +40,8 @@ from cotransport.studies.plots import pyplot, save_figure
 from cotransport.studies.population import (Population, PopulationError, apply_human, check_parameter, draw_human,
                                             load_population)
 from cotransport.studies.random_scenarios import DrawnScenes, scene_options
-from cotransport.studies.study import StudyTrial, make_table, run_study_trials, table_markdown
+from cotransport.studies.study import StudyTrial, run_study_trials
+from cotransport.studies.table import make_table, table_markdown
 
 DIFFERENCES = (("success", "collision-free success"), ("peak_human_force_N", "mean peak human force, N"),
                ("intervening_force_s", "mean time above 30 N, s"))

@@ -12,7 +12,8 @@ import pytest
 
 import cotransport.studies.random_scenarios as random_scenarios
 from cotransport.diagrams.scenario import load_scenario
-from cotransport.studies.study import run_study, wilson_interval
+from cotransport.studies.study import run_study
+from cotransport.studies.table import wilson_interval
 
 
 @pytest.mark.slow
@@ -51,10 +52,18 @@ def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
     table = run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop", "trust_safe_stop+barrier"],
                       out_dir=tmp_path, workers=2, duration_s=2.0, progress=False)
     for name in ("results.csv", "table.md", "table.json", "study.json", "study_metrics.png",
-                 "study_metrics.pdf", "peak_force_distribution.png", "peak_force_distribution.pdf"):
+                 "study_metrics.pdf", "peak_force_distribution.png", "peak_force_distribution.pdf",
+                 "paired_differences.png", "paired_differences.pdf", "failures_by_kind.png", "failures_by_kind.pdf"):
         assert (tmp_path / name).stat().st_size > 0
     rows = _rows(tmp_path / "results.csv")
     assert len(rows) == 12 and len({(r["trial"], r["policy"]) for r in rows}) == 12
+    # Every collided trial has its obstacles in collisions.csv, with who knows them, and no other trial has.
+    collided = {(r["trial"], r["policy"]) for r in rows if r["collision_free"] == "False"}
+    entered = _rows(tmp_path / "collisions.csv") if (tmp_path / "collisions.csv").exists() else []
+    assert {(r["trial"], r["policy"]) for r in entered} == collided
+    assert all(r["known_by"] in ("human", "robot", "both") for r in entered)
+    assert sum(table["failures"][p]["collided"] for p in table["failures"]) == len(collided)
+    assert all(f["collision_unrecorded"] == 0 for f in table["failures"].values())
     assert len(list((tmp_path / "scenarios").glob("*.yaml"))) == 4
     for policy in ("mpc_only", "trust_safe_stop", "trust_safe_stop+barrier"):
         entry = table["policies"][policy]
@@ -140,7 +149,8 @@ def test_the_mpc_benchmark_reports_every_required_key():
 
 
 def test_the_table_does_not_depend_on_the_order_trials_finished_in(tmp_path):
-    from cotransport.studies.study import RESULT_COLUMNS, make_table
+    from cotransport.studies.study import RESULT_COLUMNS
+    from cotransport.studies.table import make_table
     rng = np.random.default_rng(3)
     rows = [{"trial": f"trial_{i:03d}", "policy": p, "success": str(bool(rng.random() < 0.7)),
              "reached_target": "True", "peak_human_force_N": str(rng.uniform(5, 60)),
