@@ -8,8 +8,9 @@
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
                       [--set KEY=VALUE ...] [--scenes default|paper] [--population FILE]
-    cotransport calibrate [--population FILE] [--seeds 1000,1001] [--rungs 25,50,100] [--evaluations N]
-                          [--predict-seeds 2000,2001] [--out DIR] [--resume] [--workers N] [--executor local|dask]
+    cotransport calibrate [--population FILE] [--configuration mpc_only] [--seeds 1000,1001] [--rungs 25,50,100]
+                          [--evaluations N] [--predict-seeds 2000,2001|none] [--out DIR] [--resume] [--workers N]
+                          [--executor local|dask]
     cotransport sweep --x NAME=v1,v2 --y NAME=v1,v2 [--configurations A,B] [--trials N] [--seed S]
                       [--scenes paper|default] [--population FILE] [--out DIR] [--resume] [--executor local|dask]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
@@ -250,13 +251,13 @@ def _calibrate(args) -> int:
     from cotransport.studies.calibrate import CalibrationSpec, run_calibration
     from cotransport.studies.population import PopulationError
     seeds = _seeds(args.seeds, "--seeds")
-    predict = _seeds(args.predict_seeds, "--predict-seeds") if args.predict_seeds else []
+    predict = _seeds(args.predict_seeds, "--predict-seeds") if args.predict_seeds not in ("", "none") else []
     rungs = _seeds(args.rungs, "--rungs")
     _check_execution(args)
     _population(args.population)  # a bad file fails here, with its own message
     spec = CalibrationSpec(population=args.population, seeds=tuple(seeds), rungs=tuple(rungs),
-                           evaluations=args.evaluations, scenes=args.scenes, duration_s=args.duration,
-                           name=args.name)
+                           evaluations=args.evaluations, scenes=args.scenes, configuration=args.configuration,
+                           duration_s=args.duration, name=args.name)
     try:
         report = run_calibration(spec, args.out, resume=args.resume, workers=args.workers, executor=args.executor,
                                  scheduler=args.scheduler, progress=sys.stderr.isatty(), predict_seeds=predict)

@@ -57,15 +57,20 @@ def build_parser(description: str, commands: dict[str, Callable]) -> argparse.Ar
     study.add_argument("--population", metavar="FILE",
                        help="draw each trial's human from this population (a file or a shipped name, "
                             "e.g. default, paper_calibrated)")
-    calibrate = sub.add_parser("calibrate", help="fit a human population to the paper's mpc_only column")
+    calibrate = sub.add_parser("calibrate", help="fit a human population to one column of the paper's Table II "
+                                                 "(mpc_only), then predict the other")
     calibrate.add_argument("--population", default="default",
-                           help="the population whose fit: entries are varied (a file or a shipped name)")
+                           help="the population whose fit: entries (at most 3, one a target) are varied "
+                                "(a file or a shipped name)")
+    calibrate.add_argument("--configuration", default="mpc_only",
+                           help="the column fitted: mpc_only (the other, trust_safe_stop, is predicted) or trust_safe_stop")
     calibrate.add_argument("--seeds", default="1000,1001", help="calibration seeds")
     calibrate.add_argument("--rungs", default="25,50,100",
                            help="trials per seed at each rung; a candidate goes on only if promising")
     calibrate.add_argument("--evaluations", type=int, default=24, help="candidates in all")
-    calibrate.add_argument("--predict-seeds", default="",
-                           help="then predict trust_safe_stop on these fresh seeds (disjoint from --seeds)")
+    calibrate.add_argument("--predict-seeds", default="2000,2001",
+                           help="then predict the other column on these fresh seeds (disjoint from --seeds); "
+                                "none: no prediction")
     calibrate.add_argument("--scenes", default="paper", help="the scene distribution (paper or default)")
     calibrate.add_argument("--name", default="paper_calibrated", help="the fitted population's name")
     calibrate.add_argument("--out", default="runs/calibrate")

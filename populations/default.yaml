@@ -3,7 +3,8 @@
 # distribution, the range its source gives (draws are truncated to it) and
 # the source, or, where no measured figure is known to us, why the numbers
 # are a modelling choice. docs/human.md describes each parameter. The fit:
-# entries are what cotransport calibrate varies (populations/paper_calibrated.yaml).
+# entries are what cotransport calibrate varies, at most one per target of
+# Table II's column (three; docs/human.md says which and why).
 name: default
 description: >-
   People who differ as the sources describe them: in leadership, arm
@@ -82,7 +83,6 @@ parameters:
       disagreement: the paper's Fig. 4, 2.7 s against the safe stop; here how
       long it holds the object off an obstacle it sees, expecting its partner
       to turn, before steering around it. The spread is a choice.
-    fit: {median: [0.1, 8.0]}
   human.model.obstacle_brace_stiffness_N_per_m:
     distribution: lognormal
     median: 1000.0

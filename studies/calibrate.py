@@ -1,11 +1,13 @@
-"""Calibrate a human population on the paper's literal ``mpc_only`` column, then
-predict its literal ``trust_safe_stop`` column on fresh seeds.
+"""Calibrate a human population on one column of the paper's Table II (the
+literal ``mpc_only`` by default), then predict the other on fresh seeds.
 
 ``run_calibration(...)`` (``cotransport calibrate``) varies the hyper-parameters
 a population file marks with ``fit:`` (within their search bounds) with
 Optuna's TPE sampler so that, on the paper's scenes and the calibration
-seeds, ``mpc_only`` gives the paper's 0.51 collision-free success, 63.3 N
-mean peak human force and 5.93 s mean time above 30 N. The loss of a
+seeds, the fitted configuration gives the paper's column (``mpc_only``: 0.51
+collision-free success, 63.3 N mean peak human force and 5.93 s mean time
+above 30 N). No more hyper-parameters are fitted than the column has
+targets (three): a population with more ``fit:`` entries is refused. The loss of a
 candidate is, averaged over the seeds, the sum of each metric's squared
 miss in units of the issue's tolerance (0.06, 10 %, 25 %): below 1 a metric
 is within its tolerance.
@@ -26,8 +28,10 @@ range), ``population.yaml`` (the fitted population), and
 ``calibration_progress.png/pdf``. With ``predict_seeds`` (disjoint from the
 calibration seeds) it then runs ``mpc_only``, ``trust_safe_stop`` and the
 default configuration with the fitted population on those seeds and writes
-``prediction/<the fitted population's digest>/prediction.json`` and ``.md``: ``trust_safe_stop``'s three
-numbers with intervals and whether the paper's value lies inside each.
+``prediction/<the fitted population's digest>/prediction.json`` and ``.md``:
+each paper column's three numbers as they come out, with intervals, the miss
+and whether the paper's value lies inside each; the paired differences and
+the failures by kind (:mod:`cotransport.studies.table`).
 """
 
 from __future__ import annotations
@@ -47,10 +51,12 @@ import optuna
 from cotransport.diagrams.scenario import save_scenario
 from cotransport.studies.engine import Executor, executor_for, read_rows
 from cotransport.studies.plots import pyplot, save_figure
-from cotransport.studies.population import Population, apply_human, draw_human, load_population, save_population
+from cotransport.studies.population import (Population, apply_human, draw_human, load_population, population_path,
+                                            save_population)
 from cotransport.studies.random_scenarios import DrawnScenes
 from cotransport.studies.study import RESULT_COLUMNS, StudyTrial, run_study_trials
-from cotransport.studies.table import PAPER_TABLE_II, make_table, table_markdown
+from cotransport.studies.table import (PAPER_TABLE_II, against_paper, against_paper_markdown, make_table,
+                                       table_markdown)
 
 METRICS = ("collision_free_rate", "peak_human_force_N_mean", "intervening_force_s_mean")
 # The issue's tolerances: +-0.06 in success, +-10 % in peak force, +-25 % in time above 30 N.
@@ -75,6 +81,9 @@ class CalibrationSpec:
     name: str = "paper_calibrated"  # of the fitted population
 
     def problems(self):
+        if self.configuration not in PAPER_TABLE_II:
+            yield "configuration", f"must be a column of the paper's Table II ({', '.join(PAPER_TABLE_II)}), " \
+                                   f"got {self.configuration!r}"
         if len(set(self.seeds)) < 1:
             yield "seeds", "give at least one calibration seed"
         if not self.rungs or any(r < 1 for r in self.rungs) or list(self.rungs) != sorted(set(self.rungs)):
@@ -83,11 +92,18 @@ class CalibrationSpec:
             yield "evaluations", f"must be >= 1, got {self.evaluations}"
 
 
-def fit_space(population: Population) -> list:
-    """The (field, hyper-parameter, low, high) a calibration varies."""
+def fit_space(population: Population, filename=None) -> list:
+    """The (field, hyper-parameter, low, high) a calibration varies; ValueError
+    naming the file (``filename``, else the population's path) and the entries
+    if there are none, or more than the targets (METRICS)."""
     space = [(p.field, key, low, high) for p in population.parameters for key, (low, high) in p.fit.items()]
+    name = filename or population.path
     if not space:
-        raise ValueError(f"{population.path}: no parameter has a fit: entry, so there is nothing to calibrate")
+        raise ValueError(f"{name}: no parameter has a fit: entry, so there is nothing to calibrate")
+    if len(space) > len(METRICS):
+        raise ValueError(f"{name}: {len(space)} fit: entries ({', '.join(f'{f}.{h}' for f, h, _, _ in space)}) "
+                         f"for {len(METRICS)} targets ({', '.join(METRICS)}): a calibration fits no more free "
+                         f"parameters than it has targets; remove fit: from {len(space) - len(METRICS)} of them")
     return space
 
 
@@ -211,7 +227,7 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
     for key, problem in spec.problems():
         raise ValueError(f"--{key}: {problem}")
     population = load_population(spec.population)
-    space = fit_space(population)
+    space = fit_space(population, population_path(spec.population))
     overlap = set(predict_seeds) & set(spec.seeds)
     if overlap:
         raise ValueError(f"--predict-seeds: {sorted(overlap)} are calibration seeds too; predict on fresh seeds only")
@@ -346,38 +362,40 @@ def robot_known_collisions(results_csv, configuration: str) -> int:
 
 
 def predict(population: Population, seeds, spec: CalibrationSpec, out_dir, measuring: Measuring) -> dict:
-    """The fitted population on fresh seeds: each configuration's table, and
-    for ``trust_safe_stop`` whether the paper's value lies in each interval."""
+    """The fitted population on fresh seeds: each configuration's table and,
+    for each of the paper's columns (the fitted one and the predicted), every
+    row as it comes out beside the paper's value (:func:`against_paper`)."""
     tables = measure(population, seeds, spec.rungs[-1], PREDICTED, out_dir, measuring, spec.scenes, spec.duration_s,
                      label="prediction")
     Path(out_dir).mkdir(parents=True, exist_ok=True)
-    paper = PAPER_TABLE_II["trust_safe_stop"]
     result = {"prediction_seeds": list(seeds), "calibration_seeds": list(spec.seeds), "trials_per_seed": spec.rungs[-1],
-              "seeds": {}}
-    intervals = {"collision_free_rate": "collision_free_ci95", "peak_human_force_N_mean": "peak_human_force_N_ci95",
-                 "intervening_force_s_mean": "intervening_force_s_ci95"}
+              "fitted_configuration": spec.configuration,
+              "predicted_configurations": [c for c in PAPER_TABLE_II if c != spec.configuration], "seeds": {}}
     for seed, table in tables.items():
-        rows = table["policies"]
-        tss = rows["trust_safe_stop"]
+        compared = against_paper(table)
         result["seeds"][str(seed)] = {
             "table": table,
             "robot_known_collisions": {c: robot_known_collisions(Path(out_dir, f"seed_{seed}", "results.csv"), c)
                                        for c in PREDICTED},
-            "trust_safe_stop_paper_inside": {k: bool(tss[ci][0] is not None and tss[ci][0] <= paper[k] <= tss[ci][1])
-                                             for k, ci in intervals.items()}}
+            "against_paper": compared,
+            "trust_safe_stop_paper_inside": {k: r["inside"] for k, r in compared["trust_safe_stop"].items()}}
     Path(out_dir, "prediction.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     Path(out_dir, "prediction.md").write_text(prediction_markdown(result))
     return result
 
 
 def prediction_markdown(result: dict) -> str:
+    fitted = result.get("fitted_configuration", CALIBRATED)
+    roles = {c: "predicted" for c in result.get("predicted_configurations", ())}
+    roles[fitted] = "fitted, on the calibration seeds"
     lines = [f"Prediction seeds {result['prediction_seeds']} (calibration seeds {result['calibration_seeds']}, "
-             f"never used here), {result['trials_per_seed']} trials each.", ""]
+             f"never used here), {result['trials_per_seed']} trials each. Every number as it came out, misses "
+             f"included.", ""]
     for seed, entry in result["seeds"].items():
-        inside = entry["trust_safe_stop_paper_inside"]
-        lines += [f"Seed {seed}: the paper's trust_safe_stop value inside the interval: "
-                  + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in inside.items())
-                  + "; trials into an obstacle the robot knows: "
+        lines += [f"## Seed {seed}", ""]
+        if "against_paper" in entry:
+            lines += against_paper_markdown(entry["table"], roles) + [""]
+        lines += ["Trials into an obstacle the robot knows: "
                   + ", ".join(f"{c} {n}" for c, n in entry.get("robot_known_collisions", {}).items()), "",
                   table_markdown(entry["table"]), ""]
     return "\n".join(lines)

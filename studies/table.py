@@ -286,7 +286,7 @@ def against_paper(table: dict) -> dict:
 def against_paper_markdown(table: dict, roles: dict | None = None) -> list:
     """:func:`against_paper` as markdown lines; ``roles``: a word per
     configuration (fitted, predicted)."""
-    lines = ["| configuration | metric | paper | this study (95 % CI) | miss | paper inside |",
+    lines = ["| configuration | metric | paper | measured (95 % CI) | miss | paper inside |",
              "| --- | --- | --- | --- | --- | --- |"]
     for policy, rows in against_paper(table).items():
         name = f"{policy} ({roles[policy]})" if roles and policy in roles else policy

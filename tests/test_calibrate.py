@@ -6,7 +6,8 @@ import json
 import pytest
 
 from cotransport.cli import main
-from cotransport.studies.calibrate import TOLERANCES, CalibrationSpec, loss, range_checks, run_calibration
+from cotransport.studies.calibrate import (METRICS, TOLERANCES, CalibrationSpec, fit_space, loss, range_checks,
+                                           run_calibration)
 from cotransport.studies.population import load_population
 
 POPULATION = """
@@ -91,15 +92,60 @@ def test_a_population_with_nothing_to_fit_is_refused(tmp_path, capsys):
     assert "nothing to calibrate" in capsys.readouterr().err
 
 
+def test_more_fitted_parameters_than_targets_are_refused_naming_the_file_and_the_entries(tmp_path, capsys):
+    path = tmp_path / "four.yaml"
+    path.write_text(POPULATION.replace("    fit: {high: [0.2, 0.5]}\n", "    fit: {low: [0.06, 0.15], high: [0.2, 0.5]}\n")
+                    + """  human.model.hold_s:
+    distribution: lognormal
+    median: 2.0
+    sigma: 0.5
+    range: [0.1, 8.0]
+    choice: "a choice"
+    fit: {median: [0.1, 8.0]}
+""")
+    load_population(path)  # the file itself is a good population
+    assert main(["calibrate", "--population", str(path), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err and "4 fit: entries" in err and "3 targets" in err, err
+    for entry in ("human.model.max_push_N.median", "human.model.obstacle_influence_m.low",
+                  "human.model.obstacle_influence_m.high", "human.model.hold_s.median"):
+        assert entry in err
+    assert not (tmp_path / "c" / "calibration_spec.json").exists()  # refused before any work
+
+
+def test_the_shipped_default_population_can_be_calibrated():
+    population = load_population("default")
+    assert 1 <= len(fit_space(population)) <= len(METRICS)
+
+
+def test_only_a_column_of_table_ii_can_be_fitted(tmp_path, capsys):
+    path = tmp_path / "small.yaml"
+    path.write_text(POPULATION)
+    assert main(["calibrate", "--population", str(path), "--configuration", "trust",
+                 "--out", str(tmp_path / "c")]) == 2
+    assert "--configuration" in capsys.readouterr().err
+
+
 @pytest.mark.slow
-def test_the_calibration_json_lists_the_seeds_it_used(tmp_path):
+def test_a_tiny_calibration_writes_a_population_that_loads_and_predicts_the_other_column(tmp_path):
     path = tmp_path / "small.yaml"
     path.write_text(POPULATION)
     spec = CalibrationSpec(population=str(path), seeds=(3,), rungs=(2,), evaluations=1, duration_s=0.5)
     run_calibration(spec, tmp_path / "c", workers=1, progress=False, predict_seeds=(8,))
+    fitted = load_population(tmp_path / "c" / "population.yaml")
+    assert fitted.calibration["fitted_to"]["configuration"] == "mpc_only"
+    assert all(not p.fit for p in fitted.parameters)
     report = json.loads((tmp_path / "c" / "calibration.json").read_text())
     assert report["calibration_seeds"] == [3]
-    assert report["prediction"]["prediction_seeds"] == [8] and report["prediction"]["calibration_seeds"] == [3]
-    assert set(report["prediction"]["seeds"]["8"]["trust_safe_stop_paper_inside"]) == {
+    prediction = report["prediction"]
+    assert prediction["prediction_seeds"] == [8] and prediction["calibration_seeds"] == [3]
+    assert prediction["fitted_configuration"] == "mpc_only"
+    assert prediction["predicted_configurations"] == ["trust_safe_stop"]
+    assert set(prediction["seeds"]["8"]["trust_safe_stop_paper_inside"]) == {
         "collision_free_rate", "peak_human_force_N_mean", "intervening_force_s_mean"}
-    assert (tmp_path / "c" / report["prediction"]["folder"] / "prediction.md").stat().st_size > 0
+    predicted = prediction["seeds"]["8"]["against_paper"]["trust_safe_stop"]["peak_human_force_N_mean"]
+    assert predicted["paper"] == 53.835 and predicted["miss"] == pytest.approx(predicted["value"] - 53.835)
+    text = (tmp_path / "c" / prediction["folder"] / "prediction.md").read_text()
+    for words in ("trust_safe_stop (predicted)", "| miss |", "Failures by kind", "Paired differences",
+                  "trust_safe_stop - mpc_only"):
+        assert words in text
