@@ -21,6 +21,8 @@
                         [--duration S] [--segment S] [--families A,B] [--popsize N]
 
     cotransport check [SCENARIO | --scenario FILE] [--policy NAME] [--set KEY=VALUE ...]
+    cotransport paper [--out DIR] [--trials N] [--seed S] [--workers N] [--population FILE]
+                      [--set KEY=VALUE ...] [--resume]
 
 Exit codes: 0 ok, 1 the run itself failed (check: U^h not covered), 2 bad input.
 """
@@ -385,8 +387,31 @@ def _falsify(args) -> int:
     return 0
 
 
+def _paper(args) -> int:
+    """Fig. 3, Fig. 4 and a Table II study, as the paper's set-up (studies/paper.py)."""
+    from cotransport.diagrams.scenario import ScenarioError
+    from cotransport.studies.paper import run_paper
+    if args.trials < 1:
+        raise BadInput(f"--trials: must be >= 1, got {args.trials}")
+    if args.seed < 0:
+        raise BadInput(f"--seed: must be >= 0, got {args.seed}")
+    if args.workers is not None and args.workers < 1:
+        raise BadInput(f"--workers: must be >= 1, got {args.workers}")
+    population = _population(args.population)
+    try:
+        report = run_paper(args.out, trials=args.trials, seed=args.seed, population=population,
+                           overrides=_parse_set(args.set), workers=args.workers, resume=args.resume,
+                           progress=sys.stderr.isatty())
+    except (ScenarioError, ValueError) as e:
+        raise BadInput(str(e)) from None
+    print(Path(args.out, "paper.md").read_text())
+    print(f"wrote {args.out}/paper.md, paper.json, {', '.join(report['figures'])} (each a run with its plots) "
+          f"and table_ii/ (a study)")
+    return 0
+
+
 COMMANDS = {"run": _run, "bench": _bench, "study": _study, "calibrate": _calibrate, "sweep": _sweep,
-            "campaign": _campaign, "check": _check, "falsify": _falsify}
+            "campaign": _campaign, "check": _check, "falsify": _falsify, "paper": _paper}
 
 
 def main(argv=None) -> int:

@@ -127,6 +127,18 @@ def build_parser(description: str, commands: dict[str, Callable]) -> argparse.Ar
     falsify.add_argument("--families", default="push,torque_flip,push_release,profile",
                          help="search spaces: push, torque_flip, push_release, profile")
     falsify.add_argument("--popsize", type=int, default=0, help="CMA-ES population (0: its default, at most 12)")
+    paper = sub.add_parser("paper", help="the paper's experiment: Fig. 3, Fig. 4 and a Table II study, "
+                                         "beside the paper's numbers")
+    paper.add_argument("--out", default="runs/paper")
+    paper.add_argument("--trials", type=int, default=100, help="Table II's trials per configuration")
+    paper.add_argument("--seed", type=int, default=0, help="the seed Table II's scenes are drawn from")
+    paper.add_argument("--workers", type=int, help="local processes for Table II (default: all cores)")
+    paper.add_argument("--population", metavar="FILE",
+                       help="the population Table II's people are drawn from (default: the paper set-up's, "
+                            "paper_calibrated)")
+    paper.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a field of every run, figures and trials (repeatable)")
+    paper.add_argument("--resume", action="store_true", help="finish the run in --out")
     for name, command in sub.choices.items():
         command.set_defaults(func=commands[name])
     return parser

@@ -11,6 +11,7 @@ COMMANDS = [
     ["campaign"],
     ["calibrate"],
     ["sweep", "--x", "controller.p=0.4,0.5", "--y", "controller.arbiter.delta_thr=20,30"],
+    ["paper", "--trials", "1"],
 ]
 
 
