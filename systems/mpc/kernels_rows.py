@@ -82,18 +82,23 @@ def wall_rows(x_bar, points_O, wall_points, wall_normals, rows, activation, marg
 
 @numba.njit(cache=True)
 def box_rows(x_bar, half, centers, half_sizes, activation, margin):
-    """Box rows of :func:`cotransport.systems.mpc.terms.obstacle_rows`: per
-    stage and box, the separation along the best of the 15 separating axes
-    (:func:`cotransport.systems.obstacles.box_separation_and_gradient`, same
-    axis order and ties) >= margin, linearised with the axis held. Returns
-    (a (N, boxes, 12), lb (N, boxes)); boxes farther than ``activation``:
-    a = 0, lb = -inf."""
+    """Box rows of :func:`cotransport.systems.mpc.terms.box_rows` (its numpy
+    reference): per stage and box, the separation along the best of the 15
+    separating axes (same axis order and ties as
+    :func:`cotransport.systems.obstacles.separating_axis_gaps`), held, >=
+    margin, with the two smallest |L·R_j| taken with both signs: four rows
+    per (stage, box). Returns (a (N, 4 boxes, 12), lb (N, 4 boxes)); boxes
+    farther than ``activation``: a = 0, lb = -inf."""
     N, n_boxes = x_bar.shape[0], centers.shape[0]
-    a = np.zeros((N, n_boxes, 12))
-    lb = np.full((N, n_boxes), -np.inf)
+    a = np.zeros((N, 4 * n_boxes, 12))
+    lb = np.full((N, 4 * n_boxes), -np.inf)
     R = np.empty((3, 3))
     dR = np.empty((3, 3, 3))
     axes = np.empty((15, 3))
+    L = np.zeros(3)
+    LR = np.zeros(3)
+    dLR = np.zeros((3, 3))
+    signs = np.zeros(3)
     for k in range(N):
         rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
         for i in range(3):
@@ -108,7 +113,6 @@ def box_rows(x_bar, half, centers, half_sizes, activation, margin):
                 axes[6 + 3 * i + j, 2] = R[0, i] * e[1] - R[1, i] * e[0]
         for box in range(n_boxes):
             best, best_gap = -1, -np.inf
-            L = np.zeros(3)
             for axis in range(15):
                 norm = np.sqrt(axes[axis, 0] ** 2 + axes[axis, 1] ** 2 + axes[axis, 2] ** 2)
                 if norm <= 1e-6:
@@ -126,24 +130,43 @@ def box_rows(x_bar, half, centers, half_sizes, activation, margin):
             if best_gap > activation:
                 continue
             norm = np.sqrt(axes[best, 0] ** 2 + axes[best, 1] ** 2 + axes[best, 2] ** 2)
-            along = 0.0
+            along, box_extent = 0.0, 0.0
             for r in range(3):
                 L[r] = axes[best, r] / norm
                 along += L[r] * (x_bar[k, r] - centers[box, r])
+                box_extent += abs(L[r]) * half_sizes[box, r]
             sigma = np.sign(along)
-            value = 0.0
-            for r in range(3):
-                a[k, box, r] = sigma * L[r]
-                value += sigma * L[r] * x_bar[k, r]
-            for angle in range(3):
-                derivative = 0.0
+            largest = 0
+            for j in range(3):
+                LR[j] = L[0] * R[0, j] + L[1] * R[1, j] + L[2] * R[2, j]
+                for angle in range(3):
+                    dLR[angle, j] = L[0] * dR[angle, 0, j] + L[1] * dR[angle, 1, j] + L[2] * dR[angle, 2, j]
+                if abs(LR[j]) > abs(LR[largest]):
+                    largest = j
+            for row in range(4):
+                flip = 0
                 for j in range(3):
-                    LR = L[0] * R[0, j] + L[1] * R[1, j] + L[2] * R[2, j]
-                    dLR = L[0] * dR[angle, 0, j] + L[1] * dR[angle, 1, j] + L[2] * dR[angle, 2, j]
-                    derivative -= np.sign(LR) * half[j] * dLR
-                a[k, box, 3 + angle] = derivative
-                value += derivative * x_bar[k, 3 + angle]
-            lb[k, box] = margin - best_gap + value
+                    signs[j] = 1.0 if LR[j] >= 0.0 else -1.0
+                    if j != largest:
+                        # the pairs (+, +), (+, -), (-, +), (-, -) of the two smallest
+                        if (flip == 0 and row >= 2) or (flip == 1 and row % 2 == 1):
+                            signs[j] = -signs[j]
+                        flip += 1
+                column = 4 * box + row
+                value = 0.0
+                gap = sigma * along - box_extent
+                for r in range(3):
+                    a[k, column, r] = sigma * L[r]
+                    value += sigma * L[r] * x_bar[k, r]
+                for j in range(3):
+                    gap -= signs[j] * LR[j] * half[j]
+                for angle in range(3):
+                    derivative = 0.0
+                    for j in range(3):
+                        derivative -= signs[j] * half[j] * dLR[angle, j]
+                    a[k, column, 3 + angle] = derivative
+                    value += derivative * x_bar[k, 3 + angle]
+                lb[k, column] = margin - gap + value
     return a, lb
 
 

@@ -27,6 +27,9 @@ _ROUTE_EXTRA_CLEARANCE_M = 0.03
 # The route's detours keep the object this far inside the workspace's floor
 # and ceiling, m (a via point on a face would sit on the plan's workspace rows).
 _ROUTE_HEIGHT_CLEARANCE_M = 0.02
+# The planners' rows per (stage, robot-known box): the separation along one
+# axis with the two smallest |L·R_j| taken with both signs (terms.box_rows).
+BOX_ROWS = 4
 
 
 @dc.dataclass
@@ -167,7 +170,7 @@ class MpcSettings:
 
     @functools.cached_property
     def boxes(self) -> list:
-        """The box obstacles of C_r: one separating-axis row per stage each."""
+        """The box obstacles of C_r: ``BOX_ROWS`` separating-axis rows per stage each."""
         return [o for o in self.obstacles.all if o.kind == "box"]
 
     @functools.cached_property
@@ -177,7 +180,7 @@ class MpcSettings:
 
     @property
     def obstacle_rows_per_stage(self) -> int:
-        return self.rows_per_stage + len(self.boxes)
+        return self.rows_per_stage + BOX_ROWS * len(self.boxes)
 
     @functools.cached_property
     def sample_points_O(self) -> np.ndarray:

@@ -10,9 +10,9 @@ import numpy as np
 from pydrake.solvers import MathematicalProgram
 
 from cotransport.systems.mpc import kernels
-from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
+from cotransport.systems.mpc.settings import BOX_ROWS, MpcSettings, Plan, wrapped_target
 from cotransport.systems.object_dynamics import discrete_step_with_jacobians
-from cotransport.systems.obstacles import box_separation_and_gradient
+from cotransport.systems.obstacles import separating_axis_gaps
 from cotransport.systems.rotations import rotation_matrices_and_partials
 
 
@@ -58,12 +58,10 @@ def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
     Walls and workspace faces: for every stage the ``rows_per_stage``
     (sample point, half-space) pairs of smallest distance on x_bar closer than
     ``activation_distance_m``, n' P_i(S_k) >= n' q + margin linearised in S_k
-    (exact for a half-space: the corners are sample points). Boxes: one row
-    per (stage, box), the separation along the best separating axis at x_bar
-    (:func:`box_separation_and_gradient`) >= margin, linearised with the axis
-    held, so that a panel thinner than the points' spacing is kept out too.
-    Returns (a (N, R, 12), lb (N, R)) with R = ``obstacle_rows_per_stage``;
-    unused rows have a = 0 and lb = -inf.
+    (exact for a half-space: the corners are sample points). Boxes:
+    ``BOX_ROWS`` rows per (stage, box) (:func:`box_rows`). Returns (a (N, R,
+    12), lb (N, R)) with R = ``obstacle_rows_per_stage``; unused rows have
+    a = 0 and lb = -inf.
     """
     s = settings
     N, R_points = x_bar.shape[0], s.rows_per_stage
@@ -94,12 +92,49 @@ def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
         a[unused], lb[unused] = 0.0, -np.inf
         a_full[:, :R], lb_full[:, :R] = a.reshape(N, R, 12), lb.reshape(N, R)
     for j, box in enumerate(s.boxes):
-        g, gradient, _ = box_separation_and_gradient(x_bar, s.half_size, box, dR, Rm)
-        used = g <= s.activation_distance_m
-        column = R_points + j
-        a_full[used, column] = gradient[used]
-        lb_full[used, column] = (s.safety_margin - g + np.einsum("ki,ki->k", gradient, x_bar))[used]
+        a, lb = box_rows(s, x_bar, Rm, dR, box)
+        columns = slice(R_points + BOX_ROWS * j, R_points + BOX_ROWS * (j + 1))
+        a_full[:, columns], lb_full[:, columns] = a, lb
     return a_full, lb_full
+
+
+_SIGN_PAIRS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
+
+
+def box_rows(settings: MpcSettings, x_bar: np.ndarray, Rm, dR, box):
+    """The separation g(S) = sigma L·(p - c) - sum_j a_j |L·R_j| - sum_j b_j |L_j|
+    along the best separating axis L at x_bar, held fixed (a lower bound on
+    the distance for any fixed L), kept >= margin: returns (a (N, BOX_ROWS,
+    12), lb (N, BOX_ROWS)), boxes farther than ``activation_distance_m``
+    unused (a = 0, lb = -inf).
+
+    |L·R_j(theta)| has a kink where L·R_j = 0, which is where a level object
+    facing a wall sits: linearised with its sign held it lets the QP rotate
+    the object "through" the kink and gain a clearance of 2 a_j |dtheta|
+    that does not exist. So each of the two smallest |L·R_j| enters as
+    max(+L·R_j, -L·R_j), linearised: four rows, one per pair of signs, all
+    >= margin (the largest |L·R_j| >= 1/sqrt(3) keeps its sign). At x_bar the
+    rows with a flipped sign are slack by 2 a_j |L·R_j|.
+    """
+    s, N = settings, x_bar.shape[0]
+    half = np.asarray(s.half_size, float)
+    a = np.zeros((N, BOX_ROWS, 12))
+    lb = np.full((N, BOX_ROWS), -np.inf)
+    g, L, along, LR = separating_axis_gaps(x_bar, Rm, half, box)
+    sigma = np.sign(along)
+    dLR = np.stack([np.einsum("ni,nij->nj", L, dR[angle]) for angle in range(3)], axis=1)  # (N, angle, j)
+    base = sigma * along - np.abs(L) @ box.half_size
+    for k in np.flatnonzero(g <= s.activation_distance_m):
+        largest = int(np.argmax(np.abs(LR[k])))
+        small = [j for j in range(3) if j != largest]
+        for r, flips in enumerate(_SIGN_PAIRS):
+            signs = np.where(LR[k] >= 0.0, 1.0, -1.0)
+            signs[small] *= flips
+            a[k, r, 0:3] = sigma[k] * L[k]
+            a[k, r, 3:6] = -dLR[k] @ (signs * half)
+            gap = base[k] - (signs * LR[k]) @ half
+            lb[k, r] = s.safety_margin - gap + a[k, r] @ x_bar[k]
+    return a, lb
 
 
 def speed_rows(x_bar: np.ndarray):
