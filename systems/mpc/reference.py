@@ -9,9 +9,10 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
-from cotransport.systems.mpc.settings import MpcSettings, Plan, plan_cost, points_W, wrapped_target
+from cotransport.systems.mpc.settings import BOX_ROWS, MpcSettings, Plan, plan_cost, points_W, wrapped_target
 from cotransport.systems.mpc.terms import add_tilt_limit, first_input_bounds, shifted_guess
 from cotransport.systems.object_dynamics import discrete_step, discrete_step_with_jacobians
+from cotransport.systems.obstacles import separating_axis_gaps
 from cotransport.systems.rotations import rotation_matrices_and_partials
 
 
@@ -54,27 +55,58 @@ class ReferencePlanner:
             x0, u0 = shifted_guess(previous, S, N)
             for k in range(N):
                 x0[k + 1] = discrete_step(x0[k], u0[k], s.time_step, s.params)
-        active = self._active_pairs(x0[1:])
+        active, axes = self._active_pairs(x0[1:]), self._box_axes(x0)
         start = time.perf_counter()
         for _ in range(self._max_outer):
-            plan = self._solve_once(S, x0, u0, inferred_points, active, target, u_previous)
-            # Add every (stage, point, obstacle) pair the solution violates and resolve.
+            plan = self._solve_once(S, x0, u0, inferred_points, active, axes, target, u_previous)
+            # Add every (stage, point, wall) pair the solution violates, take
+            # the boxes' separating axes at the solution, and resolve.
             new_active = active | self._active_pairs(plan.x[1:], distance=s.safety_margin - 1e-6)
-            if new_active == active:
+            new_axes = self._box_axes(plan.x)
+            if new_active == active and _same_axes(axes, new_axes):
                 break
-            active, x0, u0 = new_active, plan.x, plan.u
+            active, axes, x0, u0 = new_active, new_axes, plan.x, plan.u
         plan.solve_time_s = time.perf_counter() - start
         return plan
 
     def _active_pairs(self, x, distance=None) -> set:
+        """(stage, sample point, wall) triples closer than ``distance``
+        (default: the activation distance); walls and workspace faces only."""
         s = self.settings
+        if not len(s.half_spaces):
+            return set()
         P = points_W(s, x)
-        d, _, _ = s.obstacles.distances(P.reshape(-1, 3))
+        d, _, _ = s.half_spaces.distances(P.reshape(-1, 3))
         d = d.reshape(P.shape[0], P.shape[1], -1)
         limit = s.activation_distance_m if distance is None else distance
         return {tuple(i) for i in np.argwhere(d < limit)}
 
-    def _solve_once(self, S, x0, u0, inferred_points, active, target=None, u_previous=None) -> Plan:
+    def _box_axes(self, x) -> dict:
+        """{(stage, box): (signed axis sigma L, its largest |L·R_j|'s j and
+        sign)} on the plan x (S_0..S_N; stages 0..N-1 are S_1..S_N) for the
+        boxes within the activation distance: the best separating axis
+        (:func:`separating_axis_gaps`), held while SNOPT solves (terms.box_rows'
+        separation, without linearising). Where x overlaps the box the best
+        axis is the one of least overlap, which may point through the box (up
+        a wall panel), so the axis of the last stage before it that does not
+        overlap (S_0's at the latest) is held instead."""
+        s = self.settings
+        axes = {}
+        R, _ = rotation_matrices_and_partials(x[:, 3:6])
+        for b, box in enumerate(s.boxes):
+            g, L, along, LR = separating_axis_gaps(x, R, np.asarray(s.half_size, float), box)
+            source = 0
+            for k in range(1, len(x)):
+                if g[k] >= 0.0 or g[source] < 0.0:
+                    source = k
+                if g[k] > s.activation_distance_m:
+                    continue
+                Ls = np.sign(along[source]) * L[source]
+                largest = int(np.argmax(np.abs(Ls @ R[k])))
+                axes[(k - 1, b)] = (Ls, largest, 1.0 if Ls @ R[k][:, largest] >= 0 else -1.0)
+        return axes
+
+    def _solve_once(self, S, x0, u0, inferred_points, active, axes, target=None, u_previous=None) -> Plan:
         s = self.settings
         N = s.horizon
         prog = MathematicalProgram()
@@ -127,10 +159,22 @@ class ReferencePlanner:
         by_stage = {}
         for k, i, j in active:
             by_stage.setdefault(k, []).append((i, j))
+        # Soft, as in the fast planners: one slack for every (stage, point,
+        # obstacle) pair with the same exact L1 penalty, so that a start
+        # already inside the margin has a solution (the least violation, then
+        # the least cost) instead of none.
+        obstacle_slack = prog.NewContinuousVariables(1, "obstacle_slack")
+        prog.AddLinearCost(s.slack_weight * np.ones(1), 0.0, obstacle_slack)
+        prog.AddBoundingBoxConstraint(0.0, np.inf, obstacle_slack)
         for k, pairs in by_stage.items():
             pairs = np.array(sorted(pairs))
-            prog.AddConstraint(lambda xk, pairs=pairs: self._pair_distances(xk, pairs),
-                               np.full(len(pairs), s.safety_margin), np.full(len(pairs), np.inf), X[k])
+            prog.AddConstraint(lambda z, pairs=pairs: self._pair_distances(z[:12], pairs) + z[12],
+                               np.full(len(pairs), s.safety_margin), np.full(len(pairs), np.inf),
+                               np.concatenate([X[k], obstacle_slack]))
+        for (k, b), axis in axes.items():
+            prog.AddConstraint(lambda z, box=s.boxes[b], axis=axis: self._box_separations(z[:12], box, axis) + z[12],
+                               np.full(BOX_ROWS, s.safety_margin), np.full(BOX_ROWS, np.inf),
+                               np.concatenate([X[k], obstacle_slack]))
         if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
             pts = np.asarray(inferred_points, float)
             for k in range(N):
@@ -171,13 +215,37 @@ class ReferencePlanner:
         grad[:, 12:18] = np.vstack([-np.eye(6), -np.eye(6)])
         return InitializeAutoDiff(value, grad @ ExtractGradient(z))
 
+    def _box_separations(self, xk, box, axis):
+        """The object's separation from ``box`` along the held signed axis,
+        sigma L·(p - c) - sum_j a_j |L·R_j| - sum_j b_j |L_j|, with |L·R_j| of
+        the two smaller j written as max(+, -): the BOX_ROWS values whose
+        minimum it is (smooth, as SNOPT needs; terms.box_rows)."""
+        Ls, largest, sign = axis
+        half = np.asarray(self.settings.half_size, float)
+        xv = ExtractValue(xk).ravel() if xk.dtype == object else xk
+        Rm, dR = rotation_matrices_and_partials(xv[None, 3:6])
+        LR = Ls @ Rm[0]
+        dLR = np.array([Ls @ dR[angle][0] for angle in range(3)])  # (angle, j)
+        small = [j for j in range(3) if j != largest]
+        values, gradients = np.empty(BOX_ROWS), np.zeros((BOX_ROWS, 12))
+        for r, flips in enumerate(((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))):
+            signs = np.empty(3)
+            signs[largest] = sign
+            signs[small] = flips
+            values[r] = Ls @ (xv[0:3] - box.center) - (signs * LR) @ half - np.abs(Ls) @ box.half_size
+            gradients[r, 0:3] = Ls
+            gradients[r, 3:6] = -dLR @ (signs * half)
+        if xk.dtype != object:
+            return values
+        return InitializeAutoDiff(values, gradients @ ExtractGradient(xk))
+
     def _pair_distances(self, xk, pairs):
         s = self.settings
         xv = ExtractValue(xk).ravel() if xk.dtype == object else xk
         Rm, dR = rotation_matrices_and_partials(xv[None, 3:6])
         r = self._points_O[pairs[:, 0]]
         P = xv[0:3] + r @ Rm[0].T
-        d_all, _, n_all = s.obstacles.distances(P)
+        d_all, _, n_all = s.half_spaces.distances(P)
         rows = np.arange(len(pairs))
         d = d_all[rows, pairs[:, 1]]
         if xk.dtype != object:
@@ -206,3 +274,8 @@ class ReferencePlanner:
             G[:, 3 + a] = dR[a][0] @ s.human_grasp_O
         return InitializeAutoDiff(np.array([value]), (grad_H @ G)[None, :] @ ExtractGradient(xk))[0, 0]
 
+
+def _same_axes(a: dict, b: dict) -> bool:
+    """The same (stage, box) keys, each with its axis within 1e-3 rad and the same signs."""
+    return a.keys() == b.keys() and all(
+        a[key][1:] == b[key][1:] and float(a[key][0] @ b[key][0]) > np.cos(1e-3) for key in a)
