@@ -5,10 +5,12 @@ CasADi ``Opti`` with IPOPT, multiple shooting over the same RK4 model
 (written again in CasADi's symbols, the same equations as
 ``object_dynamics.continuous_dynamics``), the same cost (Q_s, Q_i, the
 terminal LQR cost), input box, rate limits and first-input bounds, the speed
-and tilt limits as soft constraints with an L1 penalty, and every sample
-point of the object kept ``safety_margin`` outside each robot-known wall and
-workspace face (linear) and each box (a squared-hinge distance). It knows no
-inferred obstacle points (the bench's runs make none).
+and tilt limits as soft constraints with the fast planners' L1 penalty, and
+every sample point of the object kept ``safety_margin`` outside each
+robot-known wall and workspace face (linear) and each box (a squared-hinge
+distance; hard, so a start inside the margin has no solution, and an edge
+between points may cut a thin box). It knows no inferred obstacle points
+(the bench's runs make none).
 """
 
 from __future__ import annotations
@@ -22,7 +24,13 @@ from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
 from cotransport.systems.mpc.terms import first_input_bounds, shifted_guess
 from cotransport.systems.object_dynamics import discrete_step
 
-_SOFT_WEIGHT = 1e6  # the L1 penalty on the speed and tilt slacks (IPOPT's scaling dislikes 1e8)
+# The speed and tilt slacks are IPOPT's variables in units of this many m/s
+# (rad/s, rad): their L1 penalty is then the fast planners' (slack_weight,
+# 1e8 per unit) with a gradient of 1e6, as large as the tracking cost's, which
+# IPOPT's gradient scaling handles; a penalty of 1e6 per unit was so soft
+# that IPOPT's plans cruised at 0.59 m/s under the 0.25 m/s limit and cost
+# 40 % less than plans that kept it.
+_SLACK_UNIT = 1e-2
 
 
 def _dynamics(ca, x, u, params):
@@ -63,7 +71,8 @@ class CasadiPlanner:
         k4 = f(x + h * k3, u)
         step = ca.Function("step", [x, u], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
         Qs, Qi = ca.DM(s.Qs_full), ca.DM(np.diag(s.Q_i))
-        cost = _SOFT_WEIGHT * (ca.sum1(speed_slack) + ca.sum1(tilt_slack))
+        cost = s.slack_weight * _SLACK_UNIT * (ca.sum1(speed_slack) + ca.sum1(tilt_slack))
+        speed_excess, tilt_excess = _SLACK_UNIT * speed_slack, _SLACK_UNIT * tilt_slack
         opti.subject_to(X[:, 0] == self._S0)
         opti.subject_to(opti.bounded(0, speed_slack, ca.inf))
         opti.subject_to(opti.bounded(0, tilt_slack, ca.inf))
@@ -83,8 +92,8 @@ class CasadiPlanner:
             _, R = _dynamics(ca, xk, U[:, k], s.params)
             speeds = ca.vertcat(R @ xk[6:9], xk[9:12])
             if math.isfinite(s.speed_limit) and math.isfinite(s.angular_speed_limit):
-                opti.subject_to(opti.bounded(-limits - speed_slack, speeds, limits + speed_slack))
-            opti.subject_to(opti.bounded(-s.max_tilt - tilt_slack, xk[3:5], s.max_tilt + tilt_slack))
+                opti.subject_to(opti.bounded(-limits - speed_excess, speeds, limits + speed_excess))
+            opti.subject_to(opti.bounded(-s.max_tilt - tilt_excess, xk[3:5], s.max_tilt + tilt_excess))
             P = ca.repmat(xk[0:3], 1, len(points)) + R @ ca.DM(points.T)  # (3, m)
             for o in walls:
                 opti.subject_to(-(ca.DM(o.normal).T @ (P - ca.repmat(ca.DM(o.point), 1, len(points))))
