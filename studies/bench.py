@@ -25,8 +25,16 @@ states, side by side in one process:
   and ``speedup_p50`` per peer; the fast planner is timed again on the same
   subset for those ratios;
 * ``fast_update_breakdown_ms``: the median of each part of the fast update;
-* ``max_violation_m``: the deepest penetration of the fast plan's rollout into
-  an obstacle the robot knows (0 when none);
+* ``max_violation_m``: the deepest overlap of the fast plan's rollout with an
+  obstacle the robot knows or the workspace's outside (0 when none): the
+  separating-axis depth for a box, the deepest corner for a wall
+  (:func:`object_box_penetrations`), exact for the object's box; and
+  ``max_violation_points_m``, the same by the sample points the planners
+  constrain (which an edge can pass between into a thin box);
+  ``local_optimality_check`` also gives ``violation_over_reference_m``, how
+  much deeper the fast plan goes than SNOPT's plan next to it (on a state
+  that starts inside the margin or too fast to stop, no plan avoids all of
+  it), and each peer its own ``max_violation_m``;
 * ``closed_loop``: the runs' own in-loop MPC update times (including the
   LeafSystem) and their minimum clearance to robot-known obstacles.
 
@@ -51,6 +59,7 @@ from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, 
                                      plan_violation)
 from cotransport.systems.mpc.fast import FAST_UPDATE_PARTS
 from cotransport.systems.object_dynamics import discrete_step
+from cotransport.systems.obstacles import object_box_penetrations
 
 BENCH_RUNS = (("default", "trust_safe_stop", 6.0),
               ("fig3_box_known_to_human", "mpc_only", 6.0),
@@ -105,6 +114,13 @@ def _robot_known_clearance(scenario, states: np.ndarray) -> float:
     return float(min(geometry.workspace.min(), np.inf if nearest is None else nearest))
 
 
+def plan_overlap(settings, x: np.ndarray) -> float:
+    """The deepest overlap (m, <= 0: none) of the object at the states x with
+    any obstacle of problem (2) (boxes by their separating-axis depth, walls
+    and the workspace's faces by the deepest corner; the margin not counted)."""
+    return max(float(np.max(object_box_penetrations(x, settings.half_size, o))) for o in settings.obstacles.all)
+
+
 def _rollout(settings, S, u):
     x = [S]
     for uk in u:
@@ -120,8 +136,8 @@ def benchmark_peers(samples, picks, progress: bool = False) -> dict:
     the peer's) and failures, and the fast planner's timing on these states."""
     from cotransport.studies.peers import CasadiPlanner
     built, last, fast_ms = {}, {}, []
-    results = {name: {"ms": [], "ratios": [], "failures": 0} for name in ("casadi_ipopt", "snopt_reference",
-                                                                         "sparse_clarabel")}
+    results = {name: {"ms": [], "ratios": [], "failures": 0, "violations": []}
+               for name in ("casadi_ipopt", "snopt_reference", "sparse_clarabel")}
     for i in picks:
         scenario = samples[i][0]
         if scenario.name not in built:
@@ -155,22 +171,25 @@ def benchmark_peers(samples, picks, progress: bool = False) -> dict:
                     peer = None
                 elapsed += time.perf_counter() - start
                 if peer is not None and peer.success:
-                    cost = plan_cost(settings, S, peer.u, _rollout(settings, S, peer.u), points, target)
+                    rollout = _rollout(settings, S, peer.u)
+                    cost = plan_cost(settings, S, peer.u, rollout, points, target)
                     if best is None or cost < best[0]:
-                        best = (cost, peer)
+                        best = (cost, peer, max(0.0, plan_overlap(settings, rollout[1:])))
             results[name]["ms"].append(1000 * elapsed)
             if best is None:
                 results[name]["failures"] += 1
                 last.pop((scenario.name, name), None)
             else:
                 results[name]["ratios"].append(fast_cost / best[0])
+                results[name]["violations"].append(best[2])
                 last[(scenario.name, name)] = best[1]
     fast_p50 = float(np.median(fast_ms))
     peers = {}
     for name, r in results.items():
         peers[name] = {**_percentiles(r["ms"]), "failures": r["failures"],
                        "cost_ratio_median": float(np.median(r["ratios"])) if r["ratios"] else None,
-                       "cost_ratio_worst": float(np.max(r["ratios"])) if r["ratios"] else None}
+                       "cost_ratio_worst": float(np.max(r["ratios"])) if r["ratios"] else None,
+                       "max_violation_m": float(np.max(r["violations"])) if r["violations"] else None}
     return {"states": len(picks), "fast_update_ms": _percentiles(fast_ms), "peers": peers,
             "speedup_p50": {name: p["p50"] / fast_p50 for name, p in peers.items()}}
 
@@ -217,7 +236,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
     _, sparse_ms = timed_pass(2, "bench mpc: sparse")
     _, fast_again_ms = timed_pass(1, "bench mpc: fast again")
     fast_ms += fast_again_ms
-    reference_ms, ratios, violations, breakdown = [], [], [], []
+    reference_ms, ratios, violations, point_violations, breakdown, over_reference = [], [], [], [], [], []
     fast_fell_back = sum("then sparse" in plan.status for plan in fast_plans)
     reference_failures = 0
     iterator = zip(picks, fast_plans)
@@ -233,7 +252,8 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         for u in plan.u:
             rollout.append(discrete_step(rollout[-1], u, settings.time_step, settings.params))
         rollout = np.array(rollout)
-        violations.append(max(0.0, plan_violation(settings, rollout[1:])))
+        violations.append(max(0.0, plan_overlap(settings, rollout[1:])))
+        point_violations.append(max(0.0, plan_violation(settings, rollout[1:])))
         if with_reference:
             start = time.perf_counter()
             try:
@@ -247,6 +267,8 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
                 reference_failures += 1
             else:
                 ratios.append(plan_cost(settings, S, plan.u, rollout, points, target) / ref.cost)
+                reference_overlap = max(0.0, plan_overlap(settings, _rollout(settings, S, ref.u)[1:]))
+                over_reference.append(violations[-1] - reference_overlap)
     report = {
         "states": int(len(picks)),
         "fast_update_ms": _percentiles(fast_ms),
@@ -257,6 +279,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         "sparse_update_ms": _percentiles(sparse_ms),
         "sparse_over_fast_p50": float(np.median(sparse_ms) / np.median(fast_ms)),
         "max_violation_m": float(max(violations)),
+        "max_violation_points_m": float(max(point_violations)),
         "closed_loop": {"mpc_update_ms_in_diagram": _percentiles(in_loop_ms),
                         "min_clearance_robot_known_m": clearances},
         "runs": [f"{name}:{policy}:{duration}s" for name, policy, duration in BENCH_RUNS],
@@ -268,6 +291,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
             "reference_ms": _percentiles(reference_ms),
             "cost_ratio": {"median": float(np.median(ratios)), "worst": float(np.max(ratios)),
                            "states_compared": len(ratios)},
+            "violation_over_reference_m": {"worst": float(np.max(over_reference)) if over_reference else None},
             "reference_failures": reference_failures}
     if peer_states > 0:
         peer_picks = picks[np.linspace(0, len(picks) - 1, min(peer_states, len(picks))).round().astype(int)]
