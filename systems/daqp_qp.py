@@ -13,8 +13,10 @@ program's bindings and hands DAQP the dense problem
                                    equalities flagged as such).
 
 DAQP is handed the problem in its least-distance form, factorised here with
-LAPACK (see ``_solve_dense``): the same solution, and at the MPC's size (129
-variables) 1.5x faster than DAQP's own, unblocked setup.
+LAPACK (:class:`DenseQp`, which also takes the dense problem without a
+program, and solves it again with other rows on the same factor): the same
+solution, and at the MPC's size (129 variables) faster than DAQP's own,
+unblocked setup.
 
 Only the binding types a QP has are accepted (quadratic and linear costs;
 bounding-box, linear and linear-equality constraints); anything else raises,
@@ -31,7 +33,7 @@ import time
 
 import numpy as np
 from pydrake.solvers import MathematicalProgram
-from scipy.linalg.lapack import dtrtri
+from scipy.linalg.lapack import dpotrf, dtrtrs
 
 _SENSE_EQUALITY = 5
 _INFINITY = 1e30
@@ -45,14 +47,78 @@ class QpResult:
     cost: float
     status: str
     solve_time_s: float
+    exitflag: int = 0
+
+
+class DenseQp:
+    """min 0.5 z'Hz + f'z s.t. lower <= [z; A z] <= upper, for one H and f
+    and any number of row sets (:meth:`solve`), by DAQP on the least-distance
+    form: with H = L L' (LAPACK, once) and z = L'^-1 v the problem is min
+    0.5 v'v + (L^-1 f)'v s.t. the rows [I_b; A] L'^-1 v within the same
+    bounds (the bounded variables' bounds become rows). DAQP's own setup
+    factorises H and forms those rows with unblocked loops; here one
+    triangular solve with BLAS does it. Same solution and cost; a Hessian
+    that is not positive definite goes to DAQP as it is (it regularises)."""
+
+    def __init__(self, H: np.ndarray, f: np.ndarray):
+        import daqp
+        self._daqp = daqp
+        self._H, self._f = H, np.asarray(f, float)
+        self._L, info = dpotrf(H, lower=1, clean=1)
+        if info != 0:
+            self._L = None
+        else:
+            self._f_v, _ = dtrtrs(self._L, self._f, lower=1)
+
+    def solve(self, A, lower, upper, sense=None, initial_guess=None, **settings) -> QpResult:
+        """Bounds beyond ±1e30 are none; ``sense`` 5 marks an equality row;
+        ``settings`` are DAQP's (``iter_limit``, ...); ``initial_guess`` a
+        primal point that sets its starting active set."""
+        n, L = len(self._f), self._L
+        sense = np.zeros(n + len(A), dtype=np.int32) if sense is None else np.asarray(sense, dtype=np.int32)
+        lower = np.clip(np.asarray(lower, float), -_INFINITY, _INFINITY)
+        upper = np.clip(np.asarray(upper, float), -_INFINITY, _INFINITY)
+        start = time.perf_counter()
+        kwargs = dict(settings)
+        if L is None:
+            if initial_guess is not None:
+                kwargs["primal_start"] = np.ascontiguousarray(initial_guess, float)
+            z, fval, exitflag, details = self._daqp.solve(np.ascontiguousarray(self._H), self._f,
+                                                          np.ascontiguousarray(A), upper, lower, sense, **kwargs)
+            z = np.asarray(z, float)
+        else:
+            # Variables without bounds give no row.
+            bounded = np.flatnonzero((lower[:n] > -_INFINITY) | (upper[:n] < _INFINITY))
+            keep = np.concatenate([bounded, n + np.arange(len(A))])
+            E = np.zeros((len(bounded) + len(A), n))
+            E[np.arange(len(bounded)), bounded] = 1.0
+            E[len(bounded):] = A
+            rows_T, _ = dtrtrs(L, E.T, lower=1)  # L^-1 E' (n, rows): its transpose is C-ordered
+            if initial_guess is not None:
+                kwargs["primal_start"] = np.ascontiguousarray(L.T @ np.asarray(initial_guess, float))
+            v, fval, exitflag, details = self._daqp.solve(_identity(n), self._f_v, rows_T.T, upper[keep],
+                                                          lower[keep], sense[keep], **kwargs)
+            z, _ = dtrtrs(L, np.asarray(v, float), lower=1, trans=1)
+        elapsed = time.perf_counter() - start
+        success = exitflag == 1 and bool(np.all(np.isfinite(z)))
+        return QpResult(z=z, success=success, iterations=int(details.get("iterations", 0)), cost=float(fval),
+                        status=f"daqp exitflag {exitflag}", solve_time_s=elapsed, exitflag=int(exitflag))
+
+
+_IDENTITIES = {}
+
+
+def _identity(n: int) -> np.ndarray:
+    if n not in _IDENTITIES:
+        _IDENTITIES[n] = np.eye(n)
+    return _IDENTITIES[n]
 
 
 class DaqpQpSolver:
     """Assemble and solve; see the module doc."""
 
     def __init__(self, prog: MathematicalProgram, **settings):
-        import daqp  # imported here so that the rest of the package works without it
-        self._daqp = daqp
+        import daqp  # noqa: F401 (here, so that a missing DAQP fails at construction and the rest works without it)
         self._prog = prog
         self._settings = {"iter_limit": 2000, **settings}
         supported = (len(prog.quadratic_costs()) + len(prog.linear_costs())
@@ -62,7 +128,6 @@ class DaqpQpSolver:
         if supported != total:
             raise ValueError("DaqpQpSolver takes quadratic and linear costs and bounding-box, linear "
                              "and linear-equality constraints only")
-        self._eye = None
 
         def index(binding):
             """The binding's columns: a slice when contiguous (as numpy indexes
@@ -119,45 +184,7 @@ class DaqpQpSolver:
         bupper = np.clip(np.concatenate([upper] + row_upper), -_INFINITY, _INFINITY)
         sense = np.concatenate([np.zeros(n, dtype=np.int32)] + senses)
         start = time.perf_counter()
-        z, fval, exitflag, iterations = self._solve_dense(H, f, A, blower, bupper, sense, initial_guess)
-        elapsed = time.perf_counter() - start
-        success = exitflag == 1 and bool(np.all(np.isfinite(z)))
-        return QpResult(z=z, success=success, iterations=iterations, cost=float(fval) + constant,
-                        status=f"daqp exitflag {exitflag}", solve_time_s=elapsed)
-
-    def _solve_dense(self, H, f, A, blower, bupper, sense, initial_guess):
-        """DAQP on the least-distance form: with H = L L' (LAPACK) and z = L'^-1 v
-        the problem is min 0.5 v'v + (L^-1 f)'v s.t. the rows [L'^-1; A L'^-1] v
-        within the same bounds (the simple bounds become rows). DAQP's own setup
-        factorises H and forms those rows with unblocked loops; this does it with
-        BLAS, 1.5x faster at the MPC's size (129 variables). Same solution and
-        cost; a Hessian that is not positive definite goes to DAQP as it is (it
-        regularises)."""
-        kwargs = dict(self._settings)
-        try:
-            L = np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:
-            L = None
-        if L is None:
-            if initial_guess is not None:
-                kwargs["primal_start"] = np.ascontiguousarray(initial_guess, float)
-            z, fval, exitflag, info = self._daqp.solve(np.ascontiguousarray(H), f, np.ascontiguousarray(A),
-                                                        bupper, blower, sense, **kwargs)
-            return np.asarray(z, float), fval, exitflag, int(info.get("iterations", 0))
-        L_inverse_T = np.ascontiguousarray(dtrtri(L, lower=1)[0].T)
-        # Variables without bounds give no row.
-        bounded = (blower[:len(f)] > -_INFINITY) | (bupper[:len(f)] < _INFINITY)
-        if not np.all(bounded):
-            keep = np.concatenate([bounded, np.ones(len(A), dtype=bool)])
-            blower, bupper, sense = blower[keep], bupper[keep], sense[keep]
-        rows = np.vstack([L_inverse_T[bounded], A @ L_inverse_T]) if len(A) else L_inverse_T[bounded]
-        if initial_guess is not None:
-            kwargs["primal_start"] = np.ascontiguousarray(L.T @ np.asarray(initial_guess, float))
-        v, fval, exitflag, info = self._daqp.solve(self._identity(len(f)), L_inverse_T.T @ f, rows,
-                                                    bupper, blower, sense, **kwargs)
-        return L_inverse_T @ np.asarray(v, float), fval, exitflag, int(info.get("iterations", 0))
-
-    def _identity(self, n):
-        if self._eye is None or len(self._eye) != n:
-            self._eye = np.eye(n)
-        return self._eye
+        result = DenseQp(H, f).solve(A, blower, bupper, sense, initial_guess, **self._settings)
+        result.cost += constant
+        result.solve_time_s = time.perf_counter() - start  # with the factorisation
+        return result

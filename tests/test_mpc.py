@@ -337,18 +337,23 @@ def test_the_smallest_values_come_in_a_stable_order():
         assert np.array_equal(smallest_indices(values, count), np.argsort(values, kind="stable")[:count])
 
 
-def test_screened_rows_keep_their_coefficients_and_the_others_are_empty():
-    from scipy.sparse import csc_matrix
-    from cotransport.systems.mpc.kernels import screened_csc
+@pytest.mark.parametrize("all_rows", [False, True])
+def test_gathered_rows_keep_their_coefficients_columns_and_bounds(all_rows):
+    from cotransport.systems.mpc.kernels import gather_rows
     rng = np.random.default_rng(8)
     rows = rng.normal(size=(30, 11)) * (rng.uniform(size=(30, 11)) < 0.6)
     lower, upper, kept = rng.normal(size=30) - 5, rng.normal(size=30) + 5, rng.uniform(size=30) < 0.4
-    data, indices, indptr, out_lower, out_upper = screened_csc(rows, lower, upper, kept)
-    dense = csc_matrix((data, indices, indptr), shape=rows.shape).toarray()
-    np.testing.assert_array_equal(dense[kept], rows[kept])
-    assert not dense[~kept].any()
-    np.testing.assert_array_equal(out_lower[kept], lower[kept])
-    assert np.all(np.isneginf(out_lower[~kept])) and np.all(np.isposinf(out_upper[~kept]))
+    columns = np.sort(rng.choice(16, size=11, replace=False))
+    count = 30 if all_rows else int(kept.sum())
+    out, bounds = np.zeros((count + 2, 16)), np.zeros((2, count + 2))
+    assert gather_rows(rows, columns, lower, upper, kept, out, bounds, 2, all_rows) == count + 2
+    placed = np.flatnonzero(kept) + 2 if all_rows else np.arange(2, count + 2)
+    np.testing.assert_array_equal(out[placed][:, columns], rows[kept])
+    np.testing.assert_array_equal(bounds[:, placed], [lower[kept], upper[kept]])
+    assert not np.delete(out[placed], columns, axis=1).any() and not out[:2].any()
+    if all_rows:
+        empty = np.flatnonzero(~kept) + 2
+        assert not out[empty].any() and np.all(np.isneginf(bounds[0, empty])) and np.all(np.isposinf(bounds[1, empty]))
 
 
 def test_a_warm_start_whose_linearisation_overflows_is_refused_not_handed_to_drake(scenario):

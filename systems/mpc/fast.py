@@ -7,9 +7,8 @@ import typing
 
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
-from scipy.sparse import csc_matrix
 
-from cotransport.systems.daqp_qp import DaqpQpSolver
+from cotransport.systems.daqp_qp import DenseQp
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
 from cotransport.systems.mpc import kernels
@@ -36,23 +35,23 @@ _RATE_ROWS_ALWAYS_KEPT = 8
 # take thousands) FastMpc solves the step with SparseMpc instead.
 _DAQP_ITERATION_LIMIT = 400
 
-class _RowGroup(typing.NamedTuple):
-    """One kind of row of the QP: its binding, its columns in the decision
-    vector, the rows, their bounds and screening band, and whether the rows'
-    coefficients are fixed (then only their bounds are written)."""
 
-    binding: typing.Any
+class _RowGroup(typing.NamedTuple):
+    """One kind of row of the QP: its columns in the decision vector
+    [U, obstacle slack, 6 speed slacks, 2 tilt slacks], the rows, their
+    bounds and screening band; ``variable_bounds``: the rows are the
+    identity on ``columns``, bounds on the variables themselves."""
+
     columns: np.ndarray
     rows: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
     band: np.ndarray
-    fixed_rows: bool = False
+    variable_bounds: bool = False
 
 
 # The parts of FastMpc.solve whose wall time a Plan reports (Plan.timings).
-FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "coefficient_updates", "qp_assembly",
-                     "daqp", "extraction")
+FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "qp_assembly", "daqp", "extraction")
 
 
 class _Solution(typing.NamedTuple):
@@ -102,66 +101,49 @@ class FastMpc:
     """Real-time iteration of problem (2) as one condensed QP per step (see module doc).
 
     The states are eliminated through the linearised dynamics, S_{k+1} =
-    G_k U + h_k, so the QP's variables are the N inputs and the slacks. The
-    ``MathematicalProgram`` is built once; ``solve`` overwrites all of its
-    coefficients from its arguments, so it carries nothing from call to call
-    (the warm start is the ``previous`` plan the caller keeps in its Context).
-    ``qp_solver`` "daqp" (default) solves it with DAQP's dual active set
-    (:mod:`cotransport.systems.daqp_qp`), "clarabel" with Drake's Clarabel.
+    G_k U + h_k, so the QP's variables are the N inputs and the slacks:
+    z = [U, one obstacle slack, six speed slacks, two tilt slacks], each
+    slack shared by the horizon (the largest excess over its limit) with an
+    exact L1 penalty. ``solve`` forms the QP's dense arrays from its
+    arguments alone, so it carries nothing from call to call (the warm start
+    is the ``previous`` plan the caller keeps in its Context). ``qp_solver``
+    "daqp" (default) hands them to DAQP's dual active set
+    (:class:`cotransport.systems.daqp_qp.DenseQp`); "clarabel" writes them
+    into a ``MathematicalProgram`` built once and solves it with Drake's
+    Clarabel (the check of the DAQP path).
     """
 
     def __init__(self, settings: MpcSettings, qp_solver: str = "daqp"):
         self.settings = s = settings
         N = s.horizon
-        nu = 6 * N
-        prog = self._prog = MathematicalProgram()
-        self._u = prog.NewContinuousVariables(nu, "u")
-        # One slack for all obstacle rows, one per speed axis, one per tilt
-        # angle, each shared by the horizon: the largest excess over the limit.
-        self._slack = prog.NewContinuousVariables(1, "obstacle_slack")
-        self._speed_slack = prog.NewContinuousVariables(6, "speed_slack")
-        self._tilt_slack = prog.NewContinuousVariables(2, "tilt_slack")
-        slacks = np.concatenate([self._slack, self._speed_slack, self._tilt_slack])
-        self._cost = prog.AddQuadraticCost(np.eye(nu), np.zeros(nu), self._u, is_convex=True)
-        # Exact L1 penalty on every slack, plus a small quadratic term that keeps
-        # the Hessian positive definite (DAQP factorises it).
-        prog.AddLinearCost(s.slack_weight * np.ones(len(slacks)), 0.0, slacks)
-        prog.AddQuadraticCost(2 * _SLACK_CURVATURE * np.eye(len(slacks)), np.zeros(len(slacks)), slacks,
-                              is_convex=True)
-        prog.AddBoundingBoxConstraint(0.0, np.inf, slacks)
-        self._input_bounds = prog.AddBoundingBoxConstraint(np.tile(-s.u_max, N), np.tile(s.u_max, N), self._u)
+        self._nu = nu = 6 * N
+        self._n = n = nu + 9
+        if qp_solver not in ("daqp", "clarabel"):
+            raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
+        self._qp_solver = qp_solver
+        # The slacks' part of the cost: an exact L1 penalty, plus a small
+        # quadratic term that keeps the Hessian positive definite (DAQP
+        # factorises it); and their bounds, >= 0.
+        self._slack_gradient = np.full(9, s.slack_weight)
+        self._slack_lower, self._slack_upper = np.zeros(9), np.full(9, np.inf)
         if s.rate_limit is not None:
             D = np.zeros((6 * (N - 1), nu))
             for k in range(1, N):
                 D[6 * (k - 1):6 * k, 6 * k:6 * k + 6] = np.eye(6)
                 D[6 * (k - 1):6 * k, 6 * (k - 1):6 * k] = -np.eye(6)
             self._rate_A, self._rate_lower = D, np.tile(-s.rate_limit, N - 1)
-            self._rate_rows = prog.AddLinearConstraint(D, self._rate_lower, -self._rate_lower, self._u)
             self._rate_band = -_BAND_FRACTION * self._rate_lower
             self._rate_band[:6 * _RATE_ROWS_ALWAYS_KEPT] = np.inf
         else:
-            self._rate_rows = None
-        # Where each group's variables sit in the program's decision vector.
+            self._rate_A = None
+        # Where each group's variables sit in z.
         self._obstacle_columns = np.arange(nu + 1)
         self._input_columns = np.arange(nu)
         self._speed_columns = np.concatenate([np.arange(nu), nu + 1 + np.arange(6)])
         self._tilt_columns = np.concatenate([np.arange(nu), nu + 7 + np.arange(2)])
-        assert list(prog.FindDecisionVariableIndices(self._tilt_slack)) == list(nu + 7 + np.arange(2))
         R = s.obstacle_rows_per_stage
-        self._obstacle_rows = prog.AddLinearConstraint(
-            np.zeros((N * R, nu + 1)), np.full(N * R, -np.inf), np.full(N * R, np.inf),
-            np.concatenate([self._u, self._slack]))
         self._speed_limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
-        self._speed_rows = None
-        if np.all(np.isfinite(self._speed_limits)):
-            # |v_W,i| <= limit + slack_i and |w_B,i| <= limit + slack_i.
-            self._speed_rows = prog.AddLinearConstraint(
-                np.zeros((12 * N, nu + 6)), np.full(12 * N, -np.inf), np.zeros(12 * N),
-                np.concatenate([self._u, self._speed_slack]))
-        # |roll|, |pitch| <= max_tilt + slack.
-        self._tilt_rows = prog.AddLinearConstraint(
-            np.zeros((4 * N, nu + 2)), np.full(4 * N, -np.inf), np.zeros(4 * N),
-            np.concatenate([self._u, self._tilt_slack]))
+        self._has_speed_rows = bool(np.all(np.isfinite(self._speed_limits)))
         self._input_weight = np.tile(2 * s.Q_i, N)
         # The bounds that do not change, and the screening bands, per row.
         self._obstacle_upper = np.full(N * R, np.inf)
@@ -179,14 +161,26 @@ class FastMpc:
         self._wall_normals = np.array([o.normal for o in walls], float).reshape(-1, 3)
         self._box_centers = np.array([o.center for o in s.boxes], float) if s.boxes else None
         self._box_half_sizes = np.array([o.half_size for o in s.boxes], float) if s.boxes else None
-        if qp_solver not in ("daqp", "clarabel"):
-            raise ValueError(f"qp_solver must be 'daqp' or 'clarabel', got {qp_solver!r}")
-        self._daqp = DaqpQpSolver(prog, iter_limit=_DAQP_ITERATION_LIMIT) if qp_solver == "daqp" else None
         self._fallback = None  # a SparseMpc, built when first needed
         if qp_solver == "clarabel":
-            self._clarabel = ClarabelSolver()
-            self._options = SolverOptions()
-            self._options.SetOption(ClarabelSolver.id(), "iterative_refinement_enable", False)
+            self._build_program()
+
+    def _build_program(self) -> None:
+        """The QP as a MathematicalProgram for Clarabel, built once: one
+        quadratic cost, the variables' bounds and every row the screening may
+        keep; ``_solve_clarabel`` writes its numbers."""
+        s, N, n = self.settings, self.settings.horizon, self._n
+        rows = (N * s.obstacle_rows_per_stage + (12 * N if self._has_speed_rows else 0) + 4 * N
+                + (0 if self._rate_A is None else len(self._rate_A)))
+        prog = self._prog = MathematicalProgram()
+        z = prog.NewContinuousVariables(n, "z")
+        self._program_cost = prog.AddQuadraticCost(np.eye(n), np.zeros(n), z, is_convex=True)
+        self._program_bounds = prog.AddBoundingBoxConstraint(np.zeros(n), np.zeros(n), z)
+        self._program_rows = prog.AddLinearConstraint(np.zeros((rows, n)), np.full(rows, -np.inf),
+                                                      np.full(rows, np.inf), z)
+        self._clarabel = ClarabelSolver()
+        self._options = SolverOptions()
+        self._options.SetOption(ClarabelSolver.id(), "iterative_refinement_enable", False)
 
     def solve(self, S: np.ndarray, previous: Plan | None = None,
               inferred_points: np.ndarray | None = None, target: np.ndarray | None = None,
@@ -194,7 +188,7 @@ class FastMpc:
         """One real-time iteration from S; ``target`` overrides S_tar (a waypoint),
         ``u_previous`` is the wrench applied last (for the rate limit; None: free)."""
         s = self.settings
-        N, nu = s.horizon, 6 * s.horizon
+        N, nu = s.horizon, self._nu
         S = np.asarray(S, float)
         if not np.all(np.isfinite(S)):
             raise FloatingPointError(f"object state is not finite: {S}")
@@ -203,13 +197,14 @@ class FastMpc:
         laps("linearisation")
         G, h = kernels.condense(S, A, B, c)
         laps("condensing")
-        self._update_cost(S, x_bar, A, B, h, inferred_points, target, laps)
+        hessian, gradient = self._cost(S, x_bar, A, B, h, inferred_points, target)
+        laps("cost")
         groups = self._row_groups(x_bar, G, h) + [self._input_group(u_previous)]
         for g in groups:
             require_finite("a row of the condensed QP", g.rows)
             require_no_nan("a bound of the condensed QP", g.lower, g.upper)
-        guess = np.concatenate([u_bar.ravel(), np.zeros(self._prog.num_vars() - nu)])
-        solution = self._solve_screened(groups, guess, laps)
+        guess = np.concatenate([u_bar.ravel(), np.zeros(self._n - nu)])
+        solution = self._solve_screened(hessian, gradient, groups, guess, laps)
         if solution.iteration_limit:  # states deep in a violation: the same iteration, sparse
             if self._fallback is None:
                 self._fallback = SparseMpc(s)
@@ -225,14 +220,17 @@ class FastMpc:
         return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
                     cost=cost, status=status, timings=laps.timings)
 
-    def _update_cost(self, S, x_bar, A, B, h, inferred_points, target, laps) -> None:
-        """The condensed cost 0.5 U' H U + gradient' U of the stage costs, written into the program."""
+    def _cost(self, S, x_bar, A, B, h, inferred_points, target):
+        """The QP's cost 0.5 z' H z + f' z: the condensed stage costs on U
+        and the slacks' penalty. Returns (H (n, n), f (n,))."""
         Q, b = state_cost_terms(self.settings, S, x_bar[1:], inferred_points, target)
-        H, gradient = kernels.condensed_cost(A, B, h, Q, b, self._input_weight)
-        require_finite("the condensed QP's cost", H, gradient)
-        laps("cost")
-        self._cost.evaluator().UpdateCoefficients(H, gradient, 0.0, is_convex=True)
-        laps("coefficient_updates")
+        H_u, gradient_u = kernels.condensed_cost(A, B, h, Q, b, self._input_weight)
+        require_finite("the condensed QP's cost", H_u, gradient_u)
+        nu, n = self._nu, self._n
+        H = np.zeros((n, n))
+        H[:nu, :nu] = H_u
+        H[np.arange(nu, n), np.arange(nu, n)] = 2 * _SLACK_CURVATURE
+        return H, np.concatenate([gradient_u, self._slack_gradient])
 
     def _input_group(self, u_previous) -> "_RowGroup":
         """The input bounds as a row group: U^r (+) U^h, the first input within
@@ -240,44 +238,61 @@ class FastMpc:
         s, N = self.settings, self.settings.horizon
         input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
         input_lower[:6], input_upper[:6] = first_input_bounds(s, u_previous)
-        return _RowGroup(self._input_bounds, self._input_columns, self._input_rows, input_lower, input_upper,
-                         self._input_band, fixed_rows=True)
+        return _RowGroup(self._input_columns, self._input_rows, input_lower, input_upper, self._input_band,
+                         variable_bounds=True)
 
-    def _write_rows(self, groups, keep) -> None:
-        """Each group's kept rows into the program; a row left out is written
-        as an empty row without bounds."""
+    def _assemble(self, groups, keep, all_rows: bool = False):
+        """The kept rows as the dense QP's constraints: (bounds on z (2, n),
+        rows A (m, n), their bounds (2, m)); ``all_rows``: every row of every
+        group, the ones left out empty and without bounds (the program's
+        fixed shape)."""
+        nu = self._nu
+        variable_bounds = np.empty((2, self._n))
+        variable_bounds[0, nu:], variable_bounds[1, nu:] = self._slack_lower, self._slack_upper
+        general = [(g, kept) for g, kept in zip(groups, keep) if not g.variable_bounds]
         for g, kept in zip(groups, keep):
-            if g.fixed_rows:
-                g.binding.evaluator().set_bounds(np.where(kept, g.lower, -np.inf), np.where(kept, g.upper, np.inf))
-            else:
-                data, indices, indptr, lower, upper = kernels.screened_csc(g.rows, g.lower, g.upper, kept)
-                g.binding.evaluator().UpdateCoefficients(
-                    csc_matrix((data, indices, indptr), shape=g.rows.shape), lower, upper)
+            if g.variable_bounds:
+                variable_bounds[0, g.columns] = np.where(kept, g.lower, -np.inf)
+                variable_bounds[1, g.columns] = np.where(kept, g.upper, np.inf)
+        count = sum(len(g.rows) if all_rows else int(np.count_nonzero(kept)) for g, kept in general)
+        rows = np.zeros((count, self._n))
+        row_bounds = np.empty((2, count))
+        offset = 0
+        for g, kept in general:
+            offset = kernels.gather_rows(g.rows, g.columns, g.lower, g.upper, kept, rows, row_bounds, offset,
+                                         all_rows)
+        return variable_bounds, rows, row_bounds
 
-    def _solve_screened(self, groups, guess, laps):
+    def _solve_screened(self, hessian, gradient, groups, guess, laps):
         """Solve with the rows far from their bounds at the linearisation point
         left out; a solution that violates one of them is solved again with
         every row of that group (so at most one solve more per group).
         Returns a _Solution (``iteration_limit`` when DAQP hit it)."""
         keep = [kernels.rows_near_bounds(g.rows, guess[g.columns], g.lower, g.upper, g.band) for g in groups]
         laps("rows")
+        if self._qp_solver == "daqp":
+            start = time.perf_counter()
+            qp = DenseQp(hessian, gradient)  # factorised once for every solve below
+            solve_time = time.perf_counter() - start
+            laps("daqp")
         for _ in range(len(groups) + 1):
-            self._write_rows(groups, keep)
-            laps("coefficient_updates")
-            if self._daqp is not None:
-                result = self._daqp.solve(initial_guess=guess)
-                z, success, iterations, solve_time = result.z, result.success, result.iterations, result.solve_time_s
+            if self._qp_solver == "daqp":
+                variable_bounds, rows, row_bounds = self._assemble(groups, keep)
+                require_finite("the condensed QP's rows", rows)
                 laps("qp_assembly")
-                laps.timings["qp_assembly"] -= solve_time
-                laps.timings["daqp"] += solve_time
+                result = qp.solve(rows, np.concatenate([variable_bounds[0], row_bounds[0]]),
+                                  np.concatenate([variable_bounds[1], row_bounds[1]]), initial_guess=guess,
+                                  iter_limit=_DAQP_ITERATION_LIMIT)
+                z, success, iterations = result.z, result.success, result.iterations
+                solve_time += result.solve_time_s
                 cost, status = result.cost, result.status
+                laps("daqp")
                 if not success:
                     return _Solution(z, success, iterations, solve_time, cost, status, iteration_limit=True)
             else:
-                result = self._clarabel.Solve(self._prog, guess, self._options)
-                z, success = result.get_x_val(), bool(result.is_success())
-                iterations, solve_time = solver_iterations_and_time(result)
-                cost, status = float(result.get_optimal_cost()), str(result.get_solution_result())
+                z, success, iterations, solve_time, cost, status = self._solve_clarabel(hessian, gradient, groups,
+                                                                                        keep, guess)
+                laps("daqp")
             if not success:
                 break
             violated_groups = [index for index, g in enumerate(groups)
@@ -291,6 +306,18 @@ class FastMpc:
             laps("rows")
         return _Solution(z, success, iterations, solve_time, cost, status)
 
+    def _solve_clarabel(self, hessian, gradient, groups, keep, guess):
+        """The same QP through the program (see ``_build_program``)."""
+        variable_bounds, rows, row_bounds = self._assemble(groups, keep, all_rows=True)
+        require_finite("the condensed QP's rows", rows)
+        self._program_cost.evaluator().UpdateCoefficients(hessian, gradient, 0.0, is_convex=True)
+        self._program_bounds.evaluator().set_bounds(variable_bounds[0], variable_bounds[1])
+        self._program_rows.evaluator().UpdateCoefficients(rows, row_bounds[0], row_bounds[1])
+        result = self._clarabel.Solve(self._prog, guess, self._options)
+        iterations, solve_time = solver_iterations_and_time(result)
+        return (result.get_x_val(), bool(result.is_success()), iterations, solve_time,
+                float(result.get_optimal_cost()), str(result.get_solution_result()))
+
     def _row_groups(self, x_bar, G, h) -> list:
         """The QP's rows in the inputs (and slacks), by kind (_RowGroup)."""
         s = self.settings
@@ -302,16 +329,14 @@ class FastMpc:
                                              s.activation_distance_m, s.safety_margin)
             a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
         rows, lower = kernels.obstacle_group(a, lb, G, h)
-        groups = [_RowGroup(self._obstacle_rows, self._obstacle_columns, rows, lower, self._obstacle_upper,
-                            self._obstacle_band)]
-        if self._speed_rows is not None:
+        groups = [_RowGroup(self._obstacle_columns, rows, lower, self._obstacle_upper, self._obstacle_band)]
+        if self._has_speed_rows:
             J, offset = kernels.speed_rows(x)
             rows, upper = kernels.speed_group(J, offset, G, h, self._speed_limits)
-            groups.append(_RowGroup(self._speed_rows, self._speed_columns, rows, self._speed_lower, upper,
-                                    self._speed_band))
+            groups.append(_RowGroup(self._speed_columns, rows, self._speed_lower, upper, self._speed_band))
         rows, upper = kernels.tilt_group(G, h, s.max_tilt)
-        groups.append(_RowGroup(self._tilt_rows, self._tilt_columns, rows, self._tilt_lower, upper, self._tilt_band))
-        if self._rate_rows is not None:
-            groups.append(_RowGroup(self._rate_rows, self._input_columns, self._rate_A, self._rate_lower,
-                                    -self._rate_lower, self._rate_band, fixed_rows=True))
+        groups.append(_RowGroup(self._tilt_columns, rows, self._tilt_lower, upper, self._tilt_band))
+        if self._rate_A is not None:
+            groups.append(_RowGroup(self._input_columns, self._rate_A, self._rate_lower, -self._rate_lower,
+                                    self._rate_band))
         return groups

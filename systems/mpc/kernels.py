@@ -15,10 +15,10 @@ first call compiles (a few seconds, cached on disk for later processes).
 
 from cotransport.systems.mpc.kernels_dynamics import (condense, condensed_cost, rk4_with_jacobians,
                                                        rotation_and_partials)
-from cotransport.systems.mpc.kernels_rows import (box_rows, obstacle_group, project_rows, rows_near_bounds,
-                                                  screened_csc, smallest_indices, speed_group, speed_rows,
-                                                  tilt_group, violated_rows, wall_rows)
+from cotransport.systems.mpc.kernels_rows import (all_finite, any_nan, box_rows, gather_rows, obstacle_group,
+                                                  project_rows, rows_near_bounds, smallest_indices, speed_group,
+                                                  speed_rows, tilt_group, violated_rows, wall_rows)
 
-__all__ = ["box_rows", "condense", "condensed_cost", "obstacle_group", "project_rows", "rk4_with_jacobians",
-           "rotation_and_partials", "rows_near_bounds", "screened_csc", "smallest_indices", "speed_group",
-           "speed_rows", "tilt_group", "violated_rows", "wall_rows"]
+__all__ = ["all_finite", "any_nan", "box_rows", "condense", "condensed_cost", "gather_rows", "obstacle_group",
+           "project_rows", "rk4_with_jacobians", "rotation_and_partials", "rows_near_bounds", "smallest_indices",
+           "speed_group", "speed_rows", "tilt_group", "violated_rows", "wall_rows"]

@@ -284,31 +284,38 @@ def violated_rows(rows, z, lower, upper, tolerance):
 
 
 @numba.njit(cache=True)
-def screened_csc(rows, lower, upper, kept):
-    """The kept rows as a compressed sparse column matrix (data, indices,
-    indptr), the others empty and without bounds, and the bounds."""
-    m, n = rows.shape
-    count = 0
-    for i in range(m):
+def gather_rows(rows, columns, lower, upper, kept, out, out_bounds, offset, all_rows):
+    """The ``kept`` rows of ``rows`` (on the variables ``columns``) into the
+    zero rows of ``out`` from row ``offset`` on, their bounds into
+    ``out_bounds`` (2, m); with ``all_rows`` every row takes its place, the
+    ones not kept empty and without bounds. Returns the next free row."""
+    for i in range(rows.shape[0]):
         if kept[i]:
-            for j in range(n):
-                if rows[i, j] != 0.0:
-                    count += 1
-    data = np.empty(count)
-    indices = np.empty(count, dtype=np.int32)
-    indptr = np.zeros(n + 1, dtype=np.int32)
-    position = 0
-    for j in range(n):
-        for i in range(m):
-            if kept[i] and rows[i, j] != 0.0:
-                data[position] = rows[i, j]
-                indices[position] = i
-                position += 1
-        indptr[j + 1] = position
-    out_lower = np.full(m, -np.inf)
-    out_upper = np.full(m, np.inf)
-    for i in range(m):
-        if kept[i]:
-            out_lower[i] = lower[i]
-            out_upper[i] = upper[i]
-    return data, indices, indptr, out_lower, out_upper
+            for j in range(columns.shape[0]):
+                out[offset, columns[j]] = rows[i, j]
+            out_bounds[0, offset] = lower[i]
+            out_bounds[1, offset] = upper[i]
+            offset += 1
+        elif all_rows:
+            out_bounds[0, offset] = -np.inf
+            out_bounds[1, offset] = np.inf
+            offset += 1
+    return offset
+
+
+@numba.njit(cache=True)
+def all_finite(values):
+    """Whether every entry of the 1-D array is finite."""
+    for v in values:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def any_nan(values):
+    """Whether an entry of the 1-D array is NaN."""
+    for v in values:
+        if np.isnan(v):
+            return True
+    return False

@@ -203,17 +203,18 @@ def add_tilt_limit(prog: MathematicalProgram, settings: MpcSettings, states):
 def require_finite(what: str, *arrays) -> None:
     """Raise FloatingPointError unless every entry of the arrays is finite.
     Drake aborts the process, rather than raising, when a binding is updated
-    with non-finite coefficients; raised here, the planner's caller
-    (MpcPlanner) falls back to the shifted plan or brakes."""
+    with non-finite coefficients, and DAQP would take them as numbers;
+    raised here, the planner's caller (MpcPlanner) falls back to the shifted
+    plan or brakes."""
     for array in arrays:
-        if not np.all(np.isfinite(array)):
+        if not kernels.all_finite(np.ravel(array)):
             raise FloatingPointError(f"{what} is not finite (the linearisation overflowed along the warm start)")
 
 
 def require_no_nan(what: str, *arrays) -> None:
     """As :func:`require_finite` for bounds, which may be infinite."""
     for array in arrays:
-        if np.any(np.isnan(array)):
+        if kernels.any_nan(np.ravel(array)):
             raise FloatingPointError(f"{what} has NaN entries (the linearisation overflowed along the warm start)")
 
 
