@@ -37,17 +37,30 @@ _DAQP_ITERATION_LIMIT = 400
 
 
 class _RowGroup(typing.NamedTuple):
-    """One kind of row of the QP: its columns in the decision vector
-    [U, obstacle slack, 6 speed slacks, 2 tilt slacks], the rows, their
-    bounds and screening band; ``variable_bounds``: the rows are the
-    identity on ``columns``, bounds on the variables themselves."""
+    """One kind of row of the QP, with its bounds and screening band (per row).
 
-    columns: np.ndarray
+    On the predicted states (``stage`` given): lower_r <= c_r' S_{stage_r + 1}
+    + sigma_r z[slack_r] <= upper_r, with c_r = ``rows[r]`` (12,), sigma_r =
+    ``slack_coefficient[r]`` and slack_r = ``slack_column[r]`` in the QP's
+    variables z = [U, obstacle slack, 6 speed slacks, 2 tilt slacks]. On the
+    inputs (``stage`` None): lower <= rows[r]' z[columns] <= upper;
+    ``variable_bounds``: rows is the identity, bounds on the variables."""
+
     rows: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
     band: np.ndarray
+    stage: np.ndarray | None = None
+    slack_column: np.ndarray | None = None
+    slack_coefficient: np.ndarray | None = None
+    columns: np.ndarray | None = None
     variable_bounds: bool = False
+
+    def values(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The rows' values at the predicted states x (N, 12) and variables z."""
+        if self.stage is None:
+            return self.rows @ z[self.columns]
+        return kernels.state_row_values(self.stage, self.rows, self.slack_column, self.slack_coefficient, x, z)
 
 
 # The parts of FastMpc.solve whose wall time a Plan reports (Plan.timings).
@@ -55,9 +68,10 @@ FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "qp_assembly
 
 
 class _Solution(typing.NamedTuple):
-    """The QP's solution (FastMpc._solve_screened)."""
+    """The QP's solution (FastMpc._solve_screened), x the predicted states S_1..S_N."""
 
     z: np.ndarray
+    x: np.ndarray
     success: bool
     iterations: int
     solve_time_s: float
@@ -136,12 +150,18 @@ class FastMpc:
             self._rate_band[:6 * _RATE_ROWS_ALWAYS_KEPT] = np.inf
         else:
             self._rate_A = None
-        # Where each group's variables sit in z.
-        self._obstacle_columns = np.arange(nu + 1)
-        self._input_columns = np.arange(nu)
-        self._speed_columns = np.concatenate([np.arange(nu), nu + 1 + np.arange(6)])
-        self._tilt_columns = np.concatenate([np.arange(nu), nu + 7 + np.arange(2)])
+        # The rows on the states: each row's stage, its slack's column in z
+        # and coefficient (obstacle rows: + slack >= lb; speed and tilt rows:
+        # - slack <= limit), and the tilt rows, which do not change.
         R = s.obstacle_rows_per_stage
+        self._input_columns = np.arange(nu)
+        self._obstacle_layout = (np.repeat(np.arange(N), R), np.full(N * R, nu), np.ones(N * R))
+        self._speed_layout = (np.repeat(np.arange(N), 12), nu + 1 + np.tile(np.arange(6), 2 * N), -np.ones(12 * N))
+        tilt = np.zeros((N, 4, 12))
+        tilt[:, [0, 1], [3, 4]], tilt[:, [2, 3], [3, 4]] = 1.0, -1.0
+        self._tilt_group = _RowGroup(tilt.reshape(4 * N, 12), np.full(4 * N, -np.inf), np.full(4 * N, s.max_tilt),
+                                     np.full(4 * N, _BAND_FRACTION * s.max_tilt), np.repeat(np.arange(N), 4),
+                                     nu + 7 + np.tile(np.arange(2), 2 * N), -np.ones(4 * N))
         self._speed_limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
         self._has_speed_rows = bool(np.all(np.isfinite(self._speed_limits)))
         self._input_weight = np.tile(2 * s.Q_i, N)
@@ -150,8 +170,6 @@ class FastMpc:
         self._obstacle_band = np.full(N * R, _OBSTACLE_BAND_M)
         self._speed_lower = np.full(12 * N, -np.inf)
         self._speed_band = _BAND_FRACTION * np.tile(self._speed_limits, 2 * N)
-        self._tilt_lower = np.full(4 * N, -np.inf)
-        self._tilt_band = np.full(4 * N, _BAND_FRACTION * s.max_tilt)
         # The input bounds as rows (the identity), for the screening.
         self._input_rows = np.eye(nu)
         self._input_band = _BAND_FRACTION * np.tile(s.u_max, N)
@@ -196,29 +214,33 @@ class FastMpc:
         x_bar, u_bar, A, B, c = linearisation(s, S, previous)
         laps("linearisation")
         G, h = kernels.condense(S, A, B, c)
+        require_finite("the condensed dynamics", G, h)
         laps("condensing")
         hessian, gradient = self._cost(S, x_bar, A, B, h, inferred_points, target)
         laps("cost")
-        groups = self._row_groups(x_bar, G, h) + [self._input_group(u_previous)]
+        groups = self._row_groups(x_bar) + [self._input_group(u_previous)]
         for g in groups:
             require_finite("a row of the condensed QP", g.rows)
             require_no_nan("a bound of the condensed QP", g.lower, g.upper)
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._n - nu)])
-        solution = self._solve_screened(hessian, gradient, groups, guess, laps)
+        solution = self._solve_screened(hessian, gradient, groups, guess, G, h, laps)
         if solution.iteration_limit:  # states deep in a violation: the same iteration, sparse
             if self._fallback is None:
                 self._fallback = SparseMpc(s)
             plan = self._fallback.solve(S, previous, inferred_points, target, u_previous)
             plan.status = f"{solution.status}; then sparse: {plan.status}"
             return plan
-        z, solve_time, iterations, cost, status = (solution.z, solution.solve_time_s, solution.iterations,
-                                                   solution.cost, solution.status)
-        success = solution.success and bool(np.all(np.isfinite(z)))
-        u = z[:nu].reshape(N, 6)
-        x = np.vstack([S, (G.reshape(12 * N, nu) @ z[:nu]).reshape(N, 12) + h])
+        success = solution.success and bool(np.all(np.isfinite(solution.z)))
+        x = np.vstack([S, solution.x])
         laps("extraction")
-        return Plan(u=u, x=x, success=success, solve_time_s=solve_time, iterations=iterations,
-                    cost=cost, status=status, timings=laps.timings)
+        return Plan(u=solution.z[:nu].reshape(N, 6), x=x, success=success, solve_time_s=solution.solve_time_s,
+                    iterations=solution.iterations, cost=solution.cost, status=solution.status,
+                    timings=laps.timings)
+
+    def _predicted_states(self, G, h, z) -> np.ndarray:
+        """S_1..S_N (N, 12) of the condensed dynamics for the inputs in z."""
+        N, nu = self.settings.horizon, self._nu
+        return (G.reshape(12 * N, nu) @ z[:nu]).reshape(N, 12) + h
 
     def _cost(self, S, x_bar, A, B, h, inferred_points, target):
         """The QP's cost 0.5 z' H z + f' z: the condensed stage costs on U
@@ -238,13 +260,14 @@ class FastMpc:
         s, N = self.settings, self.settings.horizon
         input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
         input_lower[:6], input_upper[:6] = first_input_bounds(s, u_previous)
-        return _RowGroup(self._input_columns, self._input_rows, input_lower, input_upper, self._input_band,
+        return _RowGroup(self._input_rows, input_lower, input_upper, self._input_band, columns=self._input_columns,
                          variable_bounds=True)
 
-    def _assemble(self, groups, keep, all_rows: bool = False):
-        """The kept rows as the dense QP's constraints: (bounds on z (2, n),
-        rows A (m, n), their bounds (2, m)); ``all_rows``: every row of every
-        group, the ones left out empty and without bounds (the program's
+    def _assemble(self, groups, keep, G, h, all_rows: bool = False):
+        """The kept rows as the dense QP's constraints, the rows on the states
+        projected on the condensed inputs (S_k+1 = G[k] U + h[k]): (bounds on z
+        (2, n), rows A (m, n), their bounds (2, m)); ``all_rows``: every row of
+        every group, the ones left out empty and without bounds (the program's
         fixed shape)."""
         nu = self._nu
         variable_bounds = np.empty((2, self._n))
@@ -259,16 +282,25 @@ class FastMpc:
         row_bounds = np.empty((2, count))
         offset = 0
         for g, kept in general:
-            offset = kernels.gather_rows(g.rows, g.columns, g.lower, g.upper, kept, rows, row_bounds, offset,
-                                         all_rows)
+            if g.stage is None:
+                offset = kernels.gather_rows(g.rows, g.columns, g.lower, g.upper, kept, rows, row_bounds, offset,
+                                             all_rows)
+            else:
+                offset = kernels.gather_state_rows(g.stage, g.rows, g.slack_column, g.slack_coefficient, g.lower,
+                                                   g.upper, kept, G, h, rows, row_bounds, offset, all_rows)
         return variable_bounds, rows, row_bounds
 
-    def _solve_screened(self, hessian, gradient, groups, guess, laps):
+    def _solve_screened(self, hessian, gradient, groups, guess, G, h, laps):
         """Solve with the rows far from their bounds at the linearisation point
-        left out; a solution that violates one of them is solved again with
-        every row of that group (so at most one solve more per group).
-        Returns a _Solution (``iteration_limit`` when DAQP hit it)."""
-        keep = [kernels.rows_near_bounds(g.rows, guess[g.columns], g.lower, g.upper, g.band) for g in groups]
+        (the condensed dynamics' states for the guess) left out; a solution
+        that violates one of them is solved again with every row of that group
+        (so at most one solve more per group). Returns a _Solution
+        (``iteration_limit`` when DAQP hit it)."""
+        x = self._predicted_states(G, h, guess)
+        keep = []
+        for g in groups:
+            value = g.values(x, guess)
+            keep.append((value > g.upper - g.band) | (value < g.lower + g.band))
         laps("rows")
         if self._qp_solver == "daqp":
             start = time.perf_counter()
@@ -277,7 +309,7 @@ class FastMpc:
             laps("daqp")
         for _ in range(len(groups) + 1):
             if self._qp_solver == "daqp":
-                variable_bounds, rows, row_bounds = self._assemble(groups, keep)
+                variable_bounds, rows, row_bounds = self._assemble(groups, keep, G, h)
                 require_finite("the condensed QP's rows", rows)
                 laps("qp_assembly")
                 result = qp.solve(rows, np.concatenate([variable_bounds[0], row_bounds[0]]),
@@ -288,27 +320,30 @@ class FastMpc:
                 cost, status = result.cost, result.status
                 laps("daqp")
                 if not success:
-                    return _Solution(z, success, iterations, solve_time, cost, status, iteration_limit=True)
+                    return _Solution(z, x, success, iterations, solve_time, cost, status, iteration_limit=True)
             else:
                 z, success, iterations, solve_time, cost, status = self._solve_clarabel(hessian, gradient, groups,
-                                                                                        keep, guess)
+                                                                                        keep, guess, G, h)
                 laps("daqp")
+            x = self._predicted_states(G, h, z)
             if not success:
                 break
-            violated_groups = [index for index, g in enumerate(groups)
-                               if np.any(~keep[index] & kernels.violated_rows(g.rows, z[g.columns], g.lower, g.upper,
-                                                                              1e-6))]
+            violated_groups = []
+            for index, g in enumerate(groups):
+                value = g.values(x, z)
+                if np.any(~keep[index] & ((value > g.upper + 1e-6) | (value < g.lower - 1e-6))):
+                    violated_groups.append(index)
             if not violated_groups:
                 break
             for index in violated_groups:
                 keep[index] = np.ones_like(keep[index])
             guess = z
             laps("rows")
-        return _Solution(z, success, iterations, solve_time, cost, status)
+        return _Solution(z, x, success, iterations, solve_time, cost, status)
 
-    def _solve_clarabel(self, hessian, gradient, groups, keep, guess):
+    def _solve_clarabel(self, hessian, gradient, groups, keep, guess, G, h):
         """The same QP through the program (see ``_build_program``)."""
-        variable_bounds, rows, row_bounds = self._assemble(groups, keep, all_rows=True)
+        variable_bounds, rows, row_bounds = self._assemble(groups, keep, G, h, all_rows=True)
         require_finite("the condensed QP's rows", rows)
         self._program_cost.evaluator().UpdateCoefficients(hessian, gradient, 0.0, is_convex=True)
         self._program_bounds.evaluator().set_bounds(variable_bounds[0], variable_bounds[1])
@@ -318,9 +353,9 @@ class FastMpc:
         return (result.get_x_val(), bool(result.is_success()), iterations, solve_time,
                 float(result.get_optimal_cost()), str(result.get_solution_result()))
 
-    def _row_groups(self, x_bar, G, h) -> list:
-        """The QP's rows in the inputs (and slacks), by kind (_RowGroup)."""
-        s = self.settings
+    def _row_groups(self, x_bar) -> list:
+        """The QP's rows on the predicted states and on the inputs, by kind (_RowGroup)."""
+        s, N = self.settings, self.settings.horizon
         x = np.ascontiguousarray(x_bar[1:])
         a, lb = kernels.wall_rows(x, s.sample_points_O, self._wall_points, self._wall_normals, s.rows_per_stage,
                                   s.activation_distance_m, s.safety_margin)
@@ -328,15 +363,16 @@ class FastMpc:
             a_box, lb_box = kernels.box_rows(x, s.half_size, self._box_centers, self._box_half_sizes,
                                              s.activation_distance_m, s.safety_margin)
             a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
-        rows, lower = kernels.obstacle_group(a, lb, G, h)
-        groups = [_RowGroup(self._obstacle_columns, rows, lower, self._obstacle_upper, self._obstacle_band)]
+        R = s.obstacle_rows_per_stage
+        groups = [_RowGroup(a.reshape(N * R, 12), lb.reshape(N * R), self._obstacle_upper, self._obstacle_band,
+                            *self._obstacle_layout)]
         if self._has_speed_rows:
-            J, offset = kernels.speed_rows(x)
-            rows, upper = kernels.speed_group(J, offset, G, h, self._speed_limits)
-            groups.append(_RowGroup(self._speed_columns, rows, self._speed_lower, upper, self._speed_band))
-        rows, upper = kernels.tilt_group(G, h, s.max_tilt)
-        groups.append(_RowGroup(self._tilt_columns, rows, self._tilt_lower, upper, self._tilt_band))
+            J, offset = kernels.speed_rows(x)  # (v_W, w_B) = J S + offset: rows +J and -J per stage
+            groups.append(_RowGroup(np.concatenate([J, -J], axis=1).reshape(12 * N, 12), self._speed_lower,
+                                    np.concatenate([self._speed_limits - offset, self._speed_limits + offset],
+                                                   axis=1).reshape(12 * N), self._speed_band, *self._speed_layout))
+        groups.append(self._tilt_group)
         if self._rate_A is not None:
-            groups.append(_RowGroup(self._input_columns, self._rate_A, self._rate_lower, -self._rate_lower,
-                                    self._rate_band))
+            groups.append(_RowGroup(self._rate_A, self._rate_lower, -self._rate_lower, self._rate_band,
+                                    columns=self._input_columns))
         return groups

@@ -7,7 +7,8 @@
   sample with explicit loops;
 * :func:`condense`: the predicted states as affine functions of the inputs,
   and :func:`condensed_cost` (these three in ``kernels_dynamics.py``);
-* the QP's rows and their screening (``kernels_rows.py``).
+* the QP's rows on the predicted states, their screening and their
+  projection on the condensed inputs (``kernels_rows.py``).
 
 Tested against the numpy reference to 1e-12 (``tests/test_mpc.py``). The
 first call compiles (a few seconds, cached on disk for later processes).
@@ -15,10 +16,10 @@ first call compiles (a few seconds, cached on disk for later processes).
 
 from cotransport.systems.mpc.kernels_dynamics import (condense, condensed_cost, rk4_with_jacobians,
                                                        rotation_and_partials)
-from cotransport.systems.mpc.kernels_rows import (all_finite, any_nan, box_rows, gather_rows, obstacle_group,
-                                                  project_rows, rows_near_bounds, smallest_indices, speed_group,
-                                                  speed_rows, tilt_group, violated_rows, wall_rows)
+from cotransport.systems.mpc.kernels_rows import (all_finite, any_nan, box_rows, gather_rows, gather_state_rows,
+                                                  rows_near_bounds, smallest_indices, speed_rows, state_row_values,
+                                                  violated_rows, wall_rows)
 
-__all__ = ["all_finite", "any_nan", "box_rows", "condense", "condensed_cost", "gather_rows", "obstacle_group",
-           "project_rows", "rk4_with_jacobians", "rotation_and_partials", "rows_near_bounds", "smallest_indices",
-           "speed_group", "speed_rows", "tilt_group", "violated_rows", "wall_rows"]
+__all__ = ["all_finite", "any_nan", "box_rows", "condense", "condensed_cost", "gather_rows", "gather_state_rows",
+           "rk4_with_jacobians", "rotation_and_partials", "rows_near_bounds", "smallest_indices", "speed_rows",
+           "state_row_values", "violated_rows", "wall_rows"]

@@ -1,6 +1,8 @@
 """Compiled kernels of the MPC's QP rows (numba, ``cache=True``): the
-obstacle rows against walls and boxes, the speed and tilt rows in the
-condensed inputs, and the screening of rows far from their bounds.
+obstacle rows against walls and boxes and the speed rows on the predicted
+states, their values (for the screening of rows far from their bounds and
+the check of the rows left out), the kept ones projected on the condensed
+inputs into the dense QP, and the rows on the inputs themselves.
 Imported through :mod:`cotransport.systems.mpc.kernels`; ``docs/mpc.md``.
 """
 
@@ -197,76 +199,49 @@ def speed_rows(x_bar):
 
 
 @numba.njit(cache=True)
-def project_rows(a, G, h):
-    """Rows a_k' S_k on the condensed states S_k = G[k] U + h[k]: returns
-    (a_k' G[k] (N, R, nu), a_k' h[k] (N, R)), skipping G[k]'s zero columns."""
-    N, R, _ = a.shape
-    nu = G.shape[2]
-    rows = np.zeros((N, R, nu))
-    constant = np.zeros((N, R))
-    for k in range(N):
-        m = 6 * (k + 1)
-        rows[k, :, :m] = np.ascontiguousarray(a[k]) @ np.ascontiguousarray(G[k, :, :m])
-        constant[k] = np.ascontiguousarray(a[k]) @ h[k]
-    return rows, constant
+def state_row_values(stage, coefficients, slack_column, slack_coefficient, x, z):
+    """Rows on the predicted states: c_r' x[stage_r] + sigma_r z[slack_r] for
+    each row r (x: (N, 12) the states S_1..S_N, z the QP's variables)."""
+    m = stage.shape[0]
+    values = np.empty(m)
+    for r in range(m):
+        k = stage[r]
+        value = slack_coefficient[r] * z[slack_column[r]]
+        for i in range(12):
+            value += coefficients[r, i] * x[k, i]
+        values[r] = value
+    return values
 
 
 @numba.njit(cache=True)
-def obstacle_group(a, lb, G, h):
-    """The obstacle rows on the condensed inputs and the shared slack:
-    a_k' (G[k] U + h[k]) + slack >= lb_k. Returns (rows (N R, nu + 1), lower
-    (N R,)); an unused row (lb = -inf) has no slack entry."""
-    N, R, _ = a.shape
-    nu = G.shape[2]
-    projected, constant = project_rows(a, G, h)
-    rows = np.zeros((N * R, nu + 1))
-    lower = np.empty(N * R)
-    for k in range(N):
-        for r in range(R):
-            rows[k * R + r, :nu] = projected[k, r]
-            rows[k * R + r, nu] = 1.0 if np.isfinite(lb[k, r]) else 0.0
-            lower[k * R + r] = lb[k, r] - constant[k, r]
-    return rows, lower
-
-
-@numba.njit(cache=True)
-def speed_group(J, offset, G, h, limits):
-    """|J_k S_k + offset_k| <= limits + slack per axis on the condensed
-    inputs: rows (12 N, nu + 6) on (U, speed slacks), upper bounds (12 N,)."""
-    N = J.shape[0]
-    nu = G.shape[2]
-    projected, constant = project_rows(J, G, h)
-    rows = np.zeros((12 * N, nu + 6))
-    upper = np.empty(12 * N)
-    for k in range(N):
-        for i in range(6):
-            value = constant[k, i] + offset[k, i]
-            rows[12 * k + i, :nu] = projected[k, i]
-            rows[12 * k + 6 + i, :nu] = -projected[k, i]
-            rows[12 * k + i, nu + i] = -1.0
-            rows[12 * k + 6 + i, nu + i] = -1.0
-            upper[12 * k + i] = limits[i] - value
-            upper[12 * k + 6 + i] = limits[i] + value
-    return rows, upper
-
-
-@numba.njit(cache=True)
-def tilt_group(G, h, max_tilt):
-    """|roll_k|, |pitch_k| <= max_tilt + slack on the condensed inputs: rows
-    (4 N, nu + 2) on (U, tilt slacks), upper bounds (4 N,)."""
-    N = G.shape[0]
-    nu = G.shape[2]
-    rows = np.zeros((4 * N, nu + 2))
-    upper = np.empty(4 * N)
-    for k in range(N):
-        for i in range(2):
-            rows[4 * k + i, :nu] = G[k, 3 + i]
-            rows[4 * k + 2 + i, :nu] = -G[k, 3 + i]
-            rows[4 * k + i, nu + i] = -1.0
-            rows[4 * k + 2 + i, nu + i] = -1.0
-            upper[4 * k + i] = max_tilt - h[k, 3 + i]
-            upper[4 * k + 2 + i] = max_tilt + h[k, 3 + i]
-    return rows, upper
+def gather_state_rows(stage, coefficients, slack_column, slack_coefficient, lower, upper, kept, G, h, out,
+                      out_bounds, offset, all_rows):
+    """The ``kept`` rows on the predicted states, lower <= c' S_k+1 + sigma
+    slack <= upper, on the condensed inputs S_k+1 = G[k] U + h[k]: c' G[k]
+    (only its first 6 (k + 1) columns are not zero) and sigma into the zero
+    rows of ``out`` from row ``offset`` on, the bounds less c' h[k] into
+    ``out_bounds``; with ``all_rows`` as :func:`gather_rows`. Returns the
+    next free row."""
+    for r in range(stage.shape[0]):
+        if kept[r]:
+            k = stage[r]
+            width = 6 * (k + 1)
+            shift = 0.0
+            for i in range(12):
+                c = coefficients[r, i]
+                if c != 0.0:
+                    shift += c * h[k, i]
+                    for j in range(width):
+                        out[offset, j] += c * G[k, i, j]
+            out[offset, slack_column[r]] = slack_coefficient[r]
+            out_bounds[0, offset] = lower[r] - shift
+            out_bounds[1, offset] = upper[r] - shift
+            offset += 1
+        elif all_rows:
+            out_bounds[0, offset] = -np.inf
+            out_bounds[1, offset] = np.inf
+            offset += 1
+    return offset
 
 
 @numba.njit(cache=True)
