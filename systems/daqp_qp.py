@@ -48,6 +48,9 @@ class QpResult:
     status: str
     solve_time_s: float
     exitflag: int = 0
+    # The multipliers of [z; A z]'s bounds (n + m; > 0 an upper bound
+    # active, < 0 a lower one), as DAQP's dual_start takes them.
+    dual: np.ndarray | None = None
 
 
 class DenseQp:
@@ -70,10 +73,12 @@ class DenseQp:
         else:
             self._f_v, _ = dtrtrs(self._L, self._f, lower=1)
 
-    def solve(self, A, lower, upper, sense=None, initial_guess=None, **settings) -> QpResult:
+    def solve(self, A, lower, upper, sense=None, initial_guess=None, dual_start=None, **settings) -> QpResult:
         """Bounds beyond ±1e30 are none; ``sense`` 5 marks an equality row;
         ``settings`` are DAQP's (``iter_limit``, ...); ``initial_guess`` a
-        primal point that sets its starting active set."""
+        primal point, ``dual_start`` multipliers (n + m, as
+        :attr:`QpResult.dual`), either of which sets DAQP's starting active
+        set (the multipliers, when both are given)."""
         n, L = len(self._f), self._L
         sense = np.zeros(n + len(A), dtype=np.int32) if sense is None else np.asarray(sense, dtype=np.int32)
         lower = np.clip(np.asarray(lower, float), -_INFINITY, _INFINITY)
@@ -83,9 +88,12 @@ class DenseQp:
         if L is None:
             if initial_guess is not None:
                 kwargs["primal_start"] = np.ascontiguousarray(initial_guess, float)
+            if dual_start is not None:
+                kwargs["dual_start"] = np.ascontiguousarray(dual_start, float)
             z, fval, exitflag, details = self._daqp.solve(np.ascontiguousarray(self._H), self._f,
                                                           np.ascontiguousarray(A), upper, lower, sense, **kwargs)
             z = np.asarray(z, float)
+            keep = np.arange(n + len(A))
         else:
             # Variables without bounds give no row.
             bounded = np.flatnonzero((lower[:n] > -_INFINITY) | (upper[:n] < _INFINITY))
@@ -96,13 +104,18 @@ class DenseQp:
             rows_T, _ = dtrtrs(L, E.T, lower=1)  # L^-1 E' (n, rows): its transpose is C-ordered
             if initial_guess is not None:
                 kwargs["primal_start"] = np.ascontiguousarray(L.T @ np.asarray(initial_guess, float))
+            if dual_start is not None:
+                kwargs["dual_start"] = np.ascontiguousarray(np.asarray(dual_start, float)[keep])
             v, fval, exitflag, details = self._daqp.solve(_identity(n), self._f_v, rows_T.T, upper[keep],
                                                           lower[keep], sense[keep], **kwargs)
             z, _ = dtrtrs(L, np.asarray(v, float), lower=1, trans=1)
+        dual = np.zeros(n + len(A))
+        if details.get("lam") is not None:
+            dual[keep] = details["lam"]
         elapsed = time.perf_counter() - start
         success = exitflag == 1 and bool(np.all(np.isfinite(z)))
         return QpResult(z=z, success=success, iterations=int(details.get("iterations", 0)), cost=float(fval),
-                        status=f"daqp exitflag {exitflag}", solve_time_s=elapsed, exitflag=int(exitflag))
+                        status=f"daqp exitflag {exitflag}", solve_time_s=elapsed, exitflag=int(exitflag), dual=dual)
 
 
 _IDENTITIES = {}

@@ -21,10 +21,12 @@ _SLACK_CURVATURE = 1.0  # quadratic weight on the slacks, per m² (their L1 weig
 # point, it is within a band of its bound: obstacle rows within this many
 # metres, the speed, tilt, rate and input-bound rows within _BAND_FRACTION of
 # their limit. A solution that violates a row left out is solved again with
-# every row of its group, so the screening never changes the solution, only
-# how many rows the solver carries (and so its speed).
+# the rows near their bounds at that solution (after _INCREMENTAL_ROUNDS such
+# rounds, with every row of its group), so the screening never changes the
+# solution, only how many rows the solver carries (and so its speed).
 _OBSTACLE_BAND_M = 0.05
 _BAND_FRACTION = 0.7
+_INCREMENTAL_ROUNDS = 2
 
 # The rate rows of this many first stages, and the first input's bounds,
 # enter unscreened: the plan's start changes most from tick to tick, and a
@@ -55,6 +57,8 @@ class _RowGroup(typing.NamedTuple):
     slack_coefficient: np.ndarray | None = None
     columns: np.ndarray | None = None
     variable_bounds: bool = False
+    name: str = ""  # the key of its multipliers in Plan.duals
+    per_stage: int = 0  # rows per stage, in stage order (the warm start shifts them by one stage)
 
     def values(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         """The rows' values at the predicted states x (N, 12) and variables z."""
@@ -62,6 +66,9 @@ class _RowGroup(typing.NamedTuple):
             return self.rows @ z[self.columns]
         return kernels.state_row_values(self.stage, self.rows, self.slack_column, self.slack_coefficient, x, z)
 
+
+# The slacks' bounds (>= 0), whose multipliers the warm start keeps too.
+_SLACK_BOUNDS = _RowGroup(np.zeros((9, 0)), np.zeros(9), np.full(9, np.inf), np.zeros(9), name="slack")
 
 # The parts of FastMpc.solve whose wall time a Plan reports (Plan.timings).
 FAST_UPDATE_PARTS = ("linearisation", "condensing", "cost", "rows", "qp_assembly", "daqp", "extraction")
@@ -78,6 +85,7 @@ class _Solution(typing.NamedTuple):
     cost: float
     status: str
     iteration_limit: bool = False  # DAQP stopped at its iteration limit
+    duals: dict | None = None  # the multipliers per row group (Plan.duals)
 
 
 class _Laps:
@@ -161,7 +169,8 @@ class FastMpc:
         tilt[:, [0, 1], [3, 4]], tilt[:, [2, 3], [3, 4]] = 1.0, -1.0
         self._tilt_group = _RowGroup(tilt.reshape(4 * N, 12), np.full(4 * N, -np.inf), np.full(4 * N, s.max_tilt),
                                      np.full(4 * N, _BAND_FRACTION * s.max_tilt), np.repeat(np.arange(N), 4),
-                                     nu + 7 + np.tile(np.arange(2), 2 * N), -np.ones(4 * N))
+                                     nu + 7 + np.tile(np.arange(2), 2 * N), -np.ones(4 * N), name="tilt",
+                                     per_stage=4)
         self._speed_limits = np.concatenate([np.full(3, s.speed_limit), np.full(3, s.angular_speed_limit)])
         self._has_speed_rows = bool(np.all(np.isfinite(self._speed_limits)))
         self._input_weight = np.tile(2 * s.Q_i, N)
@@ -223,7 +232,8 @@ class FastMpc:
             require_finite("a row of the condensed QP", g.rows)
             require_no_nan("a bound of the condensed QP", g.lower, g.upper)
         guess = np.concatenate([u_bar.ravel(), np.zeros(self._n - nu)])
-        solution = self._solve_screened(hessian, gradient, groups, guess, G, h, laps)
+        solution = self._solve_screened(hessian, gradient, groups, guess, G, h, laps,
+                                        self._shifted_duals(previous, groups))
         if solution.iteration_limit:  # states deep in a violation: the same iteration, sparse
             if self._fallback is None:
                 self._fallback = SparseMpc(s)
@@ -235,7 +245,22 @@ class FastMpc:
         laps("extraction")
         return Plan(u=solution.z[:nu].reshape(N, 6), x=x, success=success, solve_time_s=solution.solve_time_s,
                     iterations=solution.iterations, cost=solution.cost, status=solution.status,
-                    timings=laps.timings)
+                    timings=laps.timings, duals=solution.duals)
+
+    @staticmethod
+    def _shifted_duals(previous: Plan | None, groups) -> dict | None:
+        """The previous plan's multipliers moved one stage on, as the plan
+        itself is (the last stage's repeated): DAQP's starting active set."""
+        if previous is None or not previous.success or not previous.duals:
+            return None
+        duals = {}
+        for g in groups + [_SLACK_BOUNDS]:
+            old = previous.duals.get(g.name)
+            if old is None or len(old) != len(g.rows):
+                return None
+            p = g.per_stage
+            duals[g.name] = np.concatenate([old[p:], old[len(old) - p:]]) if p else old
+        return duals
 
     def _predicted_states(self, G, h, z) -> np.ndarray:
         """S_1..S_N (N, 12) of the condensed dynamics for the inputs in z."""
@@ -261,7 +286,7 @@ class FastMpc:
         input_lower, input_upper = np.tile(-s.u_max, N), np.tile(s.u_max, N)
         input_lower[:6], input_upper[:6] = first_input_bounds(s, u_previous)
         return _RowGroup(self._input_rows, input_lower, input_upper, self._input_band, columns=self._input_columns,
-                         variable_bounds=True)
+                         variable_bounds=True, name="input", per_stage=6)
 
     def _assemble(self, groups, keep, G, h, all_rows: bool = False):
         """The kept rows as the dense QP's constraints, the rows on the states
@@ -290,11 +315,13 @@ class FastMpc:
                                                    g.upper, kept, G, h, rows, row_bounds, offset, all_rows)
         return variable_bounds, rows, row_bounds
 
-    def _solve_screened(self, hessian, gradient, groups, guess, G, h, laps):
+    def _solve_screened(self, hessian, gradient, groups, guess, G, h, laps, duals=None):
         """Solve with the rows far from their bounds at the linearisation point
         (the condensed dynamics' states for the guess) left out; a solution
-        that violates one of them is solved again with every row of that group
-        (so at most one solve more per group). Returns a _Solution
+        that violates one of them is solved again with the rows near their
+        bounds at that solution added (after _INCREMENTAL_ROUNDS such rounds,
+        every row of the groups still violated), until no row left out is
+        violated: the solution of the QP with every row. Returns a _Solution
         (``iteration_limit`` when DAQP hit it)."""
         x = self._predicted_states(G, h, guess)
         keep = []
@@ -307,20 +334,26 @@ class FastMpc:
             qp = DenseQp(hessian, gradient)  # factorised once for every solve below
             solve_time = time.perf_counter() - start
             laps("daqp")
-        for _ in range(len(groups) + 1):
+        for round_ in range(_INCREMENTAL_ROUNDS + 2):
             if self._qp_solver == "daqp":
                 variable_bounds, rows, row_bounds = self._assemble(groups, keep, G, h)
                 require_finite("the condensed QP's rows", rows)
                 laps("qp_assembly")
-                result = qp.solve(rows, np.concatenate([variable_bounds[0], row_bounds[0]]),
-                                  np.concatenate([variable_bounds[1], row_bounds[1]]), initial_guess=guess,
+                lower = np.concatenate([variable_bounds[0], row_bounds[0]])
+                upper = np.concatenate([variable_bounds[1], row_bounds[1]])
+                dual_start = None if duals is None else self._dual_start(groups, keep, duals)
+                result = qp.solve(rows, lower, upper, initial_guess=guess, dual_start=dual_start,
                                   iter_limit=_DAQP_ITERATION_LIMIT)
+                if not result.success and dual_start is not None:  # the warm start, not the QP, may be the cause
+                    solve_time += result.solve_time_s
+                    result = qp.solve(rows, lower, upper, initial_guess=guess, iter_limit=_DAQP_ITERATION_LIMIT)
                 z, success, iterations = result.z, result.success, result.iterations
                 solve_time += result.solve_time_s
                 cost, status = result.cost, result.status
                 laps("daqp")
                 if not success:
                     return _Solution(z, x, success, iterations, solve_time, cost, status, iteration_limit=True)
+                duals = self._group_duals(groups, keep, result.dual)
             else:
                 z, success, iterations, solve_time, cost, status = self._solve_clarabel(hessian, gradient, groups,
                                                                                         keep, guess, G, h)
@@ -328,18 +361,54 @@ class FastMpc:
             x = self._predicted_states(G, h, z)
             if not success:
                 break
-            violated_groups = []
+            violated = False
             for index, g in enumerate(groups):
                 value = g.values(x, z)
-                if np.any(~keep[index] & ((value > g.upper + 1e-6) | (value < g.lower - 1e-6))):
-                    violated_groups.append(index)
-            if not violated_groups:
+                left_out_violated = ~keep[index] & ((value > g.upper + 1e-6) | (value < g.lower - 1e-6))
+                if np.any(left_out_violated):
+                    violated = True
+                    # The rows near their bounds at this solution enter, or
+                    # after _INCREMENTAL_ROUNDS rounds every row of the group.
+                    keep[index] = (np.ones_like(keep[index]) if round_ >= _INCREMENTAL_ROUNDS else
+                                   keep[index] | left_out_violated | (value > g.upper - g.band)
+                                   | (value < g.lower + g.band))
+            if not violated:
                 break
-            for index in violated_groups:
-                keep[index] = np.ones_like(keep[index])
             guess = z
             laps("rows")
-        return _Solution(z, x, success, iterations, solve_time, cost, status)
+        return _Solution(z, x, success, iterations, solve_time, cost, status,
+                         duals=duals if self._qp_solver == "daqp" else None)
+
+    def _dual_start(self, groups, keep, duals) -> np.ndarray:
+        """Multipliers per group (full length) to DAQP's layout for the kept
+        rows: the variables' bounds (inputs, slacks), then the rows in the
+        order ``_assemble`` writes them."""
+        nu, n = self._nu, self._n
+        parts = [np.zeros(n)]
+        parts[0][nu:] = duals[_SLACK_BOUNDS.name]
+        for g, kept in zip(groups, keep):
+            if g.variable_bounds:
+                parts[0][g.columns] = np.where(kept, duals[g.name], 0.0)
+            else:
+                parts.append(duals[g.name][kept])
+        return np.concatenate(parts)
+
+    def _group_duals(self, groups, keep, dual) -> dict:
+        """DAQP's multipliers (see ``_dual_start``) per group, full length
+        (zero on the rows left out)."""
+        nu, n = self._nu, self._n
+        duals = {_SLACK_BOUNDS.name: dual[nu:n].copy()}
+        offset = n
+        for g, kept in zip(groups, keep):
+            full = np.zeros(len(g.rows))
+            if g.variable_bounds:
+                full[kept] = dual[g.columns][kept]
+            else:
+                count = int(np.count_nonzero(kept))
+                full[kept] = dual[offset:offset + count]
+                offset += count
+            duals[g.name] = full
+        return duals
 
     def _solve_clarabel(self, hessian, gradient, groups, keep, guess, G, h):
         """The same QP through the program (see ``_build_program``)."""
@@ -365,14 +434,15 @@ class FastMpc:
             a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
         R = s.obstacle_rows_per_stage
         groups = [_RowGroup(a.reshape(N * R, 12), lb.reshape(N * R), self._obstacle_upper, self._obstacle_band,
-                            *self._obstacle_layout)]
+                            *self._obstacle_layout, name="obstacle", per_stage=R)]
         if self._has_speed_rows:
             J, offset = kernels.speed_rows(x)  # (v_W, w_B) = J S + offset: rows +J and -J per stage
             groups.append(_RowGroup(np.concatenate([J, -J], axis=1).reshape(12 * N, 12), self._speed_lower,
                                     np.concatenate([self._speed_limits - offset, self._speed_limits + offset],
-                                                   axis=1).reshape(12 * N), self._speed_band, *self._speed_layout))
+                                                   axis=1).reshape(12 * N), self._speed_band, *self._speed_layout,
+                                    name="speed", per_stage=12))
         groups.append(self._tilt_group)
         if self._rate_A is not None:
             groups.append(_RowGroup(self._rate_A, self._rate_lower, -self._rate_lower, self._rate_band,
-                                    columns=self._input_columns))
+                                    columns=self._input_columns, name="rate", per_stage=6))
         return groups

@@ -204,6 +204,9 @@ class Plan:
     status: str = ""
     # Wall time of each part of the update, s (FastMpc: see FAST_UPDATE_PARTS).
     timings: dict = dc.field(default_factory=dict)
+    # FastMpc: the QP's multipliers per kind of row, which the next update's
+    # QP starts from (shifted by one stage, as the plan); None: none.
+    duals: dict | None = None
 
 
 class Planner(typing.Protocol):
