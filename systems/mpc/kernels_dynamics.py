@@ -100,9 +100,26 @@ def _dynamics(x, u, mass, J, gravity, f, A, B, R, dR):
 
 
 @numba.njit(cache=True)
+def _base_plus_product(base, c, A, M, out):
+    """out = base + c A M for the continuous Jacobian A (12x12, its zeros skipped)."""
+    columns = out.shape[1]
+    for i in range(12):
+        for j in range(columns):
+            out[i, j] = base[i, j]
+        for l in range(12):
+            a = A[i, l]
+            if a != 0.0:
+                ca = c * a
+                for j in range(columns):
+                    out[i, j] += ca * M[l, j]
+
+
+@numba.njit(cache=True)
 def rk4_with_jacobians(S, u, h, mass, J, gravity):
     """RK4 over h with u held, for n states at once: (S_next (n,12),
-    dS_next/dS (n,12,12), dS_next/du (n,12,6))."""
+    dS_next/dS (n,12,12), dS_next/du (n,12,6)). The stages' Jacobians by the
+    chain rule, dk_s/dx = A_s (I + c dk_s-1/dx), with explicit loops (no
+    temporaries: at 12x12 the calls and allocations cost more than the flops)."""
     n = S.shape[0]
     out = np.empty((n, 12))
     Ax = np.empty((n, 12, 12))
@@ -112,48 +129,75 @@ def rk4_with_jacobians(S, u, h, mass, J, gravity):
     Bc = np.empty((12, 6))
     R = np.empty((3, 3))
     dR = np.empty((3, 3, 3))
-    eye = np.eye(12)
     k = np.empty((4, 12))
     dkx = np.empty((4, 12, 12))
     dku = np.empty((4, 12, 6))
     xs = np.empty(12)
+    w = (1.0, 2.0, 2.0, 1.0)
     for m in range(n):
-        x = S[m]
         for stage in range(4):
-            if stage == 0:
-                xs[:] = x
-            else:
-                scale = h if stage == 3 else 0.5 * h
-                xs[:] = x + scale * k[stage - 1]
+            scale = 0.0 if stage == 0 else (h if stage == 3 else 0.5 * h)
+            for i in range(12):
+                xs[i] = S[m, i] if stage == 0 else S[m, i] + scale * k[stage - 1, i]
             _dynamics(xs, u[m], mass, J, gravity, f, A, Bc, R, dR)
             k[stage] = f
             if stage == 0:
                 dkx[0] = A
                 dku[0] = Bc
             else:
-                scale = h if stage == 3 else 0.5 * h
-                dkx[stage] = A @ (eye + scale * dkx[stage - 1])
-                dku[stage] = A @ (scale * dku[stage - 1]) + Bc
-        out[m] = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
-        Ax[m] = eye + (h / 6.0) * (dkx[0] + 2.0 * dkx[1] + 2.0 * dkx[2] + dkx[3])
-        Bx[m] = (h / 6.0) * (dku[0] + 2.0 * dku[1] + 2.0 * dku[2] + dku[3])
+                _base_plus_product(A, scale, A, dkx[stage - 1], dkx[stage])
+                _base_plus_product(Bc, scale, A, dku[stage - 1], dku[stage])
+        for i in range(12):
+            out[m, i] = S[m, i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+            for j in range(12):
+                total = 0.0
+                for stage in range(4):
+                    total += w[stage] * dkx[stage, i, j]
+                Ax[m, i, j] = (1.0 if i == j else 0.0) + (h / 6.0) * total
+            for j in range(6):
+                total = 0.0
+                for stage in range(4):
+                    total += w[stage] * dku[stage, i, j]
+                Bx[m, i, j] = (h / 6.0) * total
     return out, Ax, Bx
 
 
 @numba.njit(cache=True)
+def affine_offsets(f, A, B, x, u):
+    """c_k = f_k - A_k x_k - B_k u_k, the constants of the linearised steps."""
+    n = f.shape[0]
+    c = np.empty((n, 12))
+    for m in range(n):
+        for i in range(12):
+            value = f[m, i]
+            for j in range(12):
+                value -= A[m, i, j] * x[m, j]
+            for j in range(6):
+                value -= B[m, i, j] * u[m, j]
+            c[m, i] = value
+    return c
+
+
+@numba.njit(cache=True)
 def condense(S, A, B, c):
-    """S_{k+1} = G[k] U + h[k] from S_{k+1} = A_k S_k + B_k u_k + c_k, S_0 = S."""
+    """S_{k+1} = G[k] U + h[k] from S_{k+1} = A_k S_k + B_k u_k + c_k, S_0 = S.
+    G[k] is zero beyond its first 6 (k + 1) columns; explicit loops."""
     N = A.shape[0]
     G = np.zeros((N, 12, 6 * N))
-    hk = np.zeros((N, 12))
-    G_k = np.zeros((12, 6 * N))
-    h_k = S.copy()
+    hk = np.empty((N, 12))
     for k in range(N):
-        G_k = A[k] @ G_k
-        G_k[:, 6 * k:6 * k + 6] += B[k]
-        h_k = A[k] @ h_k + c[k]
-        G[k] = G_k
-        hk[k] = h_k
+        width = 6 * k
+        for i in range(12):
+            value = c[k, i]
+            for l in range(12):
+                a = A[k, i, l]
+                if a != 0.0:
+                    value += a * (S[l] if k == 0 else hk[k - 1, l])
+                    for j in range(width):
+                        G[k, i, j] += a * G[k - 1, l, j]
+            hk[k, i] = value
+            for j in range(6):
+                G[k, i, width + j] = B[k, i, j]
     return G, hk
 
 

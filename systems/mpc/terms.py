@@ -43,11 +43,12 @@ def linearisation(settings: MpcSettings, S: np.ndarray, previous: Plan | None):
     x_bar, u_bar = shifted_guess(previous, S, N)
     with np.errstate(over="ignore", invalid="ignore"):
         f, A, B = step_with_jacobians(s, x_bar[:N], u_bar)
-    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+    finite = kernels.all_finite(f.ravel()) and kernels.all_finite(A.ravel()) and kernels.all_finite(B.ravel())
+    if not finite:
         x_bar, u_bar = shifted_guess(None, S, N)  # a diverged warm start: linearise at S
         f, A, B = step_with_jacobians(s, x_bar[:N], u_bar)
-    c = f - np.einsum("kij,kj->ki", A, x_bar[:N]) - np.einsum("kij,kj->ki", B, u_bar)
-    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+    c = kernels.affine_offsets(f, A, B, np.ascontiguousarray(x_bar[:N]), np.ascontiguousarray(u_bar))
+    if not (kernels.all_finite(c.ravel()) and kernels.all_finite(A.ravel()) and kernels.all_finite(B.ravel())):
         raise FloatingPointError("the linearised dynamics are not finite")
     return x_bar, u_bar, A, B, c
 
