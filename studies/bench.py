@@ -7,10 +7,11 @@ inferred points, the waypoint target, the wrench applied last). On those
 states, side by side in one process:
 
 * ``fast_update_ms``: the whole FastMpc update (linearisation, condensing,
-  coefficient updates, the DAQP solves, extraction), wall clock, over every
-  state twice: in a pass of its own before the sparse planner's and again
-  after it (no solve runs right after another planner's, whose work would
-  have emptied the caches);
+  the rows, the DAQP solves, extraction), wall clock, over every state
+  twice: in a pass of its own before the sparse planner's and again after
+  it (no solve runs right after another planner's, whose work would have
+  emptied the caches); ``fast_update_cpu_ms`` the same updates' CPU time
+  (the thread's), which a busy machine inflates less;
 * ``sparse_update_ms``: the same for SparseMpc (Clarabel), on the same
   states, and ``sparse_over_fast_p50``, the ratio of their medians;
 * ``local_optimality_check``: the SNOPT reference planner warm started from
@@ -217,7 +218,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
     def timed_pass(which: int, description: str):
         """Every picked state through one planner, timed; each planner has a
         pass of its own, so no solve runs on caches another planner filled."""
-        plans, times = [], []
+        plans, times, cpu_times = [], [], []
         iterator = picks
         if progress:
             from tqdm import tqdm
@@ -225,17 +226,19 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         for i in iterator:
             scenario, S, previous, points, target, u_previous = samples[i]
             planner = planners[scenario.name][which]
-            start = time.perf_counter()
+            cpu_start, start = time.thread_time(), time.perf_counter()
             plans.append(planner.solve(S, previous, points, target, u_previous))
             times.append(1000 * (time.perf_counter() - start))
-        return plans, times
+            cpu_times.append(1000 * (time.thread_time() - cpu_start))
+        return plans, times, cpu_times
 
     # The fast planner before and after the sparse one (its times pooled), so
     # that a drift in the machine's load shows in both.
-    fast_plans, fast_ms = timed_pass(1, "bench mpc: fast")
-    _, sparse_ms = timed_pass(2, "bench mpc: sparse")
-    _, fast_again_ms = timed_pass(1, "bench mpc: fast again")
+    fast_plans, fast_ms, fast_cpu_ms = timed_pass(1, "bench mpc: fast")
+    _, sparse_ms, _ = timed_pass(2, "bench mpc: sparse")
+    _, fast_again_ms, fast_again_cpu_ms = timed_pass(1, "bench mpc: fast again")
     fast_ms += fast_again_ms
+    fast_cpu_ms += fast_again_cpu_ms
     reference_ms, ratios, violations, point_violations, breakdown, over_reference = [], [], [], [], [], []
     fast_fell_back = sum("then sparse" in plan.status for plan in fast_plans)
     reference_failures = 0
@@ -272,6 +275,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
     report = {
         "states": int(len(picks)),
         "fast_update_ms": _percentiles(fast_ms),
+        "fast_update_cpu_ms": _percentiles(fast_cpu_ms),
         # The median of each part of the fast update (they need not add up to
         # the update's median), and the parts' share of the summed medians.
         "fast_update_breakdown_ms": dict(zip(FAST_UPDATE_PARTS, np.median(breakdown, axis=0).tolist())),

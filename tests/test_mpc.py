@@ -382,3 +382,65 @@ def test_a_warm_start_whose_linearisation_overflows_is_refused_not_handed_to_dra
     u_star = planner.GetOutputPort("u_star").Eval(simulator.get_context())
     assert np.all(np.isfinite(u_star))
     assert MpcDiagnostics(planner.GetOutputPort("diagnostics").Eval(simulator.get_context())).fallback > 0
+
+
+@pytest.fixture(scope="module")
+def panel_approach_states():
+    """The planner's inputs (state, warm start, target, last wrench) where
+    fig4's human, unaware of the robot-known panel, drives the object at it:
+    within 10 cm of it and closing at more than 0.1 m/s, from a closed-loop
+    run of the shipped scene (the bench's run). The states that gave the
+    fast plan its worst overlap with the panel (the QP rotating the object
+    through the kink of its separation)."""
+    from cotransport.studies.bench import sample_planner_inputs
+    from cotransport.systems.rotations import rotation_matrices_and_partials
+    _, samples, _, _ = sample_planner_inputs("fig4_wall_unknown_to_human", "trust_safe_stop", 3.0)
+    settings = mpc_settings(samples[0][0])
+    hard = []
+    for sample in samples:
+        S = sample[1]
+        gap = -object_box_penetrations(S[None], settings.half_size, settings.boxes[0])[0]
+        R, _ = rotation_matrices_and_partials(S[None, 3:6])
+        if gap < 0.10 and (R[0] @ S[6:9])[1] < -0.1:  # the panel is at y = -0.2, the object at y > -0.2
+            hard.append(sample[1:])
+    assert len(hard) >= 3
+    return settings, hard
+
+
+def _overlap(settings, x):
+    """The deepest overlap of the object at the states x with what the robot knows (m; <= 0: none)."""
+    return max(float(np.max(object_box_penetrations(x, settings.half_size, o))) for o in settings.obstacles.all)
+
+
+@pytest.mark.slow
+def test_the_fast_plan_is_within_10_percent_of_snopt_and_1_mm_of_its_overlap_on_hard_states(panel_approach_states):
+    """On those states the fast plan (one QP) against SNOPT's (the nonlinear
+    problem with the boxes' exact separation, the best of its own start and
+    the fast plan's): its true cost at most 1.1 x SNOPT's, its rollout's
+    overlap with the panel at most 1 mm more than SNOPT's (a start too fast
+    to stop before the panel overlaps it whatever the plan: SNOPT's plan
+    shows how much)."""
+    settings, hard = panel_approach_states
+    fast, reference = FastMpc(settings), ReferencePlanner(settings)
+    for S, previous, points, target, u_previous in hard:
+        plan = fast.solve(S, previous, points, target, u_previous)
+        assert plan.success, plan.status
+        rollout = _rollout(settings, S, plan.u)
+        cost = plan_cost(settings, S, plan.u, rollout, points, target)
+        best = None
+        for start in (None, dc.replace(plan, x=rollout)):
+            ref = reference.solve(S, previous, points, target, u_previous, initial_guess=start)
+            assert ref.success, ref.status
+            ref_rollout = _rollout(settings, S, ref.u)
+            ref_cost = plan_cost(settings, S, ref.u, ref_rollout, points, target)
+            if best is None or ref_cost < best[0]:
+                best = (ref_cost, max(0.0, _overlap(settings, ref_rollout[1:])))
+        assert cost <= 1.1 * best[0]
+        assert max(0.0, _overlap(settings, rollout[1:])) <= best[1] + 1e-3
+
+
+def _rollout(settings, S, u):
+    x = [np.asarray(S, float)]
+    for uk in u:
+        x.append(discrete_step(x[-1], uk, settings.time_step, settings.params))
+    return np.array(x)

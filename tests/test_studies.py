@@ -134,7 +134,9 @@ def test_the_mpc_benchmark_reports_every_required_key():
     for name, peer in report["peers"].items():
         assert peer["p50"] > 0 and report["speedup_p50"][name] > 0
         assert peer["failures"] + (peer["cost_ratio_median"] is not None) >= 1
-    assert report["max_violation_m"] >= 0
+    assert report["max_violation_m"] >= 0 and report["max_violation_points_m"] >= 0
+    assert set(report["fast_update_cpu_ms"]) == {"p50", "p99", "max"}
+    assert check["violation_over_reference_m"]["worst"] is not None
     assert set(report["closed_loop"]["min_clearance_robot_known_m"]) == {
         f"{name}:{policy}" for name, policy, _ in BENCH_RUNS}
 
