@@ -444,3 +444,23 @@ def _rollout(settings, S, u):
     for uk in u:
         x.append(discrete_step(x[-1], uk, settings.time_step, settings.params))
     return np.array(x)
+
+
+def test_a_qp_daqp_does_not_finish_is_solved_by_the_sparse_planner(scenario, monkeypatch):
+    """DAQP stopped at its iteration limit (here 1 active-set change, as
+    states deep in a violation take thousands) is no plan: the warm start is
+    dropped and the QP solved again, then the step goes to SparseMpc, whose
+    plan (finite, within the input bounds) is the update's."""
+    from cotransport.systems.mpc import fast as fast_module
+    settings = mpc_settings(scenario)
+    planner = FastMpc(settings)
+    S = scenario.start_state.copy()
+    S[7] = -0.2
+    previous = planner.solve(S)
+    assert previous.success and "then sparse" not in previous.status
+    monkeypatch.setattr(fast_module, "_DAQP_ITERATION_LIMIT", 1)
+    plan = planner.solve(S, previous)
+    assert "then sparse" in plan.status and plan.success, plan.status
+    assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= settings.u_max + 1e-6)
+    sparse = SparseMpc(settings).solve(S, previous)
+    np.testing.assert_allclose(plan.u, sparse.u, atol=1e-9)
