@@ -29,7 +29,7 @@ states, side by side in one process:
 * ``max_violation_m``: the deepest overlap of the fast plan's rollout with an
   obstacle the robot knows or the workspace's outside (0 when none): the
   separating-axis depth for a box, the deepest corner for a wall
-  (:func:`object_box_penetrations`), exact for the object's box; and
+  (:func:`plan_overlap`), exact for the object's box; and
   ``max_violation_points_m``, the same by the sample points the planners
   constrain (which an edge can pass between into a thin box);
   ``local_optimality_check`` also gives ``violation_over_reference_m``, how
@@ -57,10 +57,9 @@ from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
 from cotransport.diagrams.settings import mpc_settings
 from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, SparseMpc, plan_cost,
-                                     plan_violation)
+                                     plan_overlap, plan_violation)
 from cotransport.systems.mpc.fast import FAST_UPDATE_PARTS
 from cotransport.systems.object_dynamics import discrete_step
-from cotransport.systems.obstacles import object_box_penetrations
 
 BENCH_RUNS = (("default", "trust_safe_stop", 6.0),
               ("fig3_box_known_to_human", "mpc_only", 6.0),
@@ -113,13 +112,6 @@ def _robot_known_clearance(scenario, states: np.ndarray) -> float:
                            obstacles.workspace_upper, times, states)
     nearest = geometry.min_distance("robot")
     return float(min(geometry.workspace.min(), np.inf if nearest is None else nearest))
-
-
-def plan_overlap(settings, x: np.ndarray) -> float:
-    """The deepest overlap (m, <= 0: none) of the object at the states x with
-    any obstacle of problem (2) (boxes by their separating-axis depth, walls
-    and the workspace's faces by the deepest corner; the margin not counted)."""
-    return max(float(np.max(object_box_penetrations(x, settings.half_size, o))) for o in settings.obstacles.all)
 
 
 def _rollout(settings, S, u):

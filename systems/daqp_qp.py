@@ -1,29 +1,29 @@
-"""Solve a convex QP held in a Drake ``MathematicalProgram`` with DAQP.
+"""Solve a dense convex QP, or one held in a Drake ``MathematicalProgram``, with DAQP.
 
 DAQP (Arnström, Bemporad and Axehill, "A dual active-set solver for embedded
 quadratic programming using recursive LDL' updates", IEEE TAC 2022) is a
 dense dual active-set solver: for the small dense QPs of a condensed MPC,
 warm started from the previous step's active set, it takes a few iterations
 of microseconds each, where an interior-point method refactors a large sparse
-KKT system some 20 times. Drake does not ship it, so this adapter reads the
-program's bindings and hands DAQP the dense problem
+KKT system some 20 times. Drake does not ship it. :class:`DenseQp` takes the
+dense problem
 
-    min 0.5 z' H z + f' z   s.t.   lower <= z <= upper (bounding boxes),
-                                   lower <= A z <= upper (linear constraints,
-                                   equalities flagged as such).
+    min 0.5 z' H z + f' z   s.t.   lower <= z <= upper,
+                                   lower <= A z <= upper (equalities flagged as such)
 
-DAQP is handed the problem in its least-distance form, factorised here with
-LAPACK (:class:`DenseQp`, which also takes the dense problem without a
-program, and solves it again with other rows on the same factor): the same
+(the MPC forms its arrays directly), factorises H once with LAPACK and
+hands DAQP the least-distance form, for as many row sets as asked on the
+same factor, started from a primal point or from multipliers: the same
 solution, and at the MPC's size (129 variables) faster than DAQP's own,
-unblocked setup.
+unblocked setup. :class:`DaqpQpSolver` reads a program's bindings into
+that dense problem.
 
 Only the binding types a QP has are accepted (quadratic and linear costs;
 bounding-box, linear and linear-equality constraints); anything else raises,
 so the adapter never silently drops part of a problem. The variable indices
 of every binding are looked up once: the program's structure must not change
-after the first solve (its coefficients may, which is how the MPC uses it).
-Rows whose two bounds are infinite are left out.
+after the first solve (its coefficients may). Rows whose two bounds are
+infinite are left out.
 """
 
 from __future__ import annotations

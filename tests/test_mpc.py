@@ -8,7 +8,7 @@ import pytest
 from cotransport.diagrams.scenario import ScenarioError, load_scenario
 from cotransport.diagrams.settings import mpc_settings, obstacle_set
 from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, MpcPlanner, ReferencePlanner, SparseMpc, plan_cost,
-                                     plan_violation)
+                                     plan_overlap, plan_violation)
 from cotransport.systems.mpc.system import FALLBACK_BRAKE, FALLBACK_SHIFTED
 from cotransport.systems.mpc.terms import linearisation
 from cotransport.systems.object_dynamics import discrete_step
@@ -407,11 +407,6 @@ def panel_approach_states():
     return settings, hard
 
 
-def _overlap(settings, x):
-    """The deepest overlap of the object at the states x with what the robot knows (m; <= 0: none)."""
-    return max(float(np.max(object_box_penetrations(x, settings.half_size, o))) for o in settings.obstacles.all)
-
-
 @pytest.mark.slow
 def test_the_fast_plan_is_within_10_percent_of_snopt_and_1_mm_of_its_overlap_on_hard_states(panel_approach_states):
     """On those states the fast plan (one QP) against SNOPT's (the nonlinear
@@ -434,9 +429,9 @@ def test_the_fast_plan_is_within_10_percent_of_snopt_and_1_mm_of_its_overlap_on_
             ref_rollout = _rollout(settings, S, ref.u)
             ref_cost = plan_cost(settings, S, ref.u, ref_rollout, points, target)
             if best is None or ref_cost < best[0]:
-                best = (ref_cost, max(0.0, _overlap(settings, ref_rollout[1:])))
+                best = (ref_cost, max(0.0, plan_overlap(settings, ref_rollout[1:])))
         assert cost <= 1.1 * best[0]
-        assert max(0.0, _overlap(settings, rollout[1:])) <= best[1] + 1e-3
+        assert max(0.0, plan_overlap(settings, rollout[1:])) <= best[1] + 1e-3
 
 
 def _rollout(settings, S, u):

@@ -19,11 +19,11 @@ Assumes the obstacles the robot knows are static boxes and walls.
 from cotransport.systems.mpc.fast import FastMpc, FastMpcConfig
 from cotransport.systems.mpc.reference import ReferencePlanner, ReferencePlannerConfig
 from cotransport.systems.mpc.settings import (MpcConfig, MpcSettings, Plan, Planner, lqr_terminal_cost, plan_cost,
-                                              plan_violation)
+                                              plan_overlap, plan_violation)
 from cotransport.systems.mpc.sparse import SparseMpc, SparseMpcConfig
 from cotransport.systems.mpc.system import DIAGNOSTIC_NAMES, MpcDiagnostics, MpcMemory, MpcPlanner
 from cotransport.systems.mpc.terms import braking_input
 
 __all__ = ["DIAGNOSTIC_NAMES", "FastMpc", "FastMpcConfig", "MpcConfig", "MpcDiagnostics", "MpcMemory", "MpcPlanner",
            "MpcSettings", "Plan", "Planner", "ReferencePlanner", "ReferencePlannerConfig", "SparseMpc",
-           "SparseMpcConfig", "braking_input", "lqr_terminal_cost", "plan_cost", "plan_violation"]
+           "SparseMpcConfig", "braking_input", "lqr_terminal_cost", "plan_cost", "plan_overlap", "plan_violation"]

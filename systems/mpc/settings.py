@@ -14,7 +14,8 @@ if typing.TYPE_CHECKING:
 import numpy as np
 
 from cotransport.systems.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
-from cotransport.systems.obstacles import ObstacleSet, object_surface_points, route_over_boxes
+from cotransport.systems.obstacles import (ObstacleSet, object_box_penetrations, object_surface_points,
+                                           route_over_boxes)
 from cotransport.systems.rotations import rotation_matrices_and_partials
 
 
@@ -267,6 +268,15 @@ def plan_violation(settings: MpcSettings, x: np.ndarray) -> float:
     P = points_W(settings, x)  # (K, m, 3)
     d, _, _ = settings.obstacles.distances(P.reshape(-1, 3))
     return float(-np.min(d)) if d.size else -np.inf
+
+
+def plan_overlap(settings: MpcSettings, x: np.ndarray) -> float:
+    """The deepest overlap (m; <= 0: none) of the object at the states x with
+    any obstacle of problem (2): a box by its separating-axis depth, a wall
+    or workspace face by the deepest corner (exact for the object's box,
+    where :func:`plan_violation`'s sample points miss an edge cutting a thin
+    box); the margin not counted."""
+    return max(float(np.max(object_box_penetrations(x, settings.half_size, o))) for o in settings.obstacles.all)
 
 
 def points_W(settings: MpcSettings, x: np.ndarray) -> np.ndarray:
