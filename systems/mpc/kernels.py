@@ -17,9 +17,8 @@ first call compiles (a few seconds, cached on disk for later processes).
 from cotransport.systems.mpc.kernels_dynamics import (affine_offsets, condense, condensed_cost, rk4_with_jacobians,
                                                        rotation_and_partials)
 from cotransport.systems.mpc.kernels_rows import (all_finite, any_nan, box_rows, gather_rows, gather_state_rows,
-                                                  rows_near_bounds, smallest_indices, speed_rows, state_row_values,
-                                                  violated_rows, wall_rows)
+                                                  smallest_indices, speed_rows, state_row_values, wall_rows)
 
-__all__ = ["affine_offsets", "all_finite", "any_nan", "box_rows", "condense", "condensed_cost", "gather_rows", "gather_state_rows",
-           "rk4_with_jacobians", "rotation_and_partials", "rows_near_bounds", "smallest_indices", "speed_rows",
-           "state_row_values", "violated_rows", "wall_rows"]
+__all__ = ["affine_offsets", "all_finite", "any_nan", "box_rows", "condense", "condensed_cost", "gather_rows",
+           "gather_state_rows", "rk4_with_jacobians", "rotation_and_partials", "smallest_indices", "speed_rows",
+           "state_row_values", "wall_rows"]

@@ -245,20 +245,6 @@ def gather_state_rows(stage, coefficients, slack_column, slack_coefficient, lowe
 
 
 @numba.njit(cache=True)
-def rows_near_bounds(rows, z, lower, upper, band):
-    """Which rows' value at z is within ``band`` of a bound or past it."""
-    value = rows @ z
-    return (value > upper - band) | (value < lower + band)
-
-
-@numba.njit(cache=True)
-def violated_rows(rows, z, lower, upper, tolerance):
-    """Which rows z violates by more than ``tolerance``."""
-    value = rows @ z
-    return (value > upper + tolerance) | (value < lower - tolerance)
-
-
-@numba.njit(cache=True)
 def gather_rows(rows, columns, lower, upper, kept, out, out_bounds, offset, all_rows):
     """The ``kept`` rows of ``rows`` (on the variables ``columns``) into the
     zero rows of ``out`` from row ``offset`` on, their bounds into
