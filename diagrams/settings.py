@@ -6,18 +6,19 @@ builds part of the diagram is given (and the human's :class:`HumanTask`).
 
 Each system's own settings come from its own config with this task
 (``scenario.controller.mpc.settings(task)``, ...); :func:`mpc_settings` and
-:func:`arbiter_settings` are those, for a whole scenario.
+:func:`arbiter_settings` are those, for a whole scenario. What the arm can
+deliver (:func:`arm_limits`) is the arm's, with the one cache of what the
+UR5e's joints certify in this process (:data:`CAPABILITIES`).
 """
 
 import numpy as np
 
-from cotransport.systems.arbitration import ArbiterSettings
+from cotransport.systems.arbiter import ArbiterSettings
+from cotransport.systems.arm import CapabilityCache, Ur5eMount
 from cotransport.systems.humans import HumanTask
-from cotransport.systems.interfaces import TransportTask
+from cotransport.systems.interfaces import ArmLimits, TransportTask
+from cotransport.systems.model import Obstacle, ObstacleSet, RigidBodyParameters
 from cotransport.systems.mpc import MpcSettings
-from cotransport.systems.object_dynamics import RigidBodyParameters
-from cotransport.systems.obstacles import Obstacle, ObstacleSet
-from cotransport.systems.ur5e import Ur5eMount
 
 
 def wrench_box(force_limit: float, torque_limit: float) -> np.ndarray:
@@ -67,17 +68,26 @@ def ur5e_mount(scenario) -> Ur5eMount:
 def transport_task(scenario) -> TransportTask:
     """The task the arm, the safety filter, the arbiter and the MPC are built for."""
     return TransportTask(
-        time_step=scenario.controller.time_step, params=rigid_body_parameters(scenario),
+        time_step_s=scenario.controller.time_step, params=rigid_body_parameters(scenario),
         start=scenario.start_state, target=scenario.target_state, half_size=half_size(scenario),
         u_r_max=robot_wrench_limits(scenario), u_h_max=human_wrench_limits(scenario),
         obstacles=obstacle_set(scenario), mount=ur5e_mount(scenario),
         human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float), simulate_arm=scenario.robot.simulate_arm)
 
 
+# What the UR5e's joints certified, per task: the builder's and the guarantee's.
+CAPABILITIES = CapabilityCache()
+
+
+def arm_limits(scenario, task: TransportTask | None = None) -> ArmLimits:
+    """What the scenario's arm can deliver for its task (``robot.arm.limits``)."""
+    return scenario.robot.arm.limits(transport_task(scenario) if task is None else task, CAPABILITIES)
+
+
 def human_task(scenario, meshcat=None) -> HumanTask:
     h = scenario.human
     return HumanTask(
-        time_step=scenario.controller.time_step, mass=scenario.object.mass,
+        time_step_s=scenario.controller.time_step, mass=scenario.object.mass,
         inertia_diagonal=scenario.object.inertia_diagonal(), start=scenario.start_state,
         goal_xyz=np.asarray(h.goal_xyz if h.goal_xyz else scenario.target.xyz, float),
         goal_rpy=np.radians(scenario.target.rpy_deg), seen=obstacle_set(scenario).known_to("human"),

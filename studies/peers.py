@@ -22,7 +22,7 @@ import numpy as np
 
 from cotransport.systems.mpc.settings import MpcSettings, Plan, wrapped_target
 from cotransport.systems.mpc.terms import first_input_bounds, shifted_guess
-from cotransport.systems.object_dynamics import discrete_step
+from cotransport.systems.model import discrete_step
 
 # The speed and tilt slacks are IPOPT's variables in units of this many m/s
 # (rad/s, rad): their L1 penalty is then the fast planners' (slack_weight,

@@ -12,11 +12,11 @@ from cotransport.diagrams.guarantee import guarantee
 from cotransport.diagrams.run import simulate
 from cotransport.diagrams.scenario import load_scenario, shipped_scenario
 from cotransport.diagrams.settings import half_size, obstacle_set, rigid_body_parameters, transport_task, ur5e_mount
-from cotransport.systems.obstacles import object_box_penetrations
-from cotransport.systems.policies import FollowerConfig
-from cotransport.systems.ur5e import TORQUE_LIMITS_NM, initial_joint_positions
-from cotransport.systems.ur5e_capability import TORQUE_RESERVE, certified_scale, route_states, torque_map
-from cotransport.systems.ur5e_dynamic import make_arm_plant, weight_shares
+from cotransport.systems.model.obstacles import object_box_penetrations
+from cotransport.systems.arbiter.policies import FollowerConfig
+from cotransport.systems.arm.ur5e import TORQUE_LIMITS_NM, initial_joint_positions
+from cotransport.systems.arm.capability import TORQUE_RESERVE, certified_scale, route_states, torque_map
+from cotransport.systems.arm.plant import make_arm_plant, weight_shares
 
 from test_safety import _PushingHumanConfig, _pushing_human_registered  # noqa: F401 (the fixture)
 
@@ -31,6 +31,22 @@ def test_the_paper_s_literal_controller_certifies_nothing():
     entry = guarantee(load_scenario(shipped_scenario("default"), **{"controller.safety_filter": "none",
                                                                     "controller.arbiter": "paper"}))
     assert not entry["covered"] and entry["certified_human_force_N"] == 0
+
+
+def test_the_capability_cache_keys_by_what_decides_the_capability():
+    """The same task gives the same key; what certify reads changes it (an
+    obstacle, the brake ratio); what it does not read (Ts, simulating the
+    kinematic arm) does not."""
+    import dataclasses as dc
+    from cotransport.systems.arm import CapabilityCache
+    scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
+    task = transport_task(scenario)
+    key = CapabilityCache.key(task, 1.43, 0.2)
+    assert key == CapabilityCache.key(transport_task(scenario), 1.43, 0.2)
+    assert key == CapabilityCache.key(dc.replace(task, time_step_s=0.1, simulate_arm=False), 1.43, 0.2)
+    assert key != CapabilityCache.key(task, 1.5, 0.2)
+    scenario.obstacles[0].center = [c + 1e-9 for c in scenario.obstacles[0].center]  # the panel, a nanometre away
+    assert key != CapabilityCache.key(transport_task(scenario), 1.43, 0.2)
 
 
 def test_the_torque_map_is_the_arm_s_inverse_dynamics():
@@ -49,7 +65,7 @@ def test_the_torque_map_is_the_arm_s_inverse_dynamics():
     # Independent: the whole arm-and-object plant's inverse dynamics with the object's
     # acceleration from u^r + u^h, less the human's wrench and weight share through the grasp.
     from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
-    from cotransport.systems.ur5e_dynamic import GRAVITY_W
+    from cotransport.systems.arm.plant import GRAVITY_W
     rng = np.random.default_rng(0)
     model.SetPositions(context, q)
     J = model.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, body.body_frame(), np.zeros(3),

@@ -8,10 +8,10 @@ import typing
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
-from cotransport.systems.daqp_qp import DenseQp
+from cotransport.systems.mpc import kernels
+from cotransport.systems.mpc.daqp_qp import DenseQp
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
-from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.terms import (first_input_bounds, linearisation, require_finite, require_no_nan,
                                            solver_iterations_and_time, state_cost_terms)
 
@@ -130,7 +130,7 @@ class FastMpc:
     arguments alone, so it carries nothing from call to call (the warm start
     is the ``previous`` plan the caller keeps in its Context). ``qp_solver``
     "daqp" (default) hands them to DAQP's dual active set
-    (:class:`cotransport.systems.daqp_qp.DenseQp`); "clarabel" writes them
+    (:class:`cotransport.systems.mpc.daqp_qp.DenseQp`); "clarabel" writes them
     into a ``MathematicalProgram`` built once and solves it with Drake's
     Clarabel (the check of the DAQP path).
     """

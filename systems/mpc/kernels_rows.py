@@ -11,7 +11,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from cotransport.systems.mpc.kernels_dynamics import rotation_and_partials
+from cotransport.systems.model import rotation_and_partials
 
 
 @numba.njit(cache=True)
@@ -87,7 +87,7 @@ def box_rows(x_bar, half, centers, half_sizes, activation, margin):
     """Box rows of :func:`cotransport.systems.mpc.terms.box_rows` (its numpy
     reference): per stage and box, the separation along the best of the 15
     separating axes (same axis order and ties as
-    :func:`cotransport.systems.obstacles.separating_axis_gaps`), held, >=
+    :func:`cotransport.systems.model.separating_axis_gaps`), held, >=
     margin, with the two smallest |L·R_j| taken with both signs: four rows
     per (stage, box). Returns (a (N, 4 boxes, 12), lb (N, 4 boxes)); boxes
     farther than ``activation``: a = 0, lb = -inf."""
