@@ -1,5 +1,6 @@
 """Compiled kernels of the MPC's condensed problem (numba, ``cache=True``):
-the condensing S_{k+1} = G_k U + h_k (:func:`condense`) of the RK4 steps'
+the linearised steps' offsets (:func:`affine_offsets`), the condensing
+S_{k+1} = G_k U + h_k (:func:`condense`) of the RK4 steps'
 Jacobians (:func:`cotransport.systems.model.rk4_with_jacobians`) and the
 condensed cost's Hessian by a backward recursion (:func:`condensed_cost`).
 Imported through :mod:`cotransport.systems.mpc.kernels`; ``docs/mpc.md``.
@@ -12,19 +13,41 @@ import numpy as np
 
 
 @numba.njit(cache=True)
+def affine_offsets(f, A, B, x, u):
+    """c_k = f_k - A_k x_k - B_k u_k, the constants of the linearised steps."""
+    n = f.shape[0]
+    c = np.empty((n, 12))
+    for m in range(n):
+        for i in range(12):
+            value = f[m, i]
+            for j in range(12):
+                value -= A[m, i, j] * x[m, j]
+            for j in range(6):
+                value -= B[m, i, j] * u[m, j]
+            c[m, i] = value
+    return c
+
+
+@numba.njit(cache=True)
 def condense(S, A, B, c):
-    """S_{k+1} = G[k] U + h[k] from S_{k+1} = A_k S_k + B_k u_k + c_k, S_0 = S."""
+    """S_{k+1} = G[k] U + h[k] from S_{k+1} = A_k S_k + B_k u_k + c_k, S_0 = S.
+    G[k] is zero beyond its first 6 (k + 1) columns; explicit loops."""
     N = A.shape[0]
     G = np.zeros((N, 12, 6 * N))
-    hk = np.zeros((N, 12))
-    G_k = np.zeros((12, 6 * N))
-    h_k = S.copy()
+    hk = np.empty((N, 12))
     for k in range(N):
-        G_k = A[k] @ G_k
-        G_k[:, 6 * k:6 * k + 6] += B[k]
-        h_k = A[k] @ h_k + c[k]
-        G[k] = G_k
-        hk[k] = h_k
+        width = 6 * k
+        for i in range(12):
+            value = c[k, i]
+            for l in range(12):
+                a = A[k, i, l]
+                if a != 0.0:
+                    value += a * (S[l] if k == 0 else hk[k - 1, l])
+                    for j in range(width):
+                        G[k, i, j] += a * G[k - 1, l, j]
+            hk[k, i] = value
+            for j in range(6):
+                G[k, i, width + j] = B[k, i, j]
     return G, hk
 
 
