@@ -42,7 +42,7 @@ from cotransport.studies.configurations import configuration_overrides
 from cotransport.studies.plots import plot_run
 from cotransport.studies.population import Population, load_population
 from cotransport.studies.study import run_study
-from cotransport.studies.table import (PAPER_TABLE_II, against_paper_markdown, failures_markdown, paired_markdown)
+from cotransport.studies.table import PAPER_TABLE_II, against_paper_markdown, failures_markdown, paired_markdown
 
 # A force toward an obstacle counts from this many newtons (a choice: well above a held force's
 # tremor, 0.1 N, and below any push that moves the 10 kg object; the paper marks its interval by eye).
@@ -81,6 +81,7 @@ class PaperSetup:
 
 
 PAPER_SETUP = PaperSetup()
+
 
 def figure_scenario(run: FigureRun, overrides: dict) -> Scenario:
     """A figure run's scenario: its file, its configuration, then ``overrides``."""
@@ -195,8 +196,8 @@ def run_paper(out_dir, trials: int = 100, seed: int = 0, population=None, overri
     for run in tqdm(setup.figures, desc="figures", unit="run", disable=not progress, leave=True):
         figures[run.name] = run_figure(run, scenarios[run.name], out / run.name, resume)
     study_dir = out / "table_ii"
-    table = run_study(trials, seed, list(setup.columns), study_dir, resume=resume, workers=workers, progress=progress, overrides=merged, scenes=setup.scenes,
-                      population=population, base=setup.base)
+    table = run_study(trials, seed, list(setup.columns), study_dir, resume=resume, workers=workers,
+                      progress=progress, overrides=merged, scenes=setup.scenes, population=population, base=setup.base)
     report = {"setup": record, "figures": figures, "claims": figure_claims(figures), "table_ii": table,
               "population_calibration": population.calibration}
     (out / "paper.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
