@@ -189,8 +189,10 @@ def plot_paired(table: dict, out: Path) -> list:
     """``paired_differences.png/pdf``: each pair's B - A in success (Newcombe's
     interval), peak force and time above 30 N (paired bootstrap), and the
     paper's difference where it has both columns."""
-    plt = pyplot()
     pairs = list(table["paired"])
+    if not pairs:
+        return []
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(11, 0.9 + 0.55 * max(len(pairs), 2)), sharey=True)
     y = np.arange(len(pairs))
     for ax, (key, ci_key, label) in zip(axes, (("success", "ci95_newcombe", "success"),
@@ -198,7 +200,9 @@ def plot_paired(table: dict, out: Path) -> list:
                                                ("intervening_force_s", "ci95", "time above 30 N, s"))):
         means = np.array([np.nan if table["paired"][p][key]["mean"] is None else table["paired"][p][key]["mean"]
                           for p in pairs])
-        low_high = np.array([[np.nan if v is None else v for v in table["paired"][p][key][ci_key]] for p in pairs])
+        # A table made before Newcombe's interval has the bootstrap's only.
+        low_high = np.array([[np.nan if v is None else v for v in table["paired"][p][key].get(ci_key)
+                              or table["paired"][p][key]["ci95"]] for p in pairs], float).reshape(-1, 2)
         ax.errorbar(means, y, xerr=np.abs(np.vstack([means - low_high[:, 0], low_high[:, 1] - means])), fmt="o",
                     color="#1f4e9c", capsize=4, label="this study (95 % CI)")
         paper = [table["paired"][p].get("paper", {}).get(key, {}).get("mean") for p in pairs]
@@ -218,8 +222,10 @@ def plot_failures(table: dict, out: Path) -> list:
     """``failures_by_kind.png/pdf``: per configuration, the share of its
     trials under each failure kind (a trial counts under each kind it shows)."""
     from cotransport.studies.table import FAILURE_KINDS
-    plt = pyplot()
     policies = list(table.get("failures", {}))
+    if not policies:  # a table made before the failures were counted
+        return []
+    plt = pyplot()
     kinds = list(FAILURE_KINDS)
     fig, ax = plt.subplots(figsize=(11, 3.8))
     width = 0.8 / max(len(policies), 1)

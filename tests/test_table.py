@@ -145,3 +145,15 @@ def test_a_trial_into_a_wall_only_the_robot_knows_is_recorded_as_such(tmp_path):
     assert float(entered["max_penetration_m"]) > 0
     f = make_table(results, ["trust"])["failures"]["trust"]
     assert (f["collided"], f["into_robot_only"], f["into_human_only"], f["into_both"]) == (1, 1, 0, 0)
+
+
+def test_the_figures_draw_one_configuration_and_a_table_from_before_the_new_sections(tmp_path):
+    from cotransport.studies.plots import plot_study
+    results = _hand_built(tmp_path)
+    written = plot_study(make_table(results, ["mpc_only"]), results, tmp_path / "one")
+    assert {p.name for p in written} >= {"study_metrics.png", "failures_by_kind.png"}  # no pair: no pair figure
+    table = make_table(results, ["mpc_only", "trust_safe_stop"])
+    del table["failures"]
+    for pair in table["paired"].values():
+        del pair["success"]["ci95_newcombe"]
+    assert {p.name for p in plot_study(table, results, tmp_path / "old")} >= {"paired_differences.png"}
