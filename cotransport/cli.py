@@ -223,8 +223,9 @@ def _study(args) -> int:
     except (ScenarioError, ValueError) as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "table.md").read_text())
-    print(f"wrote {args.out}/results.csv, table.md, table.json, study_metrics.png/pdf and "
-          f"peak_force_distribution.png/pdf in {table['wall_time_s']:.0f} s")
+    print(f"wrote {args.out}/results.csv, collisions.csv, table.md, table.json, study_metrics.png/pdf, "
+          f"paired_differences.png/pdf, failures_by_kind.png/pdf and peak_force_distribution.png/pdf "
+          f"in {table['wall_time_s']:.0f} s")
     return 0
 
 

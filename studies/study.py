@@ -48,7 +48,7 @@ from cotransport.studies.engine import Executor, append_row, executor_for, read_
 from cotransport.studies.plots import plot_study
 from cotransport.studies.population import Population, field_value, load_population
 from cotransport.studies.random_scenarios import draw_scenarios
-from cotransport.studies.table import append_collisions, make_table, table_markdown
+from cotransport.studies.table import append_collisions, make_table, start_collisions, table_markdown
 
 RESULT_COLUMNS = ("trial", "policy", "scenario_file", "collision_free", "reached_target", "success",
                   "time_to_target_s", "peak_human_force_N", "intervening_force_s", "safe_stop_s",
@@ -117,6 +117,8 @@ def run_study_trials(executor: Executor, jobs: list, progress: bool = False, lab
     collisions.csv beside it (and its summary written to ``summaries/`` as
     TRIAL_POLICY.json, if given)."""
     where = {(str(trial.scenario_file), trial.configuration): (results, trial.columns) for results, trial in jobs}
+    for results in {results for results, _ in jobs}:
+        start_collisions(results)
     with tqdm(total=len(jobs), unit="trial", desc=label, leave=leave, disable=not (progress and jobs)) as bar:
         for row in executor.run([trial for _, trial in jobs]):
             summary = row.pop("summary", None)

@@ -146,6 +146,15 @@ def collisions_path(results_csv) -> Path:
     return Path(results_csv).with_name("collisions.csv")
 
 
+def start_collisions(results_csv) -> None:
+    """The collisions.csv beside a results.csv, with its header, if it is not there yet
+    (a study in which nothing collides has one too)."""
+    path = collisions_path(results_csv)
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(",".join(COLLISION_COLUMNS) + "\n")
+
+
 def append_collisions(results_csv, row: dict, summary: dict) -> None:
     """Append a finished trial's collisions (the summary's ``collisions``) to
     the collisions.csv beside its results.csv: before its results row, so

@@ -51,7 +51,7 @@ def _rows(path):
 def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
     table = run_study(4, seed=5, policies=["mpc_only", "trust_safe_stop", "trust_safe_stop+barrier"],
                       out_dir=tmp_path, workers=2, duration_s=2.0, progress=False)
-    for name in ("results.csv", "table.md", "table.json", "study.json", "study_metrics.png",
+    for name in ("results.csv", "collisions.csv", "table.md", "table.json", "study.json", "study_metrics.png",
                  "study_metrics.pdf", "peak_force_distribution.png", "peak_force_distribution.pdf",
                  "paired_differences.png", "paired_differences.pdf", "failures_by_kind.png", "failures_by_kind.pdf"):
         assert (tmp_path / name).stat().st_size > 0
@@ -59,7 +59,7 @@ def test_a_small_study_runs_end_to_end_and_writes_every_file(tmp_path):
     assert len(rows) == 12 and len({(r["trial"], r["policy"]) for r in rows}) == 12
     # Every collided trial has its obstacles in collisions.csv, with who knows them, and no other trial has.
     collided = {(r["trial"], r["policy"]) for r in rows if r["collision_free"] == "False"}
-    entered = _rows(tmp_path / "collisions.csv") if (tmp_path / "collisions.csv").exists() else []
+    entered = _rows(tmp_path / "collisions.csv")
     assert {(r["trial"], r["policy"]) for r in entered} == collided
     assert all(r["known_by"] in ("human", "robot", "both") for r in entered)
     assert sum(table["failures"][p]["collided"] for p in table["failures"]) == len(collided)
