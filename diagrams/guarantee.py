@@ -12,24 +12,46 @@ delivers only what its rated joint torques allow at each posture
 holds its brake against ``lam U^h`` at every posture checked along the way
 and in the region its filter keeps the object in. The certified U^h is
 ``lam U^h`` (rounded down); the scene is *covered* when ``lam >= 1``.
+
+The entry before the run is kept on disk (``cotransport/cache.py``), by a
+digest of the task, the filter's and the arm's configs and U^h.
 """
 
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 
+from cotransport.cache import DiskStore, content_digest, outside_source
 from cotransport.diagrams.settings import arm_limits, transport_task
 from cotransport.systems.arm import JOINT_NAMES, TORQUE_LIMITS_NM, TORQUE_RESERVE
 from cotransport.systems.interfaces import ArmLimits
 from cotransport.systems.model import STATE_NAMES
 
 
+# The entries of guarantee(), by the content that decides them.
+GUARANTEES = DiskStore("guarantee")
+
+
 def guarantee(scenario) -> dict:
-    """The summary's ``guarantee`` entry, before the run (see the module doc)."""
+    """The summary's ``guarantee`` entry, before the run (see the module doc):
+    a new dict at each call."""
+    safety, arm = scenario.controller.safety_filter, scenario.robot.arm
+    task = transport_task(scenario)
+    outside = outside_source(safety, arm)
+    if outside is None:  # a variant whose code cannot be read: not kept
+        return _guarantee(scenario, task)
+    o = task.obstacles
+    key = content_digest(dc.replace(task, obstacles=None), o.all, o.workspace_lower, o.workspace_upper, safety, arm,
+                         safety.name, arm.name, scenario.human.force_limit_N, scenario.human.torque_limit_Nm, outside)
+    return GUARANTEES.fetch(key, lambda: _guarantee(scenario, task))
+
+
+def _guarantee(scenario, task) -> dict:
     safety, arm = scenario.controller.safety_filter, scenario.robot.arm
     Fh, Th = scenario.human.force_limit_N, scenario.human.torque_limit_Nm
     entry = {"arm": arm.name, "filter": safety.name, "scenario_human_force_N": Fh, "scenario_human_torque_Nm": Th}
-    task = transport_task(scenario)
     if safety.certified_scale(task, ArmLimits()) <= 0.0:
         entry.update(covered=False, certified_human_force_N=0.0, certified_human_torque_Nm=0.0, scale=0.0,
                      reason=f"the safety filter '{safety.name}' with these settings certifies no human force "

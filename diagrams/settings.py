@@ -8,11 +8,12 @@ Each system's own settings come from its own config with this task
 (``scenario.controller.mpc.settings(task)``, ...); :func:`mpc_settings` and
 :func:`arbiter_settings` are those, for a whole scenario. What the arm can
 deliver (:func:`arm_limits`) is the arm's, with the one cache of what the
-UR5e's joints certify in this process (:data:`CAPABILITIES`).
+UR5e's joints certify (:data:`CAPABILITIES`: this process's, and on disk).
 """
 
 import numpy as np
 
+from cotransport.cache import DiskStore
 from cotransport.systems.arbiter import ArbiterSettings
 from cotransport.systems.arm import CapabilityCache, Ur5eMount
 from cotransport.systems.humans import HumanTask
@@ -75,8 +76,9 @@ def transport_task(scenario) -> TransportTask:
         human_grasp_O=np.asarray(scenario.human.grasp_offset_O, float), simulate_arm=scenario.robot.simulate_arm)
 
 
-# What the UR5e's joints certified, per task: the builder's and the guarantee's.
-CAPABILITIES = CapabilityCache()
+# What the UR5e's joints certified, per task: the builder's and the guarantee's,
+# in this process and on disk (cotransport/cache.py).
+CAPABILITIES = CapabilityCache(DiskStore("capability"))
 
 
 def arm_limits(scenario, task: TransportTask | None = None) -> ArmLimits:

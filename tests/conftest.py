@@ -1,6 +1,7 @@
 """Shared fixtures: scenarios built in code (never edited shipped files)."""
 
 import logging
+import os
 
 import pytest
 
@@ -8,6 +9,22 @@ from cotransport.diagrams.scenario import ArbiterConfig, Scenario, ObstacleConfi
 from cotransport.systems.safety import NoSafetyFilterConfig
 
 logging.getLogger("drake").setLevel(logging.WARNING)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def cold_cache(tmp_path_factory):
+    """Every test session starts with an empty cache of fixed costs (the
+    guarantee, the UR5e's capability: cotransport/cache.py), its own, which
+    the command lines it starts inherit: no test depends on a warm cache or
+    writes to the user's."""
+    from cotransport.cache import ENVIRONMENT
+    saved = os.environ.get(ENVIRONMENT)
+    os.environ[ENVIRONMENT] = str(tmp_path_factory.mktemp("cotransport_cache"))
+    yield
+    if saved is None:
+        os.environ.pop(ENVIRONMENT, None)
+    else:
+        os.environ[ENVIRONMENT] = saved
 
 
 @pytest.fixture

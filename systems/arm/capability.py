@@ -25,11 +25,11 @@ map at rest leaves out. ``docs/safety.md`` (*The UR5e as it is*).
 from __future__ import annotations
 
 import dataclasses as dc
-import hashlib
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
+from cotransport.cache import content_digest
 from cotransport.systems.arm.plant import GRAVITY_W, make_arm_plant, weight_shares
 from cotransport.systems.arm.ur5e import TORQUE_LIMITS_NM, check_reachable, object_pose, plant_for, solve_grasp_ik
 from cotransport.systems.interfaces import Capability
@@ -201,28 +201,28 @@ def certify(task, brake_ratio: float, max_tilt: float) -> Capability:
                       reason=reason)
 
 
-def _content(value) -> bytes:
-    """The bytes of what a value holds (numbers as float64, text as UTF-8,
-    each tagged with its kind and size), for :meth:`CapabilityCache.key`."""
-    if value is None:
-        return b"N;"
-    if isinstance(value, str):
-        return b"s%d:" % len(value.encode()) + value.encode()
-    if dc.is_dataclass(value):
-        return b"d(" + b"".join(_content(getattr(value, f.name)) for f in dc.fields(value)) + b")"
-    if isinstance(value, (list, tuple)) and not all(isinstance(v, (int, float, np.number)) for v in value):
-        return b"l(" + b"".join(_content(v) for v in value) + b")"
-    array = np.asarray(value, float)
-    return b"a%s:" % str(array.shape).encode() + array.tobytes()
+def _encoded(c: Capability) -> dict:
+    """A capability as JSON (floats exactly: JSON keeps their repr)."""
+    return {"scale": float(c.scale), "joint": int(c.joint), "where": [float(v) for v in c.where], "poses": int(c.poses),
+            "region": [[float(v) for v in bound] for bound in c.region], "reason": str(c.reason)}
+
+
+def _decoded(d: dict) -> Capability:
+    lower, upper = (np.array(bound, float) for bound in d["region"])
+    if np.shape(d["where"]) != (3,) or lower.shape != (3,) or upper.shape != (3,):
+        raise ValueError("not a capability")
+    return Capability(scale=float(d["scale"]), joint=int(d["joint"]), where=np.array(d["where"], float),
+                      poses=int(d["poses"]), region=(lower, upper), reason=str(d["reason"]))
 
 
 class CapabilityCache:
     """What the UR5e certified (:func:`certify`), kept by the content that
     decides it (:meth:`key`): one per process (the builder's and the
-    guarantee's, ``diagrams/settings.py``). The key is a digest of that
-    content, so the same cache can keep its entries on disk."""
+    guarantee's, ``diagrams/settings.py``), in memory and, given a ``store``
+    (a ``cotransport.cache.DiskStore``), on disk for other processes."""
 
-    def __init__(self):
+    def __init__(self, store=None):
+        self.store = store
         self._found: dict[str, Capability] = {}
 
     @staticmethod
@@ -231,16 +231,26 @@ class CapabilityCache:
         the object, the wrench boxes, the mount and the grasps, every
         obstacle, the workspace, the brake ratio and the tilt."""
         o = task.obstacles
-        parts = (task.start, task.target, task.half_size, task.u_r_max, task.u_h_max, task.params, task.mount,
-                 task.human_grasp_O, [(b.name, b.kind, b.known_by, b.center, b.half_size, b.point, b.normal)
-                                      for b in o.all], o.workspace_lower, o.workspace_upper, brake_ratio, max_tilt)
-        return hashlib.sha256(b"".join(_content(part) for part in parts)).hexdigest()
+        return content_digest(task.start, task.target, task.half_size, task.u_r_max, task.u_h_max, task.params,
+                              task.mount, task.human_grasp_O,
+                              [(b.name, b.kind, b.known_by, b.center, b.half_size, b.point, b.normal) for b in o.all],
+                              o.workspace_lower, o.workspace_upper, brake_ratio, max_tilt)
 
     def certified(self, task, brake_ratio: float, max_tilt: float) -> Capability:
         key = self.key(task, brake_ratio, max_tilt)
         if key not in self._found:
-            self._found[key] = certify(task, brake_ratio, max_tilt)
+            if self.store is None:
+                self._found[key] = certify(task, brake_ratio, max_tilt)
+            else:
+                self._found[key] = self.store.fetch(key, lambda: _encoded(certify(task, brake_ratio, max_tilt)),
+                                                    _decoded)
         return self._found[key]
+
+    def forget(self) -> None:
+        """Drop what this process holds in memory (a store keeps its files)."""
+        self._found.clear()
+        if self.store is not None:
+            self.store.forget()
 
     def __len__(self) -> int:
         return len(self._found)
