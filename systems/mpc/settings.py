@@ -14,7 +14,8 @@ if typing.TYPE_CHECKING:
 import numpy as np
 
 from cotransport.systems.model import (ObstacleSet, RigidBodyParameters, discrete_step_with_jacobians,
-                                       object_surface_points, rotation_matrices_and_partials, route_over_boxes)
+                                       object_box_penetrations, object_surface_points, rotation_matrices_and_partials,
+                                       route_over_boxes)
 
 
 # The planned roll and pitch are bounded by this whatever max_tilt_rad says,
@@ -26,6 +27,9 @@ _ROUTE_EXTRA_CLEARANCE_M = 0.03
 # The route's detours keep the object this far inside the workspace's floor
 # and ceiling, m (a via point on a face would sit on the plan's workspace rows).
 _ROUTE_HEIGHT_CLEARANCE_M = 0.02
+# The planners' rows per (stage, robot-known box): the separation along one
+# axis with the two smallest |L·R_j| taken with both signs (terms.box_rows).
+BOX_ROWS = 4
 
 
 @dc.dataclass
@@ -172,7 +176,7 @@ class MpcSettings:
 
     @functools.cached_property
     def boxes(self) -> list:
-        """The box obstacles of C_r: one separating-axis row per stage each."""
+        """The box obstacles of C_r: ``BOX_ROWS`` separating-axis rows per stage each."""
         return [o for o in self.obstacles.all if o.kind == "box"]
 
     @functools.cached_property
@@ -182,7 +186,7 @@ class MpcSettings:
 
     @property
     def obstacle_rows_per_stage(self) -> int:
-        return self.rows_per_stage + len(self.boxes)
+        return self.rows_per_stage + BOX_ROWS * len(self.boxes)
 
     @functools.cached_property
     def sample_points_O(self) -> np.ndarray:
@@ -206,6 +210,9 @@ class Plan:
     status: str = ""
     # Wall time of each part of the update, s (FastMpc: see FAST_UPDATE_PARTS).
     timings: dict = dc.field(default_factory=dict)
+    # FastMpc: the QP's multipliers per kind of row, which the next update's
+    # QP starts from (shifted by one stage, as the plan); None: none.
+    duals: dict | None = None
 
 
 class Planner(typing.Protocol):
@@ -266,6 +273,15 @@ def plan_violation(settings: MpcSettings, x: np.ndarray) -> float:
     P = points_W(settings, x)  # (K, m, 3)
     d, _, _ = settings.obstacles.distances(P.reshape(-1, 3))
     return float(-np.min(d)) if d.size else -np.inf
+
+
+def plan_overlap(settings: MpcSettings, x: np.ndarray) -> float:
+    """The deepest overlap (m; <= 0: none) of the object at the states x with
+    any obstacle of problem (2): a box by its separating-axis depth, a wall
+    or workspace face by the deepest corner (exact for the object's box,
+    where :func:`plan_violation`'s sample points miss an edge cutting a thin
+    box); the margin not counted."""
+    return max(float(np.max(object_box_penetrations(x, settings.half_size, o))) for o in settings.obstacles.all)
 
 
 def points_W(settings: MpcSettings, x: np.ndarray) -> np.ndarray:
