@@ -26,8 +26,8 @@ import dataclasses as dc
 
 from cotransport.systems.arbiter import FollowerConfig, MpcOnlyConfig, TrustConfig, TrustSafeStopConfig
 from cotransport.systems.arm import DynamicArmConfig, KinematicArmConfig
-from cotransport.systems.humans import (AdversaryHumanConfig, BlendedHumanConfig, LiveHumanConfig, OracleFollowerConfig,
-                                        ReplayHumanConfig)
+from cotransport.systems.humans import (AdversaryHumanConfig, BlendedHumanConfig, ImpedanceHumanConfig,
+                                        LiveHumanConfig, OracleFollowerConfig, ReplayHumanConfig)
 from cotransport.systems.mpc import FastMpcConfig, ReferencePlannerConfig, SparseMpcConfig
 from cotransport.systems.safety import BrakingBarrierConfig, NoSafetyFilterConfig
 
@@ -116,6 +116,7 @@ def shorthand_names(cls) -> dict:
 # The kinds and their registered classes: one line per variant.
 HUMAN_MODELS = VariantKind("human model", ("name", "problems", "make", "bracing_distance_m"), [
     BlendedHumanConfig,
+    ImpedanceHumanConfig,
     ReplayHumanConfig,
     LiveHumanConfig,
     OracleFollowerConfig,

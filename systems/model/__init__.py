@@ -22,7 +22,7 @@ from cotransport.systems.model.object_dynamics import (STATE_NAMES, WRENCH_NAMES
                                                        discrete_step_with_jacobians)
 from cotransport.systems.model.obstacles import (Obstacle, ObstacleSet, box_corners, box_separation_and_gradient,
                                                  object_box_penetration, object_box_penetrations, object_surface_points,
-                                                 route_over_boxes, separating_axis_gaps)
+                                                 route_over_boxes, segment_box_interval, separating_axis_gaps)
 from cotransport.systems.model.rotations import rotation_matrices, rotation_matrices_and_partials, rotation_matrix_WB
 from cotransport.systems.model.sampler import SampleAndHold
 from cotransport.systems.model.signed_distance import box_box_separation, signed_distances, wall_signed_distances
@@ -32,5 +32,5 @@ __all__ = ["STATE_NAMES", "WRENCH_NAMES", "ObjectDynamics", "ObjectState", "Obst
            "box_separation_and_gradient", "cross3", "discrete_step", "discrete_step_with_jacobians",
            "object_box_penetration", "object_box_penetrations", "object_surface_points", "rk4_with_jacobians",
            "rotation_and_partials", "rotation_matrices", "rotation_matrices_and_partials", "rotation_matrix",
-           "rotation_matrix_WB", "route_over_boxes", "separating_axis_gaps", "signed_distances",
+           "rotation_matrix_WB", "route_over_boxes", "segment_box_interval", "separating_axis_gaps", "signed_distances",
            "wall_signed_distances"]

@@ -268,7 +268,7 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
                 continue
             inflation = min(margin, 0.5 * goal_gap)
         lo, hi = o.center - o.half_size - half - inflation, o.center + o.half_size + half + inflation
-        hit = _segment_box_interval(start, goal, lo, hi)
+        hit = segment_box_interval(start, goal, lo, hi)
         if hit is not None:
             shadows.append((hit[0], hit[1], hi[2], lo[2]))  # t_in, t_out, over, under
     gap = 2.0 * float(np.max(half)) / length  # closer than the object's length: one detour
@@ -297,7 +297,7 @@ def route_over_boxes(start, goal, boxes: list[Obstacle], half_size, margin: floa
     return np.array(points)
 
 
-def _segment_box_interval(a, b, lo, hi):
+def segment_box_interval(a, b, lo, hi):
     """The parameter interval [t0, t1] of the segment a + t (b - a) inside the box, or None."""
     t0, t1 = 0.0, 1.0
     d = b - a
