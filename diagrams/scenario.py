@@ -21,6 +21,7 @@ names the file, the field and what is wrong: every section's own
 
 import dataclasses as dc
 import math
+import types
 import typing
 from pathlib import Path
 
@@ -103,6 +104,14 @@ def _checked_number(raw, schema, path: str, filename):
     return raw
 
 
+def _optional_of(schema):
+    """X for a field typed ``X | None`` (``typing.Optional[X]``), else None."""
+    args = typing.get_args(schema)
+    if typing.get_origin(schema) in (typing.Union, types.UnionType) and len(args) == 2 and type(None) in args:
+        return next(a for a in args if a is not type(None))
+    return None
+
+
 def typed_raw(raw, schema, path: str, filename):
     """The raw YAML value ``raw`` checked against ``schema`` (naming the bad
     field), with every shorthand or preset name replaced by the mapping it
@@ -129,6 +138,9 @@ def typed_raw(raw, schema, path: str, filename):
                 raise ScenarioError(filename, _join(path, key), f"unknown field (known: {', '.join(fields)})")
             out[key] = typed_raw(value, fields[key], _join(path, key), filename)
         return out
+    optional = _optional_of(schema)
+    if optional is not None:
+        return None if raw is None else typed_raw(raw, optional, path, filename)
     if typing.get_origin(schema) in (list, typing.List):
         if not isinstance(raw, list):
             raise ScenarioError(filename, path, f"expected a list, got {raw!r}")
@@ -169,6 +181,9 @@ def _plain(value, schema):
         return {"_tag": "!" + type(value).__name__, **_plain(value, type(value))}
     if dc.is_dataclass(schema):
         return {f.name: _plain(getattr(value, f.name), f.type) for f in dc.fields(schema)}
+    optional = _optional_of(schema)
+    if optional is not None:
+        return None if value is None else _plain(value, optional)
     if typing.get_origin(schema) in (list, typing.List):
         (item,) = typing.get_args(schema)
         return [_plain(v, item) for v in value]

@@ -92,3 +92,18 @@ def test_missing_file_and_malformed_yaml(tmp_path):
     path = _write(tmp_path, "object: [unclosed\n")
     with pytest.raises(ScenarioError, match="not valid YAML"):
         load_scenario(path)
+
+
+def test_the_paper_preset_of_the_planner_is_problem_2_without_additions(tmp_path):
+    from cotransport.diagrams.scenario import load_scenario, save_scenario, shipped_scenario
+    from cotransport.diagrams.settings import transport_task
+    scenario = load_scenario(shipped_scenario("default"), check_reach=False, **{"controller.mpc": "paper"})
+    mpc = scenario.controller.mpc
+    assert mpc.terminal_cost == "none"
+    assert mpc.speed_limit_m_per_s is None and mpc.force_rate_limit_N_per_s is None
+    settings = mpc.settings(transport_task(scenario))
+    assert settings.rate_limit is None and settings.terminal_P is None
+    assert settings.speed_limit == float("inf") and settings.angular_speed_limit == float("inf")
+    save_scenario(scenario, tmp_path / "paper.yaml")  # null stands for none, and reads back
+    again = load_scenario(tmp_path / "paper.yaml", check_reach=False)
+    assert again.controller.mpc == mpc

@@ -6,6 +6,7 @@ violation of a plan (for comparisons)."""
 
 import dataclasses as dc
 import functools
+import math
 import typing
 
 if typing.TYPE_CHECKING:
@@ -32,11 +33,19 @@ _ROUTE_HEIGHT_CLEARANCE_M = 0.02
 BOX_ROWS = 4
 
 
+def _or_inf(limit):
+    """A limit, or inf for none (null)."""
+    return math.inf if limit is None else float(limit)
+
+
 @dc.dataclass
 class MpcConfig:
     """``controller.mpc``: problem (2) (Table I) and what we add to it (see
     :mod:`cotransport.systems.mpc`). The planner that solves it is
-    ``controller.planner``."""
+    ``controller.planner``. The preset ``paper`` (``controller.mpc: paper``)
+    is problem (2) with only what a solver needs added: no terminal cost, no
+    speed or rate limit (the tilt bound stays: the Z-Y-X angles are
+    singular at ±90°; Q_s keeps its reading per cm²; docs/mpc.md)."""
 
     # N, the horizon (Table I).
     horizon: int = 20
@@ -51,12 +60,13 @@ class MpcConfig:
     Q_s_position_unit_m: float = 0.01
     Q_s_angle_unit_deg: float = 1.0
     # Speed limits of the plan (soft constraints on every predicted state):
-    # ISO 10218-1's 250 mm/s for collaborative operation, and 0.5 rad/s.
-    speed_limit_m_per_s: float = 0.25
-    angular_speed_limit_rad_per_s: float = 0.5
-    # Rate limits of the planned wrench, N/s and N·m/s.
-    force_rate_limit_N_per_s: float = 100.0
-    torque_rate_limit_Nm_per_s: float = 10.0
+    # ISO 10218-1's 250 mm/s for collaborative operation, and 0.5 rad/s
+    # (null: none, as in the paper).
+    speed_limit_m_per_s: typing.Optional[float] = 0.25
+    angular_speed_limit_rad_per_s: typing.Optional[float] = 0.5
+    # Rate limits of the planned wrench, N/s and N·m/s (null: none, as in the paper).
+    force_rate_limit_N_per_s: typing.Optional[float] = 100.0
+    torque_rate_limit_Nm_per_s: typing.Optional[float] = 10.0
     # Terminal cost on S_N: "lqr" adds the infinite-horizon LQR cost-to-go of
     # the model linearised at the target (Q = Q_s, R = Q_i). The paper states
     # none; without it a 1 s horizon with no velocity weight overshoots the
@@ -76,16 +86,23 @@ class MpcConfig:
     # same seed gives the same run whatever the machine's load.
     solve_time_budget_s: float = 0.04
 
+    shorthands: typing.ClassVar[dict] = {
+        "default": {},
+        "paper": {"terminal_cost": "none", "speed_limit_m_per_s": None, "angular_speed_limit_rad_per_s": None,
+                  "force_rate_limit_N_per_s": None, "torque_rate_limit_Nm_per_s": None}}
+
     def problems(self):
         if self.terminal_cost not in ("lqr", "none"):
             yield "terminal_cost", f"must be 'lqr' or 'none', got {self.terminal_cost!r}"
         if not self.horizon >= 1:
             yield "horizon", f"must be >= 1, got {self.horizon}"
-        for key in ("solve_time_budget_s", "Q_s_position_unit_m", "Q_s_angle_unit_deg", "speed_limit_m_per_s",
-                    "angular_speed_limit_rad_per_s", "force_rate_limit_N_per_s", "torque_rate_limit_Nm_per_s",
-                    "max_tilt_rad"):
+        for key in ("solve_time_budget_s", "Q_s_position_unit_m", "Q_s_angle_unit_deg", "max_tilt_rad"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
+        for key in ("speed_limit_m_per_s", "angular_speed_limit_rad_per_s", "force_rate_limit_N_per_s",
+                    "torque_rate_limit_Nm_per_s"):
+            if getattr(self, key) is not None and not getattr(self, key) > 0:
+                yield key, f"must be > 0 or null (none), got {getattr(self, key)}"
         for key in ("safety_margin_m", "io_weight"):
             if not getattr(self, key) >= 0:
                 yield key, f"must be >= 0, got {getattr(self, key)}"
@@ -96,6 +113,12 @@ class MpcConfig:
             elif not all(v > 0 if positive else v >= 0 for v in values):
                 yield key, ("must be > 0 (Q_i is positive definite)" if positive
                             else "must be >= 0 (Q_s is positive semidefinite)")
+
+    def _rate_limit(self, Ts: float):
+        """The planned wrench's largest change in one Ts, (6,), or None for none."""
+        if self.force_rate_limit_N_per_s is None or self.torque_rate_limit_Nm_per_s is None:
+            return None
+        return Ts * np.repeat([self.force_rate_limit_N_per_s, self.torque_rate_limit_Nm_per_s], 3)
 
     def settings(self, task: "TransportTask") -> "MpcSettings":
         """Problem (2) for a task, in SI units, with its terminal cost and the
@@ -109,9 +132,9 @@ class MpcConfig:
             Q_i=np.asarray(self.Q_i, float), target=task.target, u_max=task.u_r_max + task.u_h_max,
             obstacles=task.robot_known(with_workspace=True), half_size=half, safety_margin=self.safety_margin_m,
             human_grasp_O=np.asarray(task.human_grasp_O, float), io_weight=self.io_weight,
-            speed_limit=self.speed_limit_m_per_s, angular_speed_limit=self.angular_speed_limit_rad_per_s,
+            speed_limit=_or_inf(self.speed_limit_m_per_s), angular_speed_limit=_or_inf(self.angular_speed_limit_rad_per_s),
             max_tilt=min(self.max_tilt_rad, _MAX_PLANNED_TILT_RAD),
-            rate_limit=Ts * np.repeat([self.force_rate_limit_N_per_s, self.torque_rate_limit_Nm_per_s], 3),
+            rate_limit=self._rate_limit(Ts),
             route_margin=self.safety_margin_m + _ROUTE_EXTRA_CLEARANCE_M,
             route_z_range=(lower[2] + half[2] + _ROUTE_HEIGHT_CLEARANCE_M,
                            upper[2] - half[2] - _ROUTE_HEIGHT_CLEARANCE_M))
