@@ -380,7 +380,8 @@ def apply_overrides(scenario: Scenario, overrides: dict) -> None:
             holder = yaml_load_typed(schema=type(target), data=yaml_dump({leaf: raw}), defaults=target)
             value = getattr(holder, leaf)
         else:
-            value = float(raw) if schema is float else raw
+            number = _optional_of(schema) or schema
+            value = float(raw) if number is float and raw is not None else raw
         setattr(target, leaf, value)
 
 

@@ -1,0 +1,143 @@
+# The people of the paper's experiment (ImpedanceHuman, docs/human.md), before
+# any fit: each parameter's distribution, the range its source gives (draws
+# are truncated to it) and the source, or, where no measured figure is known
+# to us, why the numbers are a modelling choice. The three fit: entries (one
+# per target of Table II's column) are what cotransport calibrate varies
+# (populations/paper_calibrated.yaml is this file with them fitted).
+name: paper
+description: >-
+  People who carry the object with the UR5e as ImpedanceHuman models them:
+  their arm an impedance about the way they intend, an effort that builds
+  while they disagree and tires, a reaction by time to contact, yielding only
+  to a held push they see no reason for. Not fitted to the paper.
+parameters:
+  human.model.leadership:
+    distribution: beta
+    a: 1.0
+    b: 2.0
+    range: [0.0, 1.0]
+    choice: >-
+      The paper's people both follow (Fig. 3) and lead (Fig. 4); how often
+      people lead a carried object is not measured in it. A beta(1, 2):
+      mostly followers, mean 1/3.
+  human.model.reaction_delay_s:
+    distribution: uniform
+    low: 0.15
+    high: 0.32
+    range: [0.07, 0.32]
+    source: >-
+      Triggered reactions 70-320 ms after a perturbation (Crago, Houk &
+      Hasan 1976); visual feedback about 200 ms.
+  human.model.plan_speed_m_per_s:
+    distribution: uniform
+    low: 0.05
+    high: 0.12
+    range: [0.03, 0.25]
+    source: >-
+      The paper's pace: Table I's v_thr (5 cm/s) is the approach its safe
+      stop acts on, and Fig. 4's object approaches the wall over d_thr
+      (15 cm) in about 3 s (8.8-11.9 s); T is 100 s. The spread is a choice.
+  human.model.stiffness_N_per_m:
+    distribution: lognormal
+    median: 300.0
+    sigma: 0.35
+    range: [100.0, 1000.0]
+    source: >-
+      Hand endpoint stiffness measured by perturbation, of the order of
+      100-1000 N/m from relaxed posture to co-contraction (Mussa-Ivaldi,
+      Hogan & Bizzi 1985; Shadmehr & Mussa-Ivaldi 1993; Burdet et al. 2001).
+  human.model.stiffness_per_force_per_m:
+    distribution: uniform
+    low: 5.0
+    high: 20.0
+    range: [0.0, 30.0]
+    source: >-
+      Endpoint stiffness grows about linearly with the force a person exerts
+      (Tee, Burdet, Chew & Milner 2004; Takagi et al. 2020); 5-20 N/m per N
+      (+250 to +1000 N/m at 50 N) keeps it within the measured range.
+  human.model.damping_Ns_per_m:
+    distribution: lognormal
+    median: 40.0
+    sigma: 0.3
+    range: [15.0, 80.0]
+    choice: >-
+      A damping ratio of about 0.2-0.8 for the stiffness range with the
+      object under the robot's admittance; no measured co-manipulation
+      figure is used.
+  human.model.ttc_react_s:
+    distribution: lognormal
+    median: 2.0
+    sigma: 0.4
+    range: [0.5, 5.0]
+    choice: >-
+      The time to contact with an obstacle it sees at which a person starts
+      to resist a partner driving the object toward it (tau-based action:
+      Lee 1976); no figure for a carried object is known to us.
+    fit: {median: [0.5, 5.0]}
+  human.model.max_push_N:
+    distribution: lognormal
+    median: 60.0
+    sigma: 0.3
+    range: [20.0, 121.0]
+    source: >-
+      The paper's people pushed 54-63 N at their peak on average (Table II);
+      U^h, 70 N per axis, bounds a push at 121 N.
+    fit: {median: [20.0, 121.0]}
+  human.model.sustained_fraction:
+    distribution: uniform
+    low: 0.45
+    high: 0.65
+    range: [0.3, 0.8]
+    source: >-
+      Sustained over initial push force, about 107/196 = 0.55 two-handed
+      (Snook & Ciriello 1991); the spread a choice.
+  human.model.fatigue_time_constant_s:
+    distribution: lognormal
+    median: 5.0
+    sigma: 0.4
+    range: [1.0, 20.0]
+    choice: >-
+      How fast a push held against a partner tires toward the sustained
+      force; Snook & Ciriello's sustained force is held for seconds after
+      the initial one. No measured time constant is used.
+    fit: {median: [1.0, 20.0]}
+  human.model.effort_time_constant_s:
+    distribution: uniform
+    low: 0.5
+    high: 2.0
+    range: [0.3, 3.0]
+    choice: >-
+      How long a push persists before a person pushes harder; an order above
+      the 70-320 ms of triggered reactions.
+  human.model.effort_rate_N_per_s:
+    distribution: uniform
+    low: 80.0
+    high: 250.0
+    range: [30.0, 500.0]
+    choice: >-
+      How fast its push can rise, N/s: a voluntary force rising over a few
+      tenths of a second to tens of newtons.
+  human.model.yield_after_s:
+    distribution: lognormal
+    median: 2.7
+    sigma: 0.4
+    range: [0.5, 8.0]
+    source: >-
+      The paper's Fig. 4: the person pushed against the safe stop for 2.7 s
+      (8.5-11.2 s) before its intent changed; the spread is a choice.
+  human.model.initiative_after_s:
+    distribution: uniform
+    low: 1.0
+    high: 4.0
+    range: [0.5, 8.0]
+    choice: >-
+      How long a follower waits beside a pair that does not move before it
+      takes the lead; dyads negotiate the lead through force (Reed & Peshkin
+      2008; Mörtl et al. 2012), no figure for the wait is known to us.
+  human.model.force_noise_N:
+    distribution: lognormal
+    median: 0.1
+    sigma: 0.5
+    range: [0.02, 0.5]
+    choice: >-
+      Tremor and drift of a held force, of the order of 0.1 N.
