@@ -11,8 +11,9 @@
     cotransport study [--trials N] [--seed S] [--policies A,B] [--out DIR] [--resume]
                       [--executor local|dask] [--scheduler ADDRESS] [--workers N] [--duration S]
                       [--set KEY=VALUE ...] [--scenes default|paper] [--population FILE]
-    cotransport calibrate [--population FILE] [--seeds 1000,1001] [--rungs 25,50,100] [--evaluations N]
-                          [--predict-seeds 2000,2001] [--out DIR] [--resume] [--workers N] [--executor local|dask]
+    cotransport calibrate [--population FILE] [--configuration mpc_only] [--seeds 1000,1001] [--rungs 25,50,100]
+                          [--evaluations N] [--predict-seeds 2000,2001|none] [--out DIR] [--resume] [--workers N]
+                          [--executor local|dask]
     cotransport sweep --x NAME=v1,v2 --y NAME=v1,v2 [--configurations A,B] [--trials N] [--seed S]
                       [--scenes paper|default] [--population FILE] [--out DIR] [--resume] [--executor local|dask]
     cotransport campaign [--policies A,B] [--scenes S,T] [--adversaries ...] [--faults ...]
@@ -23,6 +24,8 @@
                         [--duration S] [--segment S] [--families A,B] [--popsize N]
 
     cotransport check [SCENARIO | --scenario FILE] [--policy NAME] [--set KEY=VALUE ...]
+    cotransport paper [--out DIR] [--trials N] [--seed S] [--workers N] [--population FILE]
+                      [--set KEY=VALUE ...] [--resume]
 
 Exit codes: 0 ok, 1 the run itself failed (check: U^h not covered), 2 bad input.
 """
@@ -262,8 +265,9 @@ def _study(args) -> int:
     except (ScenarioError, ValueError) as e:
         raise BadInput(str(e)) from None
     print(Path(args.out, "table.md").read_text())
-    print(f"wrote {args.out}/results.csv, table.md, table.json, study_metrics.png/pdf and "
-          f"peak_force_distribution.png/pdf in {table['wall_time_s']:.0f} s")
+    print(f"wrote {args.out}/results.csv, collisions.csv, table.md, table.json, study_metrics.png/pdf, "
+          f"paired_differences.png/pdf, failures_by_kind.png/pdf and peak_force_distribution.png/pdf "
+          f"in {table['wall_time_s']:.0f} s")
     return 0
 
 
@@ -292,13 +296,13 @@ def _calibrate(args) -> int:
     from cotransport.studies.calibrate import CalibrationSpec, run_calibration
     from cotransport.studies.population import PopulationError
     seeds = _seeds(args.seeds, "--seeds")
-    predict = _seeds(args.predict_seeds, "--predict-seeds") if args.predict_seeds else []
+    predict = _seeds(args.predict_seeds, "--predict-seeds") if args.predict_seeds not in ("", "none") else []
     rungs = _seeds(args.rungs, "--rungs")
     _check_execution(args)
     _population(args.population)  # a bad file fails here, with its own message
     spec = CalibrationSpec(population=args.population, seeds=tuple(seeds), rungs=tuple(rungs),
-                           evaluations=args.evaluations, scenes=args.scenes, duration_s=args.duration,
-                           name=args.name)
+                           evaluations=args.evaluations, scenes=args.scenes, configuration=args.configuration,
+                           duration_s=args.duration, name=args.name)
     try:
         report = run_calibration(spec, args.out, resume=args.resume, workers=args.workers, executor=args.executor,
                                  scheduler=args.scheduler, progress=sys.stderr.isatty(), predict_seeds=predict)
@@ -426,8 +430,31 @@ def _falsify(args) -> int:
     return 0
 
 
+def _paper(args) -> int:
+    """Fig. 3, Fig. 4 and a Table II study, as the paper's set-up (studies/paper.py)."""
+    from cotransport.diagrams.scenario import ScenarioError
+    from cotransport.studies.paper import run_paper
+    if args.trials < 1:
+        raise BadInput(f"--trials: must be >= 1, got {args.trials}")
+    if args.seed < 0:
+        raise BadInput(f"--seed: must be >= 0, got {args.seed}")
+    if args.workers is not None and args.workers < 1:
+        raise BadInput(f"--workers: must be >= 1, got {args.workers}")
+    population = _population(args.population)
+    try:
+        report = run_paper(args.out, trials=args.trials, seed=args.seed, population=population,
+                           overrides=_parse_set(args.set), workers=args.workers, resume=args.resume,
+                           progress=sys.stderr.isatty())
+    except (ScenarioError, ValueError) as e:
+        raise BadInput(str(e)) from None
+    print(Path(args.out, "paper.md").read_text())
+    print(f"wrote {args.out}/paper.md, paper.json, {', '.join(report['figures'])} (each a run with its plots) "
+          f"and table_ii/ (a study)")
+    return 0
+
+
 COMMANDS = {"run": _run, "bench": _bench, "study": _study, "calibrate": _calibrate, "sweep": _sweep,
-            "campaign": _campaign, "check": _check, "falsify": _falsify}
+            "campaign": _campaign, "check": _check, "falsify": _falsify, "paper": _paper}
 
 
 def main(argv=None) -> int:

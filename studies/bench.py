@@ -7,10 +7,11 @@ inferred points, the waypoint target, the wrench applied last). On those
 states, side by side in one process:
 
 * ``fast_update_ms``: the whole FastMpc update (linearisation, condensing,
-  coefficient updates, the DAQP solves, extraction), wall clock, over every
-  state twice: in a pass of its own before the sparse planner's and again
-  after it (no solve runs right after another planner's, whose work would
-  have emptied the caches);
+  the rows, the DAQP solves, extraction), wall clock, over every state
+  twice: in a pass of its own before the sparse planner's and again after
+  it (no solve runs right after another planner's, whose work would have
+  emptied the caches); ``fast_update_cpu_ms`` the same updates' CPU time
+  (the thread's), which a busy machine inflates less;
 * ``sparse_update_ms``: the same for SparseMpc (Clarabel), on the same
   states, and ``sparse_over_fast_p50``, the ratio of their medians;
 * ``local_optimality_check``: the SNOPT reference planner warm started from
@@ -25,8 +26,16 @@ states, side by side in one process:
   and ``speedup_p50`` per peer; the fast planner is timed again on the same
   subset for those ratios;
 * ``fast_update_breakdown_ms``: the median of each part of the fast update;
-* ``max_violation_m``: the deepest penetration of the fast plan's rollout into
-  an obstacle the robot knows (0 when none);
+* ``max_violation_m``: the deepest overlap of the fast plan's rollout with an
+  obstacle the robot knows or the workspace's outside (0 when none): the
+  separating-axis depth for a box, the deepest corner for a wall
+  (:func:`plan_overlap`), exact for the object's box; and
+  ``max_violation_points_m``, the same by the sample points the planners
+  constrain (which an edge can pass between into a thin box);
+  ``local_optimality_check`` also gives ``violation_over_reference_m``, how
+  much deeper the fast plan goes than SNOPT's plan next to it (on a state
+  that starts inside the margin or too fast to stop, no plan avoids all of
+  it), and each peer its own ``max_violation_m``;
 * ``closed_loop``: the runs' own in-loop MPC update times (including the
   LeafSystem) and their minimum clearance to robot-known obstacles.
 
@@ -54,7 +63,7 @@ from cotransport.diagrams.scenario import ObstacleConfig, load_scenario, shipped
 from cotransport.diagrams.settings import half_size, mpc_settings, obstacle_set
 from cotransport.studies.peers import CasadiPlanner
 from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, ReferencePlanner, SparseMpc, plan_cost,
-                                     plan_violation)
+                                     plan_overlap, plan_violation)
 from cotransport.systems.mpc.fast import FAST_UPDATE_PARTS
 from cotransport.systems.model import discrete_step
 
@@ -123,8 +132,8 @@ def benchmark_peers(samples, picks, progress: bool = False) -> dict:
     Returns the peers' timings, cost ratios (the fast plan's true cost over
     the peer's) and failures, and the fast planner's timing on these states."""
     built, last, fast_ms = {}, {}, []
-    results = {name: {"ms": [], "ratios": [], "failures": 0} for name in ("casadi_ipopt", "snopt_reference",
-                                                                         "sparse_clarabel")}
+    results = {name: {"ms": [], "ratios": [], "failures": 0, "violations": []}
+               for name in ("casadi_ipopt", "snopt_reference", "sparse_clarabel")}
     for i in picks:
         scenario = samples[i][0]
         if scenario.name not in built:
@@ -157,22 +166,25 @@ def benchmark_peers(samples, picks, progress: bool = False) -> dict:
                     peer = None
                 elapsed += time.perf_counter() - start
                 if peer is not None and peer.success:
-                    cost = plan_cost(settings, S, peer.u, _rollout(settings, S, peer.u), points, target)
+                    rollout = _rollout(settings, S, peer.u)
+                    cost = plan_cost(settings, S, peer.u, rollout, points, target)
                     if best is None or cost < best[0]:
-                        best = (cost, peer)
+                        best = (cost, peer, max(0.0, plan_overlap(settings, rollout[1:])))
             results[name]["ms"].append(1000 * elapsed)
             if best is None:
                 results[name]["failures"] += 1
                 last.pop((scenario.name, name), None)
             else:
                 results[name]["ratios"].append(fast_cost / best[0])
+                results[name]["violations"].append(best[2])
                 last[(scenario.name, name)] = best[1]
     fast_p50 = float(np.median(fast_ms))
     peers = {}
     for name, r in results.items():
         peers[name] = {**_percentiles(r["ms"]), "failures": r["failures"],
                        "cost_ratio_median": float(np.median(r["ratios"])) if r["ratios"] else None,
-                       "cost_ratio_worst": float(np.max(r["ratios"])) if r["ratios"] else None}
+                       "cost_ratio_worst": float(np.max(r["ratios"])) if r["ratios"] else None,
+                       "max_violation_m": float(np.max(r["violations"])) if r["violations"] else None}
     return {"states": len(picks), "fast_update_ms": _percentiles(fast_ms), "peers": peers,
             "speedup_p50": {name: p["p50"] / fast_p50 for name, p in peers.items()}}
 
@@ -200,25 +212,27 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
     def timed_pass(which: int, description: str):
         """Every picked state through one planner, timed; each planner has a
         pass of its own, so no solve runs on caches another planner filled."""
-        plans, times = [], []
+        plans, times, cpu_times = [], [], []
         iterator = picks
         if progress:
             iterator = tqdm(picks, desc=description, unit="state")
         for i in iterator:
             scenario, S, previous, points, target, u_previous = samples[i]
             planner = planners[scenario.name][which]
-            start = time.perf_counter()
+            cpu_start, start = time.thread_time(), time.perf_counter()
             plans.append(planner.solve(S, previous, points, target, u_previous))
             times.append(1000 * (time.perf_counter() - start))
-        return plans, times
+            cpu_times.append(1000 * (time.thread_time() - cpu_start))
+        return plans, times, cpu_times
 
     # The fast planner before and after the sparse one (its times pooled), so
     # that a drift in the machine's load shows in both.
-    fast_plans, fast_ms = timed_pass(1, "bench mpc: fast")
-    _, sparse_ms = timed_pass(2, "bench mpc: sparse")
-    _, fast_again_ms = timed_pass(1, "bench mpc: fast again")
+    fast_plans, fast_ms, fast_cpu_ms = timed_pass(1, "bench mpc: fast")
+    _, sparse_ms, _ = timed_pass(2, "bench mpc: sparse")
+    _, fast_again_ms, fast_again_cpu_ms = timed_pass(1, "bench mpc: fast again")
     fast_ms += fast_again_ms
-    reference_ms, ratios, violations, breakdown = [], [], [], []
+    fast_cpu_ms += fast_again_cpu_ms
+    reference_ms, ratios, violations, point_violations, breakdown, over_reference = [], [], [], [], [], []
     fast_fell_back = sum("then sparse" in plan.status for plan in fast_plans)
     reference_failures = 0
     iterator = zip(picks, fast_plans)
@@ -233,7 +247,8 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         for u in plan.u:
             rollout.append(discrete_step(rollout[-1], u, settings.time_step, settings.params))
         rollout = np.array(rollout)
-        violations.append(max(0.0, plan_violation(settings, rollout[1:])))
+        violations.append(max(0.0, plan_overlap(settings, rollout[1:])))
+        point_violations.append(max(0.0, plan_violation(settings, rollout[1:])))
         if with_reference:
             start = time.perf_counter()
             try:
@@ -247,9 +262,12 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
                 reference_failures += 1
             else:
                 ratios.append(plan_cost(settings, S, plan.u, rollout, points, target) / ref.cost)
+                reference_overlap = max(0.0, plan_overlap(settings, _rollout(settings, S, ref.u)[1:]))
+                over_reference.append(violations[-1] - reference_overlap)
     report = {
         "states": int(len(picks)),
         "fast_update_ms": _percentiles(fast_ms),
+        "fast_update_cpu_ms": _percentiles(fast_cpu_ms),
         # The median of each part of the fast update (they need not add up to
         # the update's median), and the parts' share of the summed medians.
         "fast_update_breakdown_ms": dict(zip(FAST_UPDATE_PARTS, np.median(breakdown, axis=0).tolist())),
@@ -257,6 +275,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
         "sparse_update_ms": _percentiles(sparse_ms),
         "sparse_over_fast_p50": float(np.median(sparse_ms) / np.median(fast_ms)),
         "max_violation_m": float(max(violations)),
+        "max_violation_points_m": float(max(point_violations)),
         "closed_loop": {"mpc_update_ms_in_diagram": _percentiles(in_loop_ms),
                         "min_clearance_robot_known_m": clearances},
         "runs": [f"{name}:{policy}:{duration}s" for name, policy, duration in BENCH_RUNS],
@@ -268,6 +287,7 @@ def benchmark_mpc(n_states: int = 200, progress: bool = False, with_reference: b
             "reference_ms": _percentiles(reference_ms),
             "cost_ratio": {"median": float(np.median(ratios)), "worst": float(np.max(ratios)),
                            "states_compared": len(ratios)},
+            "violation_over_reference_m": {"worst": float(np.max(over_reference)) if over_reference else None},
             "reference_failures": reference_failures}
     if peer_states > 0:
         peer_picks = picks[np.linspace(0, len(picks) - 1, min(peer_states, len(picks))).round().astype(int)]

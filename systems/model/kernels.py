@@ -123,9 +123,26 @@ def _dynamics(x, u, mass, J, gravity, f, A, B, R, dR):
 
 
 @numba.njit(cache=True)
+def _base_plus_product(base, c, A, M, out):
+    """out = base + c A M for the continuous Jacobian A (12x12, its zeros skipped)."""
+    columns = out.shape[1]
+    for i in range(12):
+        for j in range(columns):
+            out[i, j] = base[i, j]
+        for l in range(12):
+            a = A[i, l]
+            if a != 0.0:
+                ca = c * a
+                for j in range(columns):
+                    out[i, j] += ca * M[l, j]
+
+
+@numba.njit(cache=True)
 def rk4_with_jacobians(S, u, h, mass, J, gravity):
     """RK4 over h with u held, for n states at once: (S_next (n,12),
-    dS_next/dS (n,12,12), dS_next/du (n,12,6))."""
+    dS_next/dS (n,12,12), dS_next/du (n,12,6)). The stages' Jacobians by the
+    chain rule, dk_s/dx = A_s (I + c dk_s-1/dx), with explicit loops (no
+    temporaries: at 12x12 the calls and allocations cost more than the flops)."""
     n = S.shape[0]
     out = np.empty((n, 12))
     Ax = np.empty((n, 12, 12))
@@ -135,31 +152,36 @@ def rk4_with_jacobians(S, u, h, mass, J, gravity):
     Bc = np.empty((12, 6))
     R = np.empty((3, 3))
     dR = np.empty((3, 3, 3))
-    eye = np.eye(12)
     k = np.empty((4, 12))
     dkx = np.empty((4, 12, 12))
     dku = np.empty((4, 12, 6))
     xs = np.empty(12)
+    w = (1.0, 2.0, 2.0, 1.0)
     for m in range(n):
-        x = S[m]
         for stage in range(4):
-            if stage == 0:
-                xs[:] = x
-            else:
-                scale = h if stage == 3 else 0.5 * h
-                xs[:] = x + scale * k[stage - 1]
+            scale = 0.0 if stage == 0 else (h if stage == 3 else 0.5 * h)
+            for i in range(12):
+                xs[i] = S[m, i] if stage == 0 else S[m, i] + scale * k[stage - 1, i]
             _dynamics(xs, u[m], mass, J, gravity, f, A, Bc, R, dR)
             k[stage] = f
             if stage == 0:
                 dkx[0] = A
                 dku[0] = Bc
             else:
-                scale = h if stage == 3 else 0.5 * h
-                dkx[stage] = A @ (eye + scale * dkx[stage - 1])
-                dku[stage] = A @ (scale * dku[stage - 1]) + Bc
-        out[m] = x + (h / 6.0) * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
-        Ax[m] = eye + (h / 6.0) * (dkx[0] + 2.0 * dkx[1] + 2.0 * dkx[2] + dkx[3])
-        Bx[m] = (h / 6.0) * (dku[0] + 2.0 * dku[1] + 2.0 * dku[2] + dku[3])
+                _base_plus_product(A, scale, A, dkx[stage - 1], dkx[stage])
+                _base_plus_product(Bc, scale, A, dku[stage - 1], dku[stage])
+        for i in range(12):
+            out[m, i] = S[m, i] + (h / 6.0) * (k[0, i] + 2.0 * k[1, i] + 2.0 * k[2, i] + k[3, i])
+            for j in range(12):
+                total = 0.0
+                for stage in range(4):
+                    total += w[stage] * dkx[stage, i, j]
+                Ax[m, i, j] = (1.0 if i == j else 0.0) + (h / 6.0) * total
+            for j in range(6):
+                total = 0.0
+                for stage in range(4):
+                    total += w[stage] * dku[stage, i, j]
+                Bx[m, i, j] = (h / 6.0) * total
     return out, Ax, Bx
 
 
