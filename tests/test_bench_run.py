@@ -26,9 +26,10 @@ def test_the_run_bench_reports_each_cases_numbers(tmp_path, capsys):
     phases = case["phases_cpu_s"]
     assert set(phases) == {"build", "loop", "summary", "files"} and all(v > 0 for v in phases.values())
     whole = phases["build"] + phases["loop"] + phases["summary"]
-    assert case["cpu_per_sim_s"] == pytest.approx(whole / 0.3, rel=1e-3, abs=1e-4)
+    # Each number is rounded to 4 decimals from the unrounded phases: 5e-5 s each, over 0.3 s.
+    assert case["cpu_per_sim_s"] == pytest.approx(whole / 0.3, abs=3 * 5e-5 / 0.3 + 5e-5)
     assert case["x_real_time"] == pytest.approx(1 / case["cpu_per_sim_s"], rel=1e-2)
-    assert case["loop_cpu_per_sim_s"] == pytest.approx(phases["loop"] / 0.3, rel=1e-3, abs=1e-4)
+    assert case["loop_cpu_per_sim_s"] == pytest.approx(phases["loop"] / 0.3, abs=5e-5 / 0.3 + 5e-5)
     shares = case["breakdown_share"]
     assert set(shares) == set(BREAKDOWN) and sum(shares.values()) == pytest.approx(1.0, abs=1e-3)
     assert shares["mpc"] > 0 and shares["dynamics"] > 0 and shares["filter"] > 0
