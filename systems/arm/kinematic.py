@@ -23,12 +23,11 @@ from cotransport.systems.model import DiscreteObjectDynamics, object_model
 class KinematicArmConfig:
     """``robot.arm: !KinematicArmConfig {}`` (the default; shorthand
     ``kinematic``): the paper's idealised arm. The robot's wrench acts on the
-    object (:class:`~cotransport.systems.model.object_dynamics.ObjectDynamics`,
-    named ``object``) directly, and :class:`Ur5eArm` (``ur5e``, unless
-    ``robot.simulate_arm`` is false) follows it by inverse kinematics and
-    reports the torques it would need. The object is
-    :class:`~cotransport.systems.model.DiscreteObjectDynamics`, equation (1)
-    stepped with the wrenches held. For the arm as a plant see
+    object (:class:`~cotransport.systems.model.DiscreteObjectDynamics`,
+    equation (1) stepped with the wrenches held, named ``object``) directly,
+    and :class:`Ur5eArm` (``ur5e``, unless ``robot.simulate_arm`` is false)
+    follows it by inverse kinematics and reports the torques it would need.
+    For the arm as a plant see
     :class:`cotransport.systems.arm.dynamic.DynamicArmConfig`."""
 
     name: typing.ClassVar[str] = "kinematic"
