@@ -188,7 +188,8 @@ def test_a_model_that_is_none_of_the_three_objects_is_refused():
     assert not list(model_problems(object_model(PARAMS), 12))
     assert not list(model_problems(admittance, 12)) and not list(model_problems(lowpass, 18))
     bad = {"low-pass without its states": (lowpass, 12), "low-pass states without a time constant": (admittance, 18),
-           "low-pass states without an admittance": (object_model(PARAMS), 18)}
+           "low-pass states without an admittance": (object_model(PARAMS), 18),
+           "the vector before inertial_compensation": (admittance[:-1], 12)}
     for fields, value in ((("inertial_compensation",), 1.5), (("virtual_Jy",), 0.0), (("mass",), -1.0),
                           (("damping",), -1.0), (("virtual_mass",), -2.0)):
         model = ObjectModel(admittance.copy())

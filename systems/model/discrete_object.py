@@ -91,10 +91,11 @@ def admittance_model(params: RigidBodyParameters, virtual_mass: float, virtual_i
 def model_problems(model, states: int):
     """Why ``model`` is none of :data:`ObjectModel`'s three objects for a
     state of ``states`` entries: (field, message) pairs, none when it is."""
-    model = ObjectModel(np.asarray(model, float))
-    if len(model[:]) != len(MODEL_NAMES):
-        yield "model", f"{len(MODEL_NAMES)} entries ({', '.join(MODEL_NAMES)}), got {len(model[:])}"
+    values = np.asarray(model, float).ravel()
+    if len(values) != len(MODEL_NAMES):
+        yield "model", f"{len(MODEL_NAMES)} entries ({', '.join(MODEL_NAMES)}), got {len(values)}"
         return
+    model = ObjectModel(values)
     if not np.all(np.isfinite(model[:])):
         yield "model", "every entry must be finite"
     if not (model.mass > 0 and np.all(model[1:4] > 0)):
