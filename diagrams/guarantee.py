@@ -58,6 +58,10 @@ def _guarantee(scenario, task) -> dict:
                             f"(the paper's literal controller: none; the barrier: not with guard_workspace false)")
         return entry
     limits = arm_limits(scenario, task)
+    if limits.unmodelled is not None:
+        entry.update(covered=False, certified_human_force_N=0.0, certified_human_torque_Nm=0.0, scale=0.0,
+                     reason=limits.unmodelled)
+        return entry
     scale = safety.certified_scale(task, limits)
     if limits.joints is None:
         entry.update(scale=round(float(scale), 4))

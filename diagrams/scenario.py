@@ -376,6 +376,8 @@ def apply_overrides(scenario: Scenario, overrides: dict) -> None:
             value = _load(cls, {k: v for k, v in raw.items() if k != "_tag"})
         elif dc.is_dataclass(schema):
             value = _load(schema, raw)
+        elif dc.is_dataclass(_optional_of(schema)):  # a section that may be absent (None)
+            value = None if raw is None else _load(_optional_of(schema), raw)
         elif typing.get_origin(schema) in (list, typing.List):
             holder = yaml_load_typed(schema=type(target), data=yaml_dump({leaf: raw}), defaults=target)
             value = getattr(holder, leaf)

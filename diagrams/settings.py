@@ -67,9 +67,11 @@ def ur5e_mount(scenario) -> Ur5eMount:
 
 
 def fine_period(scenario) -> float:
-    """The fastest controller's period, s: the safety filter's (Ts without one)."""
+    """The fastest controller's period, s: the safety filter's (Ts without
+    one), or the human's hand's where it holds its wrench for less."""
     Ts = scenario.controller.time_step
-    return min(Ts, scenario.controller.safety_filter.period_s(Ts))
+    hand = getattr(scenario.human.model, "wrench_period_s", None)
+    return min(Ts, scenario.controller.safety_filter.period_s(Ts), Ts if hand is None else hand(Ts))
 
 
 def transport_task(scenario) -> TransportTask:

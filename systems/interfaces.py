@@ -116,6 +116,9 @@ class ArmLimits:
     loop_period_s: float | None = None  # the period of its own loop, which runs the filter it is given
     max_angular_speed_rad_per_s: float | None = None  # its bound on the attitude's rate there (None: the filter's)
     max_tilt_rad: float | None = None  # its bound on the tilt there (None: the filter's)
+    # Why the filter's model of the object (equation (1)) does not hold for
+    # this arm's loop, or None: a filter certifies nothing for it.
+    unmodelled: str | None = None
 
     def wrench_limits(self, task: TransportTask, scale: float) -> tuple:
         """(U^r, U^h) a filter certifies with at ``scale``: scale U^h, and the

@@ -79,36 +79,65 @@ def test_equation_one_model_is_the_planners_rk4():
                                    discrete_step(S, u_h + u_r, 0.05, params, substeps=3), rtol=0, atol=1e-13)
 
 
-def _admittance_rhs(x, u_h, u_r, m, J, Mv, Jv, D, Dr, tau):
-    """The admittance of issue #28, written out independently: (M_v + m) a_W
-    = F_lp + F_r - D v_W, (J + J_v) w' = tau_lp + tau_r - D_r w - w x J w, and
-    the low-pass of the wrist's reading u^h - m a_W (tau^h - J w')."""
+def _admittance_rhs(x, u_h, u_r, m, J, g, Mv, Jv, D, Dr, tau, c):
+    """The object held by an admittance controller, written out independently:
+    the wrist reads r = u^h + m g - (1 - c) m a_W (torque tau^h - (1 - c)(J w'
+    + w x J w)), the controller renders M_v a_W = y + F_r - D v_W and J_v w'
+    = y_tau + tau_r - D_r w, y the reading's low-pass."""
     from cotransport.systems.model.rotations import rotation_matrix_WB
     rpy, v, w, F_lp, T_lp = x[3:6], x[6:9], x[9:12], x[12:15], x[15:18]
     R = rotation_matrix_WB(rpy)
-    a_W = (F_lp + u_r[0:3] - D * (R @ v)) / (m + Mv)
-    w_dot = (T_lp + u_r[3:6] - Dr * w - np.cross(w, J * w)) / (J + Jv)
+    a_W = (F_lp + u_r[0:3] - D * (R @ v)) / Mv
+    w_dot = (T_lp + u_r[3:6] - Dr * w) / Jv
     S_dot = continuous_dynamics(x[0:12], np.zeros(6), PARAMS)  # the kinematics
     S_dot[6:9] = R.T @ a_W - np.cross(w, v)
     S_dot[9:12] = w_dot
-    return np.concatenate([S_dot, (u_h[0:3] - m * a_W - F_lp) / tau, (u_h[3:6] - J * w_dot - T_lp) / tau])
+    reading_F = u_h[0:3] + m * np.asarray(g) - (1 - c) * m * a_W
+    reading_T = u_h[3:6] - (1 - c) * (J * w_dot + np.cross(w, J * w))
+    return np.concatenate([S_dot, (reading_F - F_lp) / tau, (reading_T - T_lp) / tau])
 
 
-def test_the_admittance_is_a_parameter_change_and_six_states():
-    m, J = PARAMS.mass, np.asarray(PARAMS.inertia_diagonal)
-    Mv, Jv, D, Dr, tau = 15.0, np.array([0.3, 0.4, 0.5]), 40.0, 2.0, 0.01
+def _admittance_model(Mv, Jv, D, Dr, tau, c):
     model = ObjectModel(object_model(PARAMS).copy())
     model.virtual_mass, model.damping, model.rotational_damping, model.lowpass_time_constant_s = Mv, D, Dr, tau
+    model.inertia_compensation = c
     model[8:11] = Jv
+    return model[:]
+
+
+@pytest.mark.parametrize("c", [0.0, 0.6])
+def test_the_admittance_is_a_parameter_change_and_six_states(c):
+    m, J, g = PARAMS.mass, np.asarray(PARAMS.inertia_diagonal), PARAMS.gravity_W
+    Mv, Jv, D, Dr, tau = 15.0, np.array([0.3, 0.4, 0.5]), 40.0, 2.0, 0.01
     rng = np.random.default_rng(3)
     x0 = np.concatenate([rng.uniform(-0.3, 0.3, 12), rng.normal(size=6) * [5, 5, 5, 0.5, 0.5, 0.5]])
     u_h, u_r = rng.normal(size=6) * [20, 20, 20, 2, 2, 2], rng.normal(size=6) * [20, 20, 20, 2, 2, 2]
     # Fine steps: this checks the model; at 2 ms the 10 ms low-pass's RK4 error is ~1e-5 N.
-    y, status, _ = object_step(np.append(x0, 0.0), u_h, u_r, 0.05, 250, model[:])
-    exact = solve_ivp(lambda t, x: _admittance_rhs(x, u_h, u_r, m, J, Mv, Jv, D, Dr, tau), (0, 0.05), x0,
+    y, status, _ = object_step(np.append(x0, 0.0), u_h, u_r, 0.05, 250, _admittance_model(Mv, Jv, D, Dr, tau, c))
+    exact = solve_ivp(lambda t, x: _admittance_rhs(x, u_h, u_r, m, J, g, Mv, Jv, D, Dr, tau, c), (0, 0.05), x0,
                       rtol=1e-12, atol=1e-14, method="DOP853").y[:, -1]
     assert status == STEP_OK and np.linalg.norm(y[12:18] - x0[12:18]) > 1.0  # the low-pass moved
     np.testing.assert_allclose(y[:-1], exact, rtol=0, atol=1e-8)
+
+
+def test_a_fast_wrist_filter_makes_the_admittance_a_heavier_damped_body():
+    """With the reading's low-pass much faster than the motion and no
+    compensation, the held object moves as one body of mass M_v + m under
+    u^h + u^r + m g - D v: the object's inertia counted once."""
+    Mv, D = 11.25, 400.0
+    model = _admittance_model(Mv, 0.5, D, 1.0, 1e-4, 0.0)
+    u_h, u_r = np.array([30.0, -10.0, 5.0, 0, 0, 0]), np.array([10.0, 0.0, PARAMS.mass * 9.81, 0, 0, 0])
+    x = np.concatenate([[0.5, 0.0, 0.4], np.zeros(9), u_h[0:3] + PARAMS.mass * np.asarray(PARAMS.gravity_W), np.zeros(3)])
+    y, status, _ = object_step(np.append(x, 0.0), u_h, u_r, 0.5, 25000, model)
+    total = Mv + PARAMS.mass
+    force = u_h[0:3] + u_r[0:3] + PARAMS.mass * np.asarray(PARAMS.gravity_W)
+    # v(t) = F/D (1 - exp(-D t / (M_v + m))), p(t) its integral.
+    t = 0.5
+    v = force / D * (1 - np.exp(-D * t / total))
+    p = x[0:3] + force / D * (t - total / D * (1 - np.exp(-D * t / total)))
+    assert status == STEP_OK
+    np.testing.assert_allclose(y[6:9], v, rtol=2e-3, atol=1e-5)
+    np.testing.assert_allclose(y[0:3], p, rtol=0, atol=1e-4)
 
 
 class _Schedule(LeafSystem):

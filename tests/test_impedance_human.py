@@ -4,6 +4,7 @@ disagrees, fatigue, yielding to what it cannot see, and its ports."""
 import math
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 import pytest
 
 from cotransport.systems.humans import HandCommand, HumanTask, ImpedanceHuman, ImpedanceHumanConfig
@@ -74,19 +75,28 @@ def test_the_hand_is_the_impedance_of_its_command_on_the_present_state():
     assert far[0] == -70.0  # clipped to U^h
 
 
-def test_the_hand_is_a_feedthrough_of_the_present_state():
+def test_the_hand_reads_the_state_at_its_tick_and_holds_its_wrench():
     c, t = ImpedanceHumanConfig(leadership=1.0), task()
     human = ImpedanceHuman(c, t)
-    context = human.CreateDefaultContext()
+    simulator = Simulator(human)
+    context = simulator.get_mutable_context()
     human.GetInputPort("noise").FixValue(context, np.zeros(6))
     human.GetInputPort("object_state").FixValue(context, t.start)
+    simulator.AdvanceTo(0.001)  # the ticks at 0: the intent's and the hand's (on the command before it)
     at_rest = human.GetOutputPort("human_wrench").Eval(context).copy()
+    command = human.command(context)[:].copy()
     moved = t.start.copy()
     moved[0] += 0.01
     human.GetInputPort("object_state").FixValue(context, moved)
+    np.testing.assert_array_equal(human.GetOutputPort("human_wrench").Eval(context), at_rest)  # held: no feedthrough
+    simulator.AdvanceTo(c.hand_period_s + 0.001)  # the hand's next tick, the intent's not yet
     pushed = human.GetOutputPort("human_wrench").Eval(context)
+    np.testing.assert_allclose(pushed, hand_wrench(command, moved, c.hand_period_s, t.u_max), atol=1e-12)
     # The command's weight starts at its leadership: its spring pulls the object back.
-    assert pushed[0] - at_rest[0] == pytest.approx(-c.stiffness_N_per_m * 0.01, rel=1e-9)
+    assert pushed[0] - hand_wrench(command, t.start, c.hand_period_s, t.u_max)[0] == pytest.approx(
+        -c.stiffness_N_per_m * 0.01, rel=1e-9)
+    assert not human.HasDirectFeedthrough(human.GetInputPort("object_state").get_index(),
+                                          human.GetOutputPort("human_wrench").get_index())
 
 
 def test_a_follower_with_nothing_in_the_way_pushes_nothing():

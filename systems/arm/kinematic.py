@@ -8,15 +8,64 @@ false, ``ur5e`` (Ur5eArm, on S held at the ticks). The safety filter it is
 given decides in the object's step (its ``FilterStep``, on the state at
 each tick), or, a filter without a step at the object's period, as its own
 system after the policy, before both.
+
+With ``admittance`` set, the robot's wrench acts through the hand-guiding
+admittance a UR5e runs on a bench (docs/arbiter.md, *The bench's loop*):
+the object's model vector gets the controller's virtual mass, inertia and
+damping and its state the wrist reading's low-pass (18 states).
 """
 
 
 import dataclasses as dc
 import typing
 
+import numpy as np
+
 from cotransport.systems.arm.ur5e import Ur5eArm, initial_joint_positions, make_standalone_plant
 from cotransport.systems.interfaces import ArmLimits, ArmPorts, FilterPorts, TransportTask
-from cotransport.systems.model import DiscreteObjectDynamics, object_model
+from cotransport.systems.model import DiscreteObjectDynamics, ObjectModel, object_model
+
+
+@dc.dataclass
+class AdmittanceConfig:
+    """``robot.arm: !KinematicArmConfig {admittance: {...}}``: the UR5e's
+    hand-guiding admittance between policy (7) and the object, the loop the
+    paper's robot ran (its policy "has the properties of joint impedance and
+    admittance"). The controller renders ``M_v a = LP(wrist) + u^r - D v``
+    (rotation likewise), the wrist reading low-passed with time constant
+    ``wrist_lowpass_time_constant_s``. Virtual mass and inertia: UR's own
+    admittance example for a UR5e (0.5 x 22.5 kg, 0.5 x 1 kg·m²); its damping
+    (12.5 N·s/m) is for a free hand guiding an empty flange: the damping here
+    is the experimenter's choice that sets the pace (docs/arbiter.md says how
+    it was chosen), rotational damping from the same example (1 N·m·s/rad)."""
+
+    virtual_mass_kg: float = 11.25
+    virtual_inertia_kg_m2: float = 0.5
+    damping_N_s_per_m: float = 400.0
+    rotational_damping_N_m_s_per_rad: float = 1.0
+    wrist_lowpass_time_constant_s: float = 0.01  # a choice: the F/T reading's filter, 16 Hz
+    inertia_compensation: float = 0.0  # the share of the object's inertia the driver removes from the reading
+
+    def problems(self):
+        for name in ("virtual_mass_kg", "virtual_inertia_kg_m2", "wrist_lowpass_time_constant_s"):
+            if not getattr(self, name) > 0:
+                yield name, f"must be > 0, got {getattr(self, name)}"
+        for name in ("damping_N_s_per_m", "rotational_damping_N_m_s_per_rad"):
+            if not getattr(self, name) >= 0:
+                yield name, f"must be >= 0, got {getattr(self, name)}"
+        if not 0.0 <= self.inertia_compensation <= 1.0:
+            yield "inertia_compensation", f"must be in [0, 1], got {self.inertia_compensation}"
+
+    def model(self, params) -> np.ndarray:
+        """The object's model vector (ObjectModel) with this admittance."""
+        model = ObjectModel(object_model(params))
+        model.virtual_mass = self.virtual_mass_kg
+        model.virtual_Jx = model.virtual_Jy = model.virtual_Jz = self.virtual_inertia_kg_m2
+        model.damping = self.damping_N_s_per_m
+        model.rotational_damping = self.rotational_damping_N_m_s_per_rad
+        model.lowpass_time_constant_s = self.wrist_lowpass_time_constant_s
+        model.inertia_compensation = self.inertia_compensation
+        return model[:]
 
 
 @dc.dataclass
@@ -32,13 +81,18 @@ class KinematicArmConfig:
     :class:`cotransport.systems.arm.dynamic.DynamicArmConfig`."""
 
     name: typing.ClassVar[str] = "kinematic"
+    admittance: AdmittanceConfig | None = None  # None: the robot's wrench acts on the object directly
 
     def problems(self):
         return iter(())
 
     def limits(self, task: TransportTask, capabilities) -> ArmLimits:
-        """U^r wherever the object goes, and no loop of its own."""
-        return ArmLimits()
+        """U^r wherever the object goes, and no loop of its own; with the
+        admittance, a loop the filters do not model."""
+        if self.admittance is None:
+            return ArmLimits()
+        return ArmLimits(unmodelled="the arm's admittance (virtual mass, damping, the wrist's low-pass) is not "
+                                    "the filter's model of the object, equation (1)")
 
     def add_to(self, builder, task: TransportTask, safety) -> ArmPorts:
         """The object and the arm, the filter ``safety`` between the policy
@@ -46,8 +100,12 @@ class KinematicArmConfig:
         period, else its system."""
         step = safety.step
         inside = step is not None and abs(step.period_s - task.step_period_s) <= 1e-12 * task.step_period_s
+        if self.admittance is None:
+            model, start = object_model(task.params), task.start
+        else:
+            model, start = self.admittance.model(task.params), np.concatenate([task.start, np.zeros(6)])
         obj = builder.AddNamedSystem("object", DiscreteObjectDynamics(
-            object_model(task.params), task.step_period_s, task.start, decision=step if inside else None,
+            model, task.step_period_s, start, decision=step if inside else None,
             max_step_s=task.max_step_s))
         arm, outputs = None, {}
         if task.simulate_arm:

@@ -9,9 +9,10 @@ Two parts, as in a person (``docs/human.md``, *ImpedanceHuman*):
 
 * the **hand** is physics: its wrench is the arm's impedance on the *present*
   state, ``F = F_e + w [K (x_ref + v_ref (t - t_k) - x) + B (v_ref - v)]``,
-  ``tau`` the wrist's about the goal attitude, clipped to U^h. It is a
-  feedthrough of ``object_state`` (:func:`hand_wrench`, compiled), evaluated
-  at every step of the object;
+  ``tau`` the wrist's about the goal attitude, clipped to U^h
+  (:func:`hand_wrench`, compiled). It reads the state at every tick of
+  ``hand_period_s`` (the object's step: 2 ms, the UR5e's loop) and holds its
+  wrench until the next, as every other input of the object is held;
 * the **intent** is decided every Ts on the state perceived a reaction delay
   ago (:func:`think`): where it wants the object to go (its route around what
   it sees and has felt, at its pace), whether it disagrees with where the
@@ -106,6 +107,9 @@ class ImpedanceHumanConfig:
     # Tremor: standard deviation, N and N·m.
     force_noise_N: float = 0.1
     torque_noise_Nm: float = 0.002
+    # How often the hand reads the state and sets its wrench, s (a numerical
+    # choice: fast against the hand's impedance, the UR5e's 500 Hz loop).
+    hand_period_s: float = 0.002
 
     name: typing.ClassVar[str] = "impedance"
 
@@ -115,7 +119,7 @@ class ImpedanceHumanConfig:
         return self.react_distance_m
 
     def problems(self):
-        for key in ("plan_speed_m_per_s", "stiffness_N_per_m", "ttc_react_s", "release_distance_m",
+        for key in ("hand_period_s", "plan_speed_m_per_s", "stiffness_N_per_m", "ttc_react_s", "release_distance_m",
                     "fatigue_time_constant_s", "effort_time_constant_s", "effort_rate_N_per_s", "effort_relax_s"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
@@ -127,6 +131,10 @@ class ImpedanceHumanConfig:
         for key in ("leadership", "sustained_fraction"):
             if not 0 <= getattr(self, key) <= 1:
                 yield key, f"must be in [0, 1], got {getattr(self, key)}"
+
+    def wrench_period_s(self, Ts: float) -> float:
+        """How long its wrench on the object is held, s (the object steps at least this often)."""
+        return min(Ts, self.hand_period_s)
 
     def make(self, task: HumanTask) -> "ImpedanceHuman":
         return ImpedanceHuman(self, task)
@@ -321,10 +329,10 @@ class ImpedanceHuman(LeafSystem):
         self._yield_index = self.DeclareDiscreteState(t.start[0:3].copy())
         self._felt_index = self.DeclareDiscreteState(np.zeros(1 + 6 * FELT_CAPACITY))
         self._history_index = self.DeclareDiscreteState(np.tile(t.start, self._delay_steps + 2))
+        self._hand_index = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(t.time_step_s, 0.0, self._update)
-        self.DeclareVectorOutputPort("human_wrench", 6, self._calc_wrench,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._command_index),
-                                                            self._state_port.ticket(), self.time_ticket()})
+        self.DeclarePeriodicDiscreteUpdateEvent(c.wrench_period_s(t.time_step_s), 0.0, self._hold)
+        self.DeclareStateOutputPort("human_wrench", self._hand_index)
         self.DeclareStateOutputPort("intent", self._intent_index)
 
     @property
@@ -352,9 +360,11 @@ class ImpedanceHuman(LeafSystem):
         packed[1:1 + 3 * len(points)] = np.asarray(points, float).ravel()
         return packed
 
-    def _calc_wrench(self, context, output) -> None:
+    def _hold(self, context, discrete_state) -> None:
+        """The hand's wrench on the state at this tick, held until the next."""
         command = context.get_discrete_state(self._command_index).get_value()
-        output.SetFromVector(hand_wrench(command, self._state_port.Eval(context), context.get_time(), self._u_max))
+        discrete_state.set_value(self._hand_index, hand_wrench(command, self._state_port.Eval(context),
+                                                               context.get_time(), self._u_max))
 
     def _update(self, context, discrete_state) -> None:
         state = context.get_discrete_state

@@ -28,14 +28,17 @@ from cotransport.systems.model import kernels
 from cotransport.systems.model.object_dynamics import STATE_SIZE, EulerSingularityError, RigidBodyParameters
 
 MODEL_NAMES = ("mass", "Jx", "Jy", "Jz", "gx", "gy", "gz", "virtual_mass", "virtual_Jx", "virtual_Jy", "virtual_Jz",
-               "damping", "rotational_damping", "lowpass_time_constant_s")
+               "damping", "rotational_damping", "lowpass_time_constant_s", "inertia_compensation")
 ObjectModel = namedview("ObjectModel", MODEL_NAMES)
 """The object's model vector, the step's one parameter (SI units): mass (kg),
 principal inertia (kg·m², body axes), gravity (m/s², W); an admittance's
 virtual mass and inertia added to the object's, its damping of the velocity
 (N·s/m, W) and of the rate (N·m·s/rad, body axes), and the time constant of
-its wrist low-pass (s; used with the 6 low-pass states). Zero virtual terms
-and damping: equation (1)."""
+its wrist low-pass (s) and the share of the object's inertia the wrist
+reading is compensated for (both used with the 6 low-pass states, where the
+virtual mass and inertia are the controller's own, not added to the
+object's: ``kernels._object_derivative``). Zero virtual terms and damping:
+equation (1)."""
 
 ADMITTANCE_STATES = 6  # the low-passed wrist force (W) and torque (O), after S
 MAX_STEP_S = 0.002  # the RK4 steps' default largest length, s (tests/test_discrete_object.py bounds its error)

@@ -187,7 +187,8 @@ def rk4_with_jacobians(S, u, h, mass, J, gravity):
 # The entries of the object's model vector (discrete_object.ObjectModel), in order.
 MODEL_MASS, MODEL_INERTIA, MODEL_GRAVITY = 0, 1, 4
 MODEL_VIRTUAL_MASS, MODEL_VIRTUAL_INERTIA, MODEL_DAMPING, MODEL_ROTATIONAL_DAMPING, MODEL_LOWPASS = 7, 8, 11, 12, 13
-MODEL_SIZE = 14
+MODEL_COMPENSATION = 14
+MODEL_SIZE = 15
 # object_dynamics' bound: within ~0.5 degree of pitch = +-90 degrees the Euler rates blow up.
 MIN_COS_PITCH = 1e-2
 STEP_OK, STEP_SINGULAR, STEP_NOT_FINITE = 0, 1, 2
@@ -195,9 +196,16 @@ STEP_OK, STEP_SINGULAR, STEP_NOT_FINITE = 0, 1, 2
 
 @numba.njit(cache=True)
 def _object_derivative(x, u_h, u_r, model, R, dR, f):
-    """dx/dt of the object (equation (1), with the admittance's terms of the
-    model vector) into f; returns STEP_OK, or why the Euler rates are not
-    defined at x."""
+    """dx/dt of the object into f; returns STEP_OK, or why the Euler rates
+    are not defined at x.
+
+    12 states: equation (1), m a = u^h + u^r + m g, with the model's virtual
+    mass and damping added (zero: equation (1) exactly). 18 states: the
+    object held by an admittance controller, the last six the wrist
+    reading's low-pass y (force W, torque B). The wrist reads the object's
+    push on the flange, r = u^h + m g - (1 - c) m a (torque: tau^h - (1 - c)
+    (J w' + w x J w)); the controller renders M_v a = y + u^r - D v and
+    J_v w' = y_tau + tau^r - D_r w; y' = (r - y) / tau."""
     roll, pitch, yaw = x[3], x[4], x[5]
     if not np.isfinite(pitch):
         return STEP_NOT_FINITE
@@ -206,47 +214,52 @@ def _object_derivative(x, u_h, u_r, model, R, dR, f):
         return STEP_SINGULAR
     rotation_and_partials(roll, pitch, yaw, R, dR)
     m = model[MODEL_MASS]
-    total = m + model[MODEL_VIRTUAL_MASS]
-    share = m / total  # 1 without a virtual mass: equation (1)'s F / m + g exactly
     admittance = x.shape[0] == 18
     v0, v1, v2 = x[6], x[7], x[8]
     wx, wy, wz = x[9], x[10], x[11]
-    # The force (W) and torque (B) that drive the object: the human's, or the
-    # wrist's low-passed reading under an admittance.
-    d = x[12:18] if admittance else u_h
-    a0 = (d[0] + u_r[0]) / total + model[MODEL_GRAVITY] * share
-    a1 = (d[1] + u_r[1]) / total + model[MODEL_GRAVITY + 1] * share
-    a2 = (d[2] + u_r[2]) / total + model[MODEL_GRAVITY + 2] * share
+    D = model[MODEL_DAMPING]
+    vW0 = R[0, 0] * v0 + R[0, 1] * v1 + R[0, 2] * v2
+    vW1 = R[1, 0] * v0 + R[1, 1] * v1 + R[1, 2] * v2
+    vW2 = R[2, 0] * v0 + R[2, 1] * v1 + R[2, 2] * v2
+    f[0], f[1], f[2] = vW0, vW1, vW2
+    if admittance:
+        Mv = model[MODEL_VIRTUAL_MASS]
+        a0 = (x[12] + u_r[0] - D * vW0) / Mv
+        a1 = (x[13] + u_r[1] - D * vW1) / Mv
+        a2 = (x[14] + u_r[2] - D * vW2) / Mv
+    else:
+        total = m + model[MODEL_VIRTUAL_MASS]
+        share = m / total  # 1 without a virtual mass: equation (1)'s F / m + g exactly
+        a0 = (u_h[0] + u_r[0] - D * vW0) / total + model[MODEL_GRAVITY] * share
+        a1 = (u_h[1] + u_r[1] - D * vW1) / total + model[MODEL_GRAVITY + 1] * share
+        a2 = (u_h[2] + u_r[2] - D * vW2) / total + model[MODEL_GRAVITY + 2] * share
     cr, sr = np.cos(roll), np.sin(roll)
     tp = np.sin(pitch) / cp
-    for i in range(3):
-        f[i] = R[i, 0] * v0 + R[i, 1] * v1 + R[i, 2] * v2
     f[3] = wx + tp * (sr * wy + cr * wz)
     f[4] = cr * wy - sr * wz
     f[5] = (sr * wy + cr * wz) / cp
-    damping = model[MODEL_DAMPING] / total  # -D v_W / M in body axes: -D v_B / M
-    f[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * v2 - wz * v1) - damping * v0
-    f[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * v0 - wx * v2) - damping * v1
-    f[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * v1 - wy * v0) - damping * v2
+    f[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * v2 - wz * v1)
+    f[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * v0 - wx * v2)
+    f[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * v1 - wy * v0)
     Jx, Jy, Jz = model[MODEL_INERTIA], model[MODEL_INERTIA + 1], model[MODEL_INERTIA + 2]
     Jw0, Jw1, Jw2 = Jx * wx, Jy * wy, Jz * wz
+    g0, g1, g2 = wy * Jw2 - wz * Jw1, wz * Jw0 - wx * Jw2, wx * Jw1 - wy * Jw0  # w x J w
     Dr = model[MODEL_ROTATIONAL_DAMPING]
-    f[9] = (d[3] + u_r[3] - Dr * wx - (wy * Jw2 - wz * Jw1)) / (Jx + model[MODEL_VIRTUAL_INERTIA])
-    f[10] = (d[4] + u_r[4] - Dr * wy - (wz * Jw0 - wx * Jw2)) / (Jy + model[MODEL_VIRTUAL_INERTIA + 1])
-    f[11] = (d[5] + u_r[5] - Dr * wz - (wx * Jw1 - wy * Jw0)) / (Jz + model[MODEL_VIRTUAL_INERTIA + 2])
     if admittance:
-        # The wrist reads u^h - m a_W (force, W) and tau^h - J w' (torque, B);
-        # its low-pass has the time constant tau.
-        tau = model[MODEL_LOWPASS]
-        a_W = np.empty(3)
-        for i in range(3):  # a_W = R (v' + w x v)
-            a_W[i] = R[i, 0] * (f[6] + (wy * v2 - wz * v1)) + R[i, 1] * (f[7] + (wz * v0 - wx * v2)) \
-                + R[i, 2] * (f[8] + (wx * v1 - wy * v0))
-        for i in range(3):
-            f[12 + i] = (u_h[i] - m * a_W[i] - x[12 + i]) / tau
-        f[15] = (u_h[3] - Jx * f[9] - x[15]) / tau
-        f[16] = (u_h[4] - Jy * f[10] - x[16]) / tau
-        f[17] = (u_h[5] - Jz * f[11] - x[17]) / tau
+        f[9] = (x[15] + u_r[3] - Dr * wx) / model[MODEL_VIRTUAL_INERTIA]
+        f[10] = (x[16] + u_r[4] - Dr * wy) / model[MODEL_VIRTUAL_INERTIA + 1]
+        f[11] = (x[17] + u_r[5] - Dr * wz) / model[MODEL_VIRTUAL_INERTIA + 2]
+        keep, tau = 1.0 - model[MODEL_COMPENSATION], model[MODEL_LOWPASS]
+        f[12] = (u_h[0] + m * model[MODEL_GRAVITY] - keep * m * a0 - x[12]) / tau
+        f[13] = (u_h[1] + m * model[MODEL_GRAVITY + 1] - keep * m * a1 - x[13]) / tau
+        f[14] = (u_h[2] + m * model[MODEL_GRAVITY + 2] - keep * m * a2 - x[14]) / tau
+        f[15] = (u_h[3] - keep * (Jx * f[9] + g0) - x[15]) / tau
+        f[16] = (u_h[4] - keep * (Jy * f[10] + g1) - x[16]) / tau
+        f[17] = (u_h[5] - keep * (Jz * f[11] + g2) - x[17]) / tau
+    else:
+        f[9] = (u_h[3] + u_r[3] - Dr * wx - g0) / (Jx + model[MODEL_VIRTUAL_INERTIA])
+        f[10] = (u_h[4] + u_r[4] - Dr * wy - g1) / (Jy + model[MODEL_VIRTUAL_INERTIA + 1])
+        f[11] = (u_h[5] + u_r[5] - Dr * wz - g2) / (Jz + model[MODEL_VIRTUAL_INERTIA + 2])
     return STEP_OK
 
 
