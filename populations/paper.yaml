@@ -5,6 +5,7 @@
 # per target of Table II's column) are what cotransport calibrate varies
 # (populations/paper_calibrated.yaml is this file with them fitted).
 name: paper
+model: impedance
 description: >-
   People who carry the object with the UR5e as ImpedanceHuman models them:
   their arm an impedance about the way they intend, an effort that builds

@@ -57,12 +57,23 @@ class FigureRun:
     figure: str  # the paper's figure
     scenario: str
     configuration: str
+    overrides: tuple = ()  # (field, value) pairs of this run, after the set-up's, before the caller's
 
 
-FIGURES = (FigureRun("fig3_mpc_only", "Fig. 3", "fig3_box_known_to_human", "mpc_only"),
-           FigureRun("fig3_trust_safe_stop", "Fig. 3", "fig3_box_known_to_human", "trust_safe_stop"),
-           FigureRun("fig4_trust", "Fig. 4", "fig4_wall_unknown_to_human", "trust"),
-           FigureRun("fig4_trust_safe_stop", "Fig. 4", "fig4_wall_unknown_to_human", "trust_safe_stop"))
+# The figures' people: the scenes' own roles (Fig. 3's follows, Fig. 4's leads) as the
+# experiment's person (ImpedanceHuman) with its defaults, not a reaction made for the figure.
+_FOLLOWER = (("human.model", "!ImpedanceHumanConfig {leadership: 0.0}"),)
+_LEADER = (("human.model", "!ImpedanceHumanConfig {leadership: 1.0}"),)
+FIGURES = (FigureRun("fig3_mpc_only", "Fig. 3", "fig3_box_known_to_human", "mpc_only", _FOLLOWER),
+           FigureRun("fig3_trust_safe_stop", "Fig. 3", "fig3_box_known_to_human", "trust_safe_stop", _FOLLOWER),
+           FigureRun("fig4_trust", "Fig. 4", "fig4_wall_unknown_to_human", "trust", _LEADER),
+           FigureRun("fig4_trust_safe_stop", "Fig. 4", "fig4_wall_unknown_to_human", "trust_safe_stop", _LEADER))
+
+# The bench's set-up (docs/arbiter.md, *The bench's loop*; docs/human.md, *ImpedanceHuman*):
+# the UR5e's admittance between policy (7) and the object, the experiment's people, the
+# paper's T and a stall that a person who stops to think does not end.
+BENCH = (("human.model", "impedance"), ("robot.arm.admittance", {}), ("simulation.duration_s", 100.0),
+         ("simulation.stall_timeout_s", 20.0))
 
 
 @dc.dataclass(frozen=True)
@@ -73,8 +84,8 @@ class PaperSetup:
     here to change the paper's set-up everywhere."""
 
     base: str | None = None
-    overrides: tuple = ()  # (field, value) pairs, in order
-    population: str = "paper_calibrated"
+    overrides: tuple = BENCH  # (field, value) pairs, in order
+    population: str = "paper"
     scenes: str = "paper"
     columns: tuple = ("mpc_only", "trust_safe_stop")
     figures: tuple = FIGURES
@@ -83,12 +94,14 @@ class PaperSetup:
 PAPER_SETUP = PaperSetup()
 
 
-def figure_scenario(run: FigureRun, overrides: dict) -> Scenario:
-    """A figure run's scenario: its file, its configuration, then ``overrides``."""
+def figure_scenario(run: FigureRun, overrides: dict, caller: dict | None = None) -> Scenario:
+    """A figure run's scenario: its file, its configuration, the set-up's
+    ``overrides``, the run's own, then the caller's."""
     path = Path(run.scenario)
     if not path.exists():
         path = shipped_scenario(run.scenario)
-    return load_scenario(path, **{**configuration_overrides(run.configuration), **overrides})
+    return load_scenario(path, **{**configuration_overrides(run.configuration), **overrides, **dict(run.overrides),
+                                  **dict(caller or {})})
 
 
 def _toward(scenario, log: dict, who: str) -> np.ndarray | None:
@@ -153,7 +166,8 @@ def _check_resume(path: Path, record: dict, resume: bool) -> None:
     if not resume:
         raise ValueError(f"{path} exists: pass --resume to finish that run, or choose another --out")
     old = json.loads(path.read_text())
-    changed = [k for k in record if old.get(k) != record[k]]
+    fresh = json.loads(json.dumps(record))  # as it was written (tuples as lists)
+    changed = [k for k in fresh if old.get(k) != fresh[k]]
     if changed:
         raise ValueError(f"{path}: this folder holds a run with other {', '.join(changed)}; use another --out "
                          f"or the same --trials, --seed, --population and --set")
@@ -186,7 +200,7 @@ def run_paper(out_dir, trials: int = 100, seed: int = 0, population=None, overri
         if key in merged:
             raise ValueError(f"--set {key}: each run's configuration sets it (the paper's literal controller); "
                              f"set one of its fields instead")
-    scenarios = {run.name: figure_scenario(run, merged) for run in setup.figures}  # bad input fails here
+    scenarios = {run.name: figure_scenario(run, dict(setup.overrides), overrides) for run in setup.figures}  # bad input fails here
     apply_overrides(Scenario() if setup.base is None else load_scenario(setup.base, check_reach=False), merged)
     record = setup_record(setup, trials, seed, population, merged)
     out.mkdir(parents=True, exist_ok=True)

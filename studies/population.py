@@ -132,6 +132,7 @@ class Population:
     parameters: list  # Parameter, in file order
     calibration: dict = dc.field(default_factory=dict)  # written by cotransport calibrate
     path: Path | None = None
+    model: str | None = None  # the human model its parameters are of (human.model's value), set first
 
     @property
     def fields(self) -> list:
@@ -151,8 +152,8 @@ class Population:
 
     def digest(self) -> str:
         """A short hash of what the draws depend on (the parameters, not the metadata)."""
-        text = json.dumps(sorted([[p.field, p.kind, p.args, p.range] for p in self.parameters]), sort_keys=True,
-                          default=str)
+        rows = sorted([[p.field, p.kind, p.args, p.range] for p in self.parameters])
+        text = json.dumps(rows if self.model is None else [self.model, rows], sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -255,8 +256,8 @@ def _check_distribution(filename, p: Parameter) -> None:
         raise PopulationError(filename, p.field, f"the distribution has no mass in its range {list(p.range)}")
 
 
-def _check_values(filename, p: Parameter) -> None:
-    """Every value a draw can take must be a valid value of the field."""
+def _check_values(filename, p: Parameter, model: str | None = None) -> None:
+    """Every value a draw can take must be a valid value of the field (of ``model``'s, if given)."""
     if p.kind == "choice":
         values = p.args["values"]
     elif p.kind == "constant":
@@ -266,7 +267,7 @@ def _check_values(filename, p: Parameter) -> None:
     for value in values:
         scenario = Scenario()
         try:
-            apply_overrides(scenario, {p.field: value})
+            apply_overrides(scenario, {**({} if model is None else {"human.model": model}), p.field: value})
             validate(scenario, check_reach=False)
         except ScenarioError as e:
             what = "range bound" if p.kind in _CONTINUOUS and p.range is not None else "value"
@@ -292,18 +293,25 @@ def load_population(filename) -> Population:
         raise PopulationError(filename, "", f"not valid YAML: {e}") from None
     if not isinstance(raw, dict):
         raise PopulationError(filename, "", f"expected a mapping with name and parameters, got {raw!r}")
-    unknown = set(raw) - {"name", "description", "parameters", "calibration"}
+    unknown = set(raw) - {"name", "description", "model", "parameters", "calibration"}
     if unknown:
         raise PopulationError(filename, "", f"unknown key {sorted(unknown)[0]!r} "
-                                            f"(known: name, description, parameters, calibration)")
+                                            f"(known: name, description, model, parameters, calibration)")
+    model = raw.get("model")
+    if model is not None:
+        try:
+            apply_overrides(Scenario(), {"human.model": str(model)})
+        except ScenarioError as e:
+            raise PopulationError(filename, "", f"model: {e.problem}") from None
     parameters = raw.get("parameters")
     if not isinstance(parameters, dict) or not parameters:
         raise PopulationError(filename, "", "parameters must map scenario fields to distributions")
     population = Population(name=str(raw.get("name", path.stem)), description=str(raw.get("description", "")),
                             parameters=[_parameter(filename, str(f), v) for f, v in parameters.items()],
-                            calibration=raw.get("calibration") or {}, path=path)
+                            calibration=raw.get("calibration") or {}, path=path,
+                            model=None if model is None else str(model))
     for p in population.parameters:
-        _check_values(filename, p)
+        _check_values(filename, p, population.model)
     return population
 
 
@@ -311,6 +319,7 @@ def save_population(population: Population, filename) -> None:
     """Write a population file that load_population reads back (in the
     population's order)."""
     data = {"name": population.name, "description": population.description,
+            **({} if population.model is None else {"model": population.model}),
             "parameters": {p.field: p.as_yaml() for p in population.parameters}}
     if population.calibration:
         data["calibration"] = population.calibration
@@ -326,8 +335,9 @@ def save_population(population: Population, filename) -> None:
 # --------------------------------------------------------------------------
 
 def draw_human(population: Population, seed: int) -> dict:
-    """One person: scenario field -> value (see the module doc)."""
-    human = {}
+    """One person: scenario field -> value (see the module doc); the
+    population's human model first, where it names one."""
+    human = {} if population.model is None else {"human.model": population.model}
     for p in population.parameters:
         u = float(np.random.default_rng([int(seed), zlib.crc32(p.field.encode())]).random())
         value = p.quantile(u)

@@ -7,7 +7,7 @@ import pytest
 
 from cotransport.cli import main
 from cotransport.diagrams.run import simulate
-from cotransport.studies.paper import FIGURES, figure_scenario, timeline
+from cotransport.studies.paper import FIGURES, PAPER_SETUP, figure_scenario, timeline
 
 
 @pytest.mark.parametrize("args, words", [
@@ -29,7 +29,7 @@ def test_bad_input_is_one_line_and_exit_code_2_before_any_run(tmp_path, capsys, 
 @pytest.mark.slow
 def test_the_timeline_of_fig4_without_safe_stop_shows_the_robot_pushing_toward_the_wall_it_knows():
     run = next(f for f in FIGURES if f.name == "fig4_trust")
-    measured = timeline(simulate(figure_scenario(run, {"simulation.duration_s": 3.0})))
+    measured = timeline(simulate(figure_scenario(run, dict(PAPER_SETUP.overrides), {"simulation.duration_s": 14.0})))
     (wall,) = measured["collisions"]
     assert wall["obstacle"] == "wall" and wall["known_by"] == "robot"
     assert measured["robot_toward_robot_known_s"]
@@ -68,7 +68,7 @@ def test_a_tiny_run_writes_the_figures_the_study_and_both_sides_of_every_number(
     assert f"nearest at {near['time_s']:.2f} s" in text and f"α = {near['alpha']:.2f} there" in text
     for claim in report["claims"]:
         assert f"| {claim['paper']} | {claim['measured']} |" in text
-    assert report["setup"]["overrides"] == {"simulation.duration_s": "1.5"}
+    assert report["setup"]["overrides"] == {**dict(PAPER_SETUP.overrides), "simulation.duration_s": "1.5"}
 
     # Resumable: without --resume it refuses; with it nothing finished is run again.
     capsys.readouterr()

@@ -1,0 +1,85 @@
+"""The paper's bench (studies/paper.py:BENCH): policy (7) through the UR5e's
+admittance, the experiment's person (ImpedanceHuman). Closed-loop runs with
+the real simulator: a standoff holds a person's force, agreement costs a
+follower nothing, a bracing person is not thrown; the guarantee says the
+filters do not model the admittance."""
+
+import numpy as np
+import pytest
+
+from cotransport.diagrams.guarantee import guarantee
+from cotransport.diagrams.run import simulate
+from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrides
+from cotransport.studies.configurations import configuration_overrides
+from cotransport.studies.paper import BENCH
+
+FOLLOWER = "!ImpedanceHumanConfig {leadership: 0.0}"
+# A panel across the way that only the person sees (no way around it in y; over or under it in z).
+PANEL = [{"name": "panel", "kind": "box", "known_by": "human", "center": [0.55, 0.05, 0.45], "size": [1.0, 0.1, 0.4]}]
+
+
+def bench(configuration: str, obstacles: list, duration_s: float = 15.0) -> Scenario:
+    s = Scenario()
+    apply_overrides(s, {**configuration_overrides(configuration), **dict(BENCH), "human.model": FOLLOWER,
+                        "start.xyz": [0.55, 0.45, 0.45], "target.xyz": [0.55, -0.45, 0.45], "obstacles": obstacles,
+                        "simulation.duration_s": duration_s})
+    return s
+
+
+def human_force(log) -> np.ndarray:
+    return np.sqrt(log["uh_Fx"] ** 2 + log["uh_Fy"] ** 2 + log["uh_Fz"] ** 2)
+
+
+def longest_run_s(mask, dt: float) -> float:
+    best = run = 0
+    for above in mask:
+        run = run + 1 if above else 0
+        best = max(best, run)
+    return best * dt
+
+
+@pytest.mark.slow
+def test_a_person_resisting_mpc_only_before_what_only_they_see_holds_a_standoff_of_40_N_for_3_s():
+    scenario = bench("mpc_only", PANEL)
+    result = simulate(scenario)
+    F = human_force(result.log)
+    assert longest_run_s(F >= 40.0, scenario.controller.time_step) >= 3.0
+    assert result.summary["collision_free"] and result.summary["end_reason"] != "diverged"
+
+
+@pytest.mark.slow
+def test_a_follower_who_agrees_pushes_less_than_10_N_while_the_robot_carries_the_object():
+    scenario = bench("mpc_only", [])
+    result = simulate(scenario)
+    assert human_force(result.log).max() < 10.0
+    moved = np.hypot(result.log["x"][-1] - 0.55, result.log["y"][-1] - 0.45)
+    assert moved > 0.5  # the robot carried it most of the way, at the admittance's pace
+
+
+@pytest.mark.slow
+def test_a_bracing_person_under_trust_safe_stop_is_not_thrown():
+    """At alpha near 0 policy (7)'s follower term returns the person's force
+    one period late; through the admittance's damping that is not a throw."""
+    result = simulate(bench("trust_safe_stop", PANEL))
+    assert result.summary["end_reason"] != "diverged" and result.error is None
+    assert human_force(result.log).max() > 40.0  # they braced
+    assert result.summary["max_speed_m_per_s"] < 0.5
+
+
+def test_the_guarantee_says_the_filters_do_not_model_the_admittance():
+    scenario = bench("trust_safe_stop+barrier", PANEL)
+    entry = guarantee(scenario)
+    assert entry["covered"] is False and "admittance" in entry["reason"]
+    plain = Scenario()
+    apply_overrides(plain, configuration_overrides("trust_safe_stop+barrier"))
+    assert guarantee(plain)["covered"] is True
+
+
+@pytest.mark.parametrize("field, value", [("virtual_mass_kg", 0.0), ("damping_N_s_per_m", -1.0),
+                                          ("wrist_lowpass_time_constant_s", 0.0), ("inertia_compensation", 1.5)])
+def test_a_bad_admittance_is_named(field, value):
+    from cotransport.diagrams.scenario import validate
+    s = Scenario()
+    apply_overrides(s, {"robot.arm.admittance": {field: value}})
+    with pytest.raises(ScenarioError, match=f"robot.arm.admittance.{field}"):
+        validate(s, check_reach=False)
