@@ -328,3 +328,22 @@ def test_a_singular_attitude_stops_the_run_with_a_clear_error():
     context.SetTime(H)
     with pytest.raises(FloatingPointError, match="diverged"):
         obj.GetOutputPort("object_state").Eval(context)
+
+
+@pytest.mark.parametrize("lowpass_s", [0.0, 0.01])
+def test_under_the_admittance_the_weight_is_read_and_the_policys_support_holds_it(lowpass_s):
+    """With gravity, a held object whose u^r carries its weight (as equation
+    (1)'s policy does) stays at rest under either admittance form, and
+    without that support it sinks as a body of M_v + m would."""
+    params = RigidBodyParameters(PARAMS.mass, PARAMS.inertia_diagonal, (0.0, 0.0, -9.81))
+    model = admittance_model(params, 11.25, (0.5, 0.5, 0.5), 400.0, 1.0, lowpass_s)
+    weight = np.array([0.0, 0.0, params.mass * 9.81, 0.0, 0.0, 0.0])
+    S = np.concatenate([[0.5, 0.0, 0.4], np.zeros(9)])
+    x = np.concatenate([S, -weight]) if lowpass_s else S  # the reading at rest: the weight, downward
+    held, status, _ = object_step(np.append(x, 0.0), np.zeros(6), weight, 1.0, 500, model)
+    assert status == STEP_OK
+    np.testing.assert_allclose(held[0:12], S, atol=1e-9)
+    sunk, status, _ = object_step(np.append(x, 0.0), np.zeros(6), np.zeros(6), 1.0, 500, model)
+    total = 11.25 + params.mass  # v_z(t) -> -m g / D with the time constant (M_v + m) / D
+    assert status == STEP_OK and sunk[8] == pytest.approx(-params.mass * 9.81 / 400.0 * (1 - np.exp(-400.0 / total)),
+                                                          rel=5e-3)

@@ -52,13 +52,14 @@ Three objects, by M_v and the state's size (:func:`model_problems`):
   equation (1), as :func:`object_model` makes it).
 * M_v > 0, 18 states: the object held rigidly by an arm under admittance
   control, whose wrist sensor reads the object's push on the flange
-  r = [u^h - (1 - c) m a_W, tau^h - (1 - c)(J w' + w x J w)] (W, B; the
-  weight removed by the driver's payload setting, so g does not enter):
+  r = [u^h + m g - (1 - c) m a_W, tau^h - (1 - c)(J w' + w x J w)] (W, B;
+  the weight is read, no payload setting: u^r carries its support, as in
+  equation (1)):
   M_v a_W = z_F + u^r - D v_W, J_v w' + w x J_v w = z_tau + tau^r - D_r w,
   z' = (r - z) / tau, z = x[12:18] the low-passed reading (N in W, N·m in B).
 * M_v > 0, 12 states: the same without the low-pass (z = r, tau = 0): a rigid
   body of mass M_v + (1 - c) m and inertia J_v + (1 - c) J under u^h + u^r
-  less the damping (its D and D_r).
+  + m g less the damping (its D and D_r).
 """
 
 ADMITTANCE_STATES = 6  # the low-passed wrist force (W) and torque (B), after S

@@ -253,10 +253,17 @@ def _object_derivative(x, u_h, u_r, model, R, dR, f):
     # the wrist's reading u^h - (1 - c) m a_W as it stands (no low-pass: the
     # object's uncompensated inertia moves to the left side), or with its
     # low-passed reading, the states x[12:18].
+    # The object's weight m g acts on it, and under the admittance through the
+    # wrist's reading (no payload setting: u^r carries the weight's support,
+    # as in equation (1)).
+    gx, gy, gz = model[MODEL_GRAVITY], model[MODEL_GRAVITY + 1], model[MODEL_GRAVITY + 2]
     if Mv == 0.0:
-        M, g0, g1, g2 = m, model[MODEL_GRAVITY], model[MODEL_GRAVITY + 1], model[MODEL_GRAVITY + 2]
+        M, g0, g1, g2 = m, gx, gy, gz
+    elif lowpass:
+        M, g0, g1, g2 = Mv, 0.0, 0.0, 0.0
     else:
-        M, g0, g1, g2 = (Mv if lowpass else Mv + (1.0 - c) * m), 0.0, 0.0, 0.0
+        M = Mv + (1.0 - c) * m
+        g0, g1, g2 = m * gx / M, m * gy / M, m * gz / M
     d = x[12:18] if lowpass else u_h
     a0 = (d[0] + u_r[0]) / M + g0
     a1 = (d[1] + u_r[1]) / M + g1
@@ -280,14 +287,14 @@ def _object_derivative(x, u_h, u_r, model, R, dR, f):
     f[10] = (d[4] + u_r[4] - Dr * wy - (wz * Ew0 - wx * Ew2)) / Ey
     f[11] = (d[5] + u_r[5] - Dr * wz - (wx * Ew1 - wy * Ew0)) / Ez
     if lowpass:
-        # The wrist reads the object's push on the flange, u^h - m a_W (W) and
+        # The wrist reads the object's push on the flange, u^h + m g - m a_W (W) and
         # tau^h - (J w' + w x J w) (B), less the driver's share c of the
         # inertial terms; its first-order low-pass has the time constant tau.
         tau, keep = model[MODEL_LOWPASS], 1.0 - c
         for i in range(3):  # a_W = R (v' + w x v)
             a_W = R[i, 0] * (f[6] + (wy * v2 - wz * v1)) + R[i, 1] * (f[7] + (wz * v0 - wx * v2)) \
                 + R[i, 2] * (f[8] + (wx * v1 - wy * v0))
-            f[12 + i] = (u_h[i] - keep * m * a_W - x[12 + i]) / tau
+            f[12 + i] = (u_h[i] + m * model[MODEL_GRAVITY + i] - keep * m * a_W - x[12 + i]) / tau
         Jw0, Jw1, Jw2 = Jx * wx, Jy * wy, Jz * wz
         f[15] = (u_h[3] - keep * (Jx * f[9] + (wy * Jw2 - wz * Jw1)) - x[15]) / tau
         f[16] = (u_h[4] - keep * (Jy * f[10] + (wz * Jw0 - wx * Jw2)) - x[16]) / tau
