@@ -181,9 +181,9 @@ def _export(builder, systems: dict, arm: ArmPorts, applied, intent) -> None:
 def _draw(builder, scenario, meshcat, systems: dict, arm: ArmPorts, applied, intent) -> None:
     """The Meshcat drawing: the scene and its signals, and the arm's geometry."""
     from cotransport.diagrams.drawing import CotransportDrawing
-    live = scenario.human.model.name == "live"  # a person plays: gauges in the page
+    played = getattr(scenario.human.model, "played_in_page", False)  # a person plays: gauges in the page
     drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, scenario.controller.time_step,
-                                                                   gauges=live))
+                                                                   gauges=played))
     arbiter, mpc = systems["arbiter"], systems["mpc"]
     builder.Connect(arm.object_state, drawing.GetInputPort("object_state"))
     builder.Connect(systems["human"].GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))

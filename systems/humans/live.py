@@ -37,6 +37,7 @@ class LiveHumanConfig:
 
     name: typing.ClassVar[str] = "live"
     bracing_distance_m: typing.ClassVar[float] = 0.0
+    played_in_page: typing.ClassVar[bool] = True  # a person plays it in the Meshcat page: the page shows gauges
 
     def problems(self):
         for key in ("key_force_N", "key_torque_Nm", "key_hold_s", "force_rate_N_per_s", "torque_rate_Nm_per_s"):
