@@ -457,8 +457,31 @@ COMMANDS = {"run": _run, "bench": _bench, "study": _study, "calibrate": _calibra
             "campaign": _campaign, "check": _check, "falsify": _falsify, "paper": _paper}
 
 
+def kernels_cached(cache_dir: str | None = None) -> bool:
+    """Whether numba's cache holds compiled kernels of this install: its
+    files (``*.nbi``) beside the kernels' modules, or in NUMBA_CACHE_DIR."""
+    import importlib.util
+    folder = cache_dir if cache_dir is not None else os.environ.get("NUMBA_CACHE_DIR")
+    if folder:
+        return any(Path(folder).rglob("*.nbi"))
+    spec = importlib.util.find_spec("cotransport.systems")  # found, not imported
+    roots = list(spec.submodule_search_locations) if spec is not None else []
+    return any(any(Path(root).glob("**/__pycache__/*.nbi")) for root in roots)
+
+
+def say_if_compiling(stream=None, cache_dir: str | None = None) -> bool:
+    """On an install whose kernels are not compiled yet, say (on stderr) that
+    this run compiles them, once; returns whether it said so."""
+    if kernels_cached(cache_dir):
+        return False
+    print("cotransport: first run on this install: numba compiles the kernels once (about a minute on 2 cores); "
+          "later runs load them from its cache", file=stream or sys.stderr, flush=True)
+    return True
+
+
 def main(argv=None) -> int:
     args = build_parser(__doc__, COMMANDS).parse_args(argv)
+    say_if_compiling()
     try:
         if args.command == "bench":
             if args.out:

@@ -45,3 +45,13 @@ def test_output_cut_short_by_its_reader_is_no_traceback():
     result = subprocess.run(f"{sys.executable} -m cotransport.cli check default | true", shell=True,
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and "Traceback" not in result.stderr and "Error" not in result.stderr, result.stderr
+
+
+def test_a_fresh_install_is_told_the_kernels_compile_once(tmp_path):
+    import io
+    from cotransport.cli import say_if_compiling
+    told = io.StringIO()
+    assert say_if_compiling(told, cache_dir=str(tmp_path)) and "compiles the kernels once" in told.getvalue()
+    (tmp_path / "kernels.step-1.py311.nbi").write_bytes(b"")
+    quiet = io.StringIO()
+    assert not say_if_compiling(quiet, cache_dir=str(tmp_path)) and quiet.getvalue() == ""
