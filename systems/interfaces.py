@@ -80,12 +80,15 @@ class Capability:
     poses: int  # postures checked
     region: tuple  # (lower, upper) (3,) W m: where the object's centre may go (its filter keeps it there)
     reason: str  # "" when every posture checked is held by the grasp's IK, else why not
+    yaw_band: tuple | None = None  # (lower, upper) rad: the yaw its filter keeps the object within (None: any)
+    at_start: float | None = None  # the certified scale at the start posture
 
 
 class JointCapability(typing.Protocol):
-    """What an arm's joints can brake: the largest lam such that, asked for a
-    brake of ``brake_ratio`` times lam U^h on every axis (at most U^r), they
-    hold it against every human in lam U^h within their rated torques."""
+    """What an arm's joints can brake: the largest lam such that, with the
+    filter's net wrench in (``brake_ratio`` - 1) lam U^h (the robot's
+    command then within ``brake_ratio`` lam U^h, at most U^r), they hold it
+    against every human in lam U^h within their rated torques."""
 
     brake_ratio: float
 
@@ -107,12 +110,25 @@ class ArmLimits:
     loop_period_s: float | None = None  # the period of its own loop, which runs the filter it is given
     max_angular_speed_rad_per_s: float | None = None  # its bound on the attitude's rate there (None: the filter's)
     max_tilt_rad: float | None = None  # its bound on the tilt there (None: the filter's)
+    max_speed_m_per_s: float | None = None  # its bound on the speed there (None: the filter's; else the lower)
+    # Its loop knows the human's wrench d that drives the object over each
+    # period (the admittance's held estimate, clipped to the certified U^h):
+    # the filter there decides the net wrench w and the arm commands
+    # u^r = w - d (``FilterStep.decide``'s ``disturbance``), against no unknown push.
+    net_wrench: bool = False
 
     def wrench_limits(self, task: TransportTask, scale: float) -> tuple:
-        """(U^r, U^h) a filter certifies with at ``scale``: scale U^h, and the
-        joints' brake of ``brake_ratio`` times that (at most U^r)."""
+        """(the robot's box, the unknown push's box, the human) a filter
+        certifies with at ``scale``, the human scale U^h: with ``net_wrench``
+        the net box (``brake_ratio`` - 1) scale U^h (the command within
+        ``brake_ratio`` scale U^h, at most U^r) and no unknown push; else the
+        joints' brake of ``brake_ratio`` times the human (at most U^r)
+        against it."""
         u_h = scale * np.asarray(task.u_h_max, float)
-        return np.minimum(np.asarray(task.u_r_max, float), self.joints.brake_ratio * u_h), u_h
+        u_r = np.minimum(np.asarray(task.u_r_max, float), self.joints.brake_ratio * u_h)
+        if self.net_wrench:
+            return u_r - u_h, np.zeros(6), u_h
+        return u_r, u_h, u_h
 
 
 @dc.dataclass(frozen=True)
@@ -174,8 +190,10 @@ class FilterStep(typing.Protocol):
     def initial_memory(self) -> np.ndarray:
         """What it keeps from period to period, before the first (a vector)."""
 
-    def decide(self, S, nominal, memory) -> tuple:
-        """(u^r (6,), status, memory) at state S for the policy's u^r ``nominal``."""
+    def decide(self, S, nominal, memory, disturbance=None) -> tuple:
+        """(u^r (6,), status, memory) at state S for the policy's u^r
+        ``nominal``; ``disturbance``, the human's wrench that drives the object
+        over this period, where the arm's loop knows it (``ArmLimits.net_wrench``)."""
 
 
 class Filter(typing.Protocol):

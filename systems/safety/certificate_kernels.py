@@ -173,10 +173,28 @@ def tilt_reach(R_ref, phi):
 
 
 @numba.njit(cache=True)
-def holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi_max, max_tilt):
+def yaw_within(R_ref, phi, max_tilt, yaw_centre, yaw_half):
+    """Whether every attitude of the corridor has its Z-Y-X yaw within
+    ``yaw_half`` of ``yaw_centre`` (inf: any yaw): the reference's yaw and
+    |phi| at the corridor's corner over cos(max_tilt) (along R_ref Exp(t phi)
+    the yaw's rate is at most |phi| / cos(pitch), and |pitch| <= the tilt <=
+    max_tilt there; docs/safety.md)."""
+    if not yaw_half < np.inf:
+        return True
+    offset = math.atan2(R_ref[1, 0], R_ref[0, 0]) - yaw_centre
+    offset = (offset + math.pi) % (2.0 * math.pi) - math.pi
+    corner = 0.0
+    for j in range(3):
+        corner += max(abs(phi[0, j]), abs(phi[1, j])) ** 2
+    return abs(offset) + math.sqrt(corner) / math.cos(max_tilt) <= yaw_half
+
+
+@numba.njit(cache=True)
+def holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi_max, max_tilt, yaw_centre,
+          yaw_half):
     """Whether the state is in the certificate's corridors with both barriers
     >= 0, within the rate bounds, the corridors wide enough, the attitude
-    corridor within phi_max and the tilt bound (NaN anywhere: no)."""
+    corridor within phi_max, the tilt bound and the yaw band (NaN anywhere: no)."""
     for i in range(6):
         low = box[0, i] if i < 3 else phi[0, i - 3]
         high = box[1, i] if i < 3 else phi[1, i - 3]
@@ -195,4 +213,5 @@ def holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi
     for j in range(3):
         if not max(abs(phi[0, j]), abs(phi[1, j])) <= phi_max + TOLERANCE:
             return False
-    return tilt_reach(R_ref, phi) <= max_tilt + TOLERANCE
+    return tilt_reach(R_ref, phi) <= max_tilt + TOLERANCE and yaw_within(R_ref, phi, max_tilt, yaw_centre,
+                                                                         yaw_half + TOLERANCE)

@@ -178,14 +178,19 @@ class BrakingBarrierConfig:
             max_tilt=_given(limits.max_tilt_rad, self.max_tilt_rad))
         if limits.joints is None:
             return s
-        u_r, u_h = limits.wrench_limits(task, self.joint_scale(task, limits))
-        region = limits.joints.along_the_way().region
-        lower = np.asarray(region[0], float) - task.half_size
-        upper = np.asarray(region[1], float) + task.half_size
+        u_r, u_h, human = limits.wrench_limits(task, self.joint_scale(task, limits))
+        capability = limits.joints.along_the_way()
+        lower = np.asarray(capability.region[0], float) - task.half_size
+        upper = np.asarray(capability.region[1], float) + task.half_size
         if s.workspace_lower is not None:
             lower, upper = np.maximum(lower, s.workspace_lower), np.minimum(upper, s.workspace_upper)
         return dc.replace(s, u_r_max=np.asarray(u_r, float), u_h_max=np.asarray(u_h, float), workspace_lower=lower,
-                          workspace_upper=upper)
+                          workspace_upper=upper, max_speed=self._max_speed(limits), yaw_band=capability.yaw_band,
+                          human_max=np.asarray(human, float), net_wrench=limits.net_wrench)
+
+    def _max_speed(self, limits: ArmLimits) -> float:
+        """The speed bound with an arm that gives one: the lower of the two."""
+        return min(self.max_speed_m_per_s, _given(limits.max_speed_m_per_s, self.max_speed_m_per_s))
 
     def joint_scale(self, task: TransportTask, limits: ArmLimits) -> float:
         """The scale of U^h the filter runs with on an arm whose joints certify
@@ -197,9 +202,9 @@ class BrakingBarrierConfig:
         period = _given(limits.loop_period_s, self.time_step_s)
         rate = _given(limits.max_angular_speed_rad_per_s, self.max_angular_speed_rad_per_s)
         while scale > 1e-3:
-            u_r, u_h = limits.wrench_limits(task, scale)
+            u_r, u_h, _ = limits.wrench_limits(task, scale)
             if axes_feasible(make_axes(p.mass, p.inertia_diagonal, p.gravity_W, u_r, u_h, period,
-                                       self.max_speed_m_per_s, rate, PHI_MAX_RAD)):
+                                       self._max_speed(limits), rate, PHI_MAX_RAD)):
                 return scale
             scale *= 0.95
         return 0.0
@@ -278,6 +283,12 @@ class BarrierSettings:
     max_speed: float  # m/s (norm)
     max_angular_speed: float  # rad/s per body axis
     max_tilt: float = 1.0  # rad, the body z axis from the vertical
+    yaw_band: tuple | None = None  # (lower, upper) rad of the Z-Y-X yaw over every attitude (None: any)
+    # The human an arm's loop drives its model with, at most (FilterStep.u_h_max; None: u_h_max).
+    human_max: np.ndarray | None = None
+    # The arm's loop knows the human's wrench over each period (ArmLimits.net_wrench):
+    # the rows decide the net wrench, u_r_max its box, u_h_max the push unknown to them.
+    net_wrench: bool = False
 
     @property
     def constraint_count(self) -> int:
@@ -298,6 +309,8 @@ class FilterSettings:
     phi_max: float  # rad
     time_step_s: float  # the filter's period, s
     max_tilt: float = 1.0  # rad: the body z axis from the vertical, at most
+    yaw_centre: float = 0.0  # rad: the yaw band's centre
+    yaw_half: float = math.inf  # rad: its half width (inf: any yaw)
 
     @functools.cached_property
     def decide_arguments(self) -> "DecideArguments":
@@ -310,7 +323,7 @@ class FilterSettings:
             self.gravity_W, self.u_r_max, self.u_h_max, g.workspace_lower if guard else np.zeros(3),
             g.workspace_upper if guard else np.zeros(3), guard, g.wall_points, g.wall_normals, g.box_centres,
             g.box_halves, g.margin, g.half_size, g.corner_radii, LOOKAHEAD_S, self.max_tilt,
-            bool(np.all(a.certified())))
+            bool(np.all(a.certified())), self.yaw_centre, self.yaw_half)
 
 
 class DecideArguments(typing.NamedTuple):
@@ -342,6 +355,8 @@ class DecideArguments(typing.NamedTuple):
     lookahead: float
     max_tilt: float
     axes_certified: bool
+    yaw_centre: float
+    yaw_half: float
 
 
 def filter_settings(s: BarrierSettings) -> FilterSettings:
@@ -355,9 +370,11 @@ def filter_settings(s: BarrierSettings) -> FilterSettings:
         margin=float(s.margin), half_size=np.asarray(s.half_size, float))
     axes = make_axes(s.mass, s.inertia_diagonal, s.gravity_W, s.u_r_max, s.u_h_max, s.time_step_s, s.max_speed,
                      s.max_angular_speed, PHI_MAX_RAD)
+    band = (-math.inf, math.inf) if s.yaw_band is None else s.yaw_band
     return FilterSettings(axes, geometry, float(s.mass), np.asarray(s.inertia_diagonal, float),
                           np.asarray(s.gravity_W, float), np.asarray(s.u_r_max, float), np.asarray(s.u_h_max, float),
-                          PHI_MAX_RAD, float(s.time_step_s), float(s.max_tilt))
+                          PHI_MAX_RAD, float(s.time_step_s), float(s.max_tilt),
+                          0.0 if s.yaw_band is None else 0.5 * (band[0] + band[1]), 0.5 * (band[1] - band[0]))
 
 
 def axes_feasible(axes: Axes) -> bool:
@@ -429,21 +446,34 @@ def unpack(x: np.ndarray, boxes: int) -> Certificate | None:
 class CertifiedStep:
     """One period of the certified filter with its certificate as a vector
     (:func:`pack`): the decision an arm runs in its own loop (``FilterStep``),
-    and :class:`SafetyFilter`'s update."""
+    and :class:`SafetyFilter`'s update. With ``net_wrench`` its rows decide
+    the net wrench w = u^r + d on the object for the human's wrench d the arm
+    knows over the period (the policy's net: ``nominal + d``), and it returns
+    u^r = w - d; the status's ``active`` and ``correction_N`` then compare
+    u^r with the policy's, the box's clip included."""
 
     status_size = len(SAFETY_STATUS_NAMES)
 
-    def __init__(self, settings: FilterSettings):
+    def __init__(self, settings: FilterSettings, human_max=None, net_wrench: bool = False):
         self.settings = settings
-        self.u_h_max = settings.u_h_max
+        self.u_h_max = settings.u_h_max if human_max is None else np.asarray(human_max, float)
+        self._net = net_wrench
         self._boxes = len(settings.geometry.box_centres)
 
     def initial_memory(self) -> np.ndarray:
         return pack(None, self._boxes)
 
-    def decide(self, S, nominal, memory) -> tuple:
-        d = decide(self.settings, S, nominal, unpack(memory, self._boxes))
-        return d.wrench, d.status, pack(d.certificate, self._boxes)
+    def decide(self, S, nominal, memory, disturbance=None) -> tuple:
+        if not self._net:
+            d = decide(self.settings, S, nominal, unpack(memory, self._boxes))
+            return d.wrench, d.status, pack(d.certificate, self._boxes)
+        known = np.zeros(6) if disturbance is None else np.asarray(disturbance, float)
+        nominal = np.where(np.isfinite(nominal), nominal, 0.0)
+        d = decide(self.settings, S, nominal + known, unpack(memory, self._boxes))
+        wrench, status = d.wrench - known, d.status.copy()
+        status[kernels.CORRECTION] = float(np.linalg.norm(wrench[0:3] - nominal[0:3]))
+        status[kernels.ACTIVE] = 1.0 if status[kernels.ACTIVE] > 0.5 or np.any(np.abs(wrench - nominal) > 1e-9) else 0.0
+        return wrench, status, pack(d.certificate, self._boxes)
 
 
 class CertifiedFilter:
@@ -458,7 +488,7 @@ class CertifiedFilter:
 
     @functools.cached_property
     def step(self) -> CertifiedStep:
-        return CertifiedStep(filter_settings(self.settings))
+        return CertifiedStep(filter_settings(self.settings), self.settings.human_max, self.settings.net_wrench)
 
     def add_to(self, builder, object_state, robot_wrench: tuple) -> FilterPorts:
         safety = builder.AddNamedSystem("safety_filter", SafetyFilter(self.settings))

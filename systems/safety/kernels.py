@@ -23,7 +23,7 @@ import numpy as np
 
 from cotransport.systems.model import rotation_matrix
 from cotransport.systems.safety.certificate_kernels import (TOLERANCE, axis_interval, axis_state, constraint_rows,
-                                                            holds, slacks, stop_distance, tilt_reach)
+                                                            holds, slacks, stop_distance, tilt_reach, yaw_within)
 
 # The fresh certificate is padded to this factor of the minimum corridor width.
 WIDTH_PAD = 1.05
@@ -88,7 +88,8 @@ def _extend(L, slack, want_up, want_down):
 
 @numba.njit(cache=True)
 def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, guard_workspace, wall_points,
-          wall_normals, box_centres, box_halves, margin, half, radii, previous_separations, has_previous, max_tilt):
+          wall_normals, box_centres, box_halves, margin, half, radii, previous_separations, has_previous, max_tilt,
+          yaw_centre, yaw_half):
     """A fresh certificate (box, phi, separations) and whether one is free."""
     box = np.empty((2, 3))
     phi = np.empty((2, 3))
@@ -98,7 +99,7 @@ def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, g
         phi[0, i], phi[1, i] = _reach(0.0, S[9 + i], lo[3 + i], hi[3 + i], delta[3 + i], min_width[3 + i])
         if not max(-phi[0, i], phi[1, i]) <= phi_max:
             return box, phi, np.zeros((box_centres.shape[0], 3)), False
-    if not tilt_reach(R, phi) <= max_tilt:
+    if not (tilt_reach(R, phi) <= max_tilt and yaw_within(R, phi, max_tilt, yaw_centre, yaw_half)):
         return box, phi, np.zeros((box_centres.shape[0], 3)), False
     allowance = 0.0
     for j in range(3):
@@ -166,13 +167,14 @@ def fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper, g
 @numba.njit(cache=True)
 def evaluate(box, R_ref, phi, separations, S, R, a_nominal, lo, hi, delta, speed, min_width, T, phi_max,
              ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres, box_halves, margin,
-             half, radii, max_tilt, check=True):
+             half, radii, max_tilt, yaw_centre, yaw_half, check=True):
     """Under one certificate: (held, action (6,), cost, physical margin, speed
     capped). With ``check`` false, the action of its rows whether or not it
     holds the object (the fallback: back toward its corridors at full)."""
     position, rates = axis_state(S, R, R_ref)
     action = np.zeros(6)
-    if check and not holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi_max, max_tilt):
+    if check and not holds(box, phi, R_ref, position, rates, lo, hi, delta, speed, min_width, phi_max, max_tilt,
+                           yaw_centre, yaw_half):
         return False, action, np.inf, -np.inf, False
     L, bound = constraint_rows(ws_lower, ws_upper, guard_workspace, wall_points, wall_normals, box_centres,
                                box_halves, separations, margin)
@@ -245,7 +247,8 @@ def preventable(S, R, lo, hi, delta, mass, gravity, u_r_max, u_h_max, ws_lower, 
 @numba.njit(cache=True)
 def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, hi, delta, speed, min_width, T,
            phi_max, mass, inertia, gravity, u_r_max, u_h_max, ws_lower, ws_upper, guard_workspace, wall_points,
-           wall_normals, box_centres, box_halves, margin, half, radii, lookahead, max_tilt, axes_certified):
+           wall_normals, box_centres, box_halves, margin, half, radii, lookahead, max_tilt, axes_certified, yaw_centre,
+           yaw_half):
     """One period of the filter: (wrench (6,), status (8,), box, R_ref, phi, separations, has_certificate)."""
     u_nom = np.empty(6)
     for i in range(6):
@@ -261,7 +264,8 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
     if axes_certified:
         f_box, f_phi, f_sep, f_ok = fresh(S, R, motion, lo, hi, delta, min_width, phi_max, ws_lower, ws_upper,
                                           guard_workspace, wall_points, wall_normals, box_centres, box_halves,
-                                          margin, half, radii, prev_sep, has_previous, max_tilt)
+                                          margin, half, radii, prev_sep, has_previous, max_tilt, yaw_centre,
+                                          yaw_half)
     else:
         f_box, f_phi, f_sep, f_ok = prev_box, prev_phi, prev_sep, False
     best_cost = np.inf
@@ -272,14 +276,14 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
         ok, a, cost, m_left, cap = evaluate(f_box, R, f_phi, f_sep, S, R, a_nominal, lo, hi, delta, speed,
                                             min_width, T, phi_max, ws_lower, ws_upper, guard_workspace,
                                             wall_points, wall_normals, box_centres, box_halves, margin, half, radii,
-                                            max_tilt)
+                                            max_tilt, yaw_centre, yaw_half)
         if ok:
             best_cost, chosen, action, margin_left, capped = cost, 1, a, m_left, cap
     if has_previous and axes_certified:
         ok, a, cost, m_left, cap = evaluate(prev_box, prev_R, prev_phi, prev_sep, S, R, a_nominal, lo, hi, delta,
                                             speed, min_width, T, phi_max, ws_lower, ws_upper, guard_workspace,
                                             wall_points, wall_normals, box_centres, box_halves, margin, half, radii,
-                                            max_tilt)
+                                            max_tilt, yaw_centre, yaw_half)
         if ok and cost < best_cost - 1e-12:
             best_cost, chosen, action, margin_left, capped = cost, 0, a, m_left, cap
     status = np.zeros(STATUS_SIZE)
@@ -291,7 +295,8 @@ def decide(S, nominal, prev_box, prev_R, prev_phi, prev_sep, has_previous, lo, h
             ok, action, cost, m_left, cap = evaluate(prev_box, prev_R, prev_phi, prev_sep, S, R, a_nominal, lo, hi,
                                                      delta, speed, min_width, T, phi_max, ws_lower, ws_upper,
                                                      guard_workspace, wall_points, wall_normals, box_centres,
-                                                     box_halves, margin, half, radii, max_tilt, False)
+                                                     box_halves, margin, half, radii, max_tilt, yaw_centre, yaw_half,
+                                                     False)
         else:
             for i in range(6):
                 rate = v_W[i] if i < 3 else S[6 + i]
