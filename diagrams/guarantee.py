@@ -50,21 +50,26 @@ def guarantee(scenario) -> dict:
 
 
 def _joints_reason(entry: dict, limits: ArmLimits, scale: float) -> tuple:
-    """(scale, reason) for an arm whose joints certify: the postures checked
-    and the region in ``entry``, and what sets the scale."""
+    """(scale, reason) for an arm whose joints certify: the postures checked,
+    the region and the scale at the start posture in ``entry``, and what sets
+    the scale."""
     capability = limits.joints.along_the_way()
     entry.update(scale=round(float(scale), 4), poses_checked=capability.poses,
-                 region_m=[np.round(b, 3).tolist() for b in capability.region])
+                 region_m=[np.round(b, 3).tolist() for b in capability.region],
+                 binding_joint=JOINT_NAMES[capability.joint] if capability.joint >= 0 else None)
+    if capability.at_start is not None:
+        entry["start_scale"] = round(float(capability.at_start), 4)
     where, joint = np.round(capability.where, 3).tolist(), capability.joint
     if capability.reason:
         return min(scale, 0.0), capability.reason
     if scale >= 1.0:
-        return scale, (f"the UR5e holds its brake against U^h at every one of {capability.poses} postures along "
-                       f"the routes and in the region (the least margin at {where}, {JOINT_NAMES[joint]})")
-    return scale, (f"at {where} the {JOINT_NAMES[joint]} joint's rated {TORQUE_LIMITS_NM[joint]:.0f} N·m hold "
-                   f"a brake of {limits.joints.brake_ratio:g} times the human against only {capability.scale:.2f} "
-                   f"of U^h (the arm's and the object's weight, the arm accelerated by the human, the brake "
-                   f"through the grasp; {100 * TORQUE_RESERVE:.0f} % kept in reserve)")
+        return scale, (f"the UR5e holds U^h at every one of {capability.poses} postures along the routes and in "
+                       f"the region (the least margin at {where}, {JOINT_NAMES[joint]})")
+    return scale, (f"at {where} the {JOINT_NAMES[joint]} joint's rated {TORQUE_LIMITS_NM[joint]:.0f} N·m hold only "
+                   f"{capability.scale:.2f} of U^h with the filter's net wrench at {limits.joints.brake_ratio - 1:.2g} "
+                   f"times that (the arm's and the object's weight, the human's push through the grasp, the net "
+                   f"wrench accelerating arm and object, the velocity terms over the filter's speed box; "
+                   f"{100 * TORQUE_RESERVE:.0f} % kept for the servo)")
 
 
 def run_guarantee(scenario, log: dict) -> dict:

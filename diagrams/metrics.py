@@ -18,7 +18,7 @@ from cotransport.diagrams.clearance import (COLLISION_M, RunGeometry, measure_ru
                                             violated_terms)
 from cotransport.diagrams.settings import half_size, obstacle_set
 from cotransport.systems.arbiter import MODE_RELEASED, MODE_SAFE_STOP
-from cotransport.systems.arm import SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_STATUS
+from cotransport.systems.arm import PROTECTIVE_STOP, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_STATUS
 from cotransport.systems.model import STATE_NAMES, route_over_boxes
 
 INTERVENING_FORCE_N = 30.0  # Table II's "intervening force" threshold
@@ -250,7 +250,10 @@ def arm_summary(scenario, log: dict) -> dict | None:
     if "uh_est_Fx" in log:
         error = np.column_stack([log[f"uh_est_{n}"] - log[f"uh_{n}"] for n in ("Fx", "Fy", "Fz")])
         # The estimate at a tick is the controller's last (one admittance period old).
+        stopped = np.flatnonzero(status == PROTECTIVE_STOP)
         summary.update({
+            # When the arm's protective stop came (the run ends there), or None.
+            "protective_stop_s": float(log["time"][stopped[0]]) if len(stopped) else None,
             "torque_saturated_s": finite_or_none(log["arm_torque_saturated_s"][-1]),
             "max_tracking_error_m": finite_or_none(np.nanmax(log["arm_position_error_m"])),
             "human_wrench_estimate_rms_N": finite_or_none(np.sqrt(np.nanmean(np.sum(error ** 2, axis=1)))),

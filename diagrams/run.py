@@ -36,7 +36,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from cotransport.diagrams.builder import MakeCollaborativeTransportDiagram
 from cotransport.diagrams.metrics import at_target, finite_or_none, stall_cause, summarize, way_is_free
 from cotransport.systems.arbiter import ArbiterStatus
-from cotransport.systems.arm import ArmActuation, ArmTracking, JointPositions, JointTorques
+from cotransport.systems.arm import PROTECTIVE_STOP, ArmActuation, ArmTracking, JointPositions, JointTorques
 from cotransport.systems.humans import HumanIntent
 from cotransport.systems.model import STATE_NAMES, Wrench
 from cotransport.systems.mpc import MpcDiagnostics
@@ -120,8 +120,9 @@ class PreparedRun:
     (:func:`prepare_run`; :func:`simulate` runs one to its end, the live mode
     step by step). ``advance`` stops the run (returns False) when the object
     reaches the target at rest (``simulation.stop_at_target``), stalls
-    (``simulation.stall_timeout_s``), leaves the workspace by more than 1 m
-    or the simulator raises; ``end_reason`` and ``error`` say which."""
+    (``simulation.stall_timeout_s``), leaves the workspace by more than 1 m,
+    the arm makes a protective stop or the simulator raises; ``end_reason``
+    and ``error`` say which."""
 
     def __init__(self, scenario, meshcat=None, realtime_rate: float = 0.0):
         self.scenario = scenario
@@ -153,6 +154,8 @@ class PreparedRun:
         # The run is judged at every controller tick: the safety filter's, within Ts.
         Ts = scenario.controller.time_step
         self._monitor_period = min(Ts, scenario.controller.safety_filter.period_s(Ts))
+        self._tracking_port = (self.transport.GetOutputPort("arm_tracking") if self.transport.HasOutputPort("arm_tracking")
+                               else None)
         self.simulator.set_monitor(self._monitor)
 
     def _monitor(self, root_context):
@@ -164,6 +167,10 @@ class PreparedRun:
             self.end_reason = "diverged"
             return EventStatus.ReachedTermination(
                 self.diagram, f"the object left the workspace by more than {_DIVERGED_M} m")
+        if self._tracking_port is not None and \
+                ArmTracking(self._tracking_port.Eval(self._transport_context)).status == PROTECTIVE_STOP:
+            self.end_reason = "protective_stop"
+            return EventStatus.ReachedTermination(self.diagram, "the arm's protective stop: a joint's rated torque")
         if scenario.simulation.stop_at_target and t > 0 and at_target(scenario, S):
             self.end_reason = "at_target"
             return EventStatus.ReachedTermination(self.diagram, "object at the target, at rest")

@@ -35,24 +35,28 @@ def test_the_paper_s_literal_controller_certifies_nothing():
 
 def test_the_capability_cache_keys_by_what_decides_the_capability():
     """The same task gives the same key; what certify reads changes it (an
-    obstacle, the brake ratio); what it does not read (Ts, simulating the
-    kinematic arm) does not."""
+    obstacle, the brake ratio, the yaw band, the speed box); what it does not
+    read (Ts, simulating the kinematic arm) does not."""
     import dataclasses as dc
     from cotransport.systems.arm import CapabilityCache
+    from cotransport.systems.arm.capability import CertificationSettings
     scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
     task = transport_task(scenario)
-    key = CapabilityCache.key(task, 1.43, 0.2)
-    assert key == CapabilityCache.key(transport_task(scenario), 1.43, 0.2)
-    assert key == CapabilityCache.key(dc.replace(task, time_step_s=0.1, simulate_arm=False), 1.43, 0.2)
-    assert key != CapabilityCache.key(task, 1.5, 0.2)
+    settings = CertificationSettings(1.2, 0.05, 0.05, (0.29,) * 3 + (0.3,) * 3)
+    key = CapabilityCache.key(task, settings)
+    assert key == CapabilityCache.key(transport_task(scenario), settings)
+    assert key == CapabilityCache.key(dc.replace(task, time_step_s=0.1, simulate_arm=False), settings)
+    for changed in (dc.replace(settings, brake_ratio=1.3), dc.replace(settings, yaw_allowance=0.1),
+                    dc.replace(settings, speeds=(0.3,) * 6)):
+        assert key != CapabilityCache.key(task, changed)
     scenario.obstacles[0].center = [c + 1e-9 for c in scenario.obstacles[0].center]  # the panel, a nanometre away
-    assert key != CapabilityCache.key(transport_task(scenario), 1.43, 0.2)
+    assert key != CapabilityCache.key(transport_task(scenario), settings)
 
 
 def test_the_torque_map_is_the_arm_s_inverse_dynamics():
     """At a posture of Fig. 4's start, the affine map's torque for random
     commands and human wrenches equals the computed-torque feed-forward
-    computed directly (an independent evaluation through the plant)."""
+    computed directly (an independent evaluation through the plant), at rest."""
     scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
     mount = ur5e_mount(scenario)
     model, _, body = make_arm_plant(mount, rigid_body_parameters(scenario), 0.0)
@@ -83,10 +87,96 @@ def test_the_torque_map_is_the_arm_s_inverse_dynamics():
         expected = (model.CalcInverseDynamics(context, qdd, forces) - J_h.T @ (-share * 10.0 * GRAVITY_W)
                     - J.T @ np.concatenate([w[3:6], w[0:3]]))
         np.testing.assert_allclose(m.b0 + m.A @ u + m.B @ w, expected, atol=1e-8)
-    # The scale is what it says: at lam the worst corner of the boxes meets the reserve on one joint.
-    lam = certified_scale(m, np.array([100, 100, 100, 15, 15, 15.]), np.array([70, 70, 70, 10, 10, 10.]), 1.43)
-    worst = np.abs(m.b0) + lam * (np.abs(m.A) @ (1.43 * np.array([70, 70, 70, 10, 10, 10])) + np.abs(m.B) @ [70, 70, 70, 10, 10, 10])
-    assert np.max(worst / TORQUE_LIMITS_NM) == pytest.approx(1.0 - TORQUE_RESERVE, abs=1e-5)
+
+
+def _oracle_torque(model, context, body, q, S, V, w, d, share, human_grasp_O):
+    """The joint torques the admittance's feed-forward needs at posture q,
+    the object moving at V (its centre's velocity W, its body rates) under
+    the net wrench w with the human's d (force W, torque O): the plant's own
+    inverse dynamics with the free body's acceleration, J-dot v by a central
+    difference of the Jacobian, less the human's wrench and weight share."""
+    from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
+    from cotransport.systems.arm.plant import GRAVITY_W
+    from cotransport.systems.model import rotation_matrix_WB
+    world, frame = model.world_frame(), body.body_frame()
+
+    def jacobian(qq):
+        model.SetPositions(context, qq)
+        return model.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame, np.zeros(3), world, world)
+
+    R = rotation_matrix_WB(S[3:6])
+    inertia = np.diag(body.default_spatial_inertia().CalcRotationalInertia().CopyToFullMatrix3())
+    mass = body.default_mass()
+    J = jacobian(q)
+    v = np.linalg.solve(J, np.concatenate([R @ V[3:6], V[0:3]]))
+    h = 1e-6
+    J_dot_v = (jacobian(q + h * v) - jacobian(q - h * v)) / (2 * h) @ v
+    w_O = V[3:6]
+    alpha_O = (w[3:6] - np.cross(w_O, inertia * w_O)) / inertia
+    qdd = np.linalg.solve(J, np.concatenate([R @ alpha_O, w[0:3] / mass]) - J_dot_v)
+    model.SetPositions(context, q)
+    model.SetVelocities(context, v)
+    forces = MultibodyForces(model)
+    model.CalcForceElementsContribution(context, forces)
+    J_h = model.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, frame, np.asarray(human_grasp_O),
+                                                  world, world)
+    tau = (model.CalcInverseDynamics(context, qdd, forces) - J_h.T @ (-share * mass * GRAVITY_W)
+           - J.T @ np.concatenate([R @ d[3:6], d[0:3]]))
+    model.SetVelocities(context, np.zeros(6))
+    return tau
+
+
+@pytest.mark.parametrize("which", ["start", "worst"])
+def test_a_posture_s_certified_scale_holds_at_the_speed_box_s_corners(which):
+    """The independent oracle: at Fig. 4's start posture and at the posture
+    that sets its scale (a corner of the region, tilted), with the filter's
+    net wrench and the human at the certified scale, every corner of the
+    filter's speed box keeps every joint within its share of the rating
+    (the plant's inverse dynamics, velocity terms and all), and some corner
+    comes near it (the bound is not loose); the velocity terms alone stay
+    within their bound at every corner. (Each joint at its worst corner of the
+    net box and the human's: the torque is affine in both.)"""
+    import itertools
+    from cotransport.systems.arm.capability import certification_postures, speed_box, yaw_band
+    scenario = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
+    arm, task = scenario.robot.arm, transport_task(scenario)
+    mount = ur5e_mount(scenario)
+    model, _, body = make_arm_plant(mount, rigid_body_parameters(scenario), 0.0)
+    context = model.CreateDefaultContext()
+    _, share = weight_shares(scenario.robot.grasp_offset_O, scenario.human.grasp_offset_O)
+    speeds = speed_box(arm.filter_max_speed_m_per_s, arm.filter_max_angular_speed_rad_per_s)
+    states, postures, _, _ = certification_postures(task, arm.filter_max_tilt_rad,
+                                                    yaw_band(task, arm.filter_yaw_allowance_rad))
+
+    def scale_of(k):
+        m = torque_map(model, context, body, postures[k], states[k], task.params.mass,
+                       task.params.inertia_diagonal, task.human_grasp_O, share, speeds)
+        return certified_scale(m, task.u_r_max, task.u_h_max, arm.brake_ratio), m
+    k = 0 if which == "start" else int(np.argmin([scale_of(i)[0] for i in range(len(states))]))
+    lam, m = scale_of(k)
+    q, S = postures[k], states[k]
+    assert 0.1 < lam < 1.0
+    u_h = lam * task.u_h_max
+    u_net = (arm.brake_ratio - 1.0) * u_h
+    limit = (1.0 - TORQUE_RESERVE) * TORQUE_LIMITS_NM
+    worst = np.zeros(6)
+    for signs in itertools.product((-1.0, 1.0), repeat=6):
+        V = np.array(signs) * speeds
+        rest = _oracle_torque(model, context, body, q, S, V, np.zeros(6), np.zeros(6), share, task.human_grasp_O)
+        still = _oracle_torque(model, context, body, q, S, np.zeros(6), np.zeros(6), np.zeros(6), share,
+                               task.human_grasp_O)
+        assert np.all(np.abs(rest - still) <= m.velocity + 1e-6)  # the velocity terms within their bound
+        for joint in range(6):
+            for side in (-1.0, 1.0):
+                # The corner of the two boxes that loads this joint most, this way.
+                w = side * np.sign(m.A[joint]) * u_net
+                d = -side * np.sign(m.A[joint] - m.B[joint]) * u_h
+                tau = _oracle_torque(model, context, body, q, S, V, w, d, share, task.human_grasp_O)
+                worst[joint] = max(worst[joint], abs(tau[joint]))
+    assert np.all(worst <= limit + 1e-6)
+    # Near it: the velocity terms' bound (sum |Q_ij| s_i s_j) exceeds their
+    # largest value at the corners by up to a tenth of the binding joint's share.
+    assert np.max(worst / limit) > 0.85
 
 
 def test_the_routes_join_start_and_target():

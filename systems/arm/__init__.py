@@ -19,11 +19,12 @@ from cotransport.systems.arm.capability import JOINT_NAMES, TORQUE_RESERVE, Capa
 from cotransport.systems.arm.dynamic import DynamicArmConfig
 from cotransport.systems.arm.force_sensor import ForceTorqueSensor, SensorConfig, SensorFaultConfig
 from cotransport.systems.arm.kinematic import KinematicArmConfig
-from cotransport.systems.arm.ur5e import (SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_STATUS, ArmTracking,
+from cotransport.systems.arm.ur5e import (PROTECTIVE_STOP, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_STATUS,
+                                          ArmTracking,
                                           JointPositions, JointTorques, Ur5eMount, add_ur5e, check_reachable,
                                           object_pose)
 
-__all__ = ["JOINT_NAMES", "SPEED_LIMIT_RAD_PER_S", "TORQUE_LIMITS_NM", "TORQUE_RESERVE", "TRACKING_STATUS",
+__all__ = ["JOINT_NAMES", "PROTECTIVE_STOP", "SPEED_LIMIT_RAD_PER_S", "TORQUE_LIMITS_NM", "TORQUE_RESERVE", "TRACKING_STATUS",
            "ArmActuation", "ArmTracking", "CapabilityCache", "DynamicArmConfig", "ForceTorqueSensor", "JointPositions",
            "JointTorques", "KinematicArmConfig", "SensorConfig", "SensorFaultConfig", "Ur5eMount", "add_ur5e",
            "check_reachable", "object_pose"]

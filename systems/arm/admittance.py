@@ -45,7 +45,8 @@ from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.arm.plant import GRAVITY_W, make_arm_plant, state_from_pose_and_velocity
-from cotransport.systems.arm.ur5e import GRASP_FRAME, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM, TRACKING_NAMES, Ur5eMount
+from cotransport.systems.arm.ur5e import (GRASP_FRAME, PROTECTIVE_STOP, SPEED_LIMIT_RAD_PER_S, TORQUE_LIMITS_NM,
+                                          TRACKING_NAMES, Ur5eMount)
 from cotransport.systems.model import RigidBodyParameters, cross3, discrete_step, rk4_with_jacobians
 
 
@@ -82,6 +83,9 @@ class AdmittanceSettings:
     # U^h also bounds the estimate the virtual object is driven by: beyond the
     # human the arm can certify, the admittance does not yield.
     safety: object = None
+    # Stop and hold (a UR's protective stop) when the feed-forward needs more
+    # than a joint's rated torque; False: clip it and go on.
+    protective_stop: bool = True
 
 
 class Ur5eAdmittanceController(LeafSystem):
@@ -141,6 +145,7 @@ class Ur5eAdmittanceController(LeafSystem):
         self._estimate_index = self.DeclareDiscreteState(6)
         self._tracking_index = self.DeclareDiscreteState(len(TRACKING_NAMES))
         self._update_time_index = self.DeclareDiscreteState(1)
+        self._stop_index = self.DeclareDiscreteState([-1.0])  # when the protective stop came (-1: none)
         if s.safety is not None:
             self._safety_memory_index = self.DeclareDiscreteState(s.safety.initial_memory())
             self._safety_status_index = self.DeclareDiscreteState(s.safety.status_size)
@@ -271,11 +276,29 @@ class Ur5eAdmittanceController(LeafSystem):
         torque = J * acceleration[3:6] + cross3(w_O, J * w_O) - tau_flange_on_object_O - support_moment_O
         return np.concatenate([force, torque])
 
+    def _hold(self, context, state, q, S_ref) -> None:
+        """After a protective stop: the desired joints where they were, at
+        rest, the feed-forward the weight's, the reference at rest."""
+        q_d, _ = self._desired_now(context)
+        S_ref = S_ref.copy()
+        S_ref[6:12] = 0.0
+        state.set_value(self._reference_index, S_ref)
+        state.set_value(self._desired_index, np.concatenate([q_d, np.zeros(6)]))
+        state.set_value(self._update_time_index, [context.get_time()])
+        state.set_value(self._feedforward_index, np.clip(self._gravity_torque(q), -TORQUE_LIMITS_NM, TORQUE_LIMITS_NM))
+        tracking = context.get_discrete_state(self._tracking_index).CopyToVector()
+        tracking[3] = PROTECTIVE_STOP
+        state.set_value(self._tracking_index, tracking)
+        if self._settings.safety is not None:
+            state.set_value(self._applied_index, np.zeros(6))
+
     def _update(self, context, state):
         s = self._settings
         x = self._arm_port.Eval(context)
         q, v = x[0:6], x[6:12]
         S_ref = context.get_discrete_state(self._reference_index).CopyToVector()
+        if context.get_discrete_state(self._stop_index).GetAtIndex(0) >= 0:
+            return self._hold(context, state, q, S_ref)
         self._set_measured(q, v)
         acceleration = self._object_acceleration(self._acceleration_port.Eval(context))
         wrist = self._wrist_port.Eval(context)
@@ -291,7 +314,7 @@ class Ur5eAdmittanceController(LeafSystem):
             bound = s.safety.u_h_max
             driving = np.clip(estimate, -bound, bound)
             u_r, status, memory = s.safety.decide(S_ref, u_r, context.get_discrete_state(
-                self._safety_memory_index).get_value())
+                self._safety_memory_index).get_value(), driving)
             state.set_value(self._safety_memory_index, memory)
             state.set_value(self._safety_status_index, status)
             state.set_value(self._applied_index, u_r)
@@ -327,6 +350,9 @@ class Ur5eAdmittanceController(LeafSystem):
         tau = self._model.CalcInverseDynamics(self._measured, qddot, self._gravity_forces)
         tau = tau - self._human_share_torque() - self._wrench_torque(estimate)
         saturated = int(np.count_nonzero(np.abs(tau) > TORQUE_LIMITS_NM))
+        if saturated and s.protective_stop:
+            state.set_value(self._stop_index, [context.get_time()])
+            return self._hold(context, state, q, S_ref)
         tau = np.clip(tau, -TORQUE_LIMITS_NM, TORQUE_LIMITS_NM)
         # Tracking: the real object against the reference.
         X_WO = self._body.EvalPoseInWorld(self._measured)

@@ -27,7 +27,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain
 
 from cotransport.systems.arm.admittance import ActuationMonitor, AdmittanceSettings, Ur5eAdmittanceController
-from cotransport.systems.arm.capability import Ur5eCapability
+from cotransport.systems.arm.capability import CertificationSettings, Ur5eCapability, speed_box
 from cotransport.systems.arm.plant import (GRAVITY_W, HumanWrenchOnObject, ObjectStateFromPlant, WristForceTorque,
                                            make_arm_plant, weight_shares)
 from cotransport.systems.arm.ur5e import initial_joint_positions
@@ -60,22 +60,39 @@ class DynamicArmConfig:
     # this one it holds on the nominal runs but not under every safe stop.
     admittance_period_s: float = 0.004
     # With a safety filter, it runs inside the admittance, at its period, on
-    # its virtual object (docs/safety.md, *The UR5e as it is*). It asks the
-    # arm for a brake this many times the human's wrench on every axis (at
-    # most U^r): the kinematic defaults' 100 N against 70 N. The human the
-    # arm certifies is the largest against which its rated torques hold that
-    # brake along the way (systems/arm/capability.py).
-    brake_ratio: float = 1.43
+    # its virtual object, deciding the net wrench on it (the human's clipped
+    # estimate plus u^r; docs/safety.md, *The UR5e as it is*). Its net box is
+    # (brake_ratio - 1) times the human it certifies, so the robot's command
+    # stays within brake_ratio times that human; any ratio above 1 keeps the
+    # guarantee, and the lower it is the nearer the certified human comes to
+    # the static bound of the joints (at 1.2, 0.79 of it along the shipped
+    # routes), the smaller the net acceleration the filter always leaves.
+    brake_ratio: float = 1.2
     # The filter's bound on the attitude's rate with this arm, rad/s (for
     # controller.safety_filter.max_angular_speed_rad_per_s): the gyroscopic and
     # kinematic terms of its disturbance bound grow with the square of the
-    # rate, and against the ~2 N·m the UR5e certifies at the shipped grasps
-    # they leave no braking above ~0.5 rad/s.
+    # rate, and the joints' velocity terms are bounded at it.
     filter_max_angular_speed_rad_per_s: float = 0.3
     # The filter's tilt bound with this arm, rad (for
     # controller.safety_filter.max_tilt_rad): the arm's capability is checked
-    # at the routes' attitudes tilted by up to this.
-    filter_max_tilt_rad: float = 0.2
+    # at the routes' attitudes tilted by up to this. A carried box stays
+    # level; at 0.2 rad the shipped scenes' pitched corners near the arm's
+    # reach leave it no capability.
+    filter_max_tilt_rad: float = 0.05
+    # The yaw the filter lets the object take with this arm: the start's and
+    # the target's yaws and this much beyond them, rad (the arm's capability
+    # is checked at both ends of that band).
+    filter_yaw_allowance_rad: float = 0.05
+    # The filter's speed bound with this arm, m/s (the lower of this and
+    # controller.safety_filter.max_speed_m_per_s; each world axis within this
+    # over sqrt 3, 0.29 m/s, above the planner's 0.25): the joints' velocity
+    # terms are bounded over the speed box it gives (they grow with its square).
+    filter_max_speed_m_per_s: float = 0.5
+    # A protective stop, as a UR's: when the feed-forward needs more than a
+    # joint's rated torque (a push beyond what the arm holds) the arm stops
+    # and holds, and the run ends there (end_reason protective_stop). False:
+    # the torques are clipped at the ratings and the arm yields.
+    protective_stop: bool = True
 
     name: typing.ClassVar[str] = "dynamic"
 
@@ -88,7 +105,8 @@ class DynamicArmConfig:
                 yield field, f"must be 6 values >= 0, got {values}"
         if not self.brake_ratio > 1.0:
             yield "brake_ratio", f"must be > 1 (the robot must out-brake the human), got {self.brake_ratio}"
-        for field in ("filter_max_angular_speed_rad_per_s", "filter_max_tilt_rad"):
+        for field in ("filter_max_angular_speed_rad_per_s", "filter_max_tilt_rad", "filter_yaw_allowance_rad",
+                      "filter_max_speed_m_per_s"):
             if not getattr(self, field) > 0:
                 yield field, f"must be > 0, got {getattr(self, field)}"
         if not self.admittance_period_s >= self.servo_period_s:
@@ -98,10 +116,13 @@ class DynamicArmConfig:
         """What its joints certify (through ``capabilities``, a
         ``CapabilityCache``), and its admittance's loop with its rate and tilt
         bounds for the filter there."""
-        return ArmLimits(joints=Ur5eCapability(task, self.brake_ratio, self.filter_max_tilt_rad, capabilities),
-                         loop_period_s=self.admittance_period_s,
+        speeds = speed_box(self.filter_max_speed_m_per_s, self.filter_max_angular_speed_rad_per_s)
+        joints = Ur5eCapability(task, CertificationSettings(self.brake_ratio, self.filter_max_tilt_rad,
+                                                            self.filter_yaw_allowance_rad, tuple(speeds)), capabilities)
+        return ArmLimits(joints=joints, loop_period_s=self.admittance_period_s,
                          max_angular_speed_rad_per_s=self.filter_max_angular_speed_rad_per_s,
-                         max_tilt_rad=self.filter_max_tilt_rad)
+                         max_tilt_rad=self.filter_max_tilt_rad, max_speed_m_per_s=self.filter_max_speed_m_per_s,
+                         net_wrench=True)
 
     def add_to(self, builder, task: TransportTask, safety) -> ArmPorts:
         """The arm with the filter ``safety``: its step in the admittance's
@@ -136,7 +157,8 @@ def MakeDynamicArmDiagram(config: DynamicArmConfig, task: TransportTask, safety=
     settings = AdmittanceSettings(mount=task.mount, params=task.params, object_mass=task.params.mass,
                                   object_inertia=np.asarray(task.params.inertia_diagonal, float),
                                   robot_weight_share=robot_share, human_grasp_O=np.asarray(task.human_grasp_O, float),
-                                  period_s=config.admittance_period_s, safety=safety)
+                                  period_s=config.admittance_period_s, safety=safety,
+                                  protective_stop=config.protective_stop)
     controller = builder.AddNamedSystem("admittance", Ur5eAdmittanceController(settings, task.start, q0))
     state = builder.AddNamedSystem("object_state", ObjectStateFromPlant(plant, task.time_step_s, task.start))
     wrist = builder.AddNamedSystem("wrist_sensor", WristForceTorque(plant))

@@ -53,7 +53,9 @@ JointPositions = namedview("JointPositions", tuple(f"q{i}" for i in range(1, 7))
 JointTorques = namedview("JointTorques", tuple(f"tau{i}" for i in range(1, 7)))
 TRACKING_NAMES = ("position_error_m", "angle_error_rad", "min_singular_value", "status")
 ArmTracking = namedview("ArmTracking", TRACKING_NAMES)
-TRACKING_STATUS = {0: "following", 1: "out_of_reach", 2: "joint_limit", 3: "singular", 4: "torque_saturated"}
+TRACKING_STATUS = {0: "following", 1: "out_of_reach", 2: "joint_limit", 3: "singular", 4: "torque_saturated",
+                   5: "protective_stop"}
+PROTECTIVE_STOP = 5  # the dynamic arm stopped and holds: a joint's rated torque was exceeded
 
 # Tracking tolerances beyond which the arm "cannot follow" the object.
 _POSITION_TOLERANCE_M = 0.005
