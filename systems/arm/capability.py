@@ -168,7 +168,7 @@ def binding_joint(m: TorqueMap, u_h_max, ratio: float, reserve: float = TORQUE_R
 # One branch: the grasp's inverse kinematics continued from the start posture
 # ----------------------------------------------------------------------------
 
-STEP_M, STEP_RAD = 0.02, 0.1  # the continuation's largest step, m and rad
+STEP_M, STEP_RAD = 0.05, 0.1  # the continuation's largest step, m and rad
 # The flange Jacobian's smallest singular value a held posture keeps: below
 # it the velocity terms over the filter's speed box grow past the joints'
 # ratings (at 0.5 m/s, 13 N·m at 0.1 and 550 N·m at 0.03, Fig. 4's corners).
@@ -352,7 +352,7 @@ def certification_postures(task, max_tilt: float, band: tuple) -> tuple:
         room_hi = np.maximum(task.obstacles.workspace_upper - task.half_size - hi, 0.0)
     level = np.zeros((2, 3), int)  # each face's margin level
     attitudes = _attitudes(task, max_tilt, band)
-    found = {}
+    found, seeds = {}, [(S, q) for S, q in zip(route_S, route_q)]  # seeds: level postures to continue from
     while True:
         grow_lo = np.minimum(levels[level[0], range(3)], room_lo)
         grow_hi = np.minimum(levels[level[1], range(3)], room_hi)
@@ -361,7 +361,7 @@ def certification_postures(task, max_tilt: float, band: tuple) -> tuple:
         for p in points:
             key = tuple(np.round(p, 9))
             if key not in found:
-                found[key] = _region_point(ik, route_S, route_q, np.array(p), attitudes)
+                found[key] = _region_point(ik, seeds, np.array(p), attitudes)
             if not all(held for _, _, held in found[key]):
                 unheld.append(np.array(p))
         if not unheld:
@@ -389,13 +389,18 @@ def _box(states) -> tuple:
     return states[:, 0:3].min(axis=0), states[:, 0:3].max(axis=0)
 
 
-def _region_point(ik: BranchIK, route_S, route_q, p, attitudes) -> list:
-    """[(S, q, held)] at the region's point p, at each attitude: continued from
-    the nearest route state to p level, then to the attitude."""
-    k = int(np.argmin(np.linalg.norm(route_S[:, 0:3] - p, axis=1)))
-    level = route_S[k].copy()
+def _region_point(ik: BranchIK, seeds: list, p, attitudes) -> list:
+    """[(S, q, held)] at the region's point p, at each attitude: continued
+    from the nearest level posture held so far (a route's state or a region
+    point; p's own is added to ``seeds``) to p level, then to the attitude."""
+    positions = np.array([S[0:3] for S, _ in seeds])
+    S_near, q_near = seeds[int(np.argmin(np.sum((positions - p) ** 2, axis=1)))]
+    level = S_near.copy()
     level[0:3] = p
-    q_level, ok = ik.along(route_q[k], route_S[k], level)
+    level[3:6] = attitudes[0]
+    q_level, ok = ik.along(q_near, S_near, level)
+    if ok:
+        seeds.append((level, q_level))
     out = []
     for rpy in attitudes:
         S = level.copy()
