@@ -165,3 +165,30 @@ def test_run_with_the_dynamic_arm_writes_its_summary_and_torque_plots(tmp_path):
     assert (tmp_path / "torques.png").stat().st_size > 10_000
     assert "uh_est_Fx" in (tmp_path / "log.csv").read_text().splitlines()[0]
     assert cli_main(["run", "--set", "robot.arm=floppy", "--out", str(tmp_path / "bad")]) == 2
+
+
+@pytest.mark.parametrize("port", ["arm_acceleration", "arm_state"])
+def test_a_nan_on_the_driver_s_ports_never_reaches_the_actuators(port):
+    """The admittance alone, on the ports a hardware driver serves (the
+    arm's state, its acceleration): a NaN there stops and holds the arm, its
+    feed-forward finite and within the ratings, the stop reported."""
+    from cotransport.systems.arm import PROTECTIVE_STOP, ArmTracking
+    from cotransport.systems.arm.ur5e import initial_joint_positions
+    scenario = _dynamic()
+    task = transport_task(scenario)
+    arm = MakeDynamicArmDiagram(scenario.robot.arm, task)
+    controller = arm.GetSubsystemByName("admittance")
+    context = controller.CreateDefaultContext()
+    q0 = initial_joint_positions(task.mount, task.start)
+    values = {"arm_state": np.concatenate([q0, np.zeros(6)]), "arm_acceleration": np.zeros(6),
+              "wrist_wrench": np.zeros(6), "robot_wrench": np.zeros(6)}
+    values[port] = np.full(len(values[port]), np.nan)
+    for name, value in values.items():
+        controller.GetInputPort(name).FixValue(context, value)
+    simulator = Simulator(controller, context)
+    simulator.AdvanceTo(3 * scenario.robot.arm.admittance_period_s)
+    feedforward = controller.GetOutputPort("feedforward_torque").Eval(context)
+    desired = controller.GetOutputPort("desired_state").Eval(context)
+    assert np.all(np.isfinite(feedforward)) and np.all(np.abs(feedforward) <= TORQUE_LIMITS_NM)
+    assert np.all(np.isfinite(desired))
+    assert ArmTracking(controller.GetOutputPort("tracking").Eval(context)).status == PROTECTIVE_STOP

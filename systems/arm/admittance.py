@@ -285,7 +285,9 @@ class Ur5eAdmittanceController(LeafSystem):
         state.set_value(self._reference_index, S_ref)
         state.set_value(self._desired_index, np.concatenate([q_d, np.zeros(6)]))
         state.set_value(self._update_time_index, [context.get_time()])
-        state.set_value(self._feedforward_index, np.clip(self._gravity_torque(q), -TORQUE_LIMITS_NM, TORQUE_LIMITS_NM))
+        held = (self._gravity_torque(q) if np.all(np.isfinite(q))
+                else context.get_discrete_state(self._feedforward_index).CopyToVector())  # the last, finite
+        state.set_value(self._feedforward_index, np.clip(held, -TORQUE_LIMITS_NM, TORQUE_LIMITS_NM))
         tracking = context.get_discrete_state(self._tracking_index).CopyToVector()
         tracking[3] = PROTECTIVE_STOP
         state.set_value(self._tracking_index, tracking)
@@ -298,6 +300,9 @@ class Ur5eAdmittanceController(LeafSystem):
         q, v = x[0:6], x[6:12]
         S_ref = context.get_discrete_state(self._reference_index).CopyToVector()
         if context.get_discrete_state(self._stop_index).GetAtIndex(0) >= 0:
+            return self._hold(context, state, q, S_ref)
+        if not np.all(np.isfinite(x)):  # the arm's state lost: stop and hold, never a NaN to the actuators
+            state.set_value(self._stop_index, [context.get_time()])
             return self._hold(context, state, q, S_ref)
         self._set_measured(q, v)
         acceleration = self._object_acceleration(self._acceleration_port.Eval(context))
@@ -350,7 +355,9 @@ class Ur5eAdmittanceController(LeafSystem):
         tau = self._model.CalcInverseDynamics(self._measured, qddot, self._gravity_forces)
         tau = tau - self._human_share_torque() - self._wrench_torque(estimate)
         saturated = int(np.count_nonzero(np.abs(tau) > TORQUE_LIMITS_NM))
-        if saturated and s.protective_stop:
+        # A torque that is not a number (a NaN reading on the driver's ports, a
+        # lost virtual object) never reaches the actuators: the arm stops and holds.
+        if (saturated and s.protective_stop) or not np.all(np.isfinite(tau)):
             state.set_value(self._stop_index, [context.get_time()])
             return self._hold(context, state, q, S_ref)
         tau = np.clip(tau, -TORQUE_LIMITS_NM, TORQUE_LIMITS_NM)
