@@ -119,21 +119,23 @@ def test_the_default_run_with_the_dynamic_arm_tracks_and_estimates_the_human():
     assert summary["time_to_target_s"] == pytest.approx(kinematic["time_to_target_s"], abs=0.25)
 
 
+_FIG4_PAPER = {"controller.policy": "trust_safe_stop", "controller.safety_filter": "none",
+               "controller.arbiter": "paper", "human.model.change_intent": "false"}
+
+
 @pytest.mark.slow
 def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
-    """Fig. 4 with trust_safe_stop (the paper's controller): the safe stop
-    fires and brakes as with the kinematic arm, but holding the object against
-    the human's 70 N push at 0.6 m takes more than the UR5e's 28 N·m wrist:
-    the arm saturates (never beyond its limits) and, yielding, lets the object
+    """Fig. 4 with trust_safe_stop (the paper's controller) and an arm that
+    yields at its limits (no protective stop): the safe stop fires and brakes
+    as with the kinematic arm, but holding the object against the human's
+    70 N push at 0.6 m takes more than the UR5e's 28 N·m wrist: the arm
+    saturates (never beyond its limits) and, yielding, lets the object
     through the panel: 18 cm deep at the middle of the 2 cm panel, between two
     50 ms samples (the kinematic arm keeps 32 mm; the same dynamic arm with
     unlimited torques keeps 29 mm, README). The grid of surface points that
     measured clearance before read about a centimetre: the most a point inside
     a 2 cm panel is from its surface."""
-    scenario = _dynamic("fig4_wall_unknown_to_human", **{"controller.policy": "trust_safe_stop",
-                                                         "controller.safety_filter": "none",
-                                                         "controller.arbiter": "paper",
-                                                         "human.model.change_intent": "false"})
+    scenario = _dynamic("fig4_wall_unknown_to_human", **_FIG4_PAPER, **{"robot.arm.protective_stop": "false"})
     summary = simulate(scenario).summary
     arm = summary["arm"]
     assert summary["safe_stop_s"] >= 1.0
@@ -142,6 +144,23 @@ def test_fig4_safe_stop_with_the_dynamic_arm_saturates_the_wrist():
     (collision,) = summary["collisions"]
     assert collision["obstacle"] == "wall" and collision["max_penetration_m"] > 0.1
     assert summary["min_clearance_robot_known_m"] == -collision["max_penetration_m"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("configuration", ["paper", "default"])
+def test_fig4_s_push_beyond_the_arm_ends_in_a_protective_stop_before_the_panel(configuration):
+    """Fig. 4's 70 N leader is beyond what the UR5e holds (its certified U^h
+    is about a third of it): with the protective stop (the default), under
+    the paper's controller and under the default configuration, the arm
+    stops and holds when the feed-forward needs more than a rated torque,
+    the run ends there with the stop's time reported, and the object never
+    reaches the panel; the torques never saturated."""
+    overrides = _FIG4_PAPER if configuration == "paper" else {}
+    summary = simulate(_dynamic("fig4_wall_unknown_to_human", **overrides)).summary
+    assert summary["end_reason"] == "protective_stop"
+    assert summary["arm"]["protective_stop_s"] is not None and 1.0 < summary["arm"]["protective_stop_s"] < 6.0
+    assert summary["collision_free"] and summary["min_clearance_robot_known_m"] > 0.01
+    assert summary["arm"]["torque_saturated_s"] == 0.0 and max(summary["arm"]["peak_torque_fraction"]) <= 1.0
 
 
 def test_a_bad_dynamic_arm_setting_is_refused_with_its_field():
