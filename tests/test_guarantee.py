@@ -268,3 +268,59 @@ def test_an_unguarded_workspace_is_not_covered_and_a_tilt_bound_at_the_singulari
     with pytest.raises(ScenarioError, match="max_tilt_rad"):
         load_scenario(shipped_scenario("default"), **{"controller.safety_filter.max_tilt_rad": 1.5705})
     load_scenario(shipped_scenario("default"), **{"controller.safety_filter.max_tilt_rad": 1.5})
+
+
+@pytest.mark.parametrize("name", ["default", "fig3_box_known_to_human", "fig4_wall_unknown_to_human"])
+def test_the_certified_postures_stay_on_the_start_posture_s_branch(name):
+    """Along every route the certified postures start at the arm's start
+    posture (its IK solution, refined), hold the grasp (the plant's forward kinematics), and move on
+    continuously: no 2 cm step turns a joint by more than 0.25 rad (a change
+    of IK branch turns the shoulder by a radian or more; at the smallest
+    singular value allowed, 0.08, 2 cm is at most 0.35 rad across all joints)."""
+    from cotransport.systems.arm.capability import certification_postures, routes, yaw_band
+    from cotransport.systems.arm.ur5e import GRASP_FRAME, object_pose, plant_for
+    scenario = load_scenario(shipped_scenario(name), **{"robot.arm": "dynamic"})
+    arm, task = scenario.robot.arm, transport_task(scenario)
+    states, postures, _, reason = certification_postures(task, arm.filter_max_tilt_rad,
+                                                         yaw_band(task, arm.filter_yaw_allowance_rad))
+    assert reason == ""
+    plant = plant_for(task.mount)
+    context = plant.CreateDefaultContext()
+    q0 = initial_joint_positions(task.mount, task.start)
+    first = 0
+    for route in routes(task):
+        q = postures[first:first + len(route)]
+        np.testing.assert_allclose(states[first:first + len(route)], route)
+        np.testing.assert_allclose(q[0], q0, atol=0.01)  # the start's IK, refined by Newton to 1e-9
+        assert np.max(np.abs(np.diff(q, axis=0))) < 0.25
+        for qk, S in zip(q[::5], route[::5]):
+            plant.SetPositions(context, qk)
+            X = plant.GetFrameByName(GRASP_FRAME).CalcPoseInWorld(context)
+            wanted = object_pose(S) @ task.mount.X_OG
+            assert np.linalg.norm(X.translation() - wanted.translation()) < 1e-6
+            assert np.allclose(X.rotation().matrix(), wanted.rotation().matrix(), atol=1e-6)
+        first += len(route)
+
+
+def test_a_yawed_start_is_certified_with_the_dynamic_arm():
+    """The default scene with the object yawed 5 degrees at the start: the
+    filter keeps the whole object within the certified region plus its level
+    half size, and the yawed object reaches 2 cm further along y; the region
+    is grown by that much at the ends, so the embedded filter holds a
+    certificate at the start at rest (before, it never held one: the study
+    scenes' yawed starts stalled)."""
+    from cotransport.diagrams.settings import arm_limits
+    from cotransport.systems.arm.capability import attitude_excess
+    from cotransport.systems.safety import SafetyStatus
+    scenario = load_scenario(shipped_scenario("default"), **{"robot.arm": "dynamic"})
+    scenario.start.rpy_deg = [0.0, 0.0, 5.0]
+    task = transport_task(scenario)
+    limits = arm_limits(scenario, task)
+    capability = limits.joints.along_the_way()
+    assert capability.reason == "" and capability.scale > 0.1
+    excess = attitude_excess(task)
+    assert 0.02 < excess[1] < 0.03
+    assert capability.region[1][1] >= task.start[1] + excess[1] + 0.01 - 1e-9
+    step = scenario.controller.safety_filter.make(task, limits).step
+    _, status, _ = step.decide(np.asarray(task.start, float), np.zeros(6), step.initial_memory(), np.zeros(6))
+    assert SafetyStatus(status).feasible == 1.0

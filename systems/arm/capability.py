@@ -323,9 +323,9 @@ def certification_postures(task, max_tilt: float, band: tuple) -> tuple:
     (:class:`BranchIK`): along each route, then out from the route's nearest
     state, then to each of :func:`_attitudes`. The region is the routes' box
     grown, face by face, by the largest of REGION_MARGINS_M (across the way
-    from start to target; END_MARGIN_M along it) at which the branch holds
-    every posture of that face, within the workspace; its grid is at most
-    REGION_SPACING_M coarse."""
+    from start to target; END_MARGIN_M along it), each plus
+    :func:`attitude_excess`, at which the branch holds every posture of that
+    face, within the workspace; its grid is at most REGION_SPACING_M coarse."""
     ik = BranchIK(task.mount)
     q0 = initial_joint_positions(task.mount, task.start)
     states, postures, failed = [], [], 0
@@ -346,6 +346,7 @@ def certification_postures(task, max_tilt: float, band: tuple) -> tuple:
     travel = task.target[0:3] - task.start[0:3]
     across = np.sqrt(np.clip(1.0 - (travel / max(np.linalg.norm(travel), 1e-9)) ** 2, 0.0, 1.0))
     levels = np.array([END_MARGIN_M + across * max(0.0, m - END_MARGIN_M) for m in REGION_MARGINS_M])  # (k, 3)
+    levels = np.maximum(levels, END_MARGIN_M + attitude_excess(task))  # room for the object at rest at each end
     room_lo, room_hi = np.full(3, np.inf), np.full(3, np.inf)
     if task.obstacles.workspace_lower is not None:
         room_lo = np.maximum(lo - (task.obstacles.workspace_lower + task.half_size), 0.0)
@@ -383,6 +384,19 @@ def certification_postures(task, max_tilt: float, band: tuple) -> tuple:
                 f"{max_tilt} rad, the yaw within [{band[0]:.2f}, {band[1]:.2f}] rad) beyond the start posture's IK "
                 f"branch (out of reach, at a joint limit, or the flange Jacobian's smallest singular value below "
                 f"{SINGULAR_VALUE_MIN}): no region around the routes is certified")
+
+
+def attitude_excess(task) -> np.ndarray:
+    """(3,) m: how far the object at the start's or the target's attitude
+    reaches beyond its level half size along each world axis. The filter
+    keeps the whole object within the region plus the level half size (so
+    its centre within the region at any attitude); a yawed or tilted object
+    at rest at an end of the way needs the region this much beyond it."""
+    half = np.asarray(task.half_size, float)
+    excess = np.zeros(3)
+    for S in (task.start, task.target):
+        excess = np.maximum(excess, np.abs(rotation_matrix_WB(np.asarray(S[3:6], float))) @ half - half)
+    return excess
 
 
 def _box(states) -> tuple:
