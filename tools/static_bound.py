@@ -43,7 +43,8 @@ def static_bound(name: str) -> dict:
     arm = Parser(plant).AddModels(ur5e_urdf())[0]
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", arm), mount.X_W_base)
     J = np.asarray(params.inertia_diagonal, float)
-    body = plant.AddRigidBody("carried", plant.AddModelInstance("carried"), SpatialInertia(params.mass, np.zeros(3), UnitInertia(*(J / params.mass))))
+    body = plant.AddRigidBody("carried", plant.AddModelInstance("carried"),
+                              SpatialInertia(params.mass, np.zeros(3), UnitInertia(*(J / params.mass))))
     plant.WeldFrames(plant.GetFrameByName("tool0", arm), body.body_frame(), mount.X_OG.inverse())
     plant.Finalize()
     context = plant.CreateDefaultContext()

@@ -323,9 +323,10 @@ def certification_postures(task, max_tilt: float, band: tuple) -> tuple:
     (:class:`BranchIK`): along each route, then out from the route's nearest
     state, then to each of :func:`_attitudes`. The region is the routes' box
     grown, face by face, by the largest of REGION_MARGINS_M (across the way
-    from start to target; END_MARGIN_M along it), each plus
-    :func:`attitude_excess`, at which the branch holds every posture of that
-    face, within the workspace; its grid is at most REGION_SPACING_M coarse."""
+    from start to target; END_MARGIN_M along it), each at least
+    END_MARGIN_M plus :func:`attitude_excess` (if no such region holds,
+    without it), at which the branch holds every posture of that face, within the
+    workspace; its grid is at most REGION_SPACING_M coarse."""
     ik = BranchIK(task.mount)
     q0 = initial_joint_positions(task.mount, task.start)
     states, postures, failed = [], [], 0
@@ -346,44 +347,51 @@ def certification_postures(task, max_tilt: float, band: tuple) -> tuple:
     travel = task.target[0:3] - task.start[0:3]
     across = np.sqrt(np.clip(1.0 - (travel / max(np.linalg.norm(travel), 1e-9)) ** 2, 0.0, 1.0))
     levels = np.array([END_MARGIN_M + across * max(0.0, m - END_MARGIN_M) for m in REGION_MARGINS_M])  # (k, 3)
-    levels = np.maximum(levels, END_MARGIN_M + attitude_excess(task))  # room for the object at rest at each end
+    # First with room for the object at rest at each end at its own attitude;
+    # where the arm cannot hold that far, without it (an end yawed or tilted
+    # then cannot be certified at rest).
+    candidates = (np.maximum(levels, END_MARGIN_M + attitude_excess(task)), levels)
     room_lo, room_hi = np.full(3, np.inf), np.full(3, np.inf)
     if task.obstacles.workspace_lower is not None:
         room_lo = np.maximum(lo - (task.obstacles.workspace_lower + task.half_size), 0.0)
         room_hi = np.maximum(task.obstacles.workspace_upper - task.half_size - hi, 0.0)
-    level = np.zeros((2, 3), int)  # each face's margin level
     attitudes = _attitudes(task, max_tilt, band)
     found, seeds = {}, [(S, q) for S, q in zip(route_S, route_q)]  # seeds: level postures to continue from
-    while True:
-        grow_lo = np.minimum(levels[level[0], range(3)], room_lo)
-        grow_hi = np.minimum(levels[level[1], range(3)], room_hi)
-        points = list(itertools.product(*[_axis_points(lo[i], hi[i], grow_lo[i], grow_hi[i]) for i in range(3)]))
-        unheld = []
-        for p in points:
-            key = tuple(np.round(p, 9))
-            if key not in found:
-                found[key] = _region_point(ik, seeds, np.array(p), attitudes)
-            if not all(held for _, _, held in found[key]):
-                unheld.append(np.array(p))
-        if not unheld:
-            extra = [found[tuple(np.round(p, 9))] for p in points]
-            extra_S = np.array([S for point in extra for S, _, _ in point])
-            extra_q = np.array([q for point in extra for _, q, _ in point])
-            return (np.vstack([route_S, extra_S]), np.vstack([route_q, extra_q]), (lo - grow_lo, hi + grow_hi), "")
-        shrunk = False
-        for p in unheld:
-            for i in range(3):
-                for side, face in ((0, lo[i] - grow_lo[i]), (1, hi[i] + grow_hi[i])):
-                    grown = grow_lo[i] if side == 0 else grow_hi[i]
-                    if grown > 0 and abs(p[i] - face) < 1e-9 and level[side, i] < len(levels) - 1:
-                        level[side, i] += 1
-                        shrunk = True
-        if not shrunk:
-            return route_S, route_q, (lo, hi), (
-                f"{len(unheld)} of the region's grid points around the routes have postures (tilted by up to "
-                f"{max_tilt} rad, the yaw within [{band[0]:.2f}, {band[1]:.2f}] rad) beyond the start posture's IK "
-                f"branch (out of reach, at a joint limit, or the flange Jacobian's smallest singular value below "
-                f"{SINGULAR_VALUE_MIN}): no region around the routes is certified")
+    for levels in candidates:
+        level = np.zeros((2, 3), int)  # each face's margin level
+        while True:
+            grow_lo = np.minimum(levels[level[0], range(3)], room_lo)
+            grow_hi = np.minimum(levels[level[1], range(3)], room_hi)
+            axes = [_axis_points(lo[i], hi[i], grow_lo[i], grow_hi[i]) for i in range(3)]
+            points = list(itertools.product(*axes))
+            unheld = []
+            for p in points:
+                key = tuple(np.round(p, 9))
+                if key not in found:
+                    found[key] = _region_point(ik, seeds, np.array(p), attitudes)
+                if not all(held for _, _, held in found[key]):
+                    unheld.append(np.array(p))
+            if not unheld:
+                extra = [found[tuple(np.round(p, 9))] for p in points]
+                extra_S = np.array([S for point in extra for S, _, _ in point])
+                extra_q = np.array([q for point in extra for _, q, _ in point])
+                return (np.vstack([route_S, extra_S]), np.vstack([route_q, extra_q]), (lo - grow_lo, hi + grow_hi),
+                        "")
+            shrunk = False
+            for p in unheld:
+                for i in range(3):
+                    for side, face in ((0, lo[i] - grow_lo[i]), (1, hi[i] + grow_hi[i])):
+                        grown = grow_lo[i] if side == 0 else grow_hi[i]
+                        if grown > 0 and abs(p[i] - face) < 1e-9 and level[side, i] < len(levels) - 1:
+                            level[side, i] += 1
+                            shrunk = True
+            if not shrunk:
+                break
+    return route_S, route_q, (lo, hi), (
+        f"{len(unheld)} of the region's grid points around the routes have postures (tilted by up to "
+        f"{max_tilt} rad, the yaw within [{band[0]:.2f}, {band[1]:.2f}] rad) beyond the start posture's IK "
+        f"branch (out of reach, at a joint limit, or the flange Jacobian's smallest singular value below "
+        f"{SINGULAR_VALUE_MIN}): no region around the routes is certified")
 
 
 def attitude_excess(task) -> np.ndarray:
