@@ -57,15 +57,20 @@ def build_parser(description: str, commands: dict[str, Callable]) -> argparse.Ar
     study.add_argument("--population", metavar="FILE",
                        help="draw each trial's human from this population (a file or a shipped name, "
                             "e.g. default, paper_calibrated)")
-    calibrate = sub.add_parser("calibrate", help="fit a human population to the paper's mpc_only column")
+    calibrate = sub.add_parser("calibrate", help="fit a human population to one column of the paper's Table II "
+                                                 "(mpc_only), then predict the other")
     calibrate.add_argument("--population", default="default",
-                           help="the population whose fit: entries are varied (a file or a shipped name)")
+                           help="the population whose fit: entries (at most 3, one a target) are varied "
+                                "(a file or a shipped name)")
+    calibrate.add_argument("--configuration", default="mpc_only",
+                           help="the column fitted: mpc_only (the other, trust_safe_stop, is predicted) or trust_safe_stop")
     calibrate.add_argument("--seeds", default="1000,1001", help="calibration seeds")
     calibrate.add_argument("--rungs", default="25,50,100",
                            help="trials per seed at each rung; a candidate goes on only if promising")
     calibrate.add_argument("--evaluations", type=int, default=24, help="candidates in all")
-    calibrate.add_argument("--predict-seeds", default="",
-                           help="then predict trust_safe_stop on these fresh seeds (disjoint from --seeds)")
+    calibrate.add_argument("--predict-seeds", default="2000,2001",
+                           help="then predict the other column on these fresh seeds (disjoint from --seeds); "
+                                "none: no prediction")
     calibrate.add_argument("--scenes", default="paper", help="the scene distribution (paper or default)")
     calibrate.add_argument("--name", default="paper_calibrated", help="the fitted population's name")
     calibrate.add_argument("--out", default="runs/calibrate")
@@ -122,6 +127,18 @@ def build_parser(description: str, commands: dict[str, Callable]) -> argparse.Ar
     falsify.add_argument("--families", default="push,torque_flip,push_release,profile",
                          help="search spaces: push, torque_flip, push_release, profile")
     falsify.add_argument("--popsize", type=int, default=0, help="CMA-ES population (0: its default, at most 12)")
+    paper = sub.add_parser("paper", help="the paper's experiment: Fig. 3, Fig. 4 and a Table II study, "
+                                         "beside the paper's numbers")
+    paper.add_argument("--out", default="runs/paper")
+    paper.add_argument("--trials", type=int, default=100, help="Table II's trials per configuration")
+    paper.add_argument("--seed", type=int, default=0, help="the seed Table II's scenes are drawn from")
+    paper.add_argument("--workers", type=int, help="local processes for Table II (default: all cores)")
+    paper.add_argument("--population", metavar="FILE",
+                       help="the population Table II's people are drawn from (default: the paper set-up's, "
+                            "paper_calibrated)")
+    paper.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a field of every run, figures and trials (repeatable)")
+    paper.add_argument("--resume", action="store_true", help="finish the run in --out")
     for name, command in sub.choices.items():
         command.set_defaults(func=commands[name])
     return parser

@@ -8,7 +8,7 @@ import pytest
 from cotransport.diagrams.scenario import ScenarioError, load_scenario
 from cotransport.diagrams.settings import mpc_settings, obstacle_set
 from cotransport.systems.mpc import (FastMpc, MpcDiagnostics, MpcPlanner, ReferencePlanner, SparseMpc, plan_cost,
-                                     plan_violation)
+                                     plan_overlap, plan_violation)
 from cotransport.systems.mpc.system import FALLBACK_BRAKE, FALLBACK_SHIFTED
 from cotransport.systems.mpc.terms import linearisation
 from cotransport.systems.model.object_dynamics import discrete_step
@@ -337,18 +337,23 @@ def test_the_smallest_values_come_in_a_stable_order():
         assert np.array_equal(smallest_indices(values, count), np.argsort(values, kind="stable")[:count])
 
 
-def test_screened_rows_keep_their_coefficients_and_the_others_are_empty():
-    from scipy.sparse import csc_matrix
-    from cotransport.systems.mpc.kernels import screened_csc
+@pytest.mark.parametrize("all_rows", [False, True])
+def test_gathered_rows_keep_their_coefficients_columns_and_bounds(all_rows):
+    from cotransport.systems.mpc.kernels import gather_rows
     rng = np.random.default_rng(8)
     rows = rng.normal(size=(30, 11)) * (rng.uniform(size=(30, 11)) < 0.6)
     lower, upper, kept = rng.normal(size=30) - 5, rng.normal(size=30) + 5, rng.uniform(size=30) < 0.4
-    data, indices, indptr, out_lower, out_upper = screened_csc(rows, lower, upper, kept)
-    dense = csc_matrix((data, indices, indptr), shape=rows.shape).toarray()
-    np.testing.assert_array_equal(dense[kept], rows[kept])
-    assert not dense[~kept].any()
-    np.testing.assert_array_equal(out_lower[kept], lower[kept])
-    assert np.all(np.isneginf(out_lower[~kept])) and np.all(np.isposinf(out_upper[~kept]))
+    columns = np.sort(rng.choice(16, size=11, replace=False))
+    count = 30 if all_rows else int(kept.sum())
+    out, bounds = np.zeros((count + 2, 16)), np.zeros((2, count + 2))
+    assert gather_rows(rows, columns, lower, upper, kept, out, bounds, 2, all_rows) == count + 2
+    placed = np.flatnonzero(kept) + 2 if all_rows else np.arange(2, count + 2)
+    np.testing.assert_array_equal(out[placed][:, columns], rows[kept])
+    np.testing.assert_array_equal(bounds[:, placed], [lower[kept], upper[kept]])
+    assert not np.delete(out[placed], columns, axis=1).any() and not out[:2].any()
+    if all_rows:
+        empty = np.flatnonzero(~kept) + 2
+        assert not out[empty].any() and np.all(np.isneginf(bounds[0, empty])) and np.all(np.isposinf(bounds[1, empty]))
 
 
 def test_a_warm_start_whose_linearisation_overflows_is_refused_not_handed_to_drake(scenario):
@@ -377,3 +382,80 @@ def test_a_warm_start_whose_linearisation_overflows_is_refused_not_handed_to_dra
     u_star = planner.GetOutputPort("u_star").Eval(simulator.get_context())
     assert np.all(np.isfinite(u_star))
     assert MpcDiagnostics(planner.GetOutputPort("diagnostics").Eval(simulator.get_context())).fallback > 0
+
+
+@pytest.fixture(scope="module")
+def panel_approach_states():
+    """The planner's inputs (state, warm start, target, last wrench) where
+    fig4's human, unaware of the robot-known panel, drives the object at it:
+    within 10 cm of it and closing at more than 0.1 m/s, from a closed-loop
+    run of the shipped scene (the bench's run). The states that gave the
+    fast plan its worst overlap with the panel (the QP rotating the object
+    through the kink of its separation)."""
+    from cotransport.studies.bench import sample_planner_inputs
+    from cotransport.systems.model import rotation_matrices_and_partials
+    _, samples, _, _ = sample_planner_inputs("fig4_wall_unknown_to_human", "trust_safe_stop", 3.0)
+    settings = mpc_settings(samples[0][0])
+    hard = []
+    for sample in samples:
+        S = sample[1]
+        gap = -object_box_penetrations(S[None], settings.half_size, settings.boxes[0])[0]
+        R, _ = rotation_matrices_and_partials(S[None, 3:6])
+        if gap < 0.10 and (R[0] @ S[6:9])[1] < -0.1:  # the panel is at y = -0.2, the object at y > -0.2
+            hard.append(sample[1:])
+    assert len(hard) >= 3
+    return settings, hard
+
+
+@pytest.mark.slow
+def test_the_fast_plan_is_within_10_percent_of_snopt_and_1_mm_of_its_overlap_on_hard_states(panel_approach_states):
+    """On those states the fast plan (one QP) against SNOPT's (the nonlinear
+    problem with the boxes' exact separation, the best of its own start and
+    the fast plan's): its true cost at most 1.1 x SNOPT's, its rollout's
+    overlap with the panel at most 1 mm more than SNOPT's (a start too fast
+    to stop before the panel overlaps it whatever the plan: SNOPT's plan
+    shows how much)."""
+    settings, hard = panel_approach_states
+    fast, reference = FastMpc(settings), ReferencePlanner(settings)
+    for S, previous, points, target, u_previous in hard:
+        plan = fast.solve(S, previous, points, target, u_previous)
+        assert plan.success, plan.status
+        rollout = _rollout(settings, S, plan.u)
+        cost = plan_cost(settings, S, plan.u, rollout, points, target)
+        best = None
+        for start in (None, dc.replace(plan, x=rollout)):
+            ref = reference.solve(S, previous, points, target, u_previous, initial_guess=start)
+            assert ref.success, ref.status
+            ref_rollout = _rollout(settings, S, ref.u)
+            ref_cost = plan_cost(settings, S, ref.u, ref_rollout, points, target)
+            if best is None or ref_cost < best[0]:
+                best = (ref_cost, max(0.0, plan_overlap(settings, ref_rollout[1:])))
+        assert cost <= 1.1 * best[0]
+        assert max(0.0, plan_overlap(settings, rollout[1:])) <= best[1] + 1e-3
+
+
+def _rollout(settings, S, u):
+    x = [np.asarray(S, float)]
+    for uk in u:
+        x.append(discrete_step(x[-1], uk, settings.time_step, settings.params))
+    return np.array(x)
+
+
+def test_a_qp_daqp_does_not_finish_is_solved_by_the_sparse_planner(scenario, monkeypatch):
+    """DAQP stopped at its iteration limit (here 1 active-set change, as
+    states deep in a violation take thousands) is no plan: the warm start is
+    dropped and the QP solved again, then the step goes to SparseMpc, whose
+    plan (finite, within the input bounds) is the update's."""
+    from cotransport.systems.mpc import fast as fast_module
+    settings = mpc_settings(scenario)
+    planner = FastMpc(settings)
+    S = scenario.start_state.copy()
+    S[7] = -0.2
+    previous = planner.solve(S)
+    assert previous.success and "then sparse" not in previous.status
+    monkeypatch.setattr(fast_module, "_DAQP_ITERATION_LIMIT", 1)
+    plan = planner.solve(S, previous)
+    assert "then sparse" in plan.status and plan.success, plan.status
+    assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= settings.u_max + 1e-6)
+    sparse = SparseMpc(settings).solve(S, previous)
+    np.testing.assert_allclose(plan.u, sparse.u, atol=1e-9)

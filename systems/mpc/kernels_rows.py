@@ -1,6 +1,8 @@
 """Compiled kernels of the MPC's QP rows (numba, ``cache=True``): the
-obstacle rows against walls and boxes, the speed and tilt rows in the
-condensed inputs, and the screening of rows far from their bounds.
+obstacle rows against walls and boxes and the speed rows on the predicted
+states, their values (for the screening of rows far from their bounds and
+the check of the rows left out), the kept ones projected on the condensed
+inputs into the dense QP, and the rows on the inputs themselves.
 Imported through :mod:`cotransport.systems.mpc.kernels`; ``docs/mpc.md``.
 """
 
@@ -82,18 +84,23 @@ def wall_rows(x_bar, points_O, wall_points, wall_normals, rows, activation, marg
 
 @numba.njit(cache=True)
 def box_rows(x_bar, half, centers, half_sizes, activation, margin):
-    """Box rows of :func:`cotransport.systems.mpc.terms.obstacle_rows`: per
-    stage and box, the separation along the best of the 15 separating axes
-    (:func:`cotransport.systems.model.obstacles.box_separation_and_gradient`, same
-    axis order and ties) >= margin, linearised with the axis held. Returns
-    (a (N, boxes, 12), lb (N, boxes)); boxes farther than ``activation``:
-    a = 0, lb = -inf."""
+    """Box rows of :func:`cotransport.systems.mpc.terms.box_rows` (its numpy
+    reference): per stage and box, the separation along the best of the 15
+    separating axes (same axis order and ties as
+    :func:`cotransport.systems.model.separating_axis_gaps`), held, >=
+    margin, with the two smallest |L·R_j| taken with both signs: four rows
+    per (stage, box). Returns (a (N, 4 boxes, 12), lb (N, 4 boxes)); boxes
+    farther than ``activation``: a = 0, lb = -inf."""
     N, n_boxes = x_bar.shape[0], centers.shape[0]
-    a = np.zeros((N, n_boxes, 12))
-    lb = np.full((N, n_boxes), -np.inf)
+    a = np.zeros((N, 4 * n_boxes, 12))
+    lb = np.full((N, 4 * n_boxes), -np.inf)
     R = np.empty((3, 3))
     dR = np.empty((3, 3, 3))
     axes = np.empty((15, 3))
+    L = np.zeros(3)
+    LR = np.zeros(3)
+    dLR = np.zeros((3, 3))
+    signs = np.zeros(3)
     for k in range(N):
         rotation_and_partials(x_bar[k, 3], x_bar[k, 4], x_bar[k, 5], R, dR)
         for i in range(3):
@@ -108,7 +115,6 @@ def box_rows(x_bar, half, centers, half_sizes, activation, margin):
                 axes[6 + 3 * i + j, 2] = R[0, i] * e[1] - R[1, i] * e[0]
         for box in range(n_boxes):
             best, best_gap = -1, -np.inf
-            L = np.zeros(3)
             for axis in range(15):
                 norm = np.sqrt(axes[axis, 0] ** 2 + axes[axis, 1] ** 2 + axes[axis, 2] ** 2)
                 if norm <= 1e-6:
@@ -126,24 +132,43 @@ def box_rows(x_bar, half, centers, half_sizes, activation, margin):
             if best_gap > activation:
                 continue
             norm = np.sqrt(axes[best, 0] ** 2 + axes[best, 1] ** 2 + axes[best, 2] ** 2)
-            along = 0.0
+            along, box_extent = 0.0, 0.0
             for r in range(3):
                 L[r] = axes[best, r] / norm
                 along += L[r] * (x_bar[k, r] - centers[box, r])
+                box_extent += abs(L[r]) * half_sizes[box, r]
             sigma = np.sign(along)
-            value = 0.0
-            for r in range(3):
-                a[k, box, r] = sigma * L[r]
-                value += sigma * L[r] * x_bar[k, r]
-            for angle in range(3):
-                derivative = 0.0
+            largest = 0
+            for j in range(3):
+                LR[j] = L[0] * R[0, j] + L[1] * R[1, j] + L[2] * R[2, j]
+                for angle in range(3):
+                    dLR[angle, j] = L[0] * dR[angle, 0, j] + L[1] * dR[angle, 1, j] + L[2] * dR[angle, 2, j]
+                if abs(LR[j]) > abs(LR[largest]):
+                    largest = j
+            for row in range(4):
+                flip = 0
                 for j in range(3):
-                    LR = L[0] * R[0, j] + L[1] * R[1, j] + L[2] * R[2, j]
-                    dLR = L[0] * dR[angle, 0, j] + L[1] * dR[angle, 1, j] + L[2] * dR[angle, 2, j]
-                    derivative -= np.sign(LR) * half[j] * dLR
-                a[k, box, 3 + angle] = derivative
-                value += derivative * x_bar[k, 3 + angle]
-            lb[k, box] = margin - best_gap + value
+                    signs[j] = 1.0 if LR[j] >= 0.0 else -1.0
+                    if j != largest:
+                        # the pairs (+, +), (+, -), (-, +), (-, -) of the two smallest
+                        if (flip == 0 and row >= 2) or (flip == 1 and row % 2 == 1):
+                            signs[j] = -signs[j]
+                        flip += 1
+                column = 4 * box + row
+                value = 0.0
+                gap = sigma * along - box_extent
+                for r in range(3):
+                    a[k, column, r] = sigma * L[r]
+                    value += sigma * L[r] * x_bar[k, r]
+                for j in range(3):
+                    gap -= signs[j] * LR[j] * half[j]
+                for angle in range(3):
+                    derivative = 0.0
+                    for j in range(3):
+                        derivative -= signs[j] * half[j] * dLR[angle, j]
+                    a[k, column, 3 + angle] = derivative
+                    value += derivative * x_bar[k, 3 + angle]
+                lb[k, column] = margin - gap + value
     return a, lb
 
 
@@ -174,118 +199,84 @@ def speed_rows(x_bar):
 
 
 @numba.njit(cache=True)
-def project_rows(a, G, h):
-    """Rows a_k' S_k on the condensed states S_k = G[k] U + h[k]: returns
-    (a_k' G[k] (N, R, nu), a_k' h[k] (N, R)), skipping G[k]'s zero columns."""
-    N, R, _ = a.shape
-    nu = G.shape[2]
-    rows = np.zeros((N, R, nu))
-    constant = np.zeros((N, R))
-    for k in range(N):
-        m = 6 * (k + 1)
-        rows[k, :, :m] = np.ascontiguousarray(a[k]) @ np.ascontiguousarray(G[k, :, :m])
-        constant[k] = np.ascontiguousarray(a[k]) @ h[k]
-    return rows, constant
+def state_row_values(stage, coefficients, slack_column, slack_coefficient, x, z):
+    """Rows on the predicted states: c_r' x[stage_r] + sigma_r z[slack_r] for
+    each row r (x: (N, 12) the states S_1..S_N, z the QP's variables)."""
+    m = stage.shape[0]
+    values = np.empty(m)
+    for r in range(m):
+        k = stage[r]
+        value = slack_coefficient[r] * z[slack_column[r]]
+        for i in range(12):
+            value += coefficients[r, i] * x[k, i]
+        values[r] = value
+    return values
 
 
 @numba.njit(cache=True)
-def obstacle_group(a, lb, G, h):
-    """The obstacle rows on the condensed inputs and the shared slack:
-    a_k' (G[k] U + h[k]) + slack >= lb_k. Returns (rows (N R, nu + 1), lower
-    (N R,)); an unused row (lb = -inf) has no slack entry."""
-    N, R, _ = a.shape
-    nu = G.shape[2]
-    projected, constant = project_rows(a, G, h)
-    rows = np.zeros((N * R, nu + 1))
-    lower = np.empty(N * R)
-    for k in range(N):
-        for r in range(R):
-            rows[k * R + r, :nu] = projected[k, r]
-            rows[k * R + r, nu] = 1.0 if np.isfinite(lb[k, r]) else 0.0
-            lower[k * R + r] = lb[k, r] - constant[k, r]
-    return rows, lower
+def gather_state_rows(stage, coefficients, slack_column, slack_coefficient, lower, upper, kept, G, h, out,
+                      out_bounds, offset, all_rows):
+    """The ``kept`` rows on the predicted states, lower <= c' S_k+1 + sigma
+    slack <= upper, on the condensed inputs S_k+1 = G[k] U + h[k]: c' G[k]
+    (only its first 6 (k + 1) columns are not zero) and sigma into the zero
+    rows of ``out`` from row ``offset`` on, the bounds less c' h[k] into
+    ``out_bounds``; with ``all_rows`` as :func:`gather_rows`. Returns the
+    next free row."""
+    for r in range(stage.shape[0]):
+        if kept[r]:
+            k = stage[r]
+            width = 6 * (k + 1)
+            shift = 0.0
+            for i in range(12):
+                c = coefficients[r, i]
+                if c != 0.0:
+                    shift += c * h[k, i]
+                    for j in range(width):
+                        out[offset, j] += c * G[k, i, j]
+            out[offset, slack_column[r]] = slack_coefficient[r]
+            out_bounds[0, offset] = lower[r] - shift
+            out_bounds[1, offset] = upper[r] - shift
+            offset += 1
+        elif all_rows:
+            out_bounds[0, offset] = -np.inf
+            out_bounds[1, offset] = np.inf
+            offset += 1
+    return offset
 
 
 @numba.njit(cache=True)
-def speed_group(J, offset, G, h, limits):
-    """|J_k S_k + offset_k| <= limits + slack per axis on the condensed
-    inputs: rows (12 N, nu + 6) on (U, speed slacks), upper bounds (12 N,)."""
-    N = J.shape[0]
-    nu = G.shape[2]
-    projected, constant = project_rows(J, G, h)
-    rows = np.zeros((12 * N, nu + 6))
-    upper = np.empty(12 * N)
-    for k in range(N):
-        for i in range(6):
-            value = constant[k, i] + offset[k, i]
-            rows[12 * k + i, :nu] = projected[k, i]
-            rows[12 * k + 6 + i, :nu] = -projected[k, i]
-            rows[12 * k + i, nu + i] = -1.0
-            rows[12 * k + 6 + i, nu + i] = -1.0
-            upper[12 * k + i] = limits[i] - value
-            upper[12 * k + 6 + i] = limits[i] + value
-    return rows, upper
-
-
-@numba.njit(cache=True)
-def tilt_group(G, h, max_tilt):
-    """|roll_k|, |pitch_k| <= max_tilt + slack on the condensed inputs: rows
-    (4 N, nu + 2) on (U, tilt slacks), upper bounds (4 N,)."""
-    N = G.shape[0]
-    nu = G.shape[2]
-    rows = np.zeros((4 * N, nu + 2))
-    upper = np.empty(4 * N)
-    for k in range(N):
-        for i in range(2):
-            rows[4 * k + i, :nu] = G[k, 3 + i]
-            rows[4 * k + 2 + i, :nu] = -G[k, 3 + i]
-            rows[4 * k + i, nu + i] = -1.0
-            rows[4 * k + 2 + i, nu + i] = -1.0
-            upper[4 * k + i] = max_tilt - h[k, 3 + i]
-            upper[4 * k + 2 + i] = max_tilt + h[k, 3 + i]
-    return rows, upper
-
-
-@numba.njit(cache=True)
-def rows_near_bounds(rows, z, lower, upper, band):
-    """Which rows' value at z is within ``band`` of a bound or past it."""
-    value = rows @ z
-    return (value > upper - band) | (value < lower + band)
-
-
-@numba.njit(cache=True)
-def violated_rows(rows, z, lower, upper, tolerance):
-    """Which rows z violates by more than ``tolerance``."""
-    value = rows @ z
-    return (value > upper + tolerance) | (value < lower - tolerance)
-
-
-@numba.njit(cache=True)
-def screened_csc(rows, lower, upper, kept):
-    """The kept rows as a compressed sparse column matrix (data, indices,
-    indptr), the others empty and without bounds, and the bounds."""
-    m, n = rows.shape
-    count = 0
-    for i in range(m):
+def gather_rows(rows, columns, lower, upper, kept, out, out_bounds, offset, all_rows):
+    """The ``kept`` rows of ``rows`` (on the variables ``columns``) into the
+    zero rows of ``out`` from row ``offset`` on, their bounds into
+    ``out_bounds`` (2, m); with ``all_rows`` every row takes its place, the
+    ones not kept empty and without bounds. Returns the next free row."""
+    for i in range(rows.shape[0]):
         if kept[i]:
-            for j in range(n):
-                if rows[i, j] != 0.0:
-                    count += 1
-    data = np.empty(count)
-    indices = np.empty(count, dtype=np.int32)
-    indptr = np.zeros(n + 1, dtype=np.int32)
-    position = 0
-    for j in range(n):
-        for i in range(m):
-            if kept[i] and rows[i, j] != 0.0:
-                data[position] = rows[i, j]
-                indices[position] = i
-                position += 1
-        indptr[j + 1] = position
-    out_lower = np.full(m, -np.inf)
-    out_upper = np.full(m, np.inf)
-    for i in range(m):
-        if kept[i]:
-            out_lower[i] = lower[i]
-            out_upper[i] = upper[i]
-    return data, indices, indptr, out_lower, out_upper
+            for j in range(columns.shape[0]):
+                out[offset, columns[j]] = rows[i, j]
+            out_bounds[0, offset] = lower[i]
+            out_bounds[1, offset] = upper[i]
+            offset += 1
+        elif all_rows:
+            out_bounds[0, offset] = -np.inf
+            out_bounds[1, offset] = np.inf
+            offset += 1
+    return offset
+
+
+@numba.njit(cache=True)
+def all_finite(values):
+    """Whether every entry of the 1-D array is finite."""
+    for v in values:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def any_nan(values):
+    """Whether an entry of the 1-D array is NaN."""
+    for v in values:
+        if np.isnan(v):
+            return True
+    return False
