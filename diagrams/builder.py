@@ -31,13 +31,12 @@ wrench on the object: the safety filter's output), ``policy_robot_wrench``
 (``joint_positions``, ``joint_torques``, ``arm_tracking``, ...).
 
 Timing: every controller runs at the ticks t = k Ts but the safety filter,
-which acts at its own period (a whole fraction of Ts) on the state sampled
-at it. The object is continuous (the kinematic arm) or a body of a discrete
-plant (the dynamic arm); the human, sensor, MPC and arm latch their outputs
-at each tick (zero-order holds), the arbiter's policy output is computed
-from held values and so is held too. The simulator integrates a continuous
-object between ticks with the held wrenches (fixed-step Runge-Kutta 3 in
-``simulation.integration_substeps`` steps per tick).
+which acts at its own period (a whole fraction of Ts) on the state there.
+The human, sensor, MPC and arm latch their outputs at each tick (zero-order
+holds), the arbiter's policy output is computed from held values and so is
+held too. The object is stepped with its wrenches held at the fastest
+period (the kinematic arm's DiscreteObjectDynamics) or is a body of a
+discrete plant (the dynamic arm); docs/architecture.md, *Timing*.
 """
 
 from __future__ import annotations
@@ -182,9 +181,9 @@ def _export(builder, systems: dict, arm: ArmPorts, applied, intent) -> None:
 def _draw(builder, scenario, meshcat, systems: dict, arm: ArmPorts, applied, intent) -> None:
     """The Meshcat drawing: the scene and its signals, and the arm's geometry."""
     from cotransport.diagrams.drawing import CotransportDrawing
-    live = scenario.human.model.name == "live"  # a person plays: gauges in the page
+    played = getattr(scenario.human.model, "played_in_page", False)  # a person plays: gauges in the page
     drawing = builder.AddNamedSystem("drawing", CotransportDrawing(meshcat, scenario, scenario.controller.time_step,
-                                                                   gauges=live))
+                                                                   gauges=played))
     arbiter, mpc = systems["arbiter"], systems["mpc"]
     builder.Connect(arm.object_state, drawing.GetInputPort("object_state"))
     builder.Connect(systems["human"].GetOutputPort("human_wrench"), drawing.GetInputPort("human_wrench"))

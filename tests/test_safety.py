@@ -132,12 +132,15 @@ def test_the_kernel_is_the_numpy_reference(scenario):
 def test_the_decisions_named_settings_are_the_kernels_parameters_in_order(scenario):
     """DecideArguments, built once per filter, is splatted positionally into the
     compiled decision: its names are the kernel's parameters after the
-    previous certificate, in order, and the margin it carries is the config's."""
+    previous certificate, and decide_packed's after the net wrench, in order,
+    and the margin it carries is the config's."""
     import inspect
     from cotransport.systems.safety import kernels
     from cotransport.systems.safety.filter import DecideArguments
     parameters = list(inspect.signature(kernels.decide.py_func).parameters)
     assert list(DecideArguments._fields) == parameters[parameters.index("has_previous") + 1:]
+    packed = list(inspect.signature(kernels.decide_packed.py_func).parameters)
+    assert list(DecideArguments._fields) == packed[packed.index("net_wrench") + 1:]
     settings = filter_settings(barrier_settings(scenario))
     assert settings.decide_arguments.margin == scenario.controller.safety_filter.margin_m
     assert settings.decide_arguments is settings.decide_arguments  # built once

@@ -2,54 +2,124 @@
 the object as a free rigid body on which the robot's wrench acts directly
 (the paper's idealisation), and the UR5e following it by inverse kinematics
 (:class:`~cotransport.systems.arm.ur5e.Ur5eArm`), reporting the joint torques the
-wrench would need. Systems: ``object`` (ObjectDynamics) and, unless
-``robot.simulate_arm`` is false, ``ur5e`` (Ur5eArm, on S held at the ticks);
-the safety filter it is given runs after the policy, before both.
+wrench would need. Systems: ``object`` (DiscreteObjectDynamics, stepped at
+the fastest controller's period) and, unless ``robot.simulate_arm`` is
+false, ``ur5e`` (Ur5eArm, on S held at the ticks). The safety filter it is
+given decides in the object's step (its ``FilterStep``, on the state at
+each tick), or, a filter without a step at the object's period, as its own
+system after the policy, before both.
+
+With ``admittance`` set, the robot's wrench acts through the hand-guiding
+admittance a UR5e runs on a bench (docs/arbiter.md, *The bench's loop*):
+the object's model vector gets the controller's virtual mass, inertia and
+damping and its state the wrist reading's low-pass (18 states).
 """
 
 
 import dataclasses as dc
 import typing
 
+import numpy as np
+
 from cotransport.systems.arm.ur5e import Ur5eArm, initial_joint_positions, make_standalone_plant
-from cotransport.systems.interfaces import ArmLimits, ArmPorts, TransportTask
-from cotransport.systems.model import ObjectDynamics
+from cotransport.systems.interfaces import ArmLimits, ArmPorts, FilterPorts, TransportTask
+from cotransport.systems.model import DiscreteObjectDynamics, admittance_model, object_model
+
+
+@dc.dataclass
+class AdmittanceConfig:
+    """``robot.arm: !KinematicArmConfig {admittance: {...}}``: the UR5e's
+    hand-guiding admittance between policy (7) and the object, the loop the
+    paper's robot ran (its policy "has the properties of joint impedance and
+    admittance"). The controller renders ``M_v a = LP(wrist) + u^r - D v``
+    (rotation likewise), the wrist reading low-passed with time constant
+    ``wrist_lowpass_time_constant_s``. Virtual mass and inertia: UR's own
+    admittance example for a UR5e (0.5 x 22.5 kg, 0.5 x 1 kg·m²); its damping
+    (12.5 N·s/m) is for a free hand guiding an empty flange: the damping here
+    is the experimenter's choice that sets the pace (docs/arbiter.md says how
+    it was chosen), rotational damping from the same example (1 N·m·s/rad)."""
+
+    virtual_mass_kg: float = 11.25
+    virtual_inertia_kg_m2: float = 0.5
+    damping_N_s_per_m: float = 400.0
+    rotational_damping_N_m_s_per_rad: float = 1.0
+    wrist_lowpass_time_constant_s: float = 0.01  # a choice: the F/T reading's filter, 16 Hz
+    inertia_compensation: float = 0.0  # the share of the object's inertia the driver removes from the reading
+
+    def problems(self):
+        for name in ("virtual_mass_kg", "virtual_inertia_kg_m2", "wrist_lowpass_time_constant_s"):
+            if not getattr(self, name) > 0:
+                yield name, f"must be > 0, got {getattr(self, name)}"
+        for name in ("damping_N_s_per_m", "rotational_damping_N_m_s_per_rad"):
+            if not getattr(self, name) >= 0:
+                yield name, f"must be >= 0, got {getattr(self, name)}"
+        if not 0.0 <= self.inertia_compensation <= 1.0:
+            yield "inertia_compensation", f"must be in [0, 1], got {self.inertia_compensation}"
+
+    def model(self, params) -> np.ndarray:
+        """The object's model vector (ObjectModel) with this admittance."""
+        return admittance_model(params, self.virtual_mass_kg, (self.virtual_inertia_kg_m2,) * 3,
+                                self.damping_N_s_per_m, self.rotational_damping_N_m_s_per_rad,
+                                self.wrist_lowpass_time_constant_s, self.inertia_compensation)
 
 
 @dc.dataclass
 class KinematicArmConfig:
     """``robot.arm: !KinematicArmConfig {}`` (the default; shorthand
     ``kinematic``): the paper's idealised arm. The robot's wrench acts on the
-    object (:class:`~cotransport.systems.model.object_dynamics.ObjectDynamics`,
-    named ``object``) directly, and :class:`Ur5eArm` (``ur5e``, unless
-    ``robot.simulate_arm`` is false) follows it by inverse kinematics and
-    reports the torques it would need. For the arm as a plant see
+    object (:class:`~cotransport.systems.model.DiscreteObjectDynamics`,
+    equation (1) stepped with the wrenches held, named ``object``) directly,
+    and :class:`Ur5eArm` (``ur5e``, unless ``robot.simulate_arm`` is false)
+    follows it by inverse kinematics and reports the torques it would need.
+    For the arm as a plant see
     :class:`cotransport.systems.arm.dynamic.DynamicArmConfig`."""
 
     name: typing.ClassVar[str] = "kinematic"
+    admittance: AdmittanceConfig | None = None  # None: the robot's wrench acts on the object directly
 
     def problems(self):
         return iter(())
 
     def limits(self, task: TransportTask, capabilities) -> ArmLimits:
-        """U^r wherever the object goes, and no loop of its own."""
-        return ArmLimits()
+        """U^r wherever the object goes, and no loop of its own; with the
+        admittance, a loop the filters do not model."""
+        if self.admittance is None:
+            return ArmLimits()
+        return ArmLimits(unmodelled="the arm's admittance (virtual mass, damping, the wrist's low-pass) is not "
+                                    "the filter's model of the object, equation (1)")
 
     def add_to(self, builder, task: TransportTask, safety) -> ArmPorts:
         """The object and the arm, the filter ``safety`` between the policy
-        and both."""
-        obj = builder.AddNamedSystem("object", ObjectDynamics(task.params, task.start))
-        robot_wrench = (obj.GetInputPort("robot_wrench"),)
+        and both: its step in the object's where it decides at the object's
+        period, else its system."""
+        step = safety.step
+        inside = step is not None and abs(step.period_s - task.step_period_s) <= 1e-12 * task.step_period_s
+        if self.admittance is None:
+            model, start = object_model(task.params), task.start
+        else:
+            # The wrist's reading at rest, the start of its low-pass: the weight.
+            weight = task.params.mass * np.asarray(task.params.gravity_W, float)
+            model, start = self.admittance.model(task.params), np.concatenate([task.start, weight, np.zeros(3)])
+        obj = builder.AddNamedSystem("object", DiscreteObjectDynamics(
+            model, task.step_period_s, start, decision=step if inside else None,
+            max_step_s=task.max_step_s))
         arm, outputs = None, {}
         if task.simulate_arm:
             q0 = initial_joint_positions(task.mount, task.start)
             arm = builder.AddNamedSystem("ur5e", Ur5eArm(make_standalone_plant(task.mount), task.mount,
                                                          task.time_step_s, q0))
-            robot_wrench += (arm.GetInputPort("robot_wrench"),)
             outputs = {"joint_positions": arm.GetOutputPort("joint_positions"),
                        "joint_torques": arm.GetOutputPort("joint_torques"),
                        "arm_tracking": arm.GetOutputPort("tracking")}
-        placed = safety.add_to(builder, obj.GetOutputPort("object_state"), robot_wrench)
+        if inside:
+            placed = FilterPorts(nominal_robot_wrench=(obj.GetInputPort("robot_wrench"),),
+                                 robot_wrench=obj.GetOutputPort("applied_robot_wrench"),
+                                 status=obj.GetOutputPort("status"))
+            if arm is not None:
+                builder.Connect(placed.robot_wrench, arm.GetInputPort("robot_wrench"))
+        else:
+            acted_on = (obj.GetInputPort("robot_wrench"),) + (() if arm is None else (arm.GetInputPort("robot_wrench"),))
+            placed = safety.add_to(builder, obj.GetOutputPort("object_state"), acted_on)
         return ArmPorts(object_state=obj.GetOutputPort("object_state"), human_wrench=obj.GetInputPort("human_wrench"),
                         robot_wrench=placed.nominal_robot_wrench, applied_robot_wrench=placed.robot_wrench,
                         safety_status=placed.status,

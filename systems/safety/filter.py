@@ -409,27 +409,28 @@ class Decision:
     certificate: Certificate | None  # the one enforced (kept for the next period)
 
 
+# The human's wrench of a step that knows none (kernels.decide_packed's ``known``, unread
+# without the net wrench); writable, as every known wrench is: one compiled signature.
+_NO_DISTURBANCE = np.zeros(6)
+
+
 def decide(settings: FilterSettings, S, nominal, previous: Certificate | None) -> Decision:
     """One period of the filter at state S for the policy's wrench ``nominal``
     (see the module doc), given the certificate of the last period."""
-    k = len(settings.geometry.box_centres)
-    if previous is None:
-        prev = (np.zeros((2, 3)), np.eye(3), np.zeros((2, 3)), np.zeros((k, 3)), False)
-    else:
-        prev = (np.array([previous.lower, previous.upper]), previous.R_ref,
-                np.array([previous.phi_lower, previous.phi_upper]), previous.separations, True)
-    wrench, status, box, R_ref, phi, sep, held = kernels.decide(
-        np.asarray(S, float), np.asarray(nominal, float), *prev, *settings.decide_arguments)
-    certificate = Certificate(box[0].copy(), box[1].copy(), R_ref.copy(), phi[0].copy(), phi[1].copy(),
-                              sep.copy()) if held else None
-    return Decision(wrench, status, certificate)
+    boxes = len(settings.geometry.box_centres)
+    memory = pack(previous, boxes)
+    memory.flags.writeable = False  # as a Context's state: one compiled signature to load, not two
+    wrench, status, memory = kernels.decide_packed(np.asarray(S, float), np.asarray(nominal, float), memory,
+                                                   _NO_DISTURBANCE, False, *settings.decide_arguments)
+    return Decision(wrench, status, unpack(memory, boxes))
 
 
 def pack(certificate: Certificate | None, boxes: int) -> np.ndarray:
     """A certificate as the filter's discrete state: [held, lower (3), upper
-    (3), R_ref (9, row-major), phi_lower (3), phi_upper (3), separations (3 k)]."""
+    (3), R_ref (9, row-major), phi_lower (3), phi_upper (3), separations (3 k)]
+    (``kernels.decide_packed`` reads and writes the same)."""
     if certificate is None:
-        out = np.zeros(22 + 3 * boxes)
+        out = np.zeros(kernels.MEMORY_HEAD + 3 * boxes)
         out[7:16] = np.eye(3).ravel()
         return out
     return np.concatenate([[1.0], certificate.lower, certificate.upper, certificate.R_ref.ravel(),
@@ -439,8 +440,9 @@ def pack(certificate: Certificate | None, boxes: int) -> np.ndarray:
 def unpack(x: np.ndarray, boxes: int) -> Certificate | None:
     if x[0] < 0.5:
         return None
+    head = kernels.MEMORY_HEAD
     return Certificate(x[1:4].copy(), x[4:7].copy(), x[7:16].reshape(3, 3).copy(), x[16:19].copy(),
-                       x[19:22].copy(), x[22:22 + 3 * boxes].reshape(boxes, 3).copy())
+                       x[19:22].copy(), x[head:head + 3 * boxes].reshape(boxes, 3).copy())
 
 
 class CertifiedStep:
@@ -457,23 +459,20 @@ class CertifiedStep:
     def __init__(self, settings: FilterSettings, human_max=None, net_wrench: bool = False):
         self.settings = settings
         self.u_h_max = settings.u_h_max if human_max is None else np.asarray(human_max, float)
-        self._net = net_wrench
+        self.period_s = settings.time_step_s
+        self._net = bool(net_wrench)
         self._boxes = len(settings.geometry.box_centres)
 
     def initial_memory(self) -> np.ndarray:
         return pack(None, self._boxes)
 
     def decide(self, S, nominal, memory, disturbance=None) -> tuple:
-        if not self._net:
-            d = decide(self.settings, S, nominal, unpack(memory, self._boxes))
-            return d.wrench, d.status, pack(d.certificate, self._boxes)
-        known = np.zeros(6) if disturbance is None else np.asarray(disturbance, float)
-        nominal = np.where(np.isfinite(nominal), nominal, 0.0)
-        d = decide(self.settings, S, nominal + known, unpack(memory, self._boxes))
-        wrench, status = d.wrench - known, d.status.copy()
-        status[kernels.CORRECTION] = float(np.linalg.norm(wrench[0:3] - nominal[0:3]))
-        status[kernels.ACTIVE] = 1.0 if status[kernels.ACTIVE] > 0.5 or np.any(np.abs(wrench - nominal) > 1e-9) else 0.0
-        return wrench, status, pack(d.certificate, self._boxes)
+        """(u^r, status, memory): :func:`decide`, its certificate packed, in one
+        compiled call (with ``net_wrench``, for the human's wrench
+        ``disturbance`` the arm's loop holds over the period: ``kernels.decide_packed``)."""
+        known = _NO_DISTURBANCE if disturbance is None else np.asarray(disturbance, float)
+        return kernels.decide_packed(np.asarray(S, float), np.asarray(nominal, float), np.asarray(memory, float),
+                                     known, self._net, *self.settings.decide_arguments)
 
 
 class CertifiedFilter:
