@@ -147,6 +147,8 @@ def test_the_guarantee_and_the_arm_s_capability_from_disk_equal_the_computed_one
     assert read.scale == capability.scale and read.joint == capability.joint and read.poses == capability.poses
     assert read.reason == capability.reason and np.array_equal(read.where, capability.where)
     assert all(np.array_equal(a, b) for a, b in zip(read.region, capability.region))
+    # The filter made from it reads its yaw band: an entry without it would let the object turn anywhere.
+    assert read.yaw_band == capability.yaw_band and read.yaw_band is not None and read.at_start == capability.at_start
     moved = load_scenario(shipped_scenario("fig4_wall_unknown_to_human"), **{"robot.arm": "dynamic"})
     moved.obstacles[0].center = [moved.obstacles[0].center[0] + 1e-3] + list(moved.obstacles[0].center[1:])
     misses = store.misses
