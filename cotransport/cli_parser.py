@@ -148,7 +148,7 @@ def build_parser(description: str, commands: dict[str, Callable]) -> argparse.Ar
     paper.add_argument("--workers", type=int, help="local processes for Table II (default: all cores)")
     paper.add_argument("--population", metavar="FILE",
                        help="the population Table II's people are drawn from (default: the paper set-up's, "
-                            "paper_calibrated)")
+                            "paper: ImpedanceHuman people, nothing fitted)")
     paper.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a field of every run, figures and trials (repeatable)")
     paper.add_argument("--resume", action="store_true", help="finish the run in --out")

@@ -17,7 +17,9 @@ preset):
 
 then ``DIR/paper.md`` (every measured number beside the paper's) and
 ``DIR/paper.json``. The set-up is one value, :data:`PAPER_SETUP` (the study's
-base scenario, the fields set on every run, the population, the scenes); the
+base scenario, the fields set on every run, the population, the scenes): by
+default the bench's (:data:`BENCH`: the UR5e's admittance, ImpedanceHuman
+people, T = 100 s; each figure run then sets its person's role); the
 caller's ``overrides`` (``--set``) go on top, on every run.
 
 Resumable: ``DIR/paper_setup.json`` records what was asked; with
