@@ -83,3 +83,19 @@ def test_a_bad_admittance_is_named(field, value):
     apply_overrides(s, {"robot.arm.admittance": {field: value}})
     with pytest.raises(ScenarioError, match=f"robot.arm.admittance.{field}"):
         validate(s, check_reach=False)
+
+
+def test_a_stiff_admittance_a_user_sets_is_stepped_finely_enough_to_stay_accurate():
+    """A 0.5 ms wrist filter and a light, heavily damped virtual body (time
+    constants of 0.25-0.5 ms, against the 2 ms step: RK4 at 2 ms diverges)
+    run in steps of a quarter of a millisecond: finite, the plan's push
+    moving the pair at about u* / D."""
+    s = Scenario()
+    apply_overrides(s, {**configuration_overrides("mpc_only"), **dict(BENCH), "human.model": FOLLOWER,
+                        "simulation.duration_s": 3.0,
+                        "robot.arm.admittance": {"virtual_mass_kg": 0.5, "damping_N_s_per_m": 2000.0,
+                                                 "wrist_lowpass_time_constant_s": 0.0005}})
+    result = simulate(s)
+    assert result.error is None and result.summary["end_reason"] != "diverged"
+    assert np.all(np.isfinite(result.log["y"])) and result.summary["max_speed_m_per_s"] < 0.1
+    assert result.log["y"][-1] < s.start.xyz[1] - 0.01  # it moved toward the target

@@ -56,6 +56,21 @@ class AdmittanceConfig:
         if not 0.0 <= self.inertia_compensation <= 1.0:
             yield "inertia_compensation", f"must be in [0, 1], got {self.inertia_compensation}"
 
+    def fastest_time_constant_s(self, params) -> float:
+        """The loop's fastest time constant for an object of these mass
+        properties, s: the wrist's low-pass, quickened by the object's inertia
+        in its reading (tau M_v / (M_v + (1 - c) m), likewise for rotation),
+        or the virtual body's M_v / D (J_v / D_r). The object's RK4 steps are
+        at most half of it, so that any admittance a user sets stays accurate
+        (RK4 is stable up to about 2.8 time constants a step)."""
+        keep, tau = 1.0 - self.inertia_compensation, self.wrist_lowpass_time_constant_s
+        J = max(params.inertia_diagonal)
+        rates = [(1.0 + keep * params.mass / self.virtual_mass_kg) / tau,
+                 (1.0 + keep * J / self.virtual_inertia_kg_m2) / tau,
+                 self.damping_N_s_per_m / self.virtual_mass_kg,
+                 self.rotational_damping_N_m_s_per_rad / self.virtual_inertia_kg_m2]
+        return 1.0 / max(rates)
+
     def model(self, params) -> np.ndarray:
         """The object's model vector (ObjectModel) with this admittance."""
         return admittance_model(params, self.virtual_mass_kg, (self.virtual_inertia_kg_m2,) * 3,
@@ -95,14 +110,14 @@ class KinematicArmConfig:
         step = safety.step
         inside = step is not None and abs(step.period_s - task.step_period_s) <= 1e-12 * task.step_period_s
         if self.admittance is None:
-            model, start = object_model(task.params), task.start
+            model, start, max_step = object_model(task.params), task.start, task.max_step_s
         else:
             # The wrist's reading at rest, the start of its low-pass: the weight.
             weight = task.params.mass * np.asarray(task.params.gravity_W, float)
             model, start = self.admittance.model(task.params), np.concatenate([task.start, weight, np.zeros(3)])
+            max_step = min(task.max_step_s, self.admittance.fastest_time_constant_s(task.params) / 2.0)
         obj = builder.AddNamedSystem("object", DiscreteObjectDynamics(
-            model, task.step_period_s, start, decision=step if inside else None,
-            max_step_s=task.max_step_s))
+            model, task.step_period_s, start, decision=step if inside else None, max_step_s=max_step))
         arm, outputs = None, {}
         if task.simulate_arm:
             q0 = initial_joint_positions(task.mount, task.start)
