@@ -260,6 +260,16 @@ def _check_filter_task(scenario: Scenario, filename) -> None:
         raise ScenarioError(filename, f"controller.safety_filter.{field}", problem)
 
 
+def _check_arm_task(scenario: Scenario, filename) -> None:
+    """The arm's checks that need the task (the object it holds), if it has any."""
+    task_problems = getattr(scenario.robot.arm, "task_problems", None)
+    if task_problems is None:
+        return
+    from cotransport.diagrams.settings import transport_task
+    for field, problem in task_problems(transport_task(scenario)):
+        raise ScenarioError(filename, f"robot.arm.{field}", problem)
+
+
 def _check_clearances(scenario: Scenario, filename) -> None:
     """The object at the start and the target: outside every obstacle, at least
     the planner's margin away (the planner could not reach it), in the workspace."""
@@ -297,6 +307,7 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
         raise ScenarioError(filename, field, problem)
     _check_poses(scenario, filename)
     _check_filter_period(scenario, filename)
+    _check_arm_task(scenario, filename)
     _check_clearances(scenario, filename)
     _check_filter_task(scenario, filename)
     if check_reach and scenario.robot.simulate_arm:

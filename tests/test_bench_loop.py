@@ -85,17 +85,27 @@ def test_a_bad_admittance_is_named(field, value):
         validate(s, check_reach=False)
 
 
-def test_a_stiff_admittance_a_user_sets_is_stepped_finely_enough_to_stay_accurate():
-    """A 0.5 ms wrist filter and a light, heavily damped virtual body (time
-    constants of 0.25-0.5 ms, against the 2 ms step: RK4 at 2 ms diverges)
-    run in steps of a quarter of a millisecond: finite, the plan's push
-    moving the pair at about u* / D."""
+def _with_admittance(admittance: dict, **fields) -> Scenario:
     s = Scenario()
     apply_overrides(s, {**configuration_overrides("mpc_only"), **dict(BENCH), "human.model": FOLLOWER,
-                        "simulation.duration_s": 3.0,
-                        "robot.arm.admittance": {"virtual_mass_kg": 0.5, "damping_N_s_per_m": 2000.0,
-                                                 "wrist_lowpass_time_constant_s": 0.0005}})
-    result = simulate(s)
-    assert result.error is None and result.summary["end_reason"] != "diverged"
-    assert np.all(np.isfinite(result.log["y"])) and result.summary["max_speed_m_per_s"] < 0.1
-    assert result.log["y"][-1] < s.start.xyz[1] - 0.01  # it moved toward the target
+                        "simulation.duration_s": 3.0, "robot.arm.admittance": admittance, **fields})
+    return s
+
+
+def test_an_admittance_faster_than_the_ur5es_loop_is_refused_at_load():
+    from cotransport.diagrams.scenario import validate
+    # 0.5 kg under a 10 kg object's inertial reading: the low-pass closes in under half a millisecond.
+    with pytest.raises(ScenarioError, match="robot.arm.admittance.*500 Hz"):
+        validate(_with_admittance({"virtual_mass_kg": 0.5}), check_reach=False)
+    validate(_with_admittance({}), check_reach=False)  # the defaults: 5.3 ms
+
+
+def test_an_admittance_near_the_loops_limit_is_stepped_finely_enough_to_stay_accurate():
+    """At a 2.6 ms time constant the object's steps shrink to half of it:
+    the run agrees with one stepped four times finer."""
+    stiff = {"virtual_mass_kg": 3.5, "wrist_lowpass_time_constant_s": 0.01}
+    coarse = simulate(_with_admittance(stiff))
+    fine = simulate(_with_admittance(stiff, **{"simulation.integration_substeps": 4}))
+    assert coarse.error is None and coarse.log["y"][-1] < 0.45 - 0.01  # it moved
+    for axis in ("x", "y", "z"):
+        np.testing.assert_allclose(coarse.log[axis], fine.log[axis], atol=1e-5)

@@ -26,6 +26,9 @@ from cotransport.systems.interfaces import ArmLimits, ArmPorts, FilterPorts, Tra
 from cotransport.systems.model import DiscreteObjectDynamics, admittance_model, object_model
 
 
+UR5E_LOOP_PERIOD_S = 0.002  # the e-Series controller's period (500 Hz, URScript manual)
+
+
 @dc.dataclass
 class AdmittanceConfig:
     """``robot.arm: !KinematicArmConfig {admittance: {...}}``: the UR5e's
@@ -94,6 +97,17 @@ class KinematicArmConfig:
 
     def problems(self):
         return iter(())
+
+    def task_problems(self, task: TransportTask):
+        """(field, problem) of an admittance the UR5e could not render for
+        this object: a time constant shorter than its controller's period."""
+        if self.admittance is not None:
+            fastest = self.admittance.fastest_time_constant_s(task.params)
+            if fastest < UR5E_LOOP_PERIOD_S:
+                yield "admittance", (f"its fastest time constant is {1000 * fastest:.2f} ms (the wrist's low-pass with "
+                                     f"the object's inertia in its reading, or M_v / D), shorter than the UR5e's "
+                                     f"control period ({1000 * UR5E_LOOP_PERIOD_S:.0f} ms, 500 Hz): raise "
+                                     f"virtual_mass_kg or wrist_lowpass_time_constant_s, or lower the damping")
 
     def limits(self, task: TransportTask, capabilities) -> ArmLimits:
         """U^r wherever the object goes, and no loop of its own; with the
