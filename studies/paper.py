@@ -96,14 +96,25 @@ class PaperSetup:
 PAPER_SETUP = PaperSetup()
 
 
+def then(*layers) -> dict:
+    """The fields of ``layers`` applied in order as one ordered dict: a key a
+    later layer sets again moves to that layer's place (a dict merge would
+    keep it where it first came, before fields it should follow)."""
+    out = {}
+    for layer in layers:
+        for key, value in dict(layer or {}).items():
+            out.pop(key, None)
+            out[key] = value
+    return out
+
+
 def figure_scenario(run: FigureRun, overrides: dict, caller: dict | None = None) -> Scenario:
     """A figure run's scenario: its file, its configuration, the set-up's
     ``overrides``, the run's own, then the caller's."""
     path = Path(run.scenario)
     if not path.exists():
         path = shipped_scenario(run.scenario)
-    return load_scenario(path, **{**configuration_overrides(run.configuration), **overrides, **dict(run.overrides),
-                                  **dict(caller or {})})
+    return load_scenario(path, **then(configuration_overrides(run.configuration), overrides, run.overrides, caller))
 
 
 def _toward(scenario, log: dict, who: str) -> np.ndarray | None:
@@ -157,7 +168,7 @@ def timeline(result) -> dict:
 def setup_record(setup: PaperSetup, trials: int, seed: int, population: Population, overrides: dict) -> dict:
     """What ``paper_setup.json`` holds: a resumed run must ask for the same."""
     return {"trials": trials, "seed": seed, "scenes": setup.scenes, "columns": list(setup.columns),
-            "base": setup.base, "overrides": overrides,
+            "base": setup.base, "overrides": [[key, value] for key, value in overrides.items()],  # in order
             "population": {"name": population.name, "digest": population.digest()},
             "figures": [dc.asdict(f) for f in setup.figures]}
 
@@ -197,7 +208,7 @@ def run_paper(out_dir, trials: int = 100, seed: int = 0, population=None, overri
     """The paper's experiment (see the module doc); returns paper.json's content."""
     out = Path(out_dir)
     population = population if isinstance(population, Population) else load_population(population or setup.population)
-    merged = {**dict(setup.overrides), **dict(overrides or {})}
+    merged = then(setup.overrides, overrides)
     for key in ("controller.policy", "controller.safety_filter"):
         if key in merged:
             raise ValueError(f"--set {key}: each run's configuration sets it (the paper's literal controller); "

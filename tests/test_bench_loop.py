@@ -97,11 +97,16 @@ def test_an_admittance_faster_than_the_ur5es_loop_is_refused_at_load():
     # 0.5 kg under a 10 kg object's inertial reading: the low-pass closes in under half a millisecond.
     with pytest.raises(ScenarioError, match="robot.arm.admittance.*500 Hz"):
         validate(_with_admittance({"virtual_mass_kg": 0.5}), check_reach=False)
-    validate(_with_admittance({}), check_reach=False)  # the defaults: 5.3 ms
+    # Each rate alone 2 ms or slower, the coupled loop's fastest mode 1.06 ms (a red team's case).
+    with pytest.raises(ScenarioError, match="robot.arm.admittance"):
+        validate(_with_admittance({"virtual_mass_kg": 1.0, "damping_N_s_per_m": 480.0,
+                                   "wrist_lowpass_time_constant_s": 0.0226, "virtual_inertia_kg_m2": 0.05,
+                                   "rotational_damping_N_m_s_per_rad": 20.0}), check_reach=False)
+    validate(_with_admittance({}), check_reach=False)  # the defaults: 4.8 ms
 
 
 def test_an_admittance_near_the_loops_limit_is_stepped_finely_enough_to_stay_accurate():
-    """At a 2.6 ms time constant the object's steps shrink to half of it:
+    """At a 2.1 ms time constant the object's steps shrink to half of it:
     the run agrees with one stepped four times finer."""
     stiff = {"virtual_mass_kg": 3.5, "wrist_lowpass_time_constant_s": 0.01}
     coarse = simulate(_with_admittance(stiff))
@@ -109,3 +114,11 @@ def test_an_admittance_near_the_loops_limit_is_stepped_finely_enough_to_stay_acc
     assert coarse.error is None and coarse.log["y"][-1] < 0.45 - 0.01  # it moved
     for axis in ("x", "y", "z"):
         np.testing.assert_allclose(coarse.log[axis], fine.log[axis], atol=1e-5)
+
+
+def test_a_hand_period_too_short_to_simulate_is_refused():
+    from cotransport.diagrams.scenario import validate
+    s = bench("mpc_only", [])
+    apply_overrides(s, {"human.model.hand_period_s": 1e-9})
+    with pytest.raises(ScenarioError, match="human.model.hand_period_s"):
+        validate(s, check_reach=False)

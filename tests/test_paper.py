@@ -68,7 +68,8 @@ def test_a_tiny_run_writes_the_figures_the_study_and_both_sides_of_every_number(
     assert f"nearest at {near['time_s']:.2f} s" in text and f"α = {near['alpha']:.2f} there" in text
     for claim in report["claims"]:
         assert f"| {claim['paper']} | {claim['measured']} |" in text
-    assert report["setup"]["overrides"] == {**dict(PAPER_SETUP.overrides), "simulation.duration_s": "1.5"}
+    assert report["setup"]["overrides"] == json.loads(json.dumps(
+        [*[[k, v] for k, v in PAPER_SETUP.overrides if k != "simulation.duration_s"], ["simulation.duration_s", "1.5"]]))
 
     # Resumable: without --resume it refuses; with it nothing finished is run again.
     capsys.readouterr()
@@ -79,3 +80,14 @@ def test_a_tiny_run_writes_the_figures_the_study_and_both_sides_of_every_number(
     with (out / "table_ii" / "results.csv").open() as f:
         assert len(list(csv.DictReader(f))) == 2
     assert main([*args[:-2], "--trials", "2", "--out", str(out), "--resume"]) == 2  # another study in that folder
+
+
+def test_the_callers_fields_follow_the_set_ups_in_the_order_given():
+    from cotransport.studies.paper import then
+    caller = {"robot.arm": "kinematic", "robot.arm.admittance": {"damping_N_s_per_m": 200.0}}
+    scenario = figure_scenario(FIGURES[0], dict(PAPER_SETUP.overrides), caller)
+    assert scenario.robot.arm.admittance.damping_N_s_per_m == 200.0  # not dropped by the section set after it
+    scenario = figure_scenario(FIGURES[0], dict(PAPER_SETUP.overrides),
+                               {"human.model.leadership": 0.3, "human.model": "impedance"})
+    assert scenario.human.model.leadership == 0.0  # the later whole section resets it, as --set in order does
+    assert list(then({"a": 1, "b": 2}, {"a": 3})) == ["b", "a"]

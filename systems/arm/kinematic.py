@@ -61,18 +61,20 @@ class AdmittanceConfig:
 
     def fastest_time_constant_s(self, params) -> float:
         """The loop's fastest time constant for an object of these mass
-        properties, s: the wrist's low-pass, quickened by the object's inertia
-        in its reading (tau M_v / (M_v + (1 - c) m), likewise for rotation),
-        or the virtual body's M_v / D (J_v / D_r). The object's RK4 steps are
-        at most half of it, so that any admittance a user sets stays accurate
+        properties, s: 1 / the largest eigenvalue modulus of the linear
+        (velocity, low-passed reading) loop, for translation
+        [[-D/M_v, 1/M_v], [k m D/(M_v tau), -(1 + k m/M_v)/tau]] (k = 1 - c)
+        and rotation likewise (J, J_v, D_r). The object's RK4 steps are at
+        most half of it, so that any admittance a user sets stays accurate
         (RK4 is stable up to about 2.8 time constants a step)."""
         keep, tau = 1.0 - self.inertia_compensation, self.wrist_lowpass_time_constant_s
-        J = max(params.inertia_diagonal)
-        rates = [(1.0 + keep * params.mass / self.virtual_mass_kg) / tau,
-                 (1.0 + keep * J / self.virtual_inertia_kg_m2) / tau,
-                 self.damping_N_s_per_m / self.virtual_mass_kg,
-                 self.rotational_damping_N_m_s_per_rad / self.virtual_inertia_kg_m2]
-        return 1.0 / max(rates)
+        loops = [(params.mass, self.virtual_mass_kg, self.damping_N_s_per_m)]
+        loops += [(J, self.virtual_inertia_kg_m2, self.rotational_damping_N_m_s_per_rad) for J in params.inertia_diagonal]
+        fastest = 0.0
+        for m, M, D in loops:
+            A = np.array([[-D / M, 1.0 / M], [keep * m * D / (M * tau), -(1.0 + keep * m / M) / tau]])
+            fastest = max(fastest, float(np.max(np.abs(np.linalg.eigvals(A)))))
+        return 1.0 / fastest
 
     def model(self, params) -> np.ndarray:
         """The object's model vector (ObjectModel) with this admittance."""
@@ -104,8 +106,9 @@ class KinematicArmConfig:
         if self.admittance is not None:
             fastest = self.admittance.fastest_time_constant_s(task.params)
             if fastest < UR5E_LOOP_PERIOD_S:
-                yield "admittance", (f"its fastest time constant is {1000 * fastest:.2f} ms (the wrist's low-pass with "
-                                     f"the object's inertia in its reading, or M_v / D), shorter than the UR5e's "
+                yield "admittance", (f"its fastest time constant is {1000 * fastest:.3g} ms for this object "
+                                     f"({task.params.mass:g} kg; the loop of the wrist's low-pass, the object's "
+                                     f"inertia in its reading and M_v, D), shorter than the UR5e's "
                                      f"control period ({1000 * UR5E_LOOP_PERIOD_S:.0f} ms, 500 Hz): raise "
                                      f"virtual_mass_kg or wrist_lowpass_time_constant_s, or lower the damping")
 

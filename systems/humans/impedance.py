@@ -58,6 +58,9 @@ _STILL_M_PER_S = 0.005  # slower than this the object is at rest, for replanning
 _IN_WAY_CLEARANCE_M = 0.03
 
 
+MIN_HAND_PERIOD_S = 1e-4  # 10 kHz: far faster than a hand, and a run of T = 100 s stays at 1e6 steps
+
+
 @dc.dataclass
 class ImpedanceHumanConfig:
     """``human.model: !ImpedanceHumanConfig {...}`` (shorthand ``impedance``):
@@ -119,7 +122,9 @@ class ImpedanceHumanConfig:
         return self.react_distance_m
 
     def problems(self):
-        for key in ("hand_period_s", "plan_speed_m_per_s", "stiffness_N_per_m", "ttc_react_s", "release_distance_m",
+        if not self.hand_period_s >= MIN_HAND_PERIOD_S:
+            yield "hand_period_s", f"must be >= {MIN_HAND_PERIOD_S} s (the object steps this often), got {self.hand_period_s}"
+        for key in ("plan_speed_m_per_s", "stiffness_N_per_m", "ttc_react_s", "release_distance_m",
                     "fatigue_time_constant_s", "effort_time_constant_s", "effort_rate_N_per_s", "effort_relax_s"):
             if not getattr(self, key) > 0:
                 yield key, f"must be > 0, got {getattr(self, key)}"
