@@ -253,21 +253,18 @@ def _check_filter_period(scenario: Scenario, filename) -> None:
              f"its period ({period} s) must divide controller.time_step ({Ts} s) into whole periods")
 
 
-def _check_filter_task(scenario: Scenario, filename) -> None:
-    """The safety filter's checks that need the task (U^r, U^h, the object)."""
+def _check_task_problems(scenario: Scenario, filename) -> None:
+    """The variants' checks that need the task (U^r, U^h, the object): the
+    safety filter's, and the arm's where it has them."""
     from cotransport.diagrams.settings import transport_task
-    for field, problem in scenario.controller.safety_filter.task_problems(transport_task(scenario)):
-        raise ScenarioError(filename, f"controller.safety_filter.{field}", problem)
-
-
-def _check_arm_task(scenario: Scenario, filename) -> None:
-    """The arm's checks that need the task (the object it holds), if it has any."""
-    task_problems = getattr(scenario.robot.arm, "task_problems", None)
-    if task_problems is None:
+    sections = (("controller.safety_filter", scenario.controller.safety_filter), ("robot.arm", scenario.robot.arm))
+    checks = [(path, getattr(variant, "task_problems", None)) for path, variant in sections]
+    if not any(check for _, check in checks):
         return
-    from cotransport.diagrams.settings import transport_task
-    for field, problem in task_problems(transport_task(scenario)):
-        raise ScenarioError(filename, f"robot.arm.{field}", problem)
+    task = transport_task(scenario)
+    for path, check in checks:
+        for field, problem in (check(task) if check else ()):
+            raise ScenarioError(filename, f"{path}.{field}", problem)
 
 
 def _check_clearances(scenario: Scenario, filename) -> None:
@@ -307,9 +304,8 @@ def validate(scenario: Scenario, filename="<scenario>", check_reach: bool = True
         raise ScenarioError(filename, field, problem)
     _check_poses(scenario, filename)
     _check_filter_period(scenario, filename)
-    _check_arm_task(scenario, filename)
     _check_clearances(scenario, filename)
-    _check_filter_task(scenario, filename)
+    _check_task_problems(scenario, filename)
     if check_reach and scenario.robot.simulate_arm:
         _check_reach(scenario, filename)
 

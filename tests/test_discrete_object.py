@@ -310,24 +310,24 @@ def test_reset_to_a_later_time_starts_the_clock_there():
     np.testing.assert_allclose(obj.GetOutputPort("object_state").Eval(context), np.ones(12) * 0.1)
 
 
+def _state_one_step_on(S):
+    """The object's output a step after starting at S, with no wrench."""
+    obj = DiscreteObjectDynamics(object_model(PARAMS), H, S)
+    context = obj.CreateDefaultContext()
+    obj.GetInputPort("human_wrench").FixValue(context, np.zeros(6))
+    obj.GetInputPort("robot_wrench").FixValue(context, np.zeros(6))
+    context.SetTime(H)
+    return obj.GetOutputPort("object_state").Eval(context)
+
+
 def test_a_singular_attitude_stops_the_run_with_a_clear_error():
     S = np.zeros(12)
     S[4] = np.pi / 2 - 1e-3
-    obj = DiscreteObjectDynamics(object_model(PARAMS), H, S)
-    context = obj.CreateDefaultContext()
-    obj.GetInputPort("human_wrench").FixValue(context, np.zeros(6))
-    obj.GetInputPort("robot_wrench").FixValue(context, np.zeros(6))
-    context.SetTime(H)
     with pytest.raises(EulerSingularityError, match="singular"):
-        obj.GetOutputPort("object_state").Eval(context)
+        _state_one_step_on(S)
     S[4] = np.nan
-    obj = DiscreteObjectDynamics(object_model(PARAMS), H, S)
-    context = obj.CreateDefaultContext()
-    obj.GetInputPort("human_wrench").FixValue(context, np.zeros(6))
-    obj.GetInputPort("robot_wrench").FixValue(context, np.zeros(6))
-    context.SetTime(H)
     with pytest.raises(FloatingPointError, match="diverged"):
-        obj.GetOutputPort("object_state").Eval(context)
+        _state_one_step_on(S)
 
 
 @pytest.mark.parametrize("lowpass_s", [0.0, 0.01])
