@@ -300,9 +300,11 @@ def _calibrate(args) -> int:
     rungs = _seeds(args.rungs, "--rungs")
     _check_execution(args)
     _population(args.population)  # a bad file fails here, with its own message
+    from cotransport.studies.paper import PAPER_SETUP
     spec = CalibrationSpec(population=args.population, seeds=tuple(seeds), rungs=tuple(rungs),
                            evaluations=args.evaluations, scenes=args.scenes, configuration=args.configuration,
-                           duration_s=args.duration, name=args.name)
+                           duration_s=args.duration, name=args.name,
+                           overrides=PAPER_SETUP.overrides if args.setup == "paper" else ())
     try:
         report = run_calibration(spec, args.out, resume=args.resume, workers=args.workers, executor=args.executor,
                                  scheduler=args.scheduler, progress=sys.stderr.isatty(), predict_seeds=predict)

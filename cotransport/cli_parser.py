@@ -72,9 +72,12 @@ def build_parser(description: str, commands: dict[str, Callable]) -> argparse.Ar
                             "e.g. default, paper_calibrated)")
     calibrate = sub.add_parser("calibrate", help="fit a human population to one column of the paper's Table II "
                                                  "(mpc_only), then predict the other")
-    calibrate.add_argument("--population", default="default",
+    calibrate.add_argument("--population", default="paper",
                            help="the population whose fit: entries (at most 3, one a target) are varied "
                                 "(a file or a shipped name)")
+    calibrate.add_argument("--setup", default="paper", choices=("paper", "none"),
+                           help="the set-up every trial runs in: paper, cotransport paper's (the UR5e's admittance, "
+                                "T = 100 s); none, the scenario's defaults")
     calibrate.add_argument("--configuration", default="mpc_only",
                            help="the column fitted: mpc_only (the other, trust_safe_stop, is predicted) or trust_safe_stop")
     calibrate.add_argument("--seeds", default="1000,1001", help="calibration seeds")

@@ -48,11 +48,11 @@ from pathlib import Path
 import numpy as np
 import optuna
 
-from cotransport.diagrams.scenario import save_scenario
+from cotransport.diagrams.scenario import apply_overrides, save_scenario
 from cotransport.studies.engine import Executor, executor_for, read_rows
 from cotransport.studies.plots import pyplot, save_figure
 from cotransport.studies.population import (Population, apply_human, draw_human, load_population, population_path,
-                                            save_population)
+                                            save_population, split_for_draws)
 from cotransport.studies.random_scenarios import DrawnScenes
 from cotransport.studies.study import RESULT_COLUMNS, StudyTrial, run_study_trials
 from cotransport.studies.table import (PAPER_TABLE_II, against_paper, against_paper_markdown, make_table,
@@ -79,6 +79,7 @@ class CalibrationSpec:
     duration_s: float | None = None
     sampler_seed: int = 0
     name: str = "paper_calibrated"  # of the fitted population
+    overrides: tuple = ()  # (field, value) pairs every trial runs with, in order: the set-up (cotransport paper's)
 
     def problems(self):
         if self.configuration not in PAPER_TABLE_II:
@@ -142,12 +143,15 @@ class Measuring:
 
 
 def measure(population: Population, seeds, trials: int, configurations, out_dir, measuring: Measuring,
-            scenes: str = "paper", duration_s=None, label="measure", at_least: int = 0) -> dict:
+            scenes: str = "paper", duration_s=None, label="measure", at_least: int = 0, overrides=()) -> dict:
     """Each configuration's table on the first ``trials`` scenes of each seed,
-    with the population's people: {seed: make_table(...)}. The scenes are the
-    seed's whatever the population (each person is drawn with the trial's
-    seed); trials already in a seed's results.csv are not rerun."""
+    with the population's people, every trial with ``overrides`` ((field,
+    value) pairs, split around the draws as a study does):
+    {seed: make_table(...)}. The scenes are the seed's whatever the
+    population (each person is drawn with the trial's seed); trials already
+    in a seed's results.csv are not rerun."""
     out = Path(out_dir)
+    before, after = split_for_draws(dict(overrides), population, "the set-up's")
     jobs, names = [], {}
     columns = RESULT_COLUMNS + tuple(population.fields)
     for seed in seeds:
@@ -163,10 +167,12 @@ def measure(population: Population, seeds, trials: int, configurations, out_dir,
             if not todo:
                 continue
             person = copy.deepcopy(scene)
+            apply_overrides(person, before)
             apply_human(person, draw_human(population, person.simulation.seed))
             save_scenario(person, path)
-            jobs += [(results, StudyTrial(str(path), c, duration_s, record_fields=tuple(population.fields),
-                                          loaded=person)) for c in todo]
+            jobs += [(results, StudyTrial(str(path), c, duration_s, overrides=after,
+                                          record_fields=tuple(population.fields), loaded=person))
+                     for c in todo]
     run_study_trials(measuring.executor, jobs, measuring.progress, label)
     tables = {}
     for seed in seeds:
@@ -235,6 +241,7 @@ def run_calibration(spec: CalibrationSpec, out_dir, resume: bool = False, worker
     out.mkdir(parents=True, exist_ok=True)
     spec_path = out / "calibration_spec.json"
     spec_json = {**dc.asdict(spec), "seeds": list(spec.seeds), "rungs": list(spec.rungs),
+                 "overrides": json.loads(json.dumps([[k, v] for k, v in spec.overrides])),
                  "population_digest": population.digest(), "space": [list(s) for s in space]}
     if spec_path.exists():
         if not resume:
@@ -296,7 +303,7 @@ def _search(study, spec: CalibrationSpec, population: Population, space: list, t
         for rung in spec.rungs:
             tables = measure(fitted, spec.seeds, rung, [spec.configuration], folder, measuring, spec.scenes,
                              spec.duration_s, label=f"candidate {trial.number}, {rung} trials a seed",
-                             at_least=spec.rungs[-1])
+                             at_least=spec.rungs[-1], overrides=spec.overrides)
             value = _mean_loss(tables, spec.configuration, target)
             trial.set_user_attr(f"rung_{rung}", {"loss": value, "seeds": _summary(tables, spec.configuration)})
             trial.report(value, step=rung)
@@ -366,7 +373,7 @@ def predict(population: Population, seeds, spec: CalibrationSpec, out_dir, measu
     for each of the paper's columns (the fitted one and the predicted), every
     row as it comes out beside the paper's value (:func:`against_paper`)."""
     tables = measure(population, seeds, spec.rungs[-1], PREDICTED, out_dir, measuring, spec.scenes, spec.duration_s,
-                     label="prediction")
+                     label="prediction", overrides=spec.overrides)
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     result = {"prediction_seeds": list(seeds), "calibration_seeds": list(spec.seeds), "trials_per_seed": spec.rungs[-1],
               "fitted_configuration": spec.configuration,

@@ -345,9 +345,55 @@ def draw_human(population: Population, seed: int) -> dict:
     return human
 
 
+def _model_kind(model) -> type:
+    scenario = Scenario()
+    apply_overrides(scenario, {"human.model": model})
+    return type(scenario.human.model)
+
+
 def apply_human(scenario, human: dict) -> None:
-    """Set the drawn fields on a scenario (through the same checks as ``--set``)."""
-    apply_overrides(scenario, dict(human))
+    """Set the drawn fields on a scenario (through the same checks as ``--set``).
+    The population's model (``human.model``) replaces the scenario's only if
+    that is of another kind: a scenario already of the model's kind keeps the
+    fields the population does not draw (``human.model.hand_period_s``, say)."""
+    human = dict(human)
+    if "human.model" in human and isinstance(scenario.human.model, _model_kind(human["human.model"])):
+        del human["human.model"]
+    apply_overrides(scenario, human)
+
+
+def split_for_draws(overrides: dict, population: Population | None, where: str = "--set") -> tuple:
+    """(before the draws, after them): ``overrides`` a study sets on every
+    trial, split so that none replaces what the population draws. One at or
+    above a drawn field (``human.model`` while ``human.model.leadership`` is
+    drawn) would put a fresh default person in every trial; it is set on the
+    scene before the person is drawn instead. The others (a drawn field
+    itself included: it then fixes that field for every trial) go after.
+    ValueError (naming ``where`` and the field) for a ``human.model`` of
+    another kind than the population's, which the draws would replace."""
+    overrides = dict(overrides or {})
+    if population is None:
+        return {}, overrides
+    drawn = list(population.fields) + ([] if population.model is None else ["human.model"])
+    before = {k: v for k, v in overrides.items()
+              if any(f.startswith(k + ".") or (f == k == "human.model") for f in drawn)}
+    if population.model is not None and "human.model" in before:
+        scene = Scenario()
+        apply_overrides(scene, {"human.model": before["human.model"]})
+        if not isinstance(scene.human.model, _model_kind(population.model)):
+            raise ValueError(f"{where} human.model: the population {population.name} draws its people as the "
+                             f"{population.model} model, and this sets another "
+                             f"({type(scene.human.model).__name__}); set that model's fields "
+                             f"(human.model.FIELD) or use another population")
+    if before:  # the people must be drawable on the scene these make
+        scene = Scenario()
+        apply_overrides(scene, before)
+        try:
+            apply_human(scene, draw_human(population, 0))
+        except ScenarioError as e:
+            raise ValueError(f"{where} {', '.join(before)}: the population {population.name}'s people do not fit "
+                             f"the human these set ({e.field}: {e.problem})") from None
+    return before, {k: v for k, v in overrides.items() if k not in before}
 
 
 def field_value(scenario, field: str):

@@ -46,7 +46,7 @@ from cotransport.diagrams.scenario import Scenario, apply_overrides, load_scenar
 from cotransport.studies.configurations import configuration_overrides
 from cotransport.studies.engine import Executor, append_row, executor_for, read_rows
 from cotransport.studies.plots import plot_study
-from cotransport.studies.population import Population, field_value, load_population
+from cotransport.studies.population import Population, field_value, load_population, split_for_draws
 from cotransport.studies.random_scenarios import draw_scenarios
 from cotransport.studies.table import append_collisions, make_table, start_collisions, table_markdown
 
@@ -176,12 +176,17 @@ def run_study(trials: int, seed: int, policies, out_dir, resume: bool = False, e
                              f"--trials, --seed, --scenes, --population and --set")
     elif results_csv.exists() and not resume:
         raise ValueError(f"{results_csv} exists: pass --resume to finish that study, or choose another --out")
+    # An override at or above what the population draws goes on the scenes before the
+    # people are drawn (on every trial after them it would replace each drawn person).
+    before, after = split_for_draws(overrides, population)
+    drawn_on = Scenario() if base is None else load_scenario(base, check_reach=False)
+    apply_overrides(drawn_on, before)
     _, rejected, paths = draw_scenarios(trials, seed, scenario_dir, scenes=scenes, options=scene_options,
-                                        population=population, base=None if base is None else load_scenario(base))
+                                        population=population, base=drawn_on)
     meta["rejected_draws"] = rejected
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     done = {(r["trial"], r["policy"]) for r in read_rows(results_csv)}
-    jobs = [(results_csv, StudyTrial(str(p), policy, duration_s, simulate_arm, overrides, tuple(fields)))
+    jobs = [(results_csv, StudyTrial(str(p), policy, duration_s, simulate_arm, after, tuple(fields)))
             for p in paths for policy in policies if (p.stem, policy) not in done]
     start = time.perf_counter()
     with executor_for(executor, workers, scheduler, client) as pool:

@@ -1,11 +1,13 @@
 """The calibration, shrunken: 2 parameters, 4 evaluations, 4 trials; it runs, writes its files and resumes."""
 
+import csv
 import dataclasses as dc
 import json
 
 import pytest
 
 from cotransport.cli import main
+from cotransport.diagrams.scenario import load_scenario
 from cotransport.studies.calibrate import (METRICS, TOLERANCES, CalibrationSpec, fit_space, loss, range_checks,
                                            run_calibration)
 from cotransport.studies.population import load_population
@@ -149,3 +151,24 @@ def test_a_tiny_calibration_writes_a_population_that_loads_and_predicts_the_othe
     for words in ("trust_safe_stop (predicted)", "| miss |", "Failures by kind", "Paired differences",
                   "trust_safe_stop - mpc_only"):
         assert words in text
+
+
+@pytest.mark.slow
+def test_a_calibration_in_the_papers_set_up_runs_the_people_it_draws(tmp_path):
+    from cotransport.studies.calibrate import Measuring, measure
+    from cotransport.studies.engine import executor_for
+    from cotransport.studies.paper import PAPER_SETUP
+    from cotransport.studies.population import draw_human, field_value
+    population = load_population("paper")
+    with executor_for("local", 1) as pool:
+        measure(population, (6,), 2, ["mpc_only"], tmp_path, Measuring(pool), duration_s=0.2,
+                overrides=PAPER_SETUP.overrides)
+    with (tmp_path / "seed_6" / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and len({r["human.model.leadership"] for r in rows}) == 2
+    for row in rows:
+        scenario = load_scenario(row["scenario_file"], check_reach=False)
+        drawn = draw_human(population, scenario.simulation.seed)
+        for field in population.fields:
+            assert float(row[field]) == pytest.approx(drawn[field], rel=1e-12)
+            assert field_value(scenario, field) == pytest.approx(drawn[field], rel=1e-12)

@@ -148,3 +148,43 @@ def test_the_scene_options_change_only_what_they_decide():
     assert half.start == every.start and half.target == every.target
     with pytest.raises(ValueError, match="scenes.crowd"):
         draw_scenarios(1, seed=2, scenes="paper", options={"crowd": 1.0})
+
+
+def test_a_set_up_that_names_the_populations_model_keeps_each_drawn_person():
+    from cotransport.studies.paper import PAPER_SETUP
+    from cotransport.studies.population import split_for_draws
+    population = load_population("paper")
+    overrides = {**dict(PAPER_SETUP.overrides), "human.model.hand_period_s": 0.001, "controller.p": 0.4}
+    before, after = split_for_draws(overrides, population)
+    assert "human.model" in before and "human.model" not in after  # it would replace each person
+    assert after["human.model.hand_period_s"] == 0.001 and after["controller.p"] == 0.4
+    # A scene already of the population's model keeps the fields it does not draw.
+    from cotransport.diagrams.scenario import Scenario, apply_overrides
+    from cotransport.studies.population import apply_human
+    scene = Scenario()
+    apply_overrides(scene, {"human.model": "!ImpedanceHumanConfig {hand_period_s: 0.004}"})
+    apply_human(scene, draw_human(population, 11))
+    assert scene.human.model.hand_period_s == 0.004
+    assert scene.human.model.leadership == draw_human(population, 11)["human.model.leadership"]
+    with pytest.raises(ValueError, match=r"--set human.model: the population paper draws its people as the "
+                                         r"impedance model"):
+        split_for_draws({"human.model": "blended"}, population)
+
+
+@pytest.mark.slow
+def test_a_study_in_the_papers_set_up_runs_the_people_it_draws(tmp_path):
+    from cotransport.studies.paper import PAPER_SETUP
+    from cotransport.studies.study import run_study
+    population = load_population("paper")
+    run_study(3, seed=5, policies=["mpc_only"], out_dir=tmp_path / "s", workers=1, duration_s=0.2,
+              progress=False, scenes="paper", population=population, overrides=dict(PAPER_SETUP.overrides))
+    with (tmp_path / "s" / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    leaderships = set()
+    for row in rows:  # the row reads the scenario as it ran
+        scenario = load_scenario(row["scenario_file"], check_reach=False)
+        drawn = draw_human(population, scenario.simulation.seed)
+        for field in population.fields:
+            assert float(row[field]) == pytest.approx(drawn[field], rel=1e-12), field
+        leaderships.add(row["human.model.leadership"])
+    assert len(leaderships) == 3
