@@ -44,7 +44,9 @@ def _dynamics(ca, x, u, params):
     a_W = u[0:3] / params.mass + ca.DM(list(params.gravity_W))
     wx, wy, wz = w[0], w[1], w[2]
     rpy_dot = ca.vertcat(wx + sr * sp / cp * wy + cr * sp / cp * wz, cr * wy - sr * wz, (sr * wy + cr * wz) / cp)
-    return ca.vertcat(R @ v, rpy_dot, R.T @ a_W - ca.cross(w, v), (u[3:6] - ca.cross(w, J * w)) / J), R
+    D, D_r = params.damping_N_s_per_m, params.rotational_damping_N_m_s_per_rad
+    return ca.vertcat(R @ v, rpy_dot, R.T @ a_W - ca.cross(w, v) - (D / params.mass) * v,
+                      (u[3:6] - ca.cross(w, J * w) - D_r * w) / J), R
 
 
 class CasadiPlanner:

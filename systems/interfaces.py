@@ -54,6 +54,9 @@ class TransportTask:
     # the wrenches on the object are held over it, and the object steps at it.
     fine_period_s: float | None = None
     max_step_s: float = 0.002  # the object's integration steps, s, at most (its step's accuracy: docs/architecture.md)
+    # What the robot's wrench moves (``robot.arm.driven``): the object, or the
+    # object under the arm's admittance (None: params).
+    driven_params: RigidBodyParameters | None = None
 
     @property
     def step_period_s(self) -> float:

@@ -251,12 +251,14 @@ def test_a_passed_box_drops_out_of_the_route_and_the_plan_pulls_toward_the_targe
 def test_the_compiled_rk4_and_its_jacobians_are_the_numpy_reference():
     from cotransport.systems.model.kernels import rk4_with_jacobians
     from cotransport.systems.model.object_dynamics import RigidBodyParameters, discrete_step_with_jacobians
-    params = RigidBodyParameters(7.0, (0.05, 0.21, 0.3), (0.0, 0.1, -9.81))
-    rng = np.random.default_rng(4)
-    S, u = rng.normal(size=(30, 12)) * [1, 1, 1, 0.3, 0.3, 3, 1, 1, 1, 1, 1, 1], rng.normal(size=(30, 6)) * 20
-    compiled = rk4_with_jacobians(S, u, 0.05, params.mass, np.array(params.inertia_diagonal), np.array(params.gravity_W))
-    for a, b in zip(compiled, discrete_step_with_jacobians(S, u, 0.05, params)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    for damping in ((0.0, 0.0), (400.0, 1.0)):  # a free object, and the loop of the bench's admittance
+        params = RigidBodyParameters(7.0, (0.05, 0.21, 0.3), (0.0, 0.1, -9.81), *damping)
+        rng = np.random.default_rng(4)
+        S, u = rng.normal(size=(30, 12)) * [1, 1, 1, 0.3, 0.3, 3, 1, 1, 1, 1, 1, 1], rng.normal(size=(30, 6)) * 20
+        compiled = rk4_with_jacobians(S, u, 0.05, params.mass, np.array(params.inertia_diagonal),
+                                      np.array(params.gravity_W), np.array(damping))
+        for a, b in zip(compiled, discrete_step_with_jacobians(S, u, 0.05, params)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
 def test_condensing_is_the_rollout_of_the_linear_dynamics():

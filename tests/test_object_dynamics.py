@@ -147,9 +147,9 @@ def test_force_in_world_axes_accelerates_along_world_axes():
     np.testing.assert_allclose(rotation_matrix_WB(S[3:6]) @ xdot[6:9], [1.0, 0, 0], atol=1e-12)
 
 
-@pytest.mark.parametrize("substeps", [1, 3])
-def test_discrete_jacobians_match_autodiff_and_finite_differences(substeps):
-    params = RigidBodyParameters(3.0, (0.04, 0.09, 0.1), (0, 0, -9.81))
+@pytest.mark.parametrize("substeps,damping", [(1, (0.0, 0.0)), (3, (0.0, 0.0)), (1, (40.0, 0.3))])
+def test_discrete_jacobians_match_autodiff_and_finite_differences(substeps, damping):
+    params = RigidBodyParameters(3.0, (0.04, 0.09, 0.1), (0, 0, -9.81), *damping)
     S = S0 + 0.1
     u = np.array([2.0, -1.0, 30.0, 0.1, -0.2, 0.05])
     f, A, B = discrete_step_with_jacobians(S[None], u[None], DT, params, substeps)
@@ -173,3 +173,24 @@ def test_euler_singularity_is_a_clear_error():
         continuous_dynamics(S, np.zeros(6), PARAMS)
     with pytest.raises(EulerSingularityError):
         discrete_step_with_jacobians(S[None], np.zeros((1, 6)), DT, PARAMS)
+
+
+def test_a_damped_body_slows_as_its_closed_form():
+    """v(t) = v0 exp(-D t / m) and w(t) = w0 exp(-D_r t / J) for a body that
+    only translates (or only spins about a principal axis) under its damper."""
+    params = RigidBodyParameters(21.25, (0.5, 0.6, 0.7), (0, 0, 0), 400.0, 1.0)
+    S = np.zeros(12)
+    S[6:9] = [0.1, -0.05, 0.02]
+    for _ in range(40):
+        S = discrete_step(S, np.zeros(6), 0.005, params)
+    np.testing.assert_allclose(S[6:9], np.array([0.1, -0.05, 0.02]) * np.exp(-400.0 * 0.2 / 21.25), rtol=1e-5)  # RK4: (h D/m)^5 / 120 a step
+    S = np.zeros(12)
+    S[11] = 0.4
+    for _ in range(40):
+        S = discrete_step(S, np.zeros(6), 0.005, params)
+    assert S[11] == pytest.approx(0.4 * np.exp(-1.0 * 0.2 / 0.7), rel=1e-8)
+    # A held force reaches the damper's speed F / D.
+    S = np.zeros(12)
+    for _ in range(200):  # 1 s, 19 time constants
+        S = discrete_step(S, np.array([20.0, 0, 0, 0, 0, 0]), 0.005, params)
+    assert S[6] == pytest.approx(20.0 / 400.0, rel=1e-7)

@@ -129,6 +129,7 @@ class Ur5eAdmittanceController(LeafSystem):
         self._q_upper = self._model.GetPositionUpperLimits()
         self._inertia = np.asarray(s.params.inertia_diagonal, float)
         self._gravity = np.asarray(s.params.gravity_W, float)
+        self._damping = np.array([s.params.damping_N_s_per_m, s.params.rotational_damping_N_m_s_per_rad])
         self._arm_port = self.DeclareVectorInputPort("arm_state", 12)
         self._wrist_port = self.DeclareVectorInputPort("wrist_wrench", 6)
         self._robot_port = self.DeclareVectorInputPort("robot_wrench", 6)
@@ -170,7 +171,7 @@ class Ur5eAdmittanceController(LeafSystem):
         if not np.all(np.isfinite(S)) or abs(np.cos(S[4])) < 0.05:
             return discrete_step(S, wrench, self._settings.period_s, p)
         return rk4_with_jacobians(S[None], np.asarray(wrench, float)[None], self._settings.period_s, p.mass,
-                                  self._inertia, self._gravity)[0][0]
+                                  self._inertia, self._gravity, self._damping)[0][0]
 
     def _measured_state(self, yaw_near) -> np.ndarray:
         """S of the real object at the measured joints (after _set_measured).

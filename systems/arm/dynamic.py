@@ -112,6 +112,10 @@ class DynamicArmConfig:
         if not self.admittance_period_s >= self.servo_period_s:
             yield "admittance_period_s", f"must be >= servo_period_s ({self.servo_period_s}), got {self.admittance_period_s}"
 
+    def driven(self, params):
+        """What the robot's wrench moves: the object (its admittance's virtual model is the object's own)."""
+        return params
+
     def limits(self, task: TransportTask, capabilities) -> ArmLimits:
         """What its joints certify (through ``capabilities``, a
         ``CapabilityCache``), and its admittance's loop with its rate and tilt

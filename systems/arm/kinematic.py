@@ -23,7 +23,7 @@ import numpy as np
 
 from cotransport.systems.arm.ur5e import Ur5eArm, initial_joint_positions, make_standalone_plant
 from cotransport.systems.interfaces import ArmLimits, ArmPorts, FilterPorts, TransportTask
-from cotransport.systems.model import DiscreteObjectDynamics, admittance_model, object_model
+from cotransport.systems.model import DiscreteObjectDynamics, RigidBodyParameters, admittance_model, object_model
 
 
 UR5E_LOOP_PERIOD_S = 0.002  # the e-Series controller's period (500 Hz, URScript manual)
@@ -76,6 +76,18 @@ class AdmittanceConfig:
             fastest = max(fastest, float(np.max(np.abs(np.linalg.eigvals(A)))))
         return 1.0 / fastest
 
+    def loop_params(self, params: RigidBodyParameters) -> RigidBodyParameters:
+        """The object as the robot's wrench moves it through this admittance,
+        the wrist's low-pass taken as instant: a rigid body of mass
+        M_v + (1 - c) m, inertia J_v + (1 - c) J, the weight m g and the
+        dampers D, D_r (ObjectModel's equations with z = r; docs/mpc.md)."""
+        keep = 1.0 - self.inertia_compensation
+        mass = self.virtual_mass_kg + keep * params.mass
+        return RigidBodyParameters(
+            mass, tuple(self.virtual_inertia_kg_m2 + keep * J for J in params.inertia_diagonal),
+            tuple(params.mass * g / mass for g in params.gravity_W), self.damping_N_s_per_m,
+            self.rotational_damping_N_m_s_per_rad)
+
     def model(self, params) -> np.ndarray:
         """The object's model vector (ObjectModel) with this admittance."""
         return admittance_model(params, self.virtual_mass_kg, (self.virtual_inertia_kg_m2,) * 3,
@@ -99,6 +111,10 @@ class KinematicArmConfig:
 
     def problems(self):
         return iter(())
+
+    def driven(self, params: RigidBodyParameters) -> RigidBodyParameters:
+        """What the robot's wrench moves: the object, or the object under the admittance."""
+        return params if self.admittance is None else self.admittance.loop_params(params)
 
     def task_problems(self, task: TransportTask):
         """(field, problem) of an admittance the UR5e could not render for

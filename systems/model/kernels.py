@@ -57,8 +57,9 @@ def rotation_matrix(roll, pitch, yaw):
 
 
 @numba.njit(cache=True)
-def _dynamics(x, u, mass, J, gravity, f, A, B, R, dR):
-    """f_c(x, u) and its Jacobians (A 12x12, B 12x6) into the given arrays."""
+def _dynamics(x, u, mass, J, gravity, damping, f, A, B, R, dR):
+    """f_c(x, u) and its Jacobians (A 12x12, B 12x6) into the given arrays;
+    ``damping`` (2,): the body's viscous damping, N·s/m on v and N·m·s/rad on w."""
     roll, pitch, yaw = x[3], x[4], x[5]
     rotation_and_partials(roll, pitch, yaw, R, dR)
     v0, v1, v2 = x[6], x[7], x[8]
@@ -76,13 +77,14 @@ def _dynamics(x, u, mass, J, gravity, f, A, B, R, dR):
     f[4] = c_w
     f[5] = s_w / cp
     # v' = R^T a_W - w x v
-    f[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * v2 - wz * v1)
-    f[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * v0 - wx * v2)
-    f[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * v1 - wy * v0)
+    dv, dw = damping[0] / mass, damping[1]
+    f[6] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2 - (wy * v2 - wz * v1) - dv * v0
+    f[7] = R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2 - (wz * v0 - wx * v2) - dv * v1
+    f[8] = R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2 - (wx * v1 - wy * v0) - dv * v2
     Jw0, Jw1, Jw2 = Jx * wx, Jy * wy, Jz * wz
-    f[9] = (u[3] - (wy * Jw2 - wz * Jw1)) / Jx
-    f[10] = (u[4] - (wz * Jw0 - wx * Jw2)) / Jy
-    f[11] = (u[5] - (wx * Jw1 - wy * Jw0)) / Jz
+    f[9] = (u[3] - (wy * Jw2 - wz * Jw1) - dw * wx) / Jx
+    f[10] = (u[4] - (wz * Jw0 - wx * Jw2) - dw * wy) / Jy
+    f[11] = (u[5] - (wx * Jw1 - wy * Jw0) - dw * wz) / Jz
     A[:] = 0.0
     B[:] = 0.0
     for a in range(3):
@@ -119,6 +121,8 @@ def _dynamics(x, u, mass, J, gravity, f, A, B, R, dR):
     A[10, 11] = (wx * Jz - Jw0) / Jy
     A[11, 9] = (wy * Jx - Jw1) / Jz
     A[11, 10] = (-wx * Jy + Jw0) / Jz
+    A[6, 6], A[7, 7], A[8, 8] = -dv, -dv, -dv
+    A[9, 9], A[10, 10], A[11, 11] = -dw / Jx, -dw / Jy, -dw / Jz
     B[9, 3], B[10, 4], B[11, 5] = 1.0 / Jx, 1.0 / Jy, 1.0 / Jz
 
 
@@ -138,8 +142,9 @@ def _base_plus_product(base, c, A, M, out):
 
 
 @numba.njit(cache=True)
-def rk4_with_jacobians(S, u, h, mass, J, gravity):
-    """RK4 over h with u held, for n states at once: (S_next (n,12),
+def rk4_with_jacobians(S, u, h, mass, J, gravity, damping):
+    """RK4 over h with u held, for n states at once (``damping``: (2,), the
+    body's N·s/m and N·m·s/rad, zeros for a free object): (S_next (n,12),
     dS_next/dS (n,12,12), dS_next/du (n,12,6)). The stages' Jacobians by the
     chain rule, dk_s/dx = A_s (I + c dk_s-1/dx), with explicit loops (no
     temporaries: at 12x12 the calls and allocations cost more than the flops)."""
@@ -162,7 +167,7 @@ def rk4_with_jacobians(S, u, h, mass, J, gravity):
             scale = 0.0 if stage == 0 else (h if stage == 3 else 0.5 * h)
             for i in range(12):
                 xs[i] = S[m, i] if stage == 0 else S[m, i] + scale * k[stage - 1, i]
-            _dynamics(xs, u[m], mass, J, gravity, f, A, Bc, R, dR)
+            _dynamics(xs, u[m], mass, J, gravity, damping, f, A, Bc, R, dR)
             k[stage] = f
             if stage == 0:
                 dkx[0] = A

@@ -78,6 +78,10 @@ class RigidBodyParameters:
     mass: float  # kg
     inertia_diagonal: tuple[float, float, float]  # J_x, J_y, J_z, kg·m²
     gravity_W: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s², world axes
+    # Viscous damping of the body's motion (0 for a free object; the loop an
+    # admittance renders has its damper here): F = -D v_W, tau = -D_r w_B.
+    damping_N_s_per_m: float = 0.0
+    rotational_damping_N_m_s_per_rad: float = 0.0
 
     @property
     def inertia(self) -> np.ndarray:
@@ -118,9 +122,9 @@ def continuous_dynamics(S, u, params: RigidBodyParameters):
         (sr * wy + cr * wz) / cp,
     ])
     p_dot = R_WB @ np.asarray(v_B)
-    v_dot = R_WB.T @ a_W - cross3(w_B, v_B)
+    v_dot = R_WB.T @ a_W - cross3(w_B, v_B) - (params.damping_N_s_per_m / params.mass) * np.asarray(v_B)
     Jw = J * np.asarray(w_B)
-    w_dot = (np.asarray(u[3:6]) - cross3(w_B, Jw)) / J
+    w_dot = (np.asarray(u[3:6]) - cross3(w_B, Jw) - params.rotational_damping_N_m_s_per_rad * np.asarray(w_B)) / J
     return np.concatenate([p_dot, rpy_dot, v_dot, w_dot])
 
 
@@ -197,8 +201,9 @@ def batched_dynamics_and_jacobians(S: np.ndarray, u: np.ndarray,
     f[:, 3] = wx + tp * s_w
     f[:, 4] = c_w
     f[:, 5] = s_w / cp
-    f[:, 6:9] = np.einsum("nji,nj->ni", R, a_W) - _cross(w, v)
-    f[:, 9:12] = (u[:, 3:6] - _cross(w, Jw)) / J
+    D, D_r = params.damping_N_s_per_m, params.rotational_damping_N_m_s_per_rad
+    f[:, 6:9] = np.einsum("nji,nj->ni", R, a_W) - _cross(w, v) - (D / params.mass) * v
+    f[:, 9:12] = (u[:, 3:6] - _cross(w, Jw) - D_r * w) / J
 
     A = np.zeros((n, 12, 12))
     B = np.zeros((n, 12, 6))
@@ -218,10 +223,10 @@ def batched_dynamics_and_jacobians(S: np.ndarray, u: np.ndarray,
     A[:, 5, 4] = s_w * sp / cp**2
     A[:, 5, 10] = sr / cp
     A[:, 5, 11] = cr / cp
-    A[:, 6:9, 6:9] = -_skew(w)
+    A[:, 6:9, 6:9] = -_skew(w) - (D / params.mass) * np.eye(3)
     A[:, 6:9, 9:12] = _skew(v)
     # d/dw of -(w × Jw) = -[w]x J + [Jw]x, then divided row-wise by J.
-    A[:, 9:12, 9:12] = (-_skew(w) * J[None, None, :] + _skew(Jw)) / J[None, :, None]
+    A[:, 9:12, 9:12] = (-_skew(w) * J[None, None, :] + _skew(Jw) - D_r * np.eye(3)) / J[None, :, None]
     B[:, 6:9, 0:3] = np.swapaxes(R, 1, 2) / params.mass
     B[:, 9:12, 3:6] = np.diag(1.0 / J)
     return f, A, B

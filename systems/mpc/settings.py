@@ -80,6 +80,11 @@ class MpcConfig:
     max_tilt_rad: float = 0.5
     # Weight of the inferred obstacle zone penalty I_O (equation (6)) in the cost.
     io_weight: float = 1.0
+    # The model the plan predicts with: "driven", what the robot's wrench
+    # moves (robot.arm.driven: the object, or under the bench's admittance the
+    # object with the admittance's virtual mass and dampers); "object",
+    # equation (1) of the object alone, whatever the arm renders (docs/mpc.md).
+    model: str = "driven"
     # Wall-clock budget of one MPC update, s; over it the fallback is used.
     # Applied in real time only (cotransport run --realtime or --live): in
     # simulation the planner's budget is DAQP's iteration limit, so that the
@@ -92,6 +97,8 @@ class MpcConfig:
                   "force_rate_limit_N_per_s": None, "torque_rate_limit_Nm_per_s": None}}
 
     def problems(self):
+        if self.model not in ("driven", "object"):
+            yield "model", f"must be 'driven' or 'object', got {self.model!r}"
         if self.terminal_cost not in ("lqr", "none"):
             yield "terminal_cost", f"must be 'lqr' or 'none', got {self.terminal_cost!r}"
         if not self.horizon >= 1:
@@ -125,8 +132,9 @@ class MpcConfig:
         route from the start."""
         Ts, half = task.time_step_s, task.half_size
         lower, upper = task.obstacles.workspace_lower, task.obstacles.workspace_upper
+        driven = task.params if self.model == "object" or task.driven_params is None else task.driven_params
         settings = MpcSettings(
-            params=task.params, time_step_s=Ts, horizon=self.horizon,
+            params=driven, time_step_s=Ts, horizon=self.horizon,
             Q_s=np.asarray(self.Q_s, float) / np.repeat(
                 [self.Q_s_position_unit_m ** 2, np.radians(self.Q_s_angle_unit_deg) ** 2], 3),
             Q_i=np.asarray(self.Q_i, float), target=task.target, u_max=task.u_r_max + task.u_h_max,

@@ -33,7 +33,8 @@ def step_with_jacobians(settings: MpcSettings, x: np.ndarray, u: np.ndarray):
         return discrete_step_with_jacobians(x, u, settings.time_step_s, settings.params)
     p = settings.params
     return rk4_with_jacobians(np.ascontiguousarray(x), np.ascontiguousarray(u), settings.time_step_s, p.mass,
-                              np.asarray(p.inertia_diagonal, float), np.asarray(p.gravity_W, float))
+                              np.asarray(p.inertia_diagonal, float), np.asarray(p.gravity_W, float),
+                              np.array([p.damping_N_s_per_m, p.rotational_damping_N_m_s_per_rad]))
 
 
 def linearisation(settings: MpcSettings, S: np.ndarray, previous: Plan | None):
