@@ -21,6 +21,7 @@ names the file, the field and what is wrong: every section's own
 
 import dataclasses as dc
 import math
+import re
 import types
 import typing
 from pathlib import Path
@@ -89,8 +90,14 @@ def _preset(raw: str, schema, path: str, filename) -> dict:
     return dict(table[raw])
 
 
+# YAML 1.1 reads an exponent without a dot (1e-3) as text; for a float field it is a number.
+_EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _checked_number(raw, schema, path: str, filename):
     if schema is float:
+        if isinstance(raw, str) and _EXPONENT_NUMBER.fullmatch(raw.strip()):
+            raw = float(raw)
         if isinstance(raw, bool) or not isinstance(raw, (int, float)):
             raise ScenarioError(filename, path, f"expected a number, got {raw!r}")
         if not math.isfinite(raw):
@@ -355,10 +362,15 @@ def _field_at(scenario: Scenario, dotted: str):
     """(the config holding the field, the field's name, its type)."""
     target = scenario
     *parents, leaf = dotted.split(".")
-    for part in parents:
+    for i, part in enumerate(parents):
         if not dc.is_dataclass(target) or part not in _fields(type(target)):
             raise ScenarioError("--set", dotted, "unknown field")
+        section = _fields(type(target))[part]
         target = getattr(target, part)
+        if target is None and dc.is_dataclass(_optional_of(section)):
+            where = ".".join(parents[:i + 1])
+            raise ScenarioError("--set", dotted, f"{where} is not set (null): set the section first "
+                                                 f"(--set {where}={{}}, its defaults), then its fields")
     fields = _fields(type(target)) if dc.is_dataclass(target) else {}
     if leaf not in fields:
         raise ScenarioError("--set", dotted, f"unknown field (known: {', '.join(fields)})")

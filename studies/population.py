@@ -298,6 +298,9 @@ def load_population(filename) -> Population:
         raise PopulationError(filename, "", f"unknown key {sorted(unknown)[0]!r} "
                                             f"(known: name, description, model, parameters, calibration)")
     model = raw.get("model")
+    if model is not None and not isinstance(model, str):
+        raise PopulationError(filename, "", f"model: must be a human model's name (e.g. impedance; its fields "
+                                            f"go under parameters:), got {model!r}")
     if model is not None:
         try:
             apply_overrides(Scenario(), {"human.model": str(model)})

@@ -155,7 +155,9 @@ def test_set_overrides_a_field_and_rejects_a_bad_key_or_value(tmp_path, capsys):
     for bad, words in (("human.model.obstacle_reactin=khatib", "unknown field"),
                        ("simulation.stall_timeout_s=soon", "expected a number"),
                        ("simulation.seed=1.5", "expected an integer"),
-                       ("no_equals_sign", "KEY=VALUE")):
+                       ("no_equals_sign", "KEY=VALUE"),
+                       ("robot.arm.admittance.damping_N_s_per_m=300",
+                        "robot.arm.admittance is not set (null): set the section first")):
         capsys.readouterr()
         assert cli_main(["run", "--no-arm", "--no-html", "--out", str(out), "--set", bad]) == 2
         err = capsys.readouterr().err

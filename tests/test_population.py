@@ -188,3 +188,12 @@ def test_a_study_in_the_papers_set_up_runs_the_people_it_draws(tmp_path):
             assert float(row[field]) == pytest.approx(drawn[field], rel=1e-12), field
         leaderships.add(row["human.model.leadership"])
     assert len(leaderships) == 3
+
+
+@pytest.mark.parametrize("model, words", [("{leadership: 0.5}", "model: must be a human model's name"),
+                                          ("impedanc", "model: must be one of")])
+def test_a_population_whose_model_is_not_a_models_name_is_refused(tmp_path, model, words):
+    path = _write(tmp_path, GOOD.replace("name: test\n", f"name: test\nmodel: {model}\n", 1))
+    with pytest.raises(PopulationError) as info:
+        load_population(path)
+    assert str(path) in str(info.value) and words in str(info.value), str(info.value)

@@ -5,7 +5,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from cotransport.diagrams.scenario import (SCENARIO_DIR, Scenario, ScenarioError, load_scenario,
+from cotransport.diagrams.scenario import (SCENARIO_DIR, Scenario, ScenarioError, apply_overrides, load_scenario,
                                            save_scenario, shipped_scenario)
 
 SHIPPED = sorted(p.name for p in SCENARIO_DIR.glob("*.yaml"))
@@ -107,3 +107,15 @@ def test_the_paper_preset_of_the_planner_is_problem_2_without_additions(tmp_path
     save_scenario(scenario, tmp_path / "paper.yaml")  # null stands for none, and reads back
     again = load_scenario(tmp_path / "paper.yaml", check_reach=False)
     assert again.controller.mpc == mpc
+
+
+def test_a_number_with_an_exponent_and_no_dot_is_a_number_in_a_file_and_on_the_command_line(tmp_path):
+    # YAML 1.1 reads 2e1 as text; a float field takes it as the number it spells.
+    path = tmp_path / "s.yaml"
+    path.write_text("simulation: {stall_timeout_s: 2e1}\ncontroller: {mpc: {speed_limit_m_per_s: 25e-2}}\n")
+    scenario = load_scenario(path, check_reach=False)
+    assert scenario.simulation.stall_timeout_s == 20.0 and scenario.controller.mpc.speed_limit_m_per_s == 0.25
+    apply_overrides(scenario, {"simulation.stall_timeout_s": "3e0"})
+    assert scenario.simulation.stall_timeout_s == 3.0
+    with pytest.raises(ScenarioError, match="expected an integer"):
+        apply_overrides(scenario, {"simulation.seed": "1e3"})  # not taken for an integer field
