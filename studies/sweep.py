@@ -38,7 +38,7 @@ from cotransport.diagrams.scenario import Scenario, ScenarioError, apply_overrid
 from cotransport.studies.engine import Executor, executor_for, read_rows
 from cotransport.studies.plots import pyplot, save_figure
 from cotransport.studies.population import (Population, PopulationError, apply_human, check_parameter, draw_human,
-                                            load_population)
+                                            load_population, split_for_draws)
 from cotransport.studies.random_scenarios import DrawnScenes, scene_options
 from cotransport.studies.study import StudyTrial, run_study_trials
 from cotransport.studies.table import make_table, table_markdown
@@ -145,9 +145,11 @@ def _prepare(cell: Cell, configurations, trials: int, seed: int, scenes: str, dr
         if not todo:
             continue
         scenario = copy.deepcopy(scene)
+        before, after = split_for_draws(cell.overrides, cell.population)  # none replaces a drawn person
+        apply_overrides(scenario, before)
         if cell.population is not None:
             apply_human(scenario, draw_human(cell.population, scenario.simulation.seed))
-        apply_overrides(scenario, cell.overrides)
+        apply_overrides(scenario, after)
         path = cell.folder / "scenarios" / f"{scenario.name}.yaml"
         save_scenario(scenario, path)
         jobs += [(results, StudyTrial(str(path), c, duration_s, record_fields=fields, loaded=scenario))

@@ -100,3 +100,20 @@ def test_a_bad_sweep_is_one_line_and_exit_code_2(tmp_path, capsys, args, words):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and words in err, err
+
+
+def test_a_sweeps_overrides_do_not_replace_the_people_it_draws(tmp_path):
+    from cotransport.studies.population import draw_human, load_population
+    from cotransport.studies.random_scenarios import DrawnScenes
+    from cotransport.studies.sweep import Cell, _prepare
+    population = load_population("paper")
+    cell = Cell(0, 0, 0.0, 0.0, tmp_path / "cell", population,
+                overrides={"human.model": "impedance", "controller.p": 0.4})
+    jobs = _prepare(cell, ["mpc_only"], 2, 4, "paper", DrawnScenes(), 0.2)
+    leaderships = set()
+    for _, trial in jobs:
+        scenario = load_scenario(trial.scenario_file, check_reach=False)
+        drawn = draw_human(population, scenario.simulation.seed)
+        assert scenario.human.model.leadership == drawn["human.model.leadership"] and scenario.controller.p == 0.4
+        leaderships.add(scenario.human.model.leadership)
+    assert len(jobs) == 2 and len(leaderships) == 2
