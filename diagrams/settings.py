@@ -77,8 +77,9 @@ def fine_period(scenario) -> float:
 def transport_task(scenario) -> TransportTask:
     """The task the arm, the safety filter, the arbiter and the MPC are built for."""
     params = rigid_body_parameters(scenario)
+    driven = getattr(scenario.robot.arm, "driven", None)  # optional in ArmVariant: absent, the object itself
     return TransportTask(
-        time_step_s=scenario.controller.time_step, params=params, driven_params=scenario.robot.arm.driven(params),
+        time_step_s=scenario.controller.time_step, params=params, driven_params=None if driven is None else driven(params),
         start=scenario.start_state, target=scenario.target_state, half_size=half_size(scenario),
         u_r_max=robot_wrench_limits(scenario), u_h_max=human_wrench_limits(scenario),
         obstacles=obstacle_set(scenario), mount=ur5e_mount(scenario),

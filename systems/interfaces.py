@@ -182,6 +182,10 @@ class ArmVariant(typing.Protocol):
         with the filter ``safety``: its step in the arm's own loop, or its
         system between ``ArmPorts.robot_wrench`` and the arm."""
 
+    # Optional: ``driven(params) -> RigidBodyParameters``, what the robot's
+    # wrench moves (the object under the arm's loop; the planner predicts
+    # with it). Without it, the object itself.
+
 
 # --------------------------------------------------------------------------
 # The safety filter: made for a task and an arm
