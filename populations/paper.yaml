@@ -3,7 +3,9 @@
 # are truncated to it) and the source, or, where no measured figure is known
 # to us, why the numbers are a modelling choice. The three fit: entries (one
 # per target of Table II's column) are what cotransport calibrate varies
-# (populations/paper_calibrated.yaml is this file with them fitted).
+# (cotransport calibrate --population paper --setup paper; docs/results.md has
+# its runs). populations/paper_calibrated.yaml is the default population fitted
+# on the loop before the bench's, not this file.
 name: paper
 model: impedance
 description: >-
