@@ -342,6 +342,7 @@ def _report(study, spec: CalibrationSpec, population: Population, space: list, t
     fitted.calibration = {
         "fitted_to": {"configuration": spec.configuration, **{k: target[k] for k in METRICS}},
         "scenes": spec.scenes, "calibration_seeds": list(spec.seeds), "trials_per_seed": spec.rungs[-1],
+        "setup": [[k, v] for k, v in spec.overrides],  # every trial ran with these fields (cotransport paper's)
         "from_population": str(population.path.name if population.path else population.name),
         "fitted": {c["parameter"] + ":" + c["hyper"]: c["value"] for c in checks},
         "outside_source_range": [c["parameter"] + ":" + c["hyper"] for c in checks if c["outside_source_range"]],
@@ -350,6 +351,7 @@ def _report(study, spec: CalibrationSpec, population: Population, space: list, t
     save_population(fitted, out / "population.yaml")
     return {"target": {"configuration": spec.configuration, **{k: target[k] for k in METRICS}},
             "tolerances": TOLERANCES, "scenes": spec.scenes, "calibration_seeds": list(spec.seeds),
+            "setup": [[k, v] for k, v in spec.overrides],
             "rungs": list(spec.rungs), "space": [list(s) for s in space], "evaluations": evaluations,
             "best": {"number": best["number"], "params": best["params"], "loss": best["loss"], "seeds": full,
                      "within_tolerance": {seed: _within(m, target) for seed, m in full.items()},

@@ -65,6 +65,7 @@ def test_a_shrunken_calibration_runs_writes_its_files_and_resumes_without_rerunn
     assert report["calibration_seeds"] == [3] and report["best"]["seeds"]["3"]["trials"] == 4
     fitted = load_population(out / "population.yaml")
     assert fitted.calibration["calibration_seeds"] == [3]
+    assert fitted.calibration["setup"] == report["setup"] == []  # this spec sets nothing on its trials
     median = fitted.parameter("human.model.max_push_N").args["median"]
     assert median == pytest.approx(report["best"]["params"]["human.model.max_push_N:median"])
     assert 30.0 <= median <= 90.0
