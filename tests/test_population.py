@@ -89,7 +89,7 @@ def test_a_hyper_parameter_moves_every_drawn_value_the_same_way(tmp_path):
 
 
 def test_the_shipped_populations_load_and_say_where_every_number_comes_from():
-    for name in ("default", "paper_calibrated"):
+    for name in ("default", "paper_calibrated", "paper", "paper_bench_calibrated"):
         population = load_population(name)
         assert all(p.source or p.choice for p in population.parameters)
         assert all(p.range is not None for p in population.parameters if p.kind != "choice")
