@@ -343,7 +343,14 @@ def load_scenario(filename, check_reach: bool = True, **overrides) -> Scenario:
         raise ScenarioError(filename, "<file>", str(e)) from None
     _resolve_paths(scenario, path.parent)
     apply_overrides(scenario, overrides)
-    validate(scenario, filename, check_reach=check_reach)
+    try:
+        validate(scenario, filename, check_reach=check_reach)
+    except ScenarioError as e:
+        # A bad value an override set is the override's, not the file's.
+        key = next((k for k in overrides if e.field == k or e.field.startswith(k + ".")), None)
+        if key is None:
+            raise
+        raise ScenarioError(f"--set {key} (on {filename})", e.field, e.problem) from None
     return scenario
 
 

@@ -157,7 +157,8 @@ def test_set_overrides_a_field_and_rejects_a_bad_key_or_value(tmp_path, capsys):
                        ("simulation.seed=1.5", "expected an integer"),
                        ("no_equals_sign", "KEY=VALUE"),
                        ("robot.arm.admittance.damping_N_s_per_m=300",
-                        "robot.arm.admittance is not set (null): set the section first")):
+                        "robot.arm.admittance is not set (null): set the section first"),
+                       ("controller.p=2", "--set controller.p (on ")):  # the override's, not the file's
         capsys.readouterr()
         assert cli_main(["run", "--no-arm", "--no-html", "--out", str(out), "--set", bad]) == 2
         err = capsys.readouterr().err
