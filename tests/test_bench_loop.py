@@ -135,3 +135,24 @@ def test_a_hand_period_too_short_to_simulate_is_refused():
     apply_overrides(s, {"human.model.hand_period_s": 1e-9})
     with pytest.raises(ScenarioError, match="human.model.hand_period_s"):
         validate(s, check_reach=False)
+
+
+def test_the_planner_predicts_the_body_the_admittance_makes_unless_told_the_object():
+    from cotransport.diagrams.settings import mpc_settings
+    scenario = bench("mpc_only", [])
+    adm, m = scenario.robot.arm.admittance, scenario.object.mass
+    p = mpc_settings(scenario).params
+    assert p.mass == pytest.approx(adm.virtual_mass_kg + m) and p.damping_N_s_per_m == adm.damping_N_s_per_m
+    assert p.rotational_damping_N_m_s_per_rad == adm.rotational_damping_N_m_s_per_rad
+    J = np.array(scenario.object.inertia_diagonal())
+    np.testing.assert_allclose(p.inertia_diagonal, adm.virtual_inertia_kg_m2 + J)
+    apply_overrides(scenario, {"controller.mpc.model": "object"})
+    p = mpc_settings(scenario).params
+    assert p.mass == m and p.damping_N_s_per_m == 0.0
+    plain = Scenario()  # no admittance: the object itself whatever the model
+    assert mpc_settings(plain).params.mass == plain.object.mass and mpc_settings(plain).params.damping_N_s_per_m == 0.0
+    from cotransport.diagrams.scenario import validate
+    bad = Scenario()
+    apply_overrides(bad, {"controller.mpc.model": "loop"})
+    with pytest.raises(ScenarioError, match="controller.mpc.model.*'driven' or 'object'"):
+        validate(bad, check_reach=False)
