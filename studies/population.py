@@ -381,13 +381,11 @@ def split_for_draws(overrides: dict, population: Population | None, where: str =
     before = {k: v for k, v in overrides.items()
               if any(f.startswith(k + ".") or (f == k == "human.model") for f in drawn)}
     if population.model is not None and "human.model" in before:
-        scene = Scenario()
-        apply_overrides(scene, {"human.model": before["human.model"]})
-        if not isinstance(scene.human.model, _model_kind(population.model)):
+        kind = _model_kind(before["human.model"])
+        if not issubclass(kind, _model_kind(population.model)):
             raise ValueError(f"{where} human.model: the population {population.name} draws its people as the "
-                             f"{population.model} model, and this sets another "
-                             f"({type(scene.human.model).__name__}); set that model's fields "
-                             f"(human.model.FIELD) or use another population")
+                             f"{population.model} model, and this sets another ({kind.__name__}); set that "
+                             f"model's fields (human.model.FIELD) or use another population")
     if before:  # the people must be drawable on the scene these make
         scene = Scenario()
         apply_overrides(scene, before)
