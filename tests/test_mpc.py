@@ -461,3 +461,59 @@ def test_a_qp_daqp_does_not_finish_is_solved_by_the_sparse_planner(scenario, mon
     assert np.all(np.isfinite(plan.u)) and np.all(np.abs(plan.u) <= settings.u_max + 1e-6)
     sparse = SparseMpc(settings).solve(S, previous)
     np.testing.assert_allclose(plan.u, sparse.u, atol=1e-9)
+
+
+def _paper_planner_scene(scenario, obstacle):
+    from cotransport.diagrams.scenario import apply_overrides
+    apply_overrides(scenario, {"controller.mpc": "paper"})  # no rate limit: the whole of U is one step away
+    scenario.obstacles = [obstacle]
+    return mpc_settings(scenario)
+
+
+def test_a_plan_from_rest_inside_its_margin_regains_it_over_the_horizon_without_the_whole_of_U(scenario):
+    """At rest 1 cm from a box (the margin 2 cm) with the way along its face
+    free: the plan goes its way and regains the margin by its last stage, as
+    SNOPT's does, instead of buying the first stage's excess, which no input
+    removes, with all of U (measured before: 170 N away from the box, every
+    tick)."""
+    settings = _paper_planner_scene(scenario, box("block", [0.96, 0.0, 0.45], [0.2, 0.3, 0.3], known_by="robot"))
+    S = scenario.start_state.copy()
+    S[1] = 0.05
+    assert -plan_overlap(settings, S[None]) == pytest.approx(0.01, abs=1e-9)
+    plan = None
+    for _ in range(4):
+        plan = FastMpc(settings).solve(S, plan)
+    assert plan.success and plan.slack < 1e-6
+    # Eased off the face (-x) with a small share of U's 170 N; on its way (-y).
+    assert -0.1 * settings.u_max[0] < plan.u[0, 0] <= 0.0 and plan.u[0, 1] < -10.0
+    gaps = np.array([-plan_overlap(settings, x[None]) for x in plan.x[1:]])
+    assert gaps.min() >= 0.01 - 1e-6 and gaps[-1] >= settings.safety_margin - 1e-3
+    sparse = None
+    for _ in range(4):
+        sparse = SparseMpc(settings).solve(S, sparse)
+    np.testing.assert_allclose(sparse.u[0], plan.u[0], atol=0.05)  # the same bounds in the sparse QP
+    reference = ReferencePlanner(settings).solve(S, initial_guess=plan)
+    assert reference.success, reference.status
+    assert plan_cost(settings, S, plan.u, plan.x) <= 1.02 * reference.cost
+    assert -plan_overlap(settings, reference.x[1:]) >= 0.01 - 1e-6
+
+
+@pytest.mark.parametrize("y0, vy", [(0.2, 0.0), (0.19, -0.2), (0.22, -0.3)])
+def test_a_warm_start_through_a_box_does_not_trap_the_plan(scenario, y0, vy):
+    """A previous plan whose states cross a panel (the object did not follow
+    it) puts the panel's linearised separation on its far face: the warm
+    plan's slack is then about 9 cm and it pushes 114-141 N back; the plan
+    kept is the cold one's (slack 0)."""
+    from cotransport.systems.mpc.settings import Plan
+    settings = _paper_planner_scene(scenario, box("panel", [0.55, 0.0, 0.45], [1.2, 0.02, 0.3], known_by="robot"))
+    N = settings.horizon
+    S = scenario.start_state.copy()
+    S[1], S[7] = y0, vy
+    x = np.tile(S, (N + 1, 1))
+    x[:, 1] = np.linspace(y0, -0.25, N + 1)
+    through = Plan(u=np.zeros((N, 6)), x=x, success=True)
+    plan = FastMpc(settings).solve(S, through)
+    cold = FastMpc(settings).solve(S, None)
+    assert plan.success and plan.slack <= cold.slack + 1e-9 and plan.slack < 1e-6
+    np.testing.assert_allclose(plan.u, cold.u, atol=1e-6)
+    assert "cold start" in plan.status

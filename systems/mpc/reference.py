@@ -168,12 +168,12 @@ class ReferencePlanner:
         for k, pairs in by_stage.items():
             pairs = np.array(sorted(pairs))
             prog.AddConstraint(lambda z, pairs=pairs: self._pair_distances(z[:12], pairs) + z[12],
-                               np.full(len(pairs), s.safety_margin), np.full(len(pairs), np.inf),
+                               self._held_margin(self._pair_distances(S, pairs), k), np.full(len(pairs), np.inf),
                                np.concatenate([X[k], obstacle_slack]))
         for (k, b), axis in axes.items():
             prog.AddConstraint(lambda z, box=s.boxes[b], axis=axis: self._box_separations(z[:12], box, axis) + z[12],
-                               np.full(BOX_ROWS, s.safety_margin), np.full(BOX_ROWS, np.inf),
-                               np.concatenate([X[k], obstacle_slack]))
+                               self._held_margin(self._box_separations(S, s.boxes[b], axis), k),
+                               np.full(BOX_ROWS, np.inf), np.concatenate([X[k], obstacle_slack]))
         if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
             pts = np.asarray(inferred_points, float)
             for k in range(N):
@@ -213,6 +213,14 @@ class ReferencePlanner:
         grad = np.vstack([J, -J])
         grad[:, 12:18] = np.vstack([-np.eye(6), -np.eye(6)])
         return InitializeAutoDiff(value, grad @ ExtractGradient(z))
+
+    def _held_margin(self, now, k: int) -> np.ndarray:
+        """The lower bounds at stage k (0..N-1) of separations that are ``now``
+        at S: the margin, or from what S has of it (never below touching) the
+        margin regained linearly by the last stage (terms.held_from_present)."""
+        s = self.settings
+        start = np.clip(np.asarray(now, float), 0.0, s.safety_margin)
+        return start + (k + 1.0) / s.horizon * (s.safety_margin - start)
 
     def _box_separations(self, xk, box, axis):
         """The object's separation from ``box`` along the held signed axis,

@@ -244,6 +244,9 @@ class Plan:
     # FastMpc: the QP's multipliers per kind of row, which the next update's
     # QP starts from (shifted by one stage, as the plan); None: none.
     duals: dict | None = None
+    # The soft constraints' slacks, summed (m, m/s, rad: their excess over
+    # the horizon); 0 where every one is met, nan where not known.
+    slack: float = np.nan
 
 
 class Planner(typing.Protocol):

@@ -100,6 +100,24 @@ def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
     return a_full, lb_full
 
 
+def held_from_present(a: np.ndarray, lb: np.ndarray, S: np.ndarray, margin: float) -> np.ndarray:
+    """The rows' lower bounds with the margin regained over the horizon: a
+    row a' S_k >= lb of stage k (lb = its linearised gap of 0 plus
+    ``margin``) that S itself meets by less than the margin asks for the gap
+    S has (never less than touching) at once and the margin by the last
+    stage, linearly between, not the margin at the first stage: a plan from
+    inside its margin otherwise buys the least excess at its first stage,
+    which no input can move, with the whole of U (docs/mpc.md, *Inside the
+    margin*). ``a`` (N, R, 12), ``lb`` (N, R); unused rows (lb = -inf) stay."""
+    N = a.shape[0]
+    now = a @ S
+    start = np.maximum(now, lb - margin)
+    ramp = ((np.arange(N) + 1.0) / N)[:, None]
+    with np.errstate(invalid="ignore"):  # unused rows: -inf - -inf
+        regained = start + ramp * (lb - start)
+    return np.where(now < lb, regained, lb)
+
+
 _SIGN_PAIRS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
 
 
