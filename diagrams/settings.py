@@ -99,13 +99,17 @@ def arm_limits(scenario, task: TransportTask | None = None) -> ArmLimits:
 
 def human_task(scenario, meshcat=None) -> HumanTask:
     h = scenario.human
+    driven = getattr(scenario.robot.arm, "driven", None)  # the load it feels: the admittance's body, or the object
+    load = None if driven is None else driven(rigid_body_parameters(scenario))
     return HumanTask(
         time_step_s=scenario.controller.time_step, mass=scenario.object.mass,
         inertia_diagonal=scenario.object.inertia_diagonal(), start=scenario.start_state,
         goal_xyz=np.asarray(h.goal_xyz if h.goal_xyz else scenario.target.xyz, float),
         goal_rpy=np.radians(scenario.target.rpy_deg), seen=obstacle_set(scenario).known_to("human"),
         half_size=half_size(scenario), force_limit=h.force_limit_N, torque_limit=h.torque_limit_Nm,
-        p=scenario.controller.p, meshcat=meshcat, robot_known=obstacle_set(scenario).known_to("robot"))
+        p=scenario.controller.p, meshcat=meshcat, robot_known=obstacle_set(scenario).known_to("robot"),
+        load_mass_kg=None if load is None else load.mass,
+        load_damping_N_s_per_m=0.0 if load is None else load.damping_N_s_per_m)
 
 
 def mpc_settings(scenario) -> MpcSettings:

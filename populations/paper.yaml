@@ -23,6 +23,19 @@ parameters:
       The paper's people both follow (Fig. 3) and lead (Fig. 4); how often
       people lead a carried object is not measured in it. A beta(1, 2):
       mostly followers, mean 1/3.
+  human.model.follower_share:
+    distribution: uniform
+    low: 0.25
+    high: 0.45
+    range: [0.0, 0.5]
+    source: >-
+      The paper's Assumption 1: a complying person supplies the share p of
+      the plan's input, p = 0.5 "estimated from collected trial data where
+      the human limits to playing a complying role" (Table I). Here it is
+      the share of what the motion it perceives needs on the load it feels;
+      the top of the range is p and the small-gain bound 1 / (1 + K1) of a
+      follower beside a robot that follows it (docs/human.md); the spread
+      below it is a choice.
   human.model.reaction_delay_s:
     distribution: uniform
     low: 0.15

@@ -3,6 +3,9 @@
 # `cotransport calibrate --population paper --setup paper --seeds 1000 --rungs 20,40 --evaluations 8`,
 # then renamed from paper_calibrated (the old loop's file keeps that name) and its setup: copied from
 # the run's calibration_spec.json (the run's code predates writing it here).
+# Fitted before ImpedanceHuman's follower_share (Assumption 1's follower) and the planner's margin
+# fixes: it draws no share (every person the default, 0.35) and its fit is of the older loop. Refit
+# (cotransport calibrate --population paper --setup paper) before reading it as a calibration.
 name: paper_bench_calibrated
 description: 'The people of the paper population, with the median of ttc_react_s, the median of max_push_N,
   the median of fatigue_time_constant_s fitted by cotransport calibrate to the paper''s literal mpc_only

@@ -1,8 +1,8 @@
 """The paper's bench (studies/paper.py:BENCH): policy (7) through the UR5e's
 admittance, the experiment's person (ImpedanceHuman). Closed-loop runs with
-the real simulator: a standoff holds a person's force, agreement costs a
-follower nothing, a bracing person is not thrown; the guarantee says the
-filters do not model the admittance."""
+the real simulator: a standoff (not yet: strict xfails), a follower who
+agrees helps and is trusted, a bracing person is not thrown; the guarantee
+says the filters do not model the admittance."""
 
 import numpy as np
 import pytest
@@ -39,9 +39,14 @@ def longest_run_s(mask, dt: float) -> float:
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the 5.0 s measured before came from the planner's margin bug (the object 1.7 "
+                                        "cm above the workspace floor, inside the 2 cm margin, the plan pushing "
+                                        "65-79 N up against the person steering under the panel); with it fixed "
+                                        "the robot pushes 20 N along the way, (1 - p) u* of a plan of about 25 N "
+                                        "per m of error through the admittance's damper: 1.55 s above 30 N "
+                                        "(issue 28)")
 def test_a_person_resisting_mpc_only_before_what_only_they_see_intervenes_for_3_s():
-    """Above Table II's 30 N of an intervening force for 3 s at a stretch
-    (measured: 5.0 s, a peak of 83 N, the robot pulling back 30-45 N)."""
+    """Above Table II's 30 N of an intervening force for 3 s at a stretch."""
     scenario = bench("mpc_only", PANEL)
     result = simulate(scenario)
     F = human_force(result.log)
@@ -50,9 +55,8 @@ def test_a_person_resisting_mpc_only_before_what_only_they_see_intervenes_for_3_
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 28's standoff of 40 N for 3 s: with the planner predicting the "
-                                        "admittance's loop the robot pulls back 30-45 N and the person's 40 N "
-                                        "lasts 1.3 s (5.55 s when the plan predicted equation (1) alone)")
+@pytest.mark.xfail(strict=True, reason="issue 28's standoff of 40 N for 3 s: the mpc_only robot pushes 20 N "
+                                        "(see above) and the person's 40 N lasts 0.9 s")
 def test_a_person_resisting_mpc_only_before_what_only_they_see_holds_a_standoff_of_40_N_for_3_s():
     scenario = bench("mpc_only", PANEL)
     result = simulate(scenario)
@@ -61,12 +65,36 @@ def test_a_person_resisting_mpc_only_before_what_only_they_see_holds_a_standoff_
 
 
 @pytest.mark.slow
-def test_a_follower_who_agrees_pushes_less_than_10_N_while_the_robot_carries_the_object():
+def test_a_follower_who_agrees_never_resists_and_supplies_its_share_while_the_robot_carries_the_object():
+    """Assumption 1 as a person: its force is along the motion, a share of the
+    load's damper force (the default share 0.35 of D v), never against it."""
     scenario = bench("mpc_only", [])
     result = simulate(scenario)
-    assert human_force(result.log).max() < 10.0
-    moved = np.hypot(result.log["x"][-1] - 0.55, result.log["y"][-1] - 0.45)
-    assert moved > 0.5  # the robot carried it most of the way, at the admittance's pace
+    L = result.log
+    v = np.stack([L["vx"], L["vy"], L["vz"]], axis=1)  # the object's level (roll, pitch, yaw stay near 0)
+    F = np.stack([L["uh_Fx"], L["uh_Fy"], L["uh_Fz"]], axis=1)
+    speed = np.linalg.norm(v, axis=1)
+    moving = speed > 0.01
+    along = np.einsum("ij,ij->i", F[moving], v[moving]) / speed[moving]
+    assert along.min() > -1.0  # never against the motion (beyond its tremor)
+    cruise = moving & (L["time"] > 2.0) & (L["human_leadership"] < 0.5)
+    share = np.median(np.einsum("ij,ij->i", F[cruise], v[cruise]) / (400.0 * speed[cruise] ** 2))
+    assert 0.25 < share < 0.45
+    moved = np.hypot(L["x"][-1] - 0.55, L["y"][-1] - 0.45)
+    assert moved > 0.5  # the pair carried it most of the way, at the admittance's pace
+
+
+@pytest.mark.slow
+def test_the_robot_trusts_a_follower_who_agrees():
+    """Under trust_safe_stop on an empty bench, the follower meets the robot's
+    estimate p u* closely enough that trust stays high once the pair moves
+    (measured: alpha 0.31 at the start, 0.63 at 2 s, above 0.68 from 3 s on;
+    a follower with no share keeps it at 0.31-0.49 for 12 s)."""
+    result = simulate(bench("trust_safe_stop", []))
+    L = result.log
+    later = L["time"] > 3.0
+    assert L["alpha"][later].min() > 0.6
+    assert result.summary["end_reason"] != "diverged"
 
 
 @pytest.mark.slow

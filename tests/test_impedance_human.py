@@ -8,19 +8,19 @@ from pydrake.systems.analysis import Simulator
 import pytest
 
 from cotransport.systems.humans import HandCommand, HumanTask, ImpedanceHuman, ImpedanceHumanConfig
-from cotransport.systems.humans.impedance import (Mind, capacity_after, hand_wrench, look, think)
+from cotransport.systems.humans.impedance import (HAND_NAMES, Mind, capacity_after, hand_wrench, look, think)
 from cotransport.systems.humans.route import plan_waypoints
 from cotransport.systems.model import Obstacle, ObstacleSet, object_surface_points, rotation_matrix_WB
 
 HALF = np.array([0.3, 0.15, 0.05])
 
 
-def task(seen=(), goal=(0.55, -0.6, 0.45), start=(0.55, 0.4, 0.45)):
+def task(seen=(), goal=(0.55, -0.6, 0.45), start=(0.55, 0.4, 0.45), **load):
     S0 = np.zeros(12)
     S0[0:3] = start
     return HumanTask(time_step_s=0.05, mass=10.0, inertia_diagonal=(0.083, 0.31, 0.38), start=S0,
                      goal_xyz=np.array(goal, float), goal_rpy=np.zeros(3), seen=ObstacleSet(list(seen)),
-                     half_size=HALF, force_limit=70.0, torque_limit=10.0, p=0.5)
+                     half_size=HALF, force_limit=70.0, torque_limit=10.0, p=0.5, **load)
 
 
 def state(position, velocity=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0)):
@@ -53,7 +53,7 @@ def run_intent(c, t, states, steps_per_state=1):
 
 
 def test_the_hand_is_the_impedance_of_its_command_on_the_present_state():
-    command = np.zeros(len(HandCommand(np.zeros(24))[:]))
+    command = np.zeros(len(HandCommand(np.zeros(len(HAND_NAMES)))[:]))
     h = HandCommand(command)
     h.x_ref_x, h.x_ref_y, h.x_ref_z = 0.5, 0.1, 0.4
     h.v_ref_x, h.v_ref_y, h.v_ref_z = 0.0, -0.05, 0.0
@@ -99,15 +99,52 @@ def test_the_hand_reads_the_state_at_its_tick_and_holds_its_wrench():
                                           human.GetOutputPort("human_wrench").get_index())
 
 
-def test_a_follower_with_nothing_in_the_way_pushes_nothing():
-    c, t = ImpedanceHumanConfig(leadership=0.0, initiative_after_s=0.0), task()
-    states = [state((0.55, 0.4 - 0.004 * k, 0.45), velocity=(0, -0.08, 0)) for k in range(100)]
+def cruising(v=-0.08, ticks=100):
+    """The object carried along -y at ``v`` m/s from rest (one state per tick)."""
+    return [state((0.55, 0.4 + v * 0.05 * k, 0.45), velocity=(0, v, 0)) for k in range(ticks)]
+
+
+def test_a_follower_with_no_share_and_nothing_in_the_way_pushes_nothing():
+    c, t = ImpedanceHumanConfig(leadership=0.0, initiative_after_s=0.0, follower_share=0.0), task()
+    states = cruising()
     for mind in run_intent(c, t, states):
         h = HandCommand(mind.command)
         assert h.weight == 0.0
         assert math.hypot(h.effort_x, h.effort_y, h.effort_z) < 1e-9
         u = hand_wrench(mind.command, states[-1], 0.0, t.u_max)
         assert np.linalg.norm(u[0:3]) < 1e-9
+
+
+@pytest.mark.parametrize("share", [0.2, 0.35, 0.45])
+def test_a_follower_supplies_its_share_of_what_the_load_it_feels_needs_and_never_resists(share):
+    """Assumption 1's follower on the bench's load (the admittance's 22 kg and
+    400 N·s/m): at a steady 8 cm/s its hand pushes share x 400 x 0.08 N along
+    the motion; while the object gathers speed it pushes along it too."""
+    c = ImpedanceHumanConfig(leadership=0.0, initiative_after_s=0.0, follower_share=share)
+    t = task(load_mass_kg=22.0, load_damping_N_s_per_m=400.0)
+    states = cruising()
+    minds = run_intent(c, t, states)
+    pushes = np.array([hand_wrench(m.command, S, 0.0, t.u_max)[0:3] for m, S in zip(minds, states)])
+    assert np.all(pushes[:, 1] <= 1e-9)  # along the motion (-y) or nothing: it never resists
+    np.testing.assert_allclose(pushes[-1], [0.0, -share * 400.0 * 0.08, 0.0], atol=1e-6)
+    assert all(HandCommand(m.command).weight == 0.0 for m in minds)
+    # Off the bench (the object alone, no damper) a steady motion needs nothing.
+    alone = run_intent(c, task(), states)
+    assert np.linalg.norm(hand_wrench(alone[-1].command, states[-1], 0.0, t.u_max)[0:3]) < 1e-9
+
+
+def test_a_leader_does_not_add_a_followers_share():
+    c = ImpedanceHumanConfig(leadership=1.0, initiative_after_s=0.0, follower_share=0.45)
+    minds = run_intent(c, task(load_mass_kg=22.0, load_damping_N_s_per_m=400.0), cruising())
+    h = HandCommand(minds[-1].command)
+    assert (h.assist_x, h.assist_y, h.assist_z) == (0.0, 0.0, 0.0)
+
+
+def test_a_followers_assist_is_within_its_capacity():
+    c = ImpedanceHumanConfig(leadership=0.0, initiative_after_s=0.0, follower_share=0.45, max_push_N=5.0)
+    minds = run_intent(c, task(load_mass_kg=22.0, load_damping_N_s_per_m=400.0), cruising(v=-0.25))
+    magnitudes = [math.hypot(*HandCommand(m.command)[24:27]) for m in minds]
+    assert max(magnitudes) == pytest.approx(5.0, rel=1e-9)  # 0.45 x 400 x 0.25 = 45 N wanted
 
 
 def test_its_effort_builds_while_the_object_is_driven_toward_a_box_it_sees():
@@ -186,5 +223,6 @@ def test_it_sees_the_time_to_contact():
 
 
 def test_bad_values_are_named():
-    problems = dict(ImpedanceHumanConfig(leadership=1.5, max_push_N=-1.0, ttc_react_s=0.0).problems())
-    assert set(problems) == {"leadership", "max_push_N", "ttc_react_s"}
+    problems = dict(ImpedanceHumanConfig(leadership=1.5, max_push_N=-1.0, ttc_react_s=0.0,
+                                         follower_share=1.0).problems())
+    assert set(problems) == {"leadership", "max_push_N", "ttc_react_s", "follower_share"}

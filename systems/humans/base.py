@@ -50,6 +50,19 @@ class HumanTask:
     meshcat: object = None  # the Meshcat of the run, or None (the live human needs one)
     # C_r and the workspace: what the robot knows (only an adversary reads it).
     robot_known: ObstacleSet | None = None
+    # The load the person feels moving the object: the object alone (None:
+    # ``mass``, no damper), or the body the UR5e's admittance renders (its
+    # mass, kg, and damper, N·s/m): a person's internal model of what it carries.
+    load_mass_kg: float | None = None
+    load_damping_N_s_per_m: float = 0.0
+
+    @property
+    def load_mass(self) -> float:
+        return self.mass if self.load_mass_kg is None else self.load_mass_kg
+
+    @property
+    def load_damping(self) -> float:
+        return self.load_damping_N_s_per_m
 
     @property
     def u_max(self) -> np.ndarray:

@@ -35,7 +35,7 @@ __all__ = ["BlendedHuman", "BlendedHumanConfig", "felt_box", "plan_waypoints", "
 
 _NOISE_TIME_CONSTANT_S = 0.2
 _CONTACT_DISTANCE_M = 0.03
-_FOLLOWER_TIME_CONSTANT_S = 0.1
+FOLLOWER_TIME_CONSTANT_S = 0.1
 _HELD_SPEED_M_PER_S = 0.02  # slower than this the way it pushes, a push is held
 
 
@@ -156,7 +156,7 @@ def follower_wrench(c: BlendedHumanConfig, task: HumanTask, seen: Perception, pr
     alpha_B = (seen.S_p[9:12] - seen.S_pp[9:12]) / Ts
     u = c.follower_share * np.concatenate([task.mass * a_W, np.asarray(task.inertia_diagonal) * alpha_B])
     u[0:3] -= c.follower_damping_Ns_per_m * seen.v_p
-    return previous + (Ts / _FOLLOWER_TIME_CONSTANT_S) * (u - previous)
+    return previous + (Ts / FOLLOWER_TIME_CONSTANT_S) * (u - previous)
 
 
 def wrist_torque(c: BlendedHumanConfig, task: HumanTask, S_now) -> np.ndarray:

@@ -34,18 +34,21 @@ from pydrake.common.containers import namedview
 from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.humans.base import HumanTask
-from cotransport.systems.humans.blended import perceive, tremor
+from cotransport.systems.humans.blended import FOLLOWER_TIME_CONSTANT_S, perceive, tremor
 from cotransport.systems.humans.route import FELT_CAPACITY, felt_box, plan_waypoints, pursuit, route_summary
 from cotransport.systems.model import Obstacle, object_surface_points, rotation_matrix, segment_box_interval
 
 HAND_NAMES = ("x_ref_x", "x_ref_y", "x_ref_z", "v_ref_x", "v_ref_y", "v_ref_z", "effort_x", "effort_y", "effort_z",
               "stiffness", "damping", "weight", "wrist_stiffness", "wrist_damping", "goal_roll", "goal_pitch",
-              "goal_yaw", "tremor_Fx", "tremor_Fy", "tremor_Fz", "tremor_tx", "tremor_ty", "tremor_tz", "tick_s")
+              "goal_yaw", "tremor_Fx", "tremor_Fy", "tremor_Fz", "tremor_tx", "tremor_ty", "tremor_tz", "tick_s",
+              "assist_x", "assist_y", "assist_z")
 HandCommand = namedview("HandCommand", HAND_NAMES)
 """The intent's command to the hand: the reference (m, W) and its velocity
 (m/s, W), the effort (N, W), the impedance (N/m, N·s/m) and the weight w of
 the reference (1 leading, 0 following), the wrist's impedance (N·m/rad,
-N·m·s/rad) and goal attitude (rad), the tremor (N, N·m) and the tick (s)."""
+N·m·s/rad) and goal attitude (rad), the tremor (N, N·m), the tick (s) and
+the follower's assist (N, W: its share of what the perceived motion needs
+on its load; :func:`assist_after`)."""
 
 MEMORY_NAMES = ("engaged", "engaged_obstacle", "capacity_N", "still_s", "resolve", "resistance_s",
                 "route_changes", "nearest_m", "idle_s", "initiative")
@@ -70,6 +73,11 @@ class ImpedanceHumanConfig:
     # Weight of its own route when nothing it sees is in the way: 0 a
     # follower (its hand goes with the object), 1 a leader.
     leadership: float = 0.0
+    # Assumption 1's follower: while it follows (weight 1 - w) it supplies
+    # this share of the force the motion it perceives needs on the body it
+    # feels (the load's mass times the acceleration plus its damper times the
+    # velocity); below 1 / (1 + K1) = 0.5 with the paper's K1 (docs/human.md).
+    follower_share: float = 0.35
     # Perception delay, s.
     reaction_delay_s: float = 0.2
     # Its pace along its own route, m/s.
@@ -136,6 +144,8 @@ class ImpedanceHumanConfig:
         for key in ("leadership", "sustained_fraction"):
             if not 0 <= getattr(self, key) <= 1:
                 yield key, f"must be in [0, 1], got {getattr(self, key)}"
+        if not 0 <= self.follower_share < 1:
+            yield "follower_share", f"must be in [0, 1), got {self.follower_share}"
 
     def wrench_period_s(self, Ts: float) -> float:
         """How long its wrench on the object is held, s (the object steps at least this often)."""
@@ -156,7 +166,8 @@ def hand_wrench(command, S, t, u_max):
     u = np.empty(6)
     for i in range(3):
         x_ref = command[i] + command[3 + i] * dt
-        u[i] = command[6 + i] + w * (K * (x_ref - S[i]) + B * (command[3 + i] - v[i])) + command[17 + i]
+        u[i] = command[6 + i] + w * (K * (x_ref - S[i]) + B * (command[3 + i] - v[i])) + command[17 + i] + \
+            command[24 + i]
         wrapped = (command[14 + i] - S[3 + i] + np.pi) % (2.0 * np.pi) - np.pi
         u[3 + i] = command[12] * wrapped - command[13] * S[9 + i] + command[20 + i]
     for i in range(6):
@@ -218,6 +229,21 @@ def effort_after(c: ImpedanceHumanConfig, effort, force, weight: float, capacity
     return grown * (capacity / magnitude) if magnitude > capacity else grown
 
 
+def assist_after(c: ImpedanceHumanConfig, task: HumanTask, seen, previous, weight: float,
+                 capacity: float) -> np.ndarray:
+    """The follower's assist after a period, N, W: ``follower_share`` of the
+    force the perceived motion needs on the load it feels (M_L a + D_L v,
+    the acceleration by finite differences of the delayed velocity), times
+    its following weight 1 - ``weight``, low-passed as BlendedHuman's, at
+    most its ``capacity``."""
+    Ts = task.time_step_s
+    a_W = (seen.v_p - rotation_matrix(*seen.S_pp[3:6]) @ seen.S_pp[6:9]) / Ts
+    goal = (1.0 - weight) * c.follower_share * (task.load_mass * a_W + task.load_damping * seen.v_p)
+    after = previous + (Ts / FOLLOWER_TIME_CONSTANT_S) * (goal - previous)
+    magnitude = float(np.linalg.norm(after))
+    return after * (capacity / magnitude) if magnitude > capacity else after
+
+
 @dc.dataclass
 class Mind:
     """The intent's memory (discrete state, unpacked)."""
@@ -265,8 +291,9 @@ def think(c: ImpedanceHumanConfig, task: HumanTask, points_O, delay_steps: int, 
     across = offset - (offset @ tangent) * tangent
     force = K * across + c.damping_Ns_per_m * (speed * tangent - seen.v_now)
 
+    pushed = force + effort + np.asarray(mind.command[24:27])  # all it pushes with, its load model's share too
     held = (weight > 0.5 and not engaged and not yielded
-            and float(np.linalg.norm(force + effort)) > 0.5 * c.damping_Ns_per_m * c.plan_speed_m_per_s
+            and float(np.linalg.norm(pushed)) > 0.5 * c.damping_Ns_per_m * c.plan_speed_m_per_s
             and float(seen.v_p @ tangent) < _HELD_FRACTION * c.plan_speed_m_per_s)
     m.capacity_N = capacity_after(c, m.capacity_N, engaged or held, Ts)
     effort = effort_after(c, effort, force, weight, m.capacity_N, Ts)
@@ -275,7 +302,7 @@ def think(c: ImpedanceHumanConfig, task: HumanTask, points_O, delay_steps: int, 
     m.resistance_s = m.resistance_s + Ts if held else max(0.0, m.resistance_s - Ts)
     if c.yield_after_s > 0 and m.resistance_s >= c.yield_after_s and not yielded:  # it yields
         m.resolve, m.resistance_s, yield_point = 0.0, 0.0, seen.S_p[0:3].copy()
-        felt = (felt + [felt_box(seen.S_p, task.half_size, force + effort)])[-FELT_CAPACITY:]
+        felt = (felt + [felt_box(seen.S_p, task.half_size, pushed)])[-FELT_CAPACITY:]
         effort = np.zeros(3)
     m.still_s = m.still_s + Ts if float(np.linalg.norm(seen.v_p)) < _STILL_M_PER_S else 0.0
     moved_on = c.replan_distance_m > 0 and np.linalg.norm(seen.S_p[0:3] - yield_point) > c.replan_distance_m
@@ -285,9 +312,10 @@ def think(c: ImpedanceHumanConfig, task: HumanTask, points_O, delay_steps: int, 
 
     m.engaged, m.nearest_m = float(engaged), sight.gap
     noise = tremor(c, np.asarray(mind.command[17:23]), noise_sample, Ts)
+    assist = assist_after(c, task, seen, np.asarray(mind.command[24:27]), weight, m.capacity_N)
     command = np.concatenate([seen.S_now[0:3] + across, speed * tangent, effort,
                               [K, c.damping_Ns_per_m, weight, c.rot_stiffness_Nm_per_rad, c.rot_damping_Nms_per_rad],
-                              task.goal_rpy, noise, [t]])
+                              task.goal_rpy, noise, [t], assist])
     return Mind(memory=m[:], command=command, route=route_points, yield_point=yield_point, felt=felt,
                 history=mind.history)
 
