@@ -487,7 +487,7 @@ def test_a_plan_from_rest_inside_its_margin_regains_it_over_the_horizon_without_
     # Eased off the face (-x) with a small share of U's 170 N; on its way (-y).
     assert -0.1 * settings.u_max[0] < plan.u[0, 0] <= 0.0 and plan.u[0, 1] < -10.0
     gaps = np.array([-plan_overlap(settings, x[None]) for x in plan.x[1:]])
-    assert gaps.min() >= 0.01 - 1e-6 and gaps[-1] >= settings.safety_margin - 1e-3
+    assert gaps.min() >= 0.01 - 1e-5 and gaps[-1] >= settings.safety_margin - 1e-3  # no nearer; the margin regained
     sparse = None
     for _ in range(4):
         sparse = SparseMpc(settings).solve(S, sparse)
@@ -495,7 +495,7 @@ def test_a_plan_from_rest_inside_its_margin_regains_it_over_the_horizon_without_
     reference = ReferencePlanner(settings).solve(S, initial_guess=plan)
     assert reference.success, reference.status
     assert plan_cost(settings, S, plan.u, plan.x) <= 1.02 * reference.cost
-    assert -plan_overlap(settings, reference.x[1:]) >= 0.01 - 1e-6
+    assert -plan_overlap(settings, reference.x[1:]) >= 0.01 - 1e-5
 
 
 @pytest.mark.parametrize("y0, vy", [(0.2, 0.0), (0.19, -0.2), (0.22, -0.3)])

@@ -12,7 +12,7 @@ from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.daqp_qp import DenseQp
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
-from cotransport.systems.mpc.terms import (first_input_bounds, held_from_present, linearisation, require_finite, require_no_nan,
+from cotransport.systems.mpc.terms import (first_input_bounds, free_step, held_from_present, linearisation, require_finite, require_no_nan,
                                            solver_iterations_and_time, state_cost_terms)
 
 # A warm plan whose slacks sum above this (m, m/s, rad) is solved again cold (FastMpc.solve).
@@ -454,7 +454,7 @@ class FastMpc:
                                              s.activation_distance_m, s.safety_margin)
             a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
         R = s.obstacle_rows_per_stage
-        lb = held_from_present(a, lb, S, s.safety_margin)
+        lb = held_from_present(a, lb, S, free_step(s, S), s.safety_margin)
         groups = [_RowGroup(a.reshape(N * R, 12), lb.reshape(N * R), self._obstacle_upper, self._obstacle_band,
                             *self._obstacle_layout, name="obstacle", per_stage=R)]
         if self._has_speed_rows:

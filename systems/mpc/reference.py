@@ -162,17 +162,20 @@ class ReferencePlanner:
         # obstacle) pair with the same exact L1 penalty, so that a start
         # already inside the margin has a solution (the least violation, then
         # the least cost) instead of none.
+        S_free = discrete_step(np.asarray(S, float), np.zeros(6), s.time_step_s, s.params)
         obstacle_slack = prog.NewContinuousVariables(1, "obstacle_slack")
         prog.AddLinearCost(s.slack_weight * np.ones(1), 0.0, obstacle_slack)
         prog.AddBoundingBoxConstraint(0.0, np.inf, obstacle_slack)
         for k, pairs in by_stage.items():
             pairs = np.array(sorted(pairs))
             prog.AddConstraint(lambda z, pairs=pairs: self._pair_distances(z[:12], pairs) + z[12],
-                               self._held_margin(self._pair_distances(S, pairs), k), np.full(len(pairs), np.inf),
+                               self._held_margin(self._pair_distances(S, pairs),
+                                                 self._pair_distances(S_free, pairs), k), np.full(len(pairs), np.inf),
                                np.concatenate([X[k], obstacle_slack]))
         for (k, b), axis in axes.items():
             prog.AddConstraint(lambda z, box=s.boxes[b], axis=axis: self._box_separations(z[:12], box, axis) + z[12],
-                               self._held_margin(self._box_separations(S, s.boxes[b], axis), k),
+                               self._held_margin(self._box_separations(S, s.boxes[b], axis),
+                                                 self._box_separations(S_free, s.boxes[b], axis), k),
                                np.full(BOX_ROWS, np.inf), np.concatenate([X[k], obstacle_slack]))
         if inferred_points is not None and len(inferred_points) and s.io_weight > 0:
             pts = np.asarray(inferred_points, float)
@@ -214,13 +217,14 @@ class ReferencePlanner:
         grad[:, 12:18] = np.vstack([-np.eye(6), -np.eye(6)])
         return InitializeAutoDiff(value, grad @ ExtractGradient(z))
 
-    def _held_margin(self, now, k: int) -> np.ndarray:
+    def _held_margin(self, now, after, k: int) -> np.ndarray:
         """The lower bounds at stage k (0..N-1) of separations that are ``now``
-        at S: the margin, or from what S has of it (never below touching) the
-        margin regained linearly by the last stage (terms.held_from_present)."""
+        at S and ``after`` one free step on: the margin, or where S is inside
+        it and not closing on it (k + 1)/N of it (terms.held_from_present)."""
         s = self.settings
-        start = np.clip(np.asarray(now, float), 0.0, s.safety_margin)
-        return start + (k + 1.0) / s.horizon * (s.safety_margin - start)
+        now, after = np.asarray(now, float), np.asarray(after, float)
+        return np.where((now < s.safety_margin) & (after >= now), (k + 1.0) / s.horizon * s.safety_margin,
+                        s.safety_margin)
 
     def _box_separations(self, xk, box, axis):
         """The object's separation from ``box`` along the held signed axis,

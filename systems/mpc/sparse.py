@@ -8,7 +8,8 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
 from cotransport.systems.mpc.settings import MpcSettings, Plan
-from cotransport.systems.mpc.terms import (add_tilt_limit, first_input_bounds, held_from_present, linearisation,
+from cotransport.systems.mpc.terms import (add_tilt_limit, first_input_bounds, free_step, held_from_present,
+                                           linearisation,
                                            obstacle_rows, require_finite, require_no_nan, solver_iterations_and_time, speed_rows,
                                            state_cost_terms)
 
@@ -100,7 +101,7 @@ class SparseMpc:
         for k in range(1, N):
             self._dynamics[k].evaluator().UpdateCoefficients(np.hstack([np.eye(12), -A[k], -B[k]]), c[k])
         a, lb = obstacle_rows(s, x_bar[1:])
-        lb = held_from_present(a, lb, S, s.safety_margin)
+        lb = held_from_present(a, lb, S, free_step(s, S), s.safety_margin)
         require_finite("an obstacle row", a)
         require_no_nan("an obstacle bound", lb)
         slack_column = np.isfinite(lb)[:, :, None].astype(float)

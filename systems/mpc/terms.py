@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
-from cotransport.systems.model import (discrete_step_with_jacobians, rk4_with_jacobians, rotation_matrices_and_partials,
+from cotransport.systems.model import (discrete_step, discrete_step_with_jacobians, rk4_with_jacobians, rotation_matrices_and_partials,
                                        separating_axis_gaps)
 from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.settings import BOX_ROWS, MpcSettings, Plan, wrapped_target
@@ -100,22 +100,26 @@ def obstacle_rows(settings: MpcSettings, x_bar: np.ndarray):
     return a_full, lb_full
 
 
-def held_from_present(a: np.ndarray, lb: np.ndarray, S: np.ndarray, margin: float) -> np.ndarray:
-    """The rows' lower bounds with the margin regained over the horizon: a
-    row a' S_k >= lb of stage k (lb = its linearised gap of 0 plus
-    ``margin``) that S itself meets by less than the margin asks for the gap
-    S has (never less than touching) at once and the margin by the last
-    stage, linearly between, not the margin at the first stage: a plan from
-    inside its margin otherwise buys the least excess at its first stage,
-    which no input can move, with the whole of U (docs/mpc.md, *Inside the
-    margin*). ``a`` (N, R, 12), ``lb`` (N, R); unused rows (lb = -inf) stay."""
+def free_step(settings: MpcSettings, S: np.ndarray) -> np.ndarray:
+    """S one step on with no input (the plan's model): what the object does by itself."""
+    return discrete_step(np.asarray(S, float), np.zeros(6), settings.time_step_s, settings.params)
+
+
+def held_from_present(a: np.ndarray, lb: np.ndarray, S: np.ndarray, S_free: np.ndarray, margin: float) -> np.ndarray:
+    """The rows' lower bounds where S is inside the margin and not closing on
+    it: a row a' S_k >= lb of stage k (0..N-1; lb = its linearised gap of 0
+    plus ``margin``) that S meets by less than the margin, and whose value
+    does not fall from S to ``S_free`` (S one step on with no input), asks
+    for (k + 1)/N of the margin, the margin regained by the last stage; a row
+    S is closing on keeps the margin at every stage, so the plan brakes as
+    before. From rest inside its margin the plan otherwise buys the least
+    excess at its first stage, which no input can move, with the whole of U
+    (docs/mpc.md, *Inside the margin*). ``a`` (N, R, 12), ``lb`` (N, R);
+    unused rows (lb = -inf) stay."""
     N = a.shape[0]
     now = a @ S
-    start = np.maximum(now, lb - margin)
-    ramp = ((np.arange(N) + 1.0) / N)[:, None]
-    with np.errstate(invalid="ignore"):  # unused rows: -inf - -inf
-        regained = start + ramp * (lb - start)
-    return np.where(now < lb, regained, lb)
+    ramp = margin * (((np.arange(N) + 1.0) / N)[:, None] - 1.0)
+    return np.where((now < lb) & (a @ S_free >= now), lb + ramp, lb)
 
 
 _SIGN_PAIRS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
