@@ -1,11 +1,8 @@
 # Written by cotransport calibrate (studies/calibrate.py): the population it started from, with
 # the fitted hyper-parameters; calibration: says to what, on which seeds, and what it reached.
-# `cotransport calibrate --population paper --setup paper --seeds 1000 --rungs 20,40 --evaluations 8`,
-# then renamed from paper_calibrated (the old loop's file keeps that name) and its setup: copied from
-# the run's calibration_spec.json (the run's code predates writing it here).
-# Fitted before ImpedanceHuman's follower_share (Assumption 1's follower) and the planner's margin
-# fixes: it draws no share (every person the default, 0.35) and its fit is of the older loop. Refit
-# (cotransport calibrate --population paper --setup paper) before reading it as a calibration.
+# `cotransport calibrate --population paper --setup paper --seeds 1000 --rungs 20,40 --evaluations 8
+# --predict-seeds 9701,9702 --workers 2` on dca960d (with the follower's share and the planner's
+# margin fixes), then renamed from paper_calibrated (the old loop's file keeps that name).
 name: paper_bench_calibrated
 description: 'The people of the paper population, with the median of ttc_react_s, the median of max_push_N,
   the median of fatigue_time_constant_s fitted by cotransport calibrate to the paper''s literal mpc_only
@@ -19,6 +16,16 @@ parameters:
     range: [0.0, 1.0]
     choice: 'The paper''s people both follow (Fig. 3) and lead (Fig. 4); how often people lead a carried
       object is not measured in it. A beta(1, 2): mostly followers, mean 1/3.'
+  human.model.follower_share:
+    distribution: uniform
+    low: 0.25
+    high: 0.45
+    range: [0.0, 0.5]
+    source: 'The paper''s Assumption 1: a complying person supplies the share p of the plan''s input,
+      p = 0.5 "estimated from collected trial data where the human limits to playing a complying role"
+      (Table I). Here it is the share of what the motion it perceives needs on the load it feels; the
+      top of the range is p and the small-gain bound 1 / (1 + K1) of a follower beside a robot that follows
+      it (docs/human.md); the spread below it is a choice.'
   human.model.reaction_delay_s:
     distribution: uniform
     low: 0.15
@@ -59,7 +66,7 @@ parameters:
       admittance; no measured co-manipulation figure is used.
   human.model.ttc_react_s:
     distribution: lognormal
-    median: 2.951974323486036
+    median: 2.4691424506821162
     sigma: 0.4
     range: [0.5, 5.0]
     choice: 'The time to contact with an obstacle it sees at which a person starts to resist a partner
@@ -67,7 +74,7 @@ parameters:
       to us.'
   human.model.max_push_N:
     distribution: lognormal
-    median: 62.789134733229375
+    median: 110.06907307899006
     sigma: 0.3
     range: [20.0, 121.0]
     source: The paper's people pushed 54-63 N at their peak on average (Table II); U^h, 70 N per axis,
@@ -81,7 +88,7 @@ parameters:
       the spread a choice.
   human.model.fatigue_time_constant_s:
     distribution: lognormal
-    median: 13.271988148266466
+    median: 19.309592449519556
     sigma: 0.4
     range: [1.0, 20.0]
     choice: How fast a push held against a partner tires toward the sustained force; Snook & Ciriello's
@@ -126,11 +133,16 @@ calibration:
   scenes: paper
   calibration_seeds: [1000]
   trials_per_seed: 40
-  setup: [[human.model, impedance], [robot.arm.admittance, {}], [simulation.duration_s, 100.0], [simulation.stall_timeout_s, 20.0]]
+  setup:
+  - [human.model, impedance]
+  - - robot.arm.admittance
+    - {}
+  - [simulation.duration_s, 100.0]
+  - [simulation.stall_timeout_s, 20.0]
   from_population: paper.yaml
-  fitted: {'human.model.ttc_react_s:median': 2.951974323486036, 'human.model.max_push_N:median': 62.789134733229375,
-    'human.model.fatigue_time_constant_s:median': 13.271988148266466}
+  fitted: {'human.model.ttc_react_s:median': 2.4691424506821162, 'human.model.max_push_N:median': 110.06907307899006,
+    'human.model.fatigue_time_constant_s:median': 19.309592449519556}
   outside_source_range: []
   at_search_edge: []
   achieved:
-    '1000': {collision_free_rate: 0.5, peak_human_force_N_mean: 60.31157102424514, intervening_force_s_mean: 4.422500000000001}
+    '1000': {collision_free_rate: 0.625, peak_human_force_N_mean: 61.08338985013317, intervening_force_s_mean: 5.1075}
