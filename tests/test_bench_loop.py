@@ -1,8 +1,9 @@
 """The paper's bench (studies/paper.py:BENCH): policy (7) through the UR5e's
 admittance, the experiment's person (ImpedanceHuman). Closed-loop runs with
-the real simulator: a standoff (not yet: strict xfails), a follower who
-agrees helps and is trusted, a bracing person is not thrown; the guarantee
-says the filters do not model the admittance."""
+the real simulator: a standoff holds a person's force (40 N for 3 s not
+yet: a strict xfail), a follower who agrees helps and is trusted, a bracing
+person is not thrown; the guarantee says the filters do not model the
+admittance."""
 
 import numpy as np
 import pytest
@@ -39,14 +40,12 @@ def longest_run_s(mask, dt: float) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the 5.0 s measured before came from the planner's margin bug (the object 1.7 "
-                                        "cm above the workspace floor, inside the 2 cm margin, the plan pushing "
-                                        "65-79 N up against the person steering under the panel); with it fixed "
-                                        "the robot pushes 20 N along the way, (1 - p) u* of a plan of about 25 N "
-                                        "per m of error through the admittance's damper: 1.55 s above 30 N "
-                                        "(issue 28)")
 def test_a_person_resisting_mpc_only_before_what_only_they_see_intervenes_for_3_s():
-    """Above Table II's 30 N of an intervening force for 3 s at a stretch."""
+    """Above Table II's 30 N of an intervening force for 3 s at a stretch
+    (measured: 3.3 s, a peak of 70.6 N: the person steering under the panel
+    pushes down 30-35 N while the robot holds its margin above the
+    workspace floor and pushes 20 N along its way; last session's 5.0 s came
+    from the planner's margin bug, 65-79 N up)."""
     scenario = bench("mpc_only", PANEL)
     result = simulate(scenario)
     F = human_force(result.log)
@@ -56,7 +55,8 @@ def test_a_person_resisting_mpc_only_before_what_only_they_see_intervenes_for_3_
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 28's standoff of 40 N for 3 s: the mpc_only robot pushes 20 N "
-                                        "(see above) and the person's 40 N lasts 0.9 s")
+                                        "((1 - p) u* of a plan of about 25 N per m of error through the "
+                                        "admittance's damper) and the person's 40 N lasts 0.9 s")
 def test_a_person_resisting_mpc_only_before_what_only_they_see_holds_a_standoff_of_40_N_for_3_s():
     scenario = bench("mpc_only", PANEL)
     result = simulate(scenario)
