@@ -74,12 +74,18 @@ def fine_period(scenario) -> float:
     return min(Ts, scenario.controller.safety_filter.period_s(Ts), Ts if hand is None else hand(Ts))
 
 
+def driven_parameters(scenario, params=None):
+    """The body the robot's wrench moves (``robot.arm.driven``: the object, or
+    its admittance's body), or None where the arm variant does not say."""
+    driven = getattr(scenario.robot.arm, "driven", None)  # optional in ArmVariant
+    return None if driven is None else driven(rigid_body_parameters(scenario) if params is None else params)
+
+
 def transport_task(scenario) -> TransportTask:
     """The task the arm, the safety filter, the arbiter and the MPC are built for."""
     params = rigid_body_parameters(scenario)
-    driven = getattr(scenario.robot.arm, "driven", None)  # optional in ArmVariant: absent, the object itself
     return TransportTask(
-        time_step_s=scenario.controller.time_step, params=params, driven_params=None if driven is None else driven(params),
+        time_step_s=scenario.controller.time_step, params=params, driven_params=driven_parameters(scenario, params),
         start=scenario.start_state, target=scenario.target_state, half_size=half_size(scenario),
         u_r_max=robot_wrench_limits(scenario), u_h_max=human_wrench_limits(scenario),
         obstacles=obstacle_set(scenario), mount=ur5e_mount(scenario),
@@ -99,8 +105,7 @@ def arm_limits(scenario, task: TransportTask | None = None) -> ArmLimits:
 
 def human_task(scenario, meshcat=None) -> HumanTask:
     h = scenario.human
-    driven = getattr(scenario.robot.arm, "driven", None)  # the load it feels: the admittance's body, or the object
-    load = None if driven is None else driven(rigid_body_parameters(scenario))
+    load = driven_parameters(scenario)  # the load it feels
     return HumanTask(
         time_step_s=scenario.controller.time_step, mass=scenario.object.mass,
         inertia_diagonal=scenario.object.inertia_diagonal(), start=scenario.start_state,

@@ -61,10 +61,6 @@ class HumanTask:
         return self.mass if self.load_mass_kg is None else self.load_mass_kg
 
     @property
-    def load_damping(self) -> float:
-        return self.load_damping_N_s_per_m
-
-    @property
     def u_max(self) -> np.ndarray:
         """Half-widths of the box U^h, (6,)."""
         return np.array([self.force_limit] * 3 + [self.torque_limit] * 3)

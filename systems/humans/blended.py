@@ -147,12 +147,17 @@ def perceive(history: np.ndarray, delay_steps: int) -> Perception:
                       v_p=rotation_matrix_WB(S_p[3:6]) @ S_p[6:9])
 
 
+def perceived_acceleration(seen: Perception, Ts: float) -> np.ndarray:
+    """The object's acceleration it perceives, m/s², W: finite differences of the delayed velocity."""
+    return (seen.v_p - rotation_matrix_WB(seen.S_pp[3:6]) @ seen.S_pp[6:9]) / Ts
+
+
 def follower_wrench(c: BlendedHumanConfig, task: HumanTask, seen: Perception, previous: np.ndarray,
                     Ts: float) -> np.ndarray:
     """Assumption 1's follower: ``follower_share`` of the input the perceived
     motion needs, less the arm's viscosity, low-passed (voluntary force
     control is slow; the low-pass also ignores finite-difference noise)."""
-    a_W = (seen.v_p - rotation_matrix_WB(seen.S_pp[3:6]) @ seen.S_pp[6:9]) / Ts
+    a_W = perceived_acceleration(seen, Ts)
     alpha_B = (seen.S_p[9:12] - seen.S_pp[9:12]) / Ts
     u = c.follower_share * np.concatenate([task.mass * a_W, np.asarray(task.inertia_diagonal) * alpha_B])
     u[0:3] -= c.follower_damping_Ns_per_m * seen.v_p

@@ -34,7 +34,7 @@ from pydrake.common.containers import namedview
 from pydrake.systems.framework import LeafSystem
 
 from cotransport.systems.humans.base import HumanTask
-from cotransport.systems.humans.blended import FOLLOWER_TIME_CONSTANT_S, perceive, tremor
+from cotransport.systems.humans.blended import FOLLOWER_TIME_CONSTANT_S, perceive, perceived_acceleration, tremor
 from cotransport.systems.humans.route import FELT_CAPACITY, felt_box, plan_waypoints, pursuit, route_summary
 from cotransport.systems.model import Obstacle, object_surface_points, rotation_matrix, segment_box_interval
 
@@ -207,6 +207,12 @@ def in_the_way(task: HumanTask, obstacle: int, position) -> bool:
                                 o.center - reach, o.center + reach) is not None
 
 
+def _at_most(force, capacity: float) -> np.ndarray:
+    """``force`` scaled down to the magnitude ``capacity`` if it is larger."""
+    magnitude = float(np.linalg.norm(force))
+    return force * (capacity / magnitude) if magnitude > capacity else force
+
+
 def capacity_after(c: ImpedanceHumanConfig, capacity: float, straining: bool, Ts: float) -> float:
     """The push it can make after a period: fatiguing toward its sustained
     force while it strains, recovering toward its maximum otherwise, N."""
@@ -224,9 +230,7 @@ def effort_after(c: ImpedanceHumanConfig, effort, force, weight: float, capacity
     speed = float(np.linalg.norm(rate))
     if speed > c.effort_rate_N_per_s:
         rate = rate * (c.effort_rate_N_per_s / speed)
-    grown = effort + Ts * rate
-    magnitude = float(np.linalg.norm(grown))
-    return grown * (capacity / magnitude) if magnitude > capacity else grown
+    return _at_most(effort + Ts * rate, capacity)
 
 
 def assist_after(c: ImpedanceHumanConfig, task: HumanTask, seen, previous, weight: float,
@@ -237,11 +241,9 @@ def assist_after(c: ImpedanceHumanConfig, task: HumanTask, seen, previous, weigh
     its following weight 1 - ``weight``, low-passed as BlendedHuman's, at
     most its ``capacity``."""
     Ts = task.time_step_s
-    a_W = (seen.v_p - rotation_matrix(*seen.S_pp[3:6]) @ seen.S_pp[6:9]) / Ts
-    goal = (1.0 - weight) * c.follower_share * (task.load_mass * a_W + task.load_damping * seen.v_p)
-    after = previous + (Ts / FOLLOWER_TIME_CONSTANT_S) * (goal - previous)
-    magnitude = float(np.linalg.norm(after))
-    return after * (capacity / magnitude) if magnitude > capacity else after
+    need = task.load_mass * perceived_acceleration(seen, Ts) + task.load_damping_N_s_per_m * seen.v_p
+    return _at_most(previous + (Ts / FOLLOWER_TIME_CONSTANT_S) * ((1.0 - weight) * c.follower_share * need - previous),
+                    capacity)
 
 
 @dc.dataclass

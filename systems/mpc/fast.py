@@ -12,8 +12,9 @@ from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.daqp_qp import DenseQp
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.sparse import SparseMpc
-from cotransport.systems.mpc.terms import (first_input_bounds, free_step, held_from_present, linearisation, require_finite, require_no_nan,
-                                           solver_iterations_and_time, state_cost_terms)
+from cotransport.systems.mpc.terms import (first_input_bounds, free_step, held_from_present, linearisation,
+                                           require_finite, require_no_nan, solver_iterations_and_time,
+                                           state_cost_terms)
 
 # A warm plan whose slacks sum above this (m, m/s, rad) is solved again cold (FastMpc.solve).
 _RETRY_SLACK = 1e-4
@@ -222,23 +223,24 @@ class FastMpc:
         the plan with the smaller slack is kept: the previous plan's states,
         where the object did not follow them, can put a box's linearised
         distance on the wrong face (docs/mpc.md, *The warm start's trap*)."""
-        plan = self._solve_from(S, previous, inferred_points, target, u_previous)
+        S = np.asarray(S, float)
+        if not np.all(np.isfinite(S)):
+            raise FloatingPointError(f"object state is not finite: {S}")
+        S_free = free_step(self.settings, S)  # the margin's rule reads it (terms.held_from_present)
+        plan = self._solve_from(S, S_free, previous, inferred_points, target, u_previous)
         if previous is None or not plan.slack > _RETRY_SLACK:
             return plan
-        cold = self._solve_from(S, None, inferred_points, target, u_previous)
+        cold = self._solve_from(S, S_free, None, inferred_points, target, u_previous)
         if cold.success and cold.slack < plan.slack - _RETRY_SLACK:
             cold.status = f"{cold.status}; cold start (the warm plan's slack {plan.slack:.3g})"
             cold.solve_time_s += plan.solve_time_s
             return cold
         return plan
 
-    def _solve_from(self, S, previous, inferred_points, target, u_previous) -> Plan:
+    def _solve_from(self, S, S_free, previous, inferred_points, target, u_previous) -> Plan:
         """:meth:`solve`'s one real-time iteration, linearised at ``previous`` shifted (None: at S)."""
         s = self.settings
         N, nu = s.horizon, self._nu
-        S = np.asarray(S, float)
-        if not np.all(np.isfinite(S)):
-            raise FloatingPointError(f"object state is not finite: {S}")
         laps = _Laps()
         x_bar, u_bar, A, B, c = linearisation(s, S, previous)
         laps("linearisation")
@@ -247,7 +249,7 @@ class FastMpc:
         laps("condensing")
         hessian, gradient = self._cost(S, x_bar, A, B, h, inferred_points, target)
         laps("cost")
-        groups = self._row_groups(S, x_bar) + [self._input_group(u_previous)]
+        groups = self._row_groups(S, S_free, x_bar) + [self._input_group(u_previous)]
         for g in groups:
             require_finite("a row of the condensed QP", g.rows)
             require_no_nan("a bound of the condensed QP", g.lower, g.upper)
@@ -442,7 +444,7 @@ class FastMpc:
         return (result.get_x_val(), bool(result.is_success()), iterations, solve_time,
                 float(result.get_optimal_cost()), str(result.get_solution_result()))
 
-    def _row_groups(self, S, x_bar) -> list:
+    def _row_groups(self, S, S_free, x_bar) -> list:
         """The QP's rows on the predicted states and on the inputs, by kind (_RowGroup);
         the obstacle rows' margin held from S (terms.held_from_present)."""
         s, N = self.settings, self.settings.horizon
@@ -454,7 +456,7 @@ class FastMpc:
                                              s.activation_distance_m, s.safety_margin)
             a, lb = np.concatenate([a, a_box], axis=1), np.concatenate([lb, lb_box], axis=1)
         R = s.obstacle_rows_per_stage
-        lb = held_from_present(a, lb, S, free_step(s, S), s.safety_margin)
+        lb = held_from_present(a, lb, S, S_free, s.safety_margin)
         groups = [_RowGroup(a.reshape(N * R, 12), lb.reshape(N * R), self._obstacle_upper, self._obstacle_band,
                             *self._obstacle_layout, name="obstacle", per_stage=R)]
         if self._has_speed_rows:

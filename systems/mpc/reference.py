@@ -12,7 +12,7 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, Solve
 from cotransport.systems.model import (discrete_step, discrete_step_with_jacobians, rotation_matrices_and_partials,
                                        separating_axis_gaps)
 from cotransport.systems.mpc.settings import BOX_ROWS, MpcSettings, Plan, plan_cost, points_W, wrapped_target
-from cotransport.systems.mpc.terms import add_tilt_limit, first_input_bounds, shifted_guess
+from cotransport.systems.mpc.terms import add_tilt_limit, first_input_bounds, free_step, held_margin, shifted_guess
 
 
 @dc.dataclass
@@ -162,7 +162,7 @@ class ReferencePlanner:
         # obstacle) pair with the same exact L1 penalty, so that a start
         # already inside the margin has a solution (the least violation, then
         # the least cost) instead of none.
-        S_free = discrete_step(np.asarray(S, float), np.zeros(6), s.time_step_s, s.params)
+        S_free = free_step(s, S)
         obstacle_slack = prog.NewContinuousVariables(1, "obstacle_slack")
         prog.AddLinearCost(s.slack_weight * np.ones(1), 0.0, obstacle_slack)
         prog.AddBoundingBoxConstraint(0.0, np.inf, obstacle_slack)
@@ -218,13 +218,9 @@ class ReferencePlanner:
         return InitializeAutoDiff(value, grad @ ExtractGradient(z))
 
     def _held_margin(self, now, after, k: int) -> np.ndarray:
-        """The lower bounds at stage k (0..N-1) of separations that are ``now``
-        at S and ``after`` one free step on: the margin, or where S is inside
-        it and not closing on it (k + 1)/N of it (terms.held_from_present)."""
+        """The lower bounds at stage k of separations ``now`` at S and ``after`` one free step on."""
         s = self.settings
-        now, after = np.asarray(now, float), np.asarray(after, float)
-        return np.where((now < s.safety_margin) & (after >= now), (k + 1.0) / s.horizon * s.safety_margin,
-                        s.safety_margin)
+        return held_margin(np.asarray(now, float), np.asarray(after, float), s.safety_margin, k, s.horizon)
 
     def _box_separations(self, xk, box, axis):
         """The object's separation from ``box`` along the held signed axis,

@@ -9,9 +9,8 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
 from cotransport.systems.mpc.settings import MpcSettings, Plan
 from cotransport.systems.mpc.terms import (add_tilt_limit, first_input_bounds, free_step, held_from_present,
-                                           linearisation,
-                                           obstacle_rows, require_finite, require_no_nan, solver_iterations_and_time, speed_rows,
-                                           state_cost_terms)
+                                           linearisation, obstacle_rows, require_finite, require_no_nan,
+                                           solver_iterations_and_time, speed_rows, state_cost_terms)
 
 
 @dc.dataclass

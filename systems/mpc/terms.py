@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.solvers import MathematicalProgram
 
-from cotransport.systems.model import (discrete_step, discrete_step_with_jacobians, rk4_with_jacobians, rotation_matrices_and_partials,
-                                       separating_axis_gaps)
+from cotransport.systems.model import (discrete_step, discrete_step_with_jacobians, rk4_with_jacobians,
+                                       rotation_matrices_and_partials, separating_axis_gaps)
 from cotransport.systems.mpc import kernels
 from cotransport.systems.mpc.settings import BOX_ROWS, MpcSettings, Plan, wrapped_target
 
@@ -105,21 +105,25 @@ def free_step(settings: MpcSettings, S: np.ndarray) -> np.ndarray:
     return discrete_step(np.asarray(S, float), np.zeros(6), settings.time_step_s, settings.params)
 
 
+def held_margin(now, after, margin: float, stage, N: int):
+    """The gap asked of stage ``stage`` (0..N-1) from a separation that is
+    ``now`` at S and ``after`` one free step on: the margin, or where S is
+    inside it and not closing on it, (stage + 1)/N of it, the margin regained
+    by the last stage (docs/mpc.md, *Inside the margin*). A row S closes on
+    keeps the margin, so an approach is braked; from rest inside its margin
+    the plan otherwise buys the least excess at its first stage, which no
+    input can move, with the whole of U."""
+    return np.where((now < margin) & (after >= now), (np.asarray(stage) + 1.0) / N * margin, margin)
+
+
 def held_from_present(a: np.ndarray, lb: np.ndarray, S: np.ndarray, S_free: np.ndarray, margin: float) -> np.ndarray:
-    """The rows' lower bounds where S is inside the margin and not closing on
-    it: a row a' S_k >= lb of stage k (0..N-1; lb = its linearised gap of 0
-    plus ``margin``) that S meets by less than the margin, and whose value
-    does not fall from S to ``S_free`` (S one step on with no input), asks
-    for (k + 1)/N of the margin, the margin regained by the last stage; a row
-    S is closing on keeps the margin at every stage, so the plan brakes as
-    before. From rest inside its margin the plan otherwise buys the least
-    excess at its first stage, which no input can move, with the whole of U
-    (docs/mpc.md, *Inside the margin*). ``a`` (N, R, 12), ``lb`` (N, R);
-    unused rows (lb = -inf) stay."""
-    N = a.shape[0]
-    now = a @ S
-    ramp = margin * (((np.arange(N) + 1.0) / N)[:, None] - 1.0)
-    return np.where((now < lb) & (a @ S_free >= now), lb + ramp, lb)
+    """The rows' lower bounds with :func:`held_margin`: row a' S_k >= lb of
+    stage k (lb = its linearised gap of 0 plus ``margin``); ``S_free`` is
+    :func:`free_step` of S. ``a`` (N, R, 12), ``lb`` (N, R); unused rows (lb =
+    -inf) stay."""
+    touching = lb - margin
+    return touching + held_margin(a @ S - touching, a @ S_free - touching, margin,
+                                  np.arange(a.shape[0])[:, None], a.shape[0])
 
 
 _SIGN_PAIRS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
